@@ -1,0 +1,16 @@
+//! # cosma
+//!
+//! Analyses deforming surface meshes while a simulation runs, with the
+//! spectral CoSMA autoencoder on semi-regular meshes.
+//!
+//! # Layout
+//!
+//! - [`mesh`]: triangle meshes, their adjacency, OBJ / PLY / VTK files.
+//! - [`semireg`]: semi-regular meshes (subdivision, ingest, patch grids) and
+//!   the padded patches the network reads.
+//! - [`bench`]: timing of the hot paths, printed by `cosma bench`.
+//! - [`cli`]: the commands of the `cosma` binary (argument types and their
+//!   execution; `main.rs` only parses and calls).
+
+pub mod mesh;
+pub mod semireg;
