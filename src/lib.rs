@@ -8,9 +8,13 @@
 //! - [`mesh`]: triangle meshes, their adjacency, OBJ / PLY / VTK files.
 //! - [`semireg`]: semi-regular meshes (subdivision, ingest, patch grids) and
 //!   the padded patches the network reads.
+//! - [`example`]: meshes cosma generates itself (demo, tests, benchmarks).
 //! - [`bench`]: timing of the hot paths, printed by `cosma bench`.
 //! - [`cli`]: the commands of the `cosma` binary (argument types and their
 //!   execution; `main.rs` only parses and calls).
 
+pub mod bench;
+pub mod cli;
+pub mod example;
 pub mod mesh;
 pub mod semireg;

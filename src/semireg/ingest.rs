@@ -94,58 +94,57 @@ struct Unfolder<'a> {
     /// `stamp[v] == generation` marks vertex `v` as placed in the current try.
     stamp: Vec<u32>,
     generation: u32,
-    queue: Vec<[[i32; 3]; 3]>,
-    done: HashMap<[[i32; 3]; 2], ()>,
 }
 
 const UNSET: u32 = u32::MAX;
 
+/// How one try at unfolding a patch ended.
+enum Unfolded {
+    /// A regular patch with corners `a`, `b` and this vertex at `f2`.
+    Done(u32),
+    /// The row along the first edge is regular but ends at this vertex, not `b`.
+    WrongEnd(u32),
+    /// Not regular: nodes placed before it stopped, and why.
+    Broken(usize, String),
+}
+
 impl<'a> Unfolder<'a> {
     fn new(n: usize, topo: &'a Topology, mesh: &'a TriMesh) -> Self {
-        Self {
-            n,
-            topo,
-            mesh,
-            grid: vec![UNSET; grid_len(n)],
-            stamp: vec![0; mesh.num_vertices()],
-            generation: 0,
-            queue: Vec::new(),
-            done: HashMap::new(),
-        }
+        Self { n, topo, mesh, grid: vec![UNSET; grid_len(n)], stamp: vec![0; mesh.num_vertices()], generation: 0 }
     }
 
     /// The grid of base face `(a, b, c)`, trying each mesh face at `a` in
     /// both orientations; the error says how the most promising try failed.
     fn patch(&mut self, [a, b, c]: [u32; 3]) -> Result<&[u32], String> {
-        let n = self.n as i32;
         let mut best: Option<(usize, String)> = None;
         let mut found: Option<Vec<u32>> = None;
+        let mut ends = Vec::new();
         let (topo, mesh) = (self.topo, self.mesh);
         for &t in topo.vertex_faces(a) {
             let face = mesh.faces[t as usize];
             let k = face.iter().position(|&v| v == a).expect("face at a");
             let (u, w) = (face[(k + 1) % 3], face[(k + 2) % 3]);
             for (u, w) in [(u, w), (w, u)] {
-                match self.unfold(a, u, w) {
-                    Ok(()) => {
-                        let (at_b, at_c) = (self.grid[grid_index(self.n, [0, n, 0])], self.grid[grid_index(self.n, [0, 0, n])]);
-                        if (at_b, at_c) == (b, c) {
-                            if found.is_some() {
-                                return Err(format!("two different regular patches at base vertex {a} reach corners {b} and {c}"));
-                            }
-                            found = Some(self.grid.clone());
-                        } else if best.as_ref().is_none_or(|(filled, _)| *filled <= self.grid.len()) {
-                            best = Some((
-                                self.grid.len(),
-                                format!("the regular patch starting with mesh face {t} at base vertex {a} ends at vertices {at_b} and {at_c}, not at corners {b} and {c}"),
-                            ));
+                let (filled, why) = match self.unfold(a, u, w, b) {
+                    Unfolded::Done(at_c) if at_c == c => {
+                        if found.is_some() {
+                            return Err(format!("two different regular patches at base vertex {a} reach corners {b} and {c}"));
                         }
+                        found = Some(self.grid.clone());
+                        continue;
                     }
-                    Err((filled, why)) => {
-                        if best.as_ref().is_none_or(|(f, _)| *f < filled) {
-                            best = Some((filled, format!("unfolding from mesh face {t} at base vertex {a}: {why}")));
-                        }
+                    Unfolded::Done(at_c) => (
+                        self.grid.len(),
+                        format!("the regular patch from mesh face {t} at base vertex {a} reaches {b} but its third corner is vertex {at_c}, not {c}"),
+                    ),
+                    Unfolded::WrongEnd(end) => {
+                        ends.push(end);
+                        continue;
                     }
+                    Unfolded::Broken(filled, why) => (filled, format!("unfolding from mesh face {t} at base vertex {a}: {why}")),
+                };
+                if best.as_ref().is_none_or(|(f, _)| *f < filled) {
+                    best = Some((filled, why));
                 }
             }
         }
@@ -154,79 +153,121 @@ impl<'a> Unfolder<'a> {
                 self.grid = g;
                 Ok(&self.grid)
             }
-            None => Err(best.map_or_else(|| format!("base vertex {a} has no mesh face"), |(_, why)| format!("no level-{} patch: {why}", self.n.trailing_zeros()))),
+            None => Err(match best {
+                Some((_, why)) => format!("no level-{} patch: {why}", self.n.trailing_zeros()),
+                None => {
+                    format!("no regular row of {} mesh edges leads from base vertex {a} to base vertex {b}", self.n)
+                }
+            }),
         }
     }
 
     /// Unfolds the patch whose corner-`f0` triangle is `(a, u, w)`, `u`
-    /// towards `f1` and `w` towards `f2`. On failure returns how many nodes
-    /// were placed and why it stopped.
-    fn unfold(&mut self, a: u32, u: u32, w: u32) -> Result<(), (usize, String)> {
+    /// towards `f1` and `w` towards `f2`, in strips parallel to the edge
+    /// `f0 f1`: each new node is the mesh vertex across a known edge. The
+    /// first strip ends at corner `f1`, so a wrong start is rejected after
+    /// `2n` steps. Nodes are addressed as `(i, j)` = weights of `(f1, f2)`.
+    fn unfold(&mut self, a: u32, u: u32, w: u32, b: u32) -> Unfolded {
         let n = self.n as i32;
         self.generation += 1;
         self.grid.fill(UNSET);
-        self.done.clear();
-        self.queue.clear();
         let mut placed = 0usize;
-        let start = [[n, 0, 0], [n - 1, 1, 0], [n - 1, 0, 1]];
-        for (node, v) in start.iter().zip([a, u, w]) {
-            self.place(*node, v).map_err(|e| (placed, e))?;
+        macro_rules! step {
+            ($e:expr) => {
+                match $e {
+                    Ok(v) => v,
+                    Err(why) => return Unfolded::Broken(placed, why),
+                }
+            };
+        }
+        for (node, v) in [((0, 0), a), ((1, 0), u), ((0, 1), w)] {
+            step!(self.place(node, v));
             placed += 1;
         }
-        self.queue.push(start);
-        while let Some(tri) = self.queue.pop() {
-            for k in 0..3 {
-                let (p, q, o) = (tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]);
-                // The lattice node across edge pq from o.
-                let s = [p[0] + q[0] - o[0], p[1] + q[1] - o[1], p[2] + q[2] - o[2]];
-                if s.iter().any(|&x| x < 0) {
-                    continue; // edge pq is on the patch border
+        // Strip 0: alternately the down triangle (gives row 1) and the next
+        // up triangle (gives row 0).
+        for i in 0..n - 1 {
+            let v = step!(self.across((i + 1, 0), (i, 1), (i, 0)));
+            step!(self.place((i + 1, 1), v));
+            let v = step!(self.across((i + 1, 0), (i + 1, 1), (i, 1)));
+            step!(self.place((i + 2, 0), v));
+            placed += 2;
+        }
+        let at_b = self.node((n, 0));
+        if at_b != b {
+            return Unfolded::WrongEnd(at_b);
+        }
+        for j in 1..n {
+            // The first up triangle of strip j gives its first new node.
+            let v = step!(self.across((0, j), (1, j), (1, j - 1)));
+            step!(self.place((0, j + 1), v));
+            placed += 1;
+            for i in 0..n - 1 - j {
+                let v = step!(self.across((i + 1, j), (i, j + 1), (i, j)));
+                step!(self.place((i + 1, j + 1), v));
+                placed += 1;
+                // The up triangle after it has all three nodes: it must be a face.
+                let (p, q, r) = (self.node((i + 1, j)), self.node((i + 2, j)), self.node((i + 1, j + 1)));
+                if !self.topo.faces_on_edge(p, q).iter().any(|&f| self.mesh.faces[f as usize].contains(&r)) {
+                    return Unfolded::Broken(
+                        placed,
+                        format!(
+                            "vertices {p}, {q}, {r} should form a mesh face (lattice node {:?})",
+                            self.weights((i + 1, j + 1))
+                        ),
+                    );
                 }
-                let mut key = [p, q];
-                key.sort_unstable();
-                if self.done.insert(key, ()).is_some() {
-                    continue;
-                }
-                let (vp, vq, vo) = (self.node(p), self.node(q), self.node(o));
-                let across = self.topo.faces_on_edge(vp, vq);
-                if across.len() != 2 {
-                    return Err((placed, format!("mesh edge {vp}-{vq} inside the patch has {} faces, not 2", across.len())));
-                }
-                let third = across
-                    .iter()
-                    .map(|&g| self.mesh.faces[g as usize])
-                    .find(|g| !g.contains(&vo))
-                    .and_then(|g| g.into_iter().find(|&x| x != vp && x != vq))
-                    .ok_or_else(|| (placed, format!("both faces on mesh edge {vp}-{vq} contain vertex {vo}")))?;
-                let existing = self.grid[grid_index(self.n, s)];
-                if existing == UNSET {
-                    self.place(s, third).map_err(|e| (placed, e))?;
-                    placed += 1;
-                } else if existing != third {
-                    return Err((placed, format!("lattice node {s:?} is vertex {existing} from one side and {third} from another (a vertex of irregular valence inside the patch)")));
-                }
-                self.queue.push([q, p, s]);
             }
         }
-        Ok(())
+        Unfolded::Done(self.node((0, n)))
     }
 
-    fn node(&self, w: [i32; 3]) -> u32 {
-        self.grid[grid_index(self.n, w)]
+    fn weights(&self, (i, j): (i32, i32)) -> [i32; 3] {
+        [self.n as i32 - i - j, i, j]
     }
 
-    fn place(&mut self, w: [i32; 3], v: u32) -> Result<(), String> {
+    fn node(&self, ij: (i32, i32)) -> u32 {
+        self.grid[grid_index(self.n, self.weights(ij))]
+    }
+
+    /// The mesh vertex across the edge between nodes `p` and `q` from the
+    /// face that holds node `o`. Inside a patch the edge has two faces.
+    fn across(&self, p: (i32, i32), q: (i32, i32), o: (i32, i32)) -> Result<u32, String> {
+        let (vp, vq, vo) = (self.node(p), self.node(q), self.node(o));
+        let faces = self.topo.faces_on_edge(vp, vq);
+        if faces.len() != 2 {
+            return Err(format!("mesh edge {vp}-{vq} inside the patch has {} faces, not 2", faces.len()));
+        }
+        faces
+            .iter()
+            .map(|&g| self.mesh.faces[g as usize])
+            .find(|g| !g.contains(&vo))
+            .and_then(|g| g.into_iter().find(|&x| x != vp && x != vq))
+            .ok_or_else(|| format!("both faces on mesh edge {vp}-{vq} contain vertex {vo}"))
+    }
+
+    fn place(&mut self, ij: (i32, i32), v: u32) -> Result<(), String> {
         if self.stamp[v as usize] == self.generation {
-            return Err(format!("vertex {v} would sit at two lattice nodes of the patch (again at {w:?})"));
+            return Err(format!(
+                "vertex {v} would sit at two lattice nodes of the patch (again at {:?})",
+                self.weights(ij)
+            ));
         }
         self.stamp[v as usize] = self.generation;
-        self.grid[grid_index(self.n, w)] = v;
+        let idx = grid_index(self.n, self.weights(ij));
+        self.grid[idx] = v;
         Ok(())
     }
 }
 
 /// Every mesh face must be a triangle of exactly one patch.
-fn check_coverage(mesh: &TriMesh, topo: &Topology, n: usize, grids: &[u32], base_faces: usize) -> Result<(), SemiRegError> {
+fn check_coverage(
+    mesh: &TriMesh,
+    topo: &Topology,
+    n: usize,
+    grids: &[u32],
+    base_faces: usize,
+) -> Result<(), SemiRegError> {
     let g = grid_len(n);
     let mut owner = vec![u32::MAX; mesh.num_faces()];
     for f in 0..base_faces {
@@ -294,7 +335,10 @@ mod tests {
         assert_eq!(ingest(&fewer, &base, None).unwrap_err(), SemiRegError::NoLevel { faces: 63, base_faces: 4 });
         let mut more = mesh.clone();
         more.positions.push([0.0; 3]);
-        assert_eq!(ingest(&more, &base, None).unwrap_err(), SemiRegError::VertexCount { vertices: 35, level: 2, expected: 34 });
+        assert_eq!(
+            ingest(&more, &base, None).unwrap_err(),
+            SemiRegError::VertexCount { vertices: 35, level: 2, expected: 34 }
+        );
     }
 
     #[test]
@@ -304,7 +348,8 @@ mod tests {
         // Flip the interior edge shared by the first corner child and the
         // centre child of base face 0 at level 2: it breaks regularity.
         let topo = mesh.topology();
-        let e = topo.edges().iter().position(|&[a, b]| a >= 4 && b >= 4 && topo.faces_on_edge(a, b).len() == 2).unwrap();
+        let e =
+            topo.edges().iter().position(|&[a, b]| a >= 4 && b >= 4 && topo.faces_on_edge(a, b).len() == 2).unwrap();
         let [a, b] = topo.edges()[e];
         let [f, g] = [topo.faces_on_edge(a, b)[0] as usize, topo.faces_on_edge(a, b)[1] as usize];
         let c = *mesh.faces[f].iter().find(|&&x| x != a && x != b).unwrap();

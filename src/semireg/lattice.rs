@@ -114,7 +114,13 @@ impl PaddedLayout {
                     let both_deepest = w.iter().filter(|&&x| x == -p).count() == 2;
                     for a in 0..3 {
                         if a != big && w[a] < 0 {
-                            let lifted = if both_deepest { -p + 1 } else if w[a] == -p { -p } else { 0 };
+                            let lifted = if both_deepest {
+                                -p + 1
+                            } else if w[a] == -p {
+                                -p
+                            } else {
+                                0
+                            };
                             w[big] -= lifted - w[a];
                             w[a] = lifted;
                         }

@@ -22,8 +22,8 @@
 //! edge has more than two faces, "the face across" it is the other face of
 //! lowest index.
 
-pub mod lattice;
 mod ingest;
+pub mod lattice;
 mod patches;
 mod subdivide;
 
@@ -88,7 +88,13 @@ pub struct SemiRegular {
 }
 
 impl SemiRegular {
-    fn from_parts(level: u32, num_vertices: usize, num_base_vertices: usize, base_faces: Vec<[u32; 3]>, grids: Vec<u32>) -> Self {
+    fn from_parts(
+        level: u32,
+        num_vertices: usize,
+        num_base_vertices: usize,
+        base_faces: Vec<[u32; 3]>,
+        grids: Vec<u32>,
+    ) -> Self {
         let base_topology = Topology::new(num_base_vertices, &base_faces);
         Self { level, num_vertices, num_base_vertices, base_faces, base_topology, grids }
     }
@@ -215,9 +221,8 @@ pub(crate) mod test_meshes {
             positions.push([i as f64, 0.0, 0.0]);
             positions.push([i as f64 + 0.5, 1.0, 0.0]);
         }
-        let faces = (0..k as u32)
-            .map(|t| if t % 2 == 0 { [t, t + 2, t + 1] } else { [t, t + 1, t + 2] })
-            .collect::<Vec<_>>();
+        let faces =
+            (0..k as u32).map(|t| if t % 2 == 0 { [t, t + 2, t + 1] } else { [t, t + 1, t + 2] }).collect::<Vec<_>>();
         let used = faces.iter().flatten().max().map_or(0, |&m| m as usize + 1);
         positions.truncate(used);
         TriMesh { positions, faces }

@@ -114,7 +114,12 @@ impl SemiRegular {
             (faces, rays, closed)
         };
         let (fwd_faces, fwd_rays, closed) = walk(p1, p0);
-        let (back_faces, back_rays) = if closed { (Vec::new(), Vec::new()) } else { let (f, r, _) = walk(p0, p1); (f, r) };
+        let (back_faces, back_rays) = if closed {
+            (Vec::new(), Vec::new())
+        } else {
+            let (f, r, _) = walk(p0, p1);
+            (f, r)
+        };
         Fan { closed, fwd_faces, fwd_rays, back_faces, back_rays }
     }
 
@@ -274,7 +279,15 @@ impl PatchSet {
             .chunks_exact(layout.len())
             .flat_map(|p| layout.unpadded_slots().iter().map(move |&s| p[s as usize]))
             .collect();
-        Self { multiplicity: multiplicity(sr), layout, rotation, num_vertices: sr.num_vertices(), padded, unpadded, sources }
+        Self {
+            multiplicity: multiplicity(sr),
+            layout,
+            rotation,
+            num_vertices: sr.num_vertices(),
+            padded,
+            unpadded,
+            sources,
+        }
     }
 
     /// The stored layout shared by all patches.
@@ -369,21 +382,41 @@ impl PatchSet {
 
     /// [`PatchSet::gather`], then translates each patch to zero mean over its
     /// stored nodes; `means` receives `patches * channels` means.
-    pub fn gather_centred(&self, values: &[f32], channels: usize, out: &mut [f32], means: &mut [f32]) -> Result<(), SemiRegError> {
+    pub fn gather_centred(
+        &self,
+        values: &[f32],
+        channels: usize,
+        out: &mut [f32],
+        means: &mut [f32],
+    ) -> Result<(), SemiRegError> {
         self.gather(values, channels, out)?;
         Self::check("patch means buffer", means.len(), self.num_patches() * channels)?;
         let l = self.layout.len();
+        let inv = 1.0 / l as f32;
         for (patch, mean) in out.chunks_exact_mut(l * channels).zip(means.chunks_exact_mut(channels)) {
-            mean.fill(0.0);
-            for node in patch.chunks_exact(channels) {
-                for (m, x) in mean.iter_mut().zip(node) {
-                    *m += x;
+            if channels == 3 {
+                // Positions: a fixed-width accumulator keeps this a tight loop.
+                let mut m = [0f32; 3];
+                for node in patch.chunks_exact(3) {
+                    m[0] += node[0];
+                    m[1] += node[1];
+                    m[2] += node[2];
                 }
-            }
-            mean.iter_mut().for_each(|m| *m /= l as f32);
-            for node in patch.chunks_exact_mut(channels) {
-                for (x, m) in node.iter_mut().zip(mean.iter()) {
-                    *x -= m;
+                let m = m.map(|x| x * inv);
+                for node in patch.chunks_exact_mut(3) {
+                    node[0] -= m[0];
+                    node[1] -= m[1];
+                    node[2] -= m[2];
+                }
+                mean.copy_from_slice(&m);
+            } else {
+                mean.fill(0.0);
+                for node in patch.chunks_exact(channels) {
+                    mean.iter_mut().zip(node).for_each(|(m, x)| *m += x);
+                }
+                mean.iter_mut().for_each(|m| *m *= inv);
+                for node in patch.chunks_exact_mut(channels) {
+                    node.iter_mut().zip(mean.iter()).for_each(|(x, m)| *x -= m);
                 }
             }
         }
@@ -427,7 +460,6 @@ impl PatchSet {
         self.reassemble(&grid, channels, out)
     }
 }
-
 
 #[cfg(test)]
 mod tests {
@@ -495,7 +527,10 @@ mod tests {
                         }
                         let src = ps.sources(f)[s];
                         if interior {
-                            assert!(matches!(src, PadSource::Patch | PadSource::Neighbour), "face {f} node {w:?}: {src:?}");
+                            assert!(
+                                matches!(src, PadSource::Patch | PadSource::Neighbour),
+                                "face {f} node {w:?}: {src:?}"
+                            );
                         }
                         if matches!(src, PadSource::Patch | PadSource::Neighbour) {
                             let got = mesh.positions[ps.padded(f)[s] as usize];
@@ -531,7 +566,8 @@ mod tests {
         let (sr, _) = subdivide(&triangle(), 2).unwrap();
         let ps = PatchSet::new(&sr, Rotation(0));
         let n = sr.side();
-        let border: HashSet<u32> = (0..grid_len(n)).filter(|&i| grid_weights(n, i).contains(&0)).map(|i| sr.grid(0)[i]).collect();
+        let border: HashSet<u32> =
+            (0..grid_len(n)).filter(|&i| grid_weights(n, i).contains(&0)).map(|i| sr.grid(0)[i]).collect();
         for (s, &v) in ps.padded(0).iter().enumerate() {
             if ps.sources(0)[s] != PadSource::Patch {
                 assert_eq!(ps.sources(0)[s], PadSource::Boundary);
@@ -676,7 +712,10 @@ mod tests {
         let ps = PatchSet::new(&sr, Rotation(0));
         let mut out = vec![0f32; 10];
         assert!(matches!(ps.gather(&[0.0; 18], 3, &mut out), Err(SemiRegError::Length { .. })));
-        assert!(matches!(ps.gather(&[0.0; 17], 3, &mut vec![0.0; 36 * 3]), Err(SemiRegError::Length { what: "per-vertex values", .. })));
+        assert!(matches!(
+            ps.gather(&[0.0; 17], 3, &mut vec![0.0; 36 * 3]),
+            Err(SemiRegError::Length { what: "per-vertex values", .. })
+        ));
     }
 
     #[test]

@@ -1,0 +1,341 @@
+//! The `cosma` command line: argument types (clap) and what each command
+//! does with the library. `main.rs` parses, sets up logging and calls
+//! [`run`]; errors travel up as `anyhow` with context and are printed once.
+
+use crate::bench;
+use crate::example;
+use crate::mesh::{io, Scalars, TriMesh};
+use crate::semireg::{ingest, subdivide, PadSource, PatchSet, Rotation, SemiRegular};
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// cosma: spectral CoSMA analysis of deforming semi-regular surface meshes.
+#[derive(Debug, Parser)]
+#[command(name = "cosma", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The commands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Counts, boundary, non-manifold edges and valences of a mesh; with a
+    /// base mesh, its semi-regular structure.
+    Inspect {
+        /// Mesh file (.obj or .ply).
+        mesh: PathBuf,
+        /// Base mesh the mesh is semi-regular over.
+        #[arg(long)]
+        base: Option<PathBuf>,
+        /// Refinement level (default: implied by the face counts).
+        #[arg(long)]
+        level: Option<u32>,
+        /// Print JSON instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The padded patches of a semi-regular mesh: the mesh vertex ids of
+    /// every stored node, in network input order.
+    Patches {
+        /// Semi-regular mesh file.
+        mesh: PathBuf,
+        /// Its base mesh.
+        #[arg(long)]
+        base: PathBuf,
+        /// Refinement level.
+        #[arg(long)]
+        level: Option<u32>,
+        /// Rotation 0, 1 or 2 (by 0, 120, 240 degrees).
+        #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u8).range(0..3))]
+        rotation: u8,
+        /// Print JSON (`{"patches": [{"base_face", "padded", "unpadded"}]}`);
+        /// without it, a summary.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Time the hot paths and print the figures.
+    Bench {
+        #[command(subcommand)]
+        what: BenchCommand,
+    },
+    /// Generate example meshes (an icosahedron and an open rail), refine them,
+    /// read them back and show their semi-regular structure and patches.
+    Demo {
+        /// Output directory (default: cosma-demo in the system temp dir).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Refinement level.
+        #[arg(long, default_value_t = 4)]
+        level: u32,
+    },
+}
+
+/// What `cosma bench` times.
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Extraction of all padded patches of one timestep (3 rotations).
+    Patches {
+        /// Semi-regular mesh (default: the GALLOP horse, step 0, under --data).
+        #[arg(long, requires = "base")]
+        mesh: Option<PathBuf>,
+        /// Its base mesh.
+        #[arg(long)]
+        base: Option<PathBuf>,
+        /// GALLOP data directory.
+        #[arg(long, default_value = "../shared/data/gallop")]
+        data: PathBuf,
+        /// Timed repetitions.
+        #[arg(long, default_value_t = 200)]
+        iterations: usize,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Runs one parsed command.
+pub fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Inspect { mesh, base, level, json } => inspect(&mesh, base.as_deref(), level, json),
+        Command::Patches { mesh, base, level, rotation, json } => patches(&mesh, &base, level, rotation, json),
+        Command::Bench { what: BenchCommand::Patches { mesh, base, data, iterations, json } } => {
+            bench_patches(mesh, base, &data, iterations, json)
+        }
+        Command::Demo { out, level } => demo(out, level),
+    }
+}
+
+fn read(path: &Path) -> Result<TriMesh> {
+    Ok(io::read_mesh(path)?)
+}
+
+fn structure(mesh: &TriMesh, mesh_path: &Path, base_path: &Path, level: Option<u32>) -> Result<(TriMesh, SemiRegular)> {
+    let base = read(base_path)?;
+    let sr = ingest(mesh, &base, level)
+        .with_context(|| format!("{} is not semi-regular over {}", mesh_path.display(), base_path.display()))?;
+    Ok((base, sr))
+}
+
+/// What `cosma inspect` reports about a mesh.
+#[derive(Debug, Serialize)]
+struct MeshReport {
+    path: String,
+    vertices: usize,
+    faces: usize,
+    edges: usize,
+    boundary_edges: usize,
+    non_manifold_edges: usize,
+    valence_histogram: BTreeMap<usize, usize>,
+    bounding_box: Option<([f64; 3], [f64; 3])>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    semi_regular: Option<StructureReport>,
+}
+
+/// The semi-regular part of [`MeshReport`].
+#[derive(Debug, Serialize)]
+struct StructureReport {
+    base: String,
+    level: u32,
+    patches: usize,
+    base_vertices: usize,
+    unpadded_nodes_per_patch: usize,
+    padded_nodes_per_patch: usize,
+    network_nodes_per_patch: usize,
+    base_valence_histogram: BTreeMap<usize, usize>,
+    /// Stored nodes over all patches (rotation 0), by where their value comes from.
+    padding_sources: BTreeMap<&'static str, usize>,
+}
+
+fn source_name(s: PadSource) -> &'static str {
+    match s {
+        PadSource::Patch => "patch",
+        PadSource::Neighbour => "neighbour",
+        PadSource::Irregular => "irregular_corner",
+        PadSource::Boundary => "boundary",
+    }
+}
+
+fn mesh_report(path: &Path, mesh: &TriMesh) -> MeshReport {
+    let topo = mesh.topology();
+    MeshReport {
+        path: path.display().to_string(),
+        vertices: mesh.num_vertices(),
+        faces: mesh.num_faces(),
+        edges: topo.edges().len(),
+        boundary_edges: topo.boundary_edges().count(),
+        non_manifold_edges: topo.non_manifold_edges().count(),
+        valence_histogram: topo.valence_histogram(),
+        bounding_box: mesh.bounding_box(),
+        semi_regular: None,
+    }
+}
+
+fn structure_report(base_path: &Path, sr: &SemiRegular) -> StructureReport {
+    let set = PatchSet::new(sr, Rotation::ALL[0]);
+    let mut padding_sources = BTreeMap::new();
+    for p in 0..set.num_patches() {
+        for &s in set.sources(p) {
+            *padding_sources.entry(source_name(s)).or_default() += 1;
+        }
+    }
+    StructureReport {
+        base: base_path.display().to_string(),
+        level: sr.level(),
+        patches: sr.num_patches(),
+        base_vertices: sr.num_base_vertices(),
+        unpadded_nodes_per_patch: set.unpadded_len(),
+        padded_nodes_per_patch: set.padded_len(),
+        network_nodes_per_patch: set.layout().network_map().len(),
+        base_valence_histogram: sr.base_topology().valence_histogram(),
+        padding_sources,
+    }
+}
+
+fn print_report(r: &MeshReport) {
+    println!("{}", r.path);
+    println!("  vertices {}, faces {}, edges {}", r.vertices, r.faces, r.edges);
+    println!("  boundary edges {}, non-manifold edges {}", r.boundary_edges, r.non_manifold_edges);
+    let hist: Vec<String> = r.valence_histogram.iter().map(|(v, c)| format!("{v}: {c}")).collect();
+    println!("  valence histogram (valence: vertices): {}", hist.join(", "));
+    if let Some((lo, hi)) = r.bounding_box {
+        println!("  bounding box {lo:.4?} .. {hi:.4?}");
+    }
+    if let Some(s) = &r.semi_regular {
+        println!(
+            "  semi-regular over {}: level {}, {} patches ({} base vertices)",
+            s.base, s.level, s.patches, s.base_vertices
+        );
+        println!(
+            "  nodes per patch: {} unpadded, {} padded (stored), {} in the network triangle",
+            s.unpadded_nodes_per_patch, s.padded_nodes_per_patch, s.network_nodes_per_patch
+        );
+        let hist: Vec<String> = s.base_valence_histogram.iter().map(|(v, c)| format!("{v}: {c}")).collect();
+        println!("  base valences: {}", hist.join(", "));
+        let src: Vec<String> = s.padding_sources.iter().map(|(k, c)| format!("{k} {c}")).collect();
+        println!("  stored nodes by source (rotation 0): {}", src.join(", "));
+    }
+}
+
+fn inspect(mesh_path: &Path, base: Option<&Path>, level: Option<u32>, json: bool) -> Result<()> {
+    if level.is_some() && base.is_none() {
+        bail!("--level needs --base (the base mesh the level refers to)");
+    }
+    let mesh = read(mesh_path)?;
+    let mut report = mesh_report(mesh_path, &mesh);
+    if let Some(base_path) = base {
+        let (_, sr) = structure(&mesh, mesh_path, base_path, level)?;
+        report.semi_regular = Some(structure_report(base_path, &sr));
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print_report(&report);
+    }
+    Ok(())
+}
+
+/// One entry of `cosma patches --json`.
+#[derive(Debug, Serialize)]
+struct PatchEntry<'a> {
+    base_face: usize,
+    padded: &'a [u32],
+    unpadded: &'a [u32],
+}
+
+fn patches(mesh_path: &Path, base_path: &Path, level: Option<u32>, rotation: u8, json: bool) -> Result<()> {
+    let mesh = read(mesh_path)?;
+    let (_, sr) = structure(&mesh, mesh_path, base_path, level)?;
+    let rotation = Rotation::new(rotation).context("rotation must be 0, 1 or 2")?;
+    let set = PatchSet::new(&sr, rotation);
+    if json {
+        let entries: Vec<PatchEntry> = (0..set.num_patches())
+            .map(|p| PatchEntry { base_face: p, padded: set.padded(p), unpadded: set.unpadded(p) })
+            .collect();
+        let out = serde_json::json!({ "patches": entries });
+        println!("{}", serde_json::to_string(&out)?);
+    } else {
+        let r = structure_report(base_path, &sr);
+        println!(
+            "{}: {} patches at level {}, rotation {}: {} padded nodes each ({} on the grid)",
+            mesh_path.display(),
+            set.num_patches(),
+            sr.level(),
+            rotation.index(),
+            set.padded_len(),
+            set.unpadded_len()
+        );
+        for (k, c) in &r.padding_sources {
+            println!("  {k}: {c} stored nodes");
+        }
+        println!("  (--json prints the vertex ids)");
+    }
+    Ok(())
+}
+
+fn bench_patches(
+    mesh: Option<PathBuf>,
+    base: Option<PathBuf>,
+    data: &Path,
+    iterations: usize,
+    json: bool,
+) -> Result<()> {
+    let (mesh_path, base_path) = match (mesh, base) {
+        (Some(m), Some(b)) => (m, b),
+        (None, None) => (data.join("runs/version_0/horse/gallop-00.obj"), data.join("base/horse.obj")),
+        _ => bail!("give both --mesh and --base, or neither (then the GALLOP horse under --data is used)"),
+    };
+    if !mesh_path.exists() {
+        bail!("{} does not exist: pass --data DIR (the GALLOP directory) or --mesh and --base", mesh_path.display());
+    }
+    let mesh = read(&mesh_path)?;
+    let base = read(&base_path)?;
+    let b = bench::patches(&mesh, &base, iterations)
+        .with_context(|| format!("{} is not semi-regular over {}", mesh_path.display(), base_path.display()))?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&b)?);
+    } else {
+        println!("bench patches: {}", mesh_path.display());
+        println!("{b}");
+    }
+    Ok(())
+}
+
+fn demo(out: Option<PathBuf>, level: u32) -> Result<()> {
+    let out = out.unwrap_or_else(|| std::env::temp_dir().join("cosma-demo"));
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let examples = [("icosahedron", example::icosahedron()), ("rail", example::rail(0.12, 0.08, 0.6, 8, 8))];
+    for (name, base) in examples {
+        let (sr, mesh) = subdivide(&base, level)?;
+        let base_path = out.join(format!("{name}-base.obj"));
+        let mesh_path = out.join(format!("{name}-level{level}.obj"));
+        io::write_mesh(&base_path, &base, None)?;
+        io::write_mesh(&mesh_path, &mesh, None)?;
+        // Per-vertex |P_i| and per-face patch id, to look at in ParaView.
+        let multiplicity = crate::semireg::multiplicity(&sr).iter().map(|&m| m as f64).collect();
+        let vtk_path = out.join(format!("{name}-multiplicity.vtk"));
+        io::write_mesh(&vtk_path, &mesh, Some(&Scalars::per_vertex("patches_per_vertex", multiplicity)))?;
+        let patch_of_face: Vec<f64> =
+            (0..sr.num_patches()).flat_map(|p| std::iter::repeat_n(p as f64, 1 << (2 * level))).collect();
+        let ply_path = out.join(format!("{name}-patches.ply"));
+        io::write_mesh(
+            &ply_path,
+            &TriMesh { positions: mesh.positions.clone(), faces: sr.faces() },
+            Some(&Scalars::per_face("patch", patch_of_face)),
+        )?;
+        // Read the files back, as a user's files would be, and inspect them.
+        let read_back = read(&mesh_path)?;
+        let (_, sr2) = structure(&read_back, &mesh_path, &base_path, Some(level))?;
+        let mut report = mesh_report(&mesh_path, &read_back);
+        report.semi_regular = Some(structure_report(&base_path, &sr2));
+        print_report(&report);
+        let b = bench::patches(&read_back, &read(&base_path)?, 50)?;
+        println!("  extracting all padded patches (3 rotations) of one timestep: {:.1} us", b.extract_us);
+        println!("  wrote {}, {}, {}", base_path.display(), vtk_path.display(), ply_path.display());
+        println!();
+    }
+    Ok(())
+}
