@@ -1,0 +1,114 @@
+//! The `cosma` binary end to end on meshes it generates itself: the demo
+//! writes files, `inspect` and `patches` read them back, bad input fails
+//! with a message naming the file and line.
+
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn cosma(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_cosma")).args(args).output().expect("cosma runs")
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = cosma(args);
+    assert!(out.status.success(), "cosma {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8(out.stdout).unwrap()
+}
+
+fn demo(dir: &Path) {
+    let text = ok(&["demo", "--out", dir.to_str().unwrap(), "--level", "2"]);
+    assert!(text.contains("level 2, 20 patches"), "{text}");
+    assert!(text.contains("level 2, 128 patches"), "{text}");
+}
+
+#[test]
+fn inspect_reports_counts_and_structure() {
+    let dir = tempfile::tempdir().unwrap();
+    demo(dir.path());
+    let mesh = dir.path().join("icosahedron-level2.obj");
+    let base = dir.path().join("icosahedron-base.obj");
+    let json: Value = serde_json::from_str(&ok(&["inspect", mesh.to_str().unwrap(), "--json"])).unwrap();
+    // Level 2 icosahedron: V = 10 * 4^2 + 2, F = 20 * 16, E = 30 * 16.
+    assert_eq!(
+        (json["vertices"].as_u64(), json["faces"].as_u64(), json["edges"].as_u64()),
+        (Some(162), Some(320), Some(480))
+    );
+    assert_eq!(json["boundary_edges"], 0);
+    assert_eq!(json["valence_histogram"]["5"], 12);
+    assert_eq!(json["valence_histogram"]["6"], 150);
+    assert!(json.get("semi_regular").is_none());
+    let json: Value = serde_json::from_str(&ok(&[
+        "inspect",
+        mesh.to_str().unwrap(),
+        "--base",
+        base.to_str().unwrap(),
+        "--level",
+        "2",
+        "--json",
+    ]))
+    .unwrap();
+    let s = &json["semi_regular"];
+    assert_eq!((s["level"].as_u64(), s["patches"].as_u64()), (Some(2), Some(20)));
+    // n = 4: 15 grid nodes, (n+7)(n+8)/2 - 9 = 57 stored, 66 in the network triangle.
+    assert_eq!(s["unpadded_nodes_per_patch"], 15);
+    assert_eq!(s["padded_nodes_per_patch"], 57);
+    assert_eq!(s["network_nodes_per_patch"], 66);
+    let text = ok(&["inspect", mesh.to_str().unwrap(), "--base", base.to_str().unwrap()]);
+    assert!(text.contains("semi-regular over"), "{text}");
+}
+
+#[test]
+fn patches_json_lists_every_patch_in_base_face_order() {
+    let dir = tempfile::tempdir().unwrap();
+    demo(dir.path());
+    let mesh = dir.path().join("rail-level2.obj");
+    let base = dir.path().join("rail-base.obj");
+    for rotation in ["0", "1", "2"] {
+        let out = ok(&[
+            "patches",
+            mesh.to_str().unwrap(),
+            "--base",
+            base.to_str().unwrap(),
+            "--level",
+            "2",
+            "--rotation",
+            rotation,
+            "--json",
+        ]);
+        let json: Value = serde_json::from_str(&out).unwrap();
+        let patches = json["patches"].as_array().unwrap();
+        assert_eq!(patches.len(), 128);
+        for (k, p) in patches.iter().enumerate() {
+            assert_eq!(p["base_face"], k);
+            let (padded, unpadded) = (p["padded"].as_array().unwrap(), p["unpadded"].as_array().unwrap());
+            assert_eq!((padded.len(), unpadded.len()), (57, 15));
+            // Every grid vertex also appears among the padded ids.
+            assert!(unpadded.iter().all(|v| padded.contains(v)));
+        }
+    }
+    let out = cosma(&["patches", mesh.to_str().unwrap(), "--base", base.to_str().unwrap(), "--rotation", "3"]);
+    assert!(!out.status.success());
+}
+
+#[test]
+fn bad_input_names_the_file_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.obj");
+    std::fs::write(&bad, "v 0 0 0\nv 1 0 0\nv 0 1 zero\nf 1 2 3\n").unwrap();
+    let out = cosma(&["inspect", bad.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("bad.obj:3:"), "{err}");
+    let missing = dir.path().join("missing.ply");
+    let out = cosma(&["inspect", missing.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("missing.ply"), "{err}");
+    // A mesh that is not semi-regular over the given base says so.
+    demo(dir.path());
+    let mesh = dir.path().join("rail-level2.obj");
+    let base = dir.path().join("icosahedron-base.obj");
+    let out = cosma(&["inspect", mesh.to_str().unwrap(), "--base", base.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("is not semi-regular over"), "{err}");
+}
