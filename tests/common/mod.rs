@@ -18,7 +18,14 @@ pub fn gallop_dir(test: &str) -> Option<PathBuf> {
     if std::env::var_os("COSMA_REQUIRE_SHARED").is_some_and(|v| v != "0") {
         panic!("{test}: COSMA_REQUIRE_SHARED is set but the GALLOP data is not at {}", dir.display());
     }
-    eprintln!("{test}: skipped: the GALLOP data is not at {} (set COSMA_GALLOP_DIR)", dir.display());
+    // Straight to stderr, not eprintln!: the test harness captures the
+    // macros' output of passing tests, and a skip must be seen.
+    use std::io::Write;
+    let _ = writeln!(
+        std::io::stderr(),
+        "{test}: SKIPPED: the GALLOP data is not at {} (set COSMA_GALLOP_DIR)",
+        dir.display()
+    );
     None
 }
 
