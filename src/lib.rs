@@ -6,6 +6,7 @@
 //! # Layout
 //!
 //! - [`mesh`]: triangle meshes, their adjacency, OBJ / PLY / VTK files.
+//! - [`model`]: the spectral CoSMA network (candle), losses and training.
 //! - [`semireg`]: semi-regular meshes (subdivision, ingest, patch grids) and
 //!   the padded patches the network reads.
 //! - [`example`]: meshes cosma generates itself (demo, tests, benchmarks).
@@ -17,4 +18,5 @@ pub mod bench;
 pub mod cli;
 pub mod example;
 pub mod mesh;
+pub mod model;
 pub mod semireg;

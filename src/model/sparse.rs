@@ -1,0 +1,239 @@
+//! Constant sparse matrices over patch nodes (CSR), the dense kernels that
+//! apply them to batches of patches, and a small safe wrapper over `gemm`.
+//!
+//! Every operator of the network that mixes nodes (the Chebyshev Laplacian,
+//! pooling, unpooling) is the same small matrix for every patch, so a batch
+//! `(batch, nodes, channels)` is processed patch by patch with the matrix's
+//! rows applied to contiguous channel vectors.
+
+/// A sparse `rows x cols` matrix in compressed rows, `f32` values.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Csr {
+    cols: usize,
+    row_start: Vec<u32>,
+    col: Vec<u32>,
+    val: Vec<f32>,
+}
+
+impl Csr {
+    /// From per-row `(column, value)` lists (columns below `cols`).
+    pub fn from_rows(cols: usize, rows: Vec<Vec<(usize, f32)>>) -> Self {
+        let mut row_start = Vec::with_capacity(rows.len() + 1);
+        let (mut col, mut val) = (Vec::new(), Vec::new());
+        row_start.push(0);
+        for r in rows {
+            for (c, v) in r {
+                assert!(c < cols, "column {c} out of range {cols}");
+                col.push(c as u32);
+                val.push(v);
+            }
+            row_start.push(col.len() as u32);
+        }
+        Self { cols, row_start, col, val }
+    }
+
+    /// Number of rows.
+    pub fn rows(&self) -> usize {
+        self.row_start.len() - 1
+    }
+
+    /// Number of columns.
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+
+    /// Stored entries.
+    pub fn nnz(&self) -> usize {
+        self.val.len()
+    }
+
+    /// Entries of row `i` as `(column, value)`.
+    pub fn row(&self, i: usize) -> impl Iterator<Item = (usize, f32)> + '_ {
+        let (a, b) = (self.row_start[i] as usize, self.row_start[i + 1] as usize);
+        self.col[a..b].iter().zip(&self.val[a..b]).map(|(&c, &v)| (c as usize, v))
+    }
+
+    /// The transpose.
+    pub fn transpose(&self) -> Self {
+        let mut rows = vec![Vec::new(); self.cols];
+        for i in 0..self.rows() {
+            for (c, v) in self.row(i) {
+                rows[c].push((i, v));
+            }
+        }
+        Self::from_rows(self.rows(), rows)
+    }
+
+    /// Dense copy, for tests.
+    pub fn to_dense(&self) -> Vec<Vec<f32>> {
+        (0..self.rows())
+            .map(|i| {
+                let mut r = vec![0.0; self.cols];
+                self.row(i).for_each(|(c, v)| r[c] += v);
+                r
+            })
+            .collect()
+    }
+
+    /// `out[b] = scale * self * x[b] (+ out[b] if accumulate)` for a batch of
+    /// patches: `x` is `batch * cols * width`, `out` `batch * rows * width`,
+    /// row-major with `width` contiguous values per node. `x_stride` and
+    /// `out_stride` are the distances between consecutive nodes (>= width),
+    /// so a block of a wider row can be read or written in place.
+    #[allow(clippy::too_many_arguments)]
+    pub fn apply_strided(
+        &self,
+        batch: usize,
+        width: usize,
+        x: &[f32],
+        x_stride: usize,
+        x_patch: usize,
+        out: &mut [f32],
+        out_stride: usize,
+        out_patch: usize,
+        scale: f32,
+    ) {
+        let mut acc = vec![0f32; width];
+        for b in 0..batch {
+            let xb = &x[b * x_patch..];
+            let ob = &mut out[b * out_patch..];
+            for i in 0..self.rows() {
+                acc.fill(0.0);
+                for (c, v) in self.row(i) {
+                    let src = &xb[c * x_stride..c * x_stride + width];
+                    for (a, s) in acc.iter_mut().zip(src) {
+                        *a += v * s;
+                    }
+                }
+                let dst = &mut ob[i * out_stride..i * out_stride + width];
+                for (d, a) in dst.iter_mut().zip(&acc) {
+                    *d = scale * a;
+                }
+            }
+        }
+    }
+
+    /// `out = self * x` per patch for contiguous `(batch, cols, width)` input.
+    pub fn apply(&self, batch: usize, width: usize, x: &[f32]) -> Vec<f32> {
+        let mut out = vec![0f32; batch * self.rows() * width];
+        self.apply_strided(batch, width, x, width, self.cols * width, &mut out, width, self.rows() * width, 1.0);
+        out
+    }
+}
+
+/// How many threads the dense kernels use (1 makes training reproducible).
+pub fn parallelism(threads: usize) -> gemm::Parallelism {
+    if threads <= 1 {
+        gemm::Parallelism::None
+    } else {
+        gemm::Parallelism::Rayon(threads)
+    }
+}
+
+/// A dense row-major matrix view for [`matmul`]: `rows x cols`, optionally
+/// read transposed.
+#[derive(Clone, Copy)]
+pub struct Mat<'a> {
+    /// The values, row-major as stored.
+    pub data: &'a [f32],
+    /// Stored rows.
+    pub rows: usize,
+    /// Stored columns.
+    pub cols: usize,
+    /// Use the transpose.
+    pub t: bool,
+}
+
+impl<'a> Mat<'a> {
+    /// A row-major `rows x cols` matrix.
+    pub fn new(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        assert_eq!(data.len(), rows * cols, "matrix data");
+        Self { data, rows, cols, t: false }
+    }
+
+    /// The transpose (no copy).
+    pub fn t(self) -> Self {
+        Self { t: !self.t, ..self }
+    }
+
+    fn shape(&self) -> (usize, usize) {
+        if self.t {
+            (self.cols, self.rows)
+        } else {
+            (self.rows, self.cols)
+        }
+    }
+
+    /// (column stride, row stride) of the logical matrix.
+    fn strides(&self) -> (isize, isize) {
+        if self.t {
+            (self.cols as isize, 1)
+        } else {
+            (1, self.cols as isize)
+        }
+    }
+}
+
+/// `out = a * b` (or `out += a * b` with `accumulate`), `out` row-major.
+pub fn matmul(a: Mat, b: Mat, out: &mut [f32], accumulate: bool, par: gemm::Parallelism) {
+    let ((m, k), (k2, n)) = (a.shape(), b.shape());
+    assert_eq!(k, k2, "inner dimensions");
+    assert_eq!(out.len(), m * n, "output size");
+    let ((acs, ars), (bcs, brs)) = (a.strides(), b.strides());
+    // SAFETY: the asserts above bound every index gemm touches: a is m x k,
+    // b is k x n and out m x n with the strides computed from their shapes.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            out.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            a.data.as_ptr(),
+            acs,
+            ars,
+            b.data.as_ptr(),
+            bcs,
+            brs,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            par,
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn csr_applies_per_patch() {
+        // [[1, 2], [0, 3]] on two patches of 2 nodes x 1 channel.
+        let m = Csr::from_rows(2, vec![vec![(0, 1.0), (1, 2.0)], vec![(1, 3.0)]]);
+        assert_eq!(m.apply(2, 1, &[1.0, 10.0, 2.0, 20.0]), vec![21.0, 30.0, 42.0, 60.0]);
+        assert_eq!(m.transpose().to_dense(), vec![vec![1.0, 0.0], vec![2.0, 3.0]]);
+    }
+
+    #[test]
+    fn matmul_with_transposes() {
+        // a = [[1, 2, 3], [4, 5, 6]] (2x3), b = [[1, 0], [0, 1], [1, 1]] (3x2).
+        let a = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
+        let b = [1.0, 0.0, 0.0, 1.0, 1.0, 1.0];
+        let mut out = [0f32; 4];
+        matmul(Mat::new(&a, 2, 3), Mat::new(&b, 3, 2), &mut out, false, parallelism(1));
+        assert_eq!(out, [4.0, 5.0, 10.0, 11.0]);
+        // a^T a is 3x3.
+        let mut ata = [0f32; 9];
+        matmul(Mat::new(&a, 2, 3).t(), Mat::new(&a, 2, 3), &mut ata, false, parallelism(1));
+        assert_eq!(ata, [17.0, 22.0, 27.0, 22.0, 29.0, 36.0, 27.0, 36.0, 45.0]);
+        // Accumulate: out += a b^T-ish check with b^T (2x3) * a^T (3x2).
+        let mut acc = [1f32; 4];
+        matmul(Mat::new(&b, 3, 2).t(), Mat::new(&a, 2, 3).t(), &mut acc, true, parallelism(1));
+        assert_eq!(acc, [5.0, 11.0, 6.0, 12.0]);
+    }
+}
