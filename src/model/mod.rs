@@ -23,6 +23,7 @@
 //! - [`ops`]: the fused Chebyshev op and node maps as candle custom ops.
 //! - [`cheb_conv`], [`pool`]: the layers.
 //! - [`loss`]: surface-aware and plain patch losses.
+//! - [`train`]: datasets, Adam, schedules, epochs, checkpoints.
 
 pub mod cheb_conv;
 pub mod graph;
@@ -30,6 +31,7 @@ pub mod loss;
 pub mod ops;
 pub mod pool;
 pub mod sparse;
+pub mod train;
 
 use candle_core::{DType, Device, Module, Result, Tensor, Var};
 use candle_nn::{Linear, VarMap};

@@ -1,0 +1,467 @@
+//! Training: patch datasets in network order, Adam, learning-rate
+//! schedules, epochs with validation, checkpoints that can be resumed.
+//!
+//! Pure: data comes in as [`PatchData`] built from in-memory meshes; files
+//! are written only by [`Trainer::save`].
+
+use super::loss::surface_aware_mse;
+use super::{Cosma, ModelConfig, Params};
+use crate::semireg::{PatchSet, SemiRegError};
+use candle_core::{backprop::GradStore, Device, Module, Result, Tensor, Var};
+use candle_nn::VarMap;
+use rand::{rngs::StdRng, seq::SliceRandom, SeedableRng};
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::path::Path;
+
+/// Padded patches ready for the network: zero-mean inputs in network order
+/// `(n, nodes, 3)` and surface-aware loss weights `(n, nodes)`.
+#[derive(Debug, Clone, Default)]
+pub struct PatchData {
+    nodes: usize,
+    inputs: Vec<f32>,
+    weights: Vec<f32>,
+    means: Vec<f32>,
+}
+
+impl PatchData {
+    /// An empty set for patches of `nodes` network nodes (276 at level 4).
+    pub fn new(nodes: usize) -> Self {
+        Self { nodes, ..Self::default() }
+    }
+
+    /// Number of patches.
+    pub fn len(&self) -> usize {
+        self.weights.len().checked_div(self.nodes).unwrap_or(0)
+    }
+
+    /// Whether there are no patches.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Network nodes per patch.
+    pub fn nodes(&self) -> usize {
+        self.nodes
+    }
+
+    /// The zero-mean inputs, `(n, nodes, 3)` flat.
+    pub fn inputs(&self) -> &[f32] {
+        &self.inputs
+    }
+
+    /// The per-patch means removed from the inputs, `(n, 3)` flat.
+    pub fn means(&self) -> &[f32] {
+        &self.means
+    }
+
+    /// Appends every patch of one timestep (`positions`: vertices x 3) in
+    /// the rotation of `set`. `scratch` is reused between calls.
+    pub fn push_timestep(&mut self, set: &PatchSet, positions: &[f32], scratch: &mut Vec<f32>) -> std::result::Result<(), SemiRegError> {
+        let map = set.layout().network_map();
+        if map.len() != self.nodes {
+            return Err(SemiRegError::Length { what: "network nodes of the patch layout", got: map.len(), expected: self.nodes });
+        }
+        let (p, l) = (set.num_patches(), set.padded_len());
+        scratch.resize(p * l * 3, 0.0);
+        let start = self.means.len();
+        self.means.resize(start + p * 3, 0.0);
+        set.gather_centred(positions, 3, scratch, &mut self.means[start..])?;
+        let weights = set.loss_weights();
+        self.inputs.reserve(p * self.nodes * 3);
+        self.weights.reserve(p * self.nodes);
+        for q in 0..p {
+            for &s in map {
+                let s = q * l + s as usize;
+                self.inputs.extend_from_slice(&scratch[3 * s..3 * s + 3]);
+                self.weights.push(weights[s]);
+            }
+        }
+        Ok(())
+    }
+
+    /// The patches `idx` as tensors `(b, nodes, 3)` and `(b, nodes)`.
+    pub fn batch(&self, idx: &[usize], device: &Device) -> Result<(Tensor, Tensor)> {
+        let n = self.nodes;
+        let mut x = Vec::with_capacity(idx.len() * n * 3);
+        let mut w = Vec::with_capacity(idx.len() * n);
+        for &i in idx {
+            x.extend_from_slice(&self.inputs[i * n * 3..(i + 1) * n * 3]);
+            w.extend_from_slice(&self.weights[i * n..(i + 1) * n]);
+        }
+        Ok((Tensor::from_vec(x, (idx.len(), n, 3), device)?, Tensor::from_vec(w, (idx.len(), n), device)?))
+    }
+}
+
+/// How the learning rate moves over training.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum LrSchedule {
+    /// The same rate throughout (the published protocol: 1e-4).
+    Constant,
+    /// Linear warm-up over `warmup` of all steps (a fraction), then cosine
+    /// decay to `final_factor` times the peak.
+    Cosine {
+        /// Fraction of all steps spent warming up.
+        warmup: f64,
+        /// Final rate as a fraction of the peak.
+        final_factor: f64,
+    },
+}
+
+impl LrSchedule {
+    /// Rate at `step` of `total` steps for peak rate `lr`.
+    pub fn rate(&self, lr: f64, step: usize, total: usize) -> f64 {
+        match *self {
+            LrSchedule::Constant => lr,
+            LrSchedule::Cosine { warmup, final_factor } => {
+                let t = step as f64 / total.max(1) as f64;
+                if t < warmup {
+                    lr * (t / warmup).max(1e-3)
+                } else {
+                    let u = ((t - warmup) / (1.0 - warmup).max(1e-9)).min(1.0);
+                    lr * (final_factor + (1.0 - final_factor) * 0.5 * (1.0 + (std::f64::consts::PI * u).cos()))
+                }
+            }
+        }
+    }
+}
+
+/// Training hyper-parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// Epochs to train (in total, counting epochs already done when resuming).
+    pub epochs: usize,
+    /// Peak learning rate.
+    pub lr: f64,
+    /// Patches per batch.
+    pub batch: usize,
+    /// Seed of the initial weights and of the shuffling.
+    pub seed: u64,
+    /// Shuffle the training patches every epoch.
+    pub shuffle: bool,
+    /// Learning-rate schedule.
+    pub schedule: LrSchedule,
+    /// Threads of the dense products (1 is reproducible bit for bit).
+    pub threads: usize,
+}
+
+impl Default for TrainConfig {
+    /// The published protocol: Adam, 1e-4, batch 100, 150 epochs, seed 1.
+    fn default() -> Self {
+        Self { epochs: 150, lr: 1e-4, batch: 100, seed: 1, shuffle: true, schedule: LrSchedule::Constant, threads: 1 }
+    }
+}
+
+/// Losses and time of one epoch.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EpochStats {
+    /// 1-based epoch number.
+    pub epoch: usize,
+    /// Mean surface-aware loss over the training batches.
+    pub train_loss: f64,
+    /// Surface-aware loss on the validation patches.
+    pub val_loss: f64,
+    /// Learning rate at the end of the epoch.
+    pub lr: f64,
+    /// Seconds for training.
+    pub train_seconds: f64,
+    /// Seconds for validation.
+    pub val_seconds: f64,
+}
+
+/// Adam (no weight decay) with its moments kept so training can resume
+/// exactly; candle's optimiser does not expose its state.
+struct Adam {
+    vars: Vec<(String, Var)>,
+    m: Vec<Tensor>,
+    v: Vec<Tensor>,
+    step: usize,
+}
+
+const BETAS: (f64, f64) = (0.9, 0.999);
+const EPS: f64 = 1e-8;
+
+impl Adam {
+    fn new(varmap: &VarMap) -> Result<Self> {
+        let mut vars: Vec<(String, Var)> = varmap.data().lock().expect("varmap lock").iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        let m = vars.iter().map(|(_, v)| v.zeros_like()).collect::<Result<Vec<_>>>()?;
+        let v = vars.iter().map(|(_, v)| v.zeros_like()).collect::<Result<Vec<_>>>()?;
+        Ok(Self { vars, m, v, step: 0 })
+    }
+
+    fn update(&mut self, grads: &GradStore, lr: f64) -> Result<()> {
+        self.step += 1;
+        let (b1, b2) = BETAS;
+        let c1 = 1.0 - b1.powi(self.step as i32);
+        let c2 = 1.0 - b2.powi(self.step as i32);
+        for (i, (_, var)) in self.vars.iter().enumerate() {
+            let Some(g) = grads.get(var.as_tensor()) else { continue };
+            self.m[i] = ((&self.m[i] * b1)? + (g * (1.0 - b1))?)?;
+            self.v[i] = ((&self.v[i] * b2)? + (g.sqr()? * (1.0 - b2))?)?;
+            let denom = ((&self.v[i] / c2)?.sqrt()? + EPS)?;
+            let delta = ((&self.m[i] / c1)? / denom)?;
+            var.set(&(var.as_tensor() - (delta * lr)?)?)?;
+        }
+        Ok(())
+    }
+
+    fn state(&self) -> HashMap<String, Tensor> {
+        let mut s = HashMap::new();
+        for (i, (name, _)) in self.vars.iter().enumerate() {
+            s.insert(format!("m.{name}"), self.m[i].clone());
+            s.insert(format!("v.{name}"), self.v[i].clone());
+        }
+        s
+    }
+
+    fn restore(&mut self, state: &HashMap<String, Tensor>, step: usize) -> Result<()> {
+        for (i, (name, _)) in self.vars.iter().enumerate() {
+            match (state.get(&format!("m.{name}")), state.get(&format!("v.{name}"))) {
+                (Some(m), Some(v)) => {
+                    self.m[i] = m.clone();
+                    self.v[i] = v.clone();
+                }
+                _ => candle_core::bail!("optimiser state lacks the moments of {name}"),
+            }
+        }
+        self.step = step;
+        Ok(())
+    }
+}
+
+/// The sidecar of a model file: what it is and how it was made.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ModelCard {
+    /// Always "cosma-model".
+    pub format: String,
+    /// The cosma version that wrote it.
+    pub cosma_version: String,
+    /// The architecture.
+    pub architecture: ModelConfig,
+    /// Trainable parameters.
+    pub parameters: usize,
+    /// The training hyper-parameters.
+    pub training: TrainConfig,
+    /// Free-form description of the training data and split.
+    pub data: serde_json::Value,
+    /// Epochs completed.
+    pub epochs_done: usize,
+    /// Optimiser steps completed.
+    pub steps_done: usize,
+    /// Per-epoch losses and times.
+    pub history: Vec<EpochStats>,
+}
+
+/// A network being trained, with its optimiser and history.
+pub struct Trainer {
+    /// The network.
+    pub model: Cosma,
+    varmap: VarMap,
+    adam: Adam,
+    config: TrainConfig,
+    history: Vec<EpochStats>,
+    device: Device,
+}
+
+impl Trainer {
+    /// A fresh network for `arch`, initialised from `config.seed`.
+    pub fn new(arch: ModelConfig, config: TrainConfig) -> Result<Self> {
+        let device = Device::Cpu;
+        let varmap = VarMap::new();
+        let model = Cosma::new(arch, &mut Params::new(&varmap, config.seed, &device), config.threads)?;
+        let adam = Adam::new(&varmap)?;
+        Ok(Self { model, varmap, adam, config, history: Vec::new(), device })
+    }
+
+    /// Resumes from a checkpoint written by [`Trainer::save`]; `epochs`
+    /// (when given) raises the total to train to.
+    pub fn resume(path: &Path, card: &ModelCard, epochs: Option<usize>) -> Result<Self> {
+        let mut config = card.training;
+        if let Some(e) = epochs {
+            config.epochs = e;
+        }
+        let mut t = Self::new(card.architecture, config)?;
+        t.varmap.load(path)?;
+        let state = candle_core::safetensors::load(optimiser_path(path), &t.device)?;
+        t.adam.restore(&state, card.steps_done)?;
+        t.history = card.history.clone();
+        Ok(t)
+    }
+
+    /// Epochs completed.
+    pub fn epochs_done(&self) -> usize {
+        self.history.len()
+    }
+
+    /// The hyper-parameters.
+    pub fn config(&self) -> &TrainConfig {
+        &self.config
+    }
+
+    /// Per-epoch statistics so far.
+    pub fn history(&self) -> &[EpochStats] {
+        &self.history
+    }
+
+    /// The trainable variables.
+    pub fn varmap(&self) -> &VarMap {
+        &self.varmap
+    }
+
+    /// One epoch over `train` then validation on `val`; `progress` is told
+    /// `(batch, batches, loss)` after every batch.
+    pub fn epoch(&mut self, train: &PatchData, val: &PatchData, mut progress: impl FnMut(usize, usize, f64)) -> Result<EpochStats> {
+        let epoch = self.history.len() + 1;
+        let mut order: Vec<usize> = (0..train.len()).collect();
+        if self.config.shuffle {
+            // A fresh generator per epoch: resuming reproduces the same order.
+            order.shuffle(&mut StdRng::seed_from_u64(self.config.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ epoch as u64));
+        }
+        let batch = self.config.batch.max(1);
+        let batches = order.len().div_ceil(batch);
+        let total_steps = batches * self.config.epochs;
+        let start = std::time::Instant::now();
+        let mut sum = 0.0;
+        let mut lr = self.config.lr;
+        for (b, idx) in order.chunks(batch).enumerate() {
+            let (x, w) = train.batch(idx, &self.device)?;
+            let loss = surface_aware_mse(&self.model.forward(&x)?, &x, &w)?;
+            let grads = loss.backward()?;
+            lr = self.config.schedule.rate(self.config.lr, self.adam.step, total_steps);
+            self.adam.update(&grads, lr)?;
+            let l = loss.to_scalar::<f32>()? as f64;
+            sum += l;
+            progress(b + 1, batches, l);
+        }
+        let train_seconds = start.elapsed().as_secs_f64();
+        let start = std::time::Instant::now();
+        let val_loss = self.evaluate(val)?;
+        let stats = EpochStats {
+            epoch,
+            train_loss: sum / batches.max(1) as f64,
+            val_loss,
+            lr,
+            train_seconds,
+            val_seconds: start.elapsed().as_secs_f64(),
+        };
+        self.history.push(stats);
+        Ok(stats)
+    }
+
+    /// Surface-aware loss over `data`, averaged per patch.
+    pub fn evaluate(&self, data: &PatchData) -> Result<f64> {
+        if data.is_empty() {
+            return Ok(f64::NAN);
+        }
+        let mut sum = 0.0;
+        let idx: Vec<usize> = (0..data.len()).collect();
+        for chunk in idx.chunks(self.config.batch.max(1) * 2) {
+            let (x, w) = data.batch(chunk, &self.device)?;
+            let l = surface_aware_mse(&self.model.forward(&x)?, &x, &w)?.to_scalar::<f32>()? as f64;
+            sum += l * chunk.len() as f64;
+        }
+        Ok(sum / data.len() as f64)
+    }
+
+    /// The sidecar describing the current state.
+    pub fn card(&self, data: serde_json::Value) -> ModelCard {
+        ModelCard {
+            format: "cosma-model".into(),
+            cosma_version: env!("CARGO_PKG_VERSION").into(),
+            architecture: *self.model.config(),
+            parameters: self.model.num_parameters(),
+            training: self.config,
+            data,
+            epochs_done: self.history.len(),
+            steps_done: self.adam.step,
+            history: self.history.clone(),
+        }
+    }
+
+    /// Writes `path` (weights, safetensors), its sidecar `path` with `.json`
+    /// and the optimiser state beside it (`.optim.safetensors`) for resuming.
+    pub fn save(&self, path: &Path, data: serde_json::Value) -> std::io::Result<()> {
+        let io = |e: candle_core::Error| std::io::Error::other(e.to_string());
+        self.varmap.save(path).map_err(io)?;
+        candle_core::safetensors::save(&self.adam.state(), optimiser_path(path)).map_err(io)?;
+        let card = serde_json::to_string_pretty(&self.card(data)).map_err(std::io::Error::other)?;
+        std::fs::write(path.with_extension("json"), card)
+    }
+}
+
+/// Where the optimiser state of model file `path` lives.
+pub fn optimiser_path(path: &Path) -> std::path::PathBuf {
+    path.with_extension("optim.safetensors")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::example::icosahedron;
+    use crate::semireg::{subdivide, Rotation};
+
+    fn tiny_data() -> (PatchData, ModelConfig) {
+        let (sr, mesh) = subdivide(&icosahedron(), 2).unwrap();
+        let arch = ModelConfig { level: 2, k: 3, channels: [4, 8], latent: 4, in_channels: 3 };
+        let nodes = crate::semireg::PaddedLayout::new(2).network_map().len();
+        let mut data = PatchData::new(nodes);
+        let mut scratch = Vec::new();
+        for s in 0..3 {
+            let scale = 1.0 + 0.1 * s as f32;
+            let pos: Vec<f32> = mesh.positions.iter().flat_map(|p| p.map(|x| x as f32 * scale)).collect();
+            for r in Rotation::ALL {
+                data.push_timestep(&PatchSet::new(&sr, r), &pos, &mut scratch).unwrap();
+            }
+        }
+        (data, arch)
+    }
+
+    #[test]
+    fn patch_data_is_centred_and_weighted() {
+        let (data, _) = tiny_data();
+        assert_eq!(data.len(), 3 * 3 * 20);
+        // Level 2 network triangle: 4 + 7 = 11 rows, 66 nodes.
+        assert_eq!(data.nodes(), 66);
+        let (_, w) = data.batch(&[0, 1], &Device::Cpu).unwrap();
+        // 15 grid nodes per patch with weights 1/|P|: corners 1/5, edges 1/2, inside 1.
+        let w = w.to_vec2::<f32>().unwrap();
+        let total: f32 = w[0].iter().sum();
+        let want = 3.0 / 5.0 + 9.0 / 2.0 + 3.0;
+        assert!((total - want).abs() < 1e-5, "{total} vs {want}");
+    }
+
+    #[test]
+    fn a_few_steps_lower_the_loss_and_resume_is_exact() {
+        let (data, arch) = tiny_data();
+        let cfg = TrainConfig { epochs: 12, lr: 1e-2, batch: 20, seed: 3, ..TrainConfig::default() };
+        let mut t = Trainer::new(arch, cfg).unwrap();
+        let before = t.evaluate(&data).unwrap();
+        for _ in 0..8 {
+            t.epoch(&data, &data, |_, _, _| {}).unwrap();
+        }
+        let after = t.evaluate(&data).unwrap();
+        assert!(after < 0.75 * before, "loss {before} -> {after}");
+        // Save, train on; resume from the save and train the same: identical.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.safetensors");
+        t.save(&path, serde_json::json!({"test": true})).unwrap();
+        t.epoch(&data, &data, |_, _, _| {}).unwrap();
+        let card: ModelCard = serde_json::from_str(&std::fs::read_to_string(path.with_extension("json")).unwrap()).unwrap();
+        assert_eq!(card.epochs_done, 8);
+        let mut r = Trainer::resume(&path, &card, None).unwrap();
+        r.epoch(&data, &data, |_, _, _| {}).unwrap();
+        assert_eq!(r.history().last().unwrap().train_loss, t.history().last().unwrap().train_loss);
+    }
+
+    #[test]
+    fn cosine_schedule_warms_up_and_decays() {
+        let s = LrSchedule::Cosine { warmup: 0.1, final_factor: 0.01 };
+        assert!((s.rate(1.0, 50, 1000) - 0.5).abs() < 1e-9);
+        assert!((s.rate(1.0, 100, 1000) - 1.0).abs() < 1e-9);
+        assert!((s.rate(1.0, 1000, 1000) - 0.01).abs() < 1e-9);
+        assert_eq!(LrSchedule::Constant.rate(0.3, 7, 10), 0.3);
+    }
+}
