@@ -109,3 +109,93 @@ impl fmt::Display for PatchBench {
         write!(f, "reassemble one rotation to vertices: {:.1} us", self.reassemble_us)
     }
 }
+
+/// Results of [`train`].
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct TrainBench {
+    /// Training patches per epoch.
+    pub train_patches: usize,
+    /// Validation patches per epoch.
+    pub val_patches: usize,
+    /// Epochs timed.
+    pub epochs: usize,
+    /// Threads of the dense products.
+    pub threads: usize,
+    /// Mean seconds per epoch, training plus validation.
+    pub seconds_per_epoch: f64,
+    /// Of which training.
+    pub train_seconds: f64,
+    /// Of which validation.
+    pub val_seconds: f64,
+    /// Seconds per epoch in the sparse Laplacian products.
+    pub laplacian_seconds: f64,
+    /// Seconds per epoch in the dense products of the convolutions.
+    pub dense_seconds: f64,
+    /// Seconds per epoch in pooling and unpooling.
+    pub pool_seconds: f64,
+    /// Seconds per epoch in the optimiser.
+    pub optimiser_seconds: f64,
+    /// Loss after the last epoch (training, validation).
+    pub losses: (f64, f64),
+}
+
+/// Trains the paper's architecture for `epochs` on the GALLOP protocol
+/// (data already loaded) and splits the time by kind of work.
+pub fn train(gallop: &crate::gallop::Gallop, epochs: usize, threads: usize) -> anyhow::Result<TrainBench> {
+    use crate::model::{profile, train::TrainConfig, train::Trainer, ModelConfig};
+    let arch = ModelConfig::default();
+    let nodes = crate::semireg::PaddedLayout::new(arch.level).network_map().len();
+    let (train, val) = gallop.protocol_data(&Rotation::ALL, nodes)?;
+    let mut trainer = Trainer::new(arch, TrainConfig { epochs, threads, ..TrainConfig::default() })?;
+    profile::reset();
+    let mut last = None;
+    for _ in 0..epochs.max(1) {
+        last = Some(trainer.epoch(&train, &val, |_, _, _| {})?);
+    }
+    let h = trainer.history();
+    let e = h.len() as f64;
+    let [lap, dense, pool, opt] = profile::seconds().map(|s| s / e);
+    let (tr, va) =
+        (h.iter().map(|s| s.train_seconds).sum::<f64>() / e, h.iter().map(|s| s.val_seconds).sum::<f64>() / e);
+    let last = last.expect("one epoch");
+    Ok(TrainBench {
+        train_patches: train.len(),
+        val_patches: val.len(),
+        epochs: h.len(),
+        threads,
+        seconds_per_epoch: tr + va,
+        train_seconds: tr,
+        val_seconds: va,
+        laplacian_seconds: lap,
+        dense_seconds: dense,
+        pool_seconds: pool,
+        optimiser_seconds: opt,
+        losses: (last.train_loss, last.val_loss),
+    })
+}
+
+impl fmt::Display for TrainBench {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "{:.2} s/epoch ({} training + {} validation patches, {} thread(s), mean of {} epoch(s))",
+            self.seconds_per_epoch, self.train_patches, self.val_patches, self.threads, self.epochs
+        )?;
+        writeln!(f, "  training {:.2} s, validation {:.2} s", self.train_seconds, self.val_seconds)?;
+        let other = self.seconds_per_epoch
+            - self.laplacian_seconds
+            - self.dense_seconds
+            - self.pool_seconds
+            - self.optimiser_seconds;
+        for (name, s) in [
+            ("Laplacian products", self.laplacian_seconds),
+            ("dense layers (gemm)", self.dense_seconds),
+            ("pooling/unpooling", self.pool_seconds),
+            ("optimiser", self.optimiser_seconds),
+            ("other (elementwise, linear, loss, batching)", other),
+        ] {
+            writeln!(f, "  {name:<44} {s:7.2} s  {:5.1} %", 100.0 * s / self.seconds_per_epoch)?;
+        }
+        write!(f, "  losses after the last epoch: train {:.3e}, validation {:.3e}", self.losses.0, self.losses.1)
+    }
+}

@@ -95,6 +95,21 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Training epochs of the paper's network on the GALLOP protocol.
+    Train {
+        /// GALLOP data directory.
+        #[arg(long, default_value = "../shared/data/gallop")]
+        data: PathBuf,
+        /// Epochs to time.
+        #[arg(long, default_value_t = 1)]
+        epochs: usize,
+        /// Threads of the dense products.
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 /// Runs one parsed command.
@@ -104,6 +119,17 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Patches { mesh, base, level, rotation, json } => patches(&mesh, &base, level, rotation, json),
         Command::Bench { what: BenchCommand::Patches { mesh, base, data, iterations, json } } => {
             bench_patches(mesh, base, &data, iterations, json)
+        }
+        Command::Bench { what: BenchCommand::Train { data, epochs, threads, json } } => {
+            let gallop = crate::gallop::Gallop::load(&data)
+                .with_context(|| format!("loading the GALLOP data from {}", data.display()))?;
+            let b = bench::train(&gallop, epochs, threads)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&b)?);
+            } else {
+                println!("{b}");
+            }
+            Ok(())
         }
         Command::Demo { out, level } => demo(out, level),
     }

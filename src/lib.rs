@@ -10,6 +10,7 @@
 //! - [`semireg`]: semi-regular meshes (subdivision, ingest, patch grids) and
 //!   the padded patches the network reads.
 //! - [`example`]: meshes cosma generates itself (demo, tests, benchmarks).
+//! - [`gallop`]: the GALLOP data set and the published protocol on it.
 //! - [`bench`]: timing of the hot paths, printed by `cosma bench`.
 //! - [`cli`]: the commands of the `cosma` binary (argument types and their
 //!   execution; `main.rs` only parses and calls).
@@ -17,6 +18,7 @@
 pub mod bench;
 pub mod cli;
 pub mod example;
+pub mod gallop;
 pub mod mesh;
 pub mod model;
 pub mod semireg;

@@ -5,9 +5,11 @@
 //! halving the index tables matters for the gather tables of `semireg`).
 //! Positions are `f64` for geometry; the network converts to `f32` itself.
 
+pub mod distance;
 pub mod io;
 mod topology;
 
+pub use distance::{p2s, p2s_symmetric, ClosestPoint, DistanceError, P2s, P2sSymmetric, Surface};
 pub use io::{IoError, MeshFormat, ScalarLocation, Scalars};
 
 pub use topology::{EdgeFaces, Topology, ValenceHistogram};

@@ -1,8 +1,9 @@
 //! Chebyshev graph convolution on a fixed patch graph (PyTorch Geometric's
 //! `ChebConv` with symmetric normalisation and `lambda_max = 2`).
 //!
-//! Shapes: input `(batch, nodes, cin)`, output `(batch, nodes, cout)`.
-//! `out = sum_{k<K} T_k(L^) x W_k + b` with `T_0 = I`, `T_1 = L^`,
+//! Shapes (node-major, see [`super::ops`]): input `(nodes, batch, cin)`,
+//! output `(nodes, batch, cout)`. `out = act(sum_{k<K} T_k(L^) x W_k + b)`,
+//! `act` the identity or ELU, with `T_0 = I`, `T_1 = L^`,
 //! `T_k = 2 L^ T_{k-1} - T_{k-2}`, `L^ = -D^{-1/2} A D^{-1/2}`.
 
 use super::ops::ChebOp;
@@ -21,13 +22,16 @@ pub struct ChebConv {
 
 impl ChebConv {
     /// A layer of order `k` from `cin` to `cout` channels on the graph with
-    /// scaled Laplacian `lap`. Weights start Xavier-uniform per `T_k` block
-    /// with gain `gain` (the published network uses 0.2), biases at zero.
+    /// scaled Laplacian `lap`, with ELU if `elu`. Weights start
+    /// Xavier-uniform per `T_k` block with gain `gain` (the published network
+    /// uses 0.2), biases at zero.
+    #[allow(clippy::too_many_arguments)]
     pub fn new(
         lap: Arc<Csr>,
         k: usize,
         cin: usize,
         cout: usize,
+        elu: bool,
         gain: f64,
         threads: usize,
         vb: VarBuilder,
@@ -35,12 +39,12 @@ impl ChebConv {
         let bound = gain * (6.0 / (cin + cout) as f64).sqrt();
         let weight = vb.get_with_hints((k * cin, cout), "weight", Init::Uniform { lo: -bound, up: bound })?;
         let bias = vb.get_with_hints(cout, "bias", Init::Const(0.0))?;
-        Ok(Self { weight, bias, op: ChebOp { lap, k, threads } })
+        Ok(Self::from_parts(weight, bias, lap, k, elu, threads))
     }
 
     /// A layer from existing weight `(k * cin, cout)` and bias `(cout)` tensors.
-    pub fn from_parts(weight: Tensor, bias: Tensor, lap: Arc<Csr>, k: usize, threads: usize) -> Self {
-        Self { weight, bias, op: ChebOp { lap, k, threads } }
+    pub fn from_parts(weight: Tensor, bias: Tensor, lap: Arc<Csr>, k: usize, elu: bool, threads: usize) -> Self {
+        Self { weight, bias, op: ChebOp { lap, k, elu, threads } }
     }
 
     /// Trainable parameters: `K * cin * cout + cout`.
@@ -113,8 +117,8 @@ mod tests {
         // T2 x = 2 L^ T1 x - x = 2 * (0.5, 0.25, 0.25) - (1,0,0) = (0, .5, .5).
         // Sum: (1, 0, 0).
         let dev = Device::Cpu;
-        let op = ChebOp { lap: Arc::new(cheb_laplacian(2)), k: 3, threads: 1 };
-        let x = Tensor::new(&[[[1f32], [0.0], [0.0]]], &dev).unwrap();
+        let op = ChebOp { lap: Arc::new(cheb_laplacian(2)), k: 3, elu: false, threads: 1 };
+        let x = Tensor::new(&[[[1f32]], [[0.0]], [[0.0]]], &dev).unwrap();
         let w = Tensor::new(&[[1f32], [1.0], [1.0]], &dev).unwrap();
         let b = Tensor::new(&[0f32], &dev).unwrap();
         let out = x.apply_op3(&w, &b, op.clone()).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
@@ -131,15 +135,27 @@ mod tests {
         let lap = cheb_laplacian(23);
         let dense = lap.to_dense();
         let (k, cin, cout, batch) = (6, 3, 4, 2);
-        let op = ChebOp { lap: Arc::new(lap), k, threads: 1 };
+        let op = ChebOp { lap: Arc::new(lap), k, elu: false, threads: 2 };
         let n = 276;
+        // Patch-major values, transposed to node-major for the op.
         let x: Vec<f32> = (0..batch * n * cin).map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0).collect();
+        let node_major = |v: &[f32], c: usize| -> Vec<f32> {
+            (0..n).flat_map(|i| (0..batch).flat_map(move |p| (0..c).map(move |ch| v[(p * n + i) * c + ch]))).collect()
+        };
         let w: Vec<f32> = (0..k * cin * cout).map(|i| ((i * 13 % 29) as f32 / 14.0) - 1.0).collect();
         let b = vec![0.1, -0.2, 0.3, 0.0];
-        let xt = Tensor::from_vec(x.clone(), (batch, n, cin), &dev).unwrap();
+        let xt = Tensor::from_vec(node_major(&x, cin), (n, batch, cin), &dev).unwrap();
         let wt = Tensor::from_vec(w.clone(), (k * cin, cout), &dev).unwrap();
         let bt = Tensor::from_vec(b.clone(), cout, &dev).unwrap();
-        let out = xt.apply_op3(&wt, &bt, op).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let out = xt
+            .apply_op3(&wt, &bt, op)
+            .unwrap()
+            .transpose(0, 1)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
         for p in 0..batch {
             let want = dense_cheb(&dense, k, &x[p * n * cin..(p + 1) * n * cin], cin, &w, cout, &b);
             close(&out[p * n * cout..(p + 1) * n * cout], &want, 1e-5);
@@ -155,18 +171,18 @@ mod tests {
         let xs: Vec<f32> = (0..batch * n * cin).map(|i| ((i * 7 % 19) as f32 / 9.5) - 1.0).collect();
         let vm = VarMap::new();
         let vb = VarBuilder::from_varmap(&vm, DType::F32, &dev);
-        let layer = ChebConv::new(lap, k, cin, cout, 1.0, 1, vb.pp("c")).unwrap();
+        let layer = ChebConv::new(lap, k, cin, cout, true, 1.0, 1, vb.pp("c")).unwrap();
         // A non-trivial scalar: sum of out * fixed pattern.
         let pattern = Tensor::from_vec(
             (0..batch * n * cout).map(|i| (i % 5) as f32 - 2.0).collect::<Vec<f32>>(),
-            (batch, n, cout),
+            (n, batch, cout),
             &dev,
         )
         .unwrap();
         let loss = |x: &Tensor| -> f64 {
             (layer.forward(x).unwrap() * &pattern).unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() as f64
         };
-        let x = Var::from_tensor(&Tensor::from_vec(xs.clone(), (batch, n, cin), &dev).unwrap()).unwrap();
+        let x = Var::from_tensor(&Tensor::from_vec(xs.clone(), (n, batch, cin), &dev).unwrap()).unwrap();
         let l = (layer.forward(x.as_tensor()).unwrap() * &pattern).unwrap().sum_all().unwrap();
         let grads = l.backward().unwrap();
         let gx = grads.get(x.as_tensor()).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
@@ -175,8 +191,8 @@ mod tests {
             let (mut up, mut down) = (xs.clone(), xs.clone());
             up[i] += eps;
             down[i] -= eps;
-            let fu = loss(&Tensor::from_vec(up, (batch, n, cin), &dev).unwrap());
-            let fd = loss(&Tensor::from_vec(down, (batch, n, cin), &dev).unwrap());
+            let fu = loss(&Tensor::from_vec(up, (n, batch, cin), &dev).unwrap());
+            let fd = loss(&Tensor::from_vec(down, (n, batch, cin), &dev).unwrap());
             let num = ((fu - fd) / (2.0 * eps as f64)) as f32;
             assert!((num - gx[i]).abs() < 2e-2 * (1.0 + num.abs()), "dx[{i}]: {} vs numeric {num}", gx[i]);
         }

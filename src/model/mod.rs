@@ -22,14 +22,17 @@
 //! - [`sparse`]: CSR matrices and the dense kernels.
 //! - [`ops`]: the fused Chebyshev op and node maps as candle custom ops.
 //! - [`cheb_conv`], [`pool`]: the layers.
+//! - [`codec`]: whole timesteps to per-patch latents and back.
 //! - [`loss`]: surface-aware and plain patch losses.
 //! - [`train`]: datasets, Adam, schedules, epochs, checkpoints.
 
 pub mod cheb_conv;
+pub mod codec;
 pub mod graph;
 pub mod loss;
 pub mod ops;
 pub mod pool;
+pub mod profile;
 pub mod sparse;
 pub mod train;
 
@@ -139,31 +142,31 @@ impl Cosma {
         let lap = rows.map(|r| Arc::new(graph::cheb_laplacian(r)));
         let [c1, c2] = config.channels;
         let k = config.k;
-        let mut conv = |name: &str, level: usize, cin: usize, cout: usize| -> Result<ChebConv> {
+        let mut conv = |name: &str, level: usize, cin: usize, cout: usize, elu: bool| -> Result<ChebConv> {
             let bound = CONV_INIT_GAIN * (6.0 / (cin + cout) as f64).sqrt();
             let w = params.uniform(&format!("{name}.weight"), (k * cin, cout), bound)?;
             let b = params.zeros(&format!("{name}.bias"), cout)?;
-            Ok(ChebConv::from_parts(w, b, lap[level].clone(), k, threads))
+            Ok(ChebConv::from_parts(w, b, lap[level].clone(), k, elu, threads))
         };
-        let enc1 = conv("enc1", 0, config.in_channels, c1)?;
-        let enc2 = conv("enc2", 1, c1, c2)?;
-        let dec2 = conv("dec2", 1, c2, c2)?;
-        let dec1 = conv("dec1", 0, c2, c1)?;
-        let out = conv("out", 0, c1, config.in_channels)?;
+        let enc1 = conv("enc1", 0, config.in_channels, c1, true)?;
+        let enc2 = conv("enc2", 1, c1, c2, true)?;
+        let dec2 = conv("dec2", 1, c2, c2, true)?;
+        let dec1 = conv("dec1", 0, c2, c1, true)?;
+        let out = conv("out", 0, c1, config.in_channels, false)?;
         let enc_lin = linear(params, "enc_lin", nodes[2] * c2, config.latent)?;
         let dec_lin = linear(params, "dec_lin", config.latent, nodes[2] * c2)?;
         Ok(Self {
             config,
             nodes,
             enc1,
-            pool1: NodeMapLayer::new(graph::avg_pool(rows[0], &graph::top_pooling_mask(config.level))),
+            pool1: NodeMapLayer::new(graph::avg_pool(rows[0], &graph::top_pooling_mask(config.level)), threads),
             enc2,
-            pool2: NodeMapLayer::new(graph::avg_pool(rows[1], &graph::middle_pooling_mask(config.level))),
+            pool2: NodeMapLayer::new(graph::avg_pool(rows[1], &graph::middle_pooling_mask(config.level)), threads),
             enc_lin,
             dec_lin,
-            unpool2: NodeMapLayer::new(graph::middle_unpool(config.level)),
+            unpool2: NodeMapLayer::new(graph::middle_unpool(config.level), threads),
             dec2,
-            unpool1: NodeMapLayer::new(graph::top_unpool(config.level)),
+            unpool1: NodeMapLayer::new(graph::top_unpool(config.level), threads),
             dec1,
             out,
         })
@@ -190,24 +193,35 @@ impl Cosma {
     /// Patch latents: `(batch, nodes, in_channels) -> (batch, latent)`.
     pub fn encode(&self, x: &Tensor) -> Result<Tensor> {
         let b = x.dim(0)?;
-        let h = self.pool1.forward(&self.enc1.forward(x)?.elu(1.0)?)?;
-        let h = self.pool2.forward(&self.enc2.forward(&h)?.elu(1.0)?)?;
-        self.enc_lin.forward(&h.reshape((b, self.nodes[2] * self.config.channels[1]))?)
+        // Node-major inside (see ops): one transpose in, one out.
+        let x = x.transpose(0, 1)?.contiguous()?;
+        let h = self.pool1.forward(&self.enc1.forward(&x)?)?;
+        let h = self.pool2.forward(&self.enc2.forward(&h)?)?;
+        let h = h.transpose(0, 1)?.reshape((b, self.nodes[2] * self.config.channels[1]))?;
+        self.enc_lin.forward(&h)
     }
 
     /// Reconstructed patches: `(batch, latent) -> (batch, nodes, in_channels)`.
     pub fn decode(&self, z: &Tensor) -> Result<Tensor> {
         let b = z.dim(0)?;
         let h = self.dec_lin.forward(z)?.reshape((b, self.nodes[2], self.config.channels[1]))?;
-        let h = self.dec2.forward(&self.unpool2.forward(&h)?)?.elu(1.0)?;
-        let h = self.dec1.forward(&self.unpool1.forward(&h)?)?.elu(1.0)?;
-        self.out.forward(&h)
+        let h = h.transpose(0, 1)?.contiguous()?;
+        let h = self.dec2.forward(&self.unpool2.forward(&h)?)?;
+        let h = self.dec1.forward(&self.unpool1.forward(&h)?)?;
+        self.out.forward(&h)?.transpose(0, 1)?.contiguous()
+    }
+}
+
+impl Cosma {
+    /// Encode then decode: `(batch, nodes, 3) -> (batch, nodes, 3)`.
+    pub fn forward_patches(&self, x: &Tensor) -> Result<Tensor> {
+        self.decode(&self.encode(x)?)
     }
 }
 
 impl Module for Cosma {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.decode(&self.encode(x)?)
+        self.forward_patches(x)
     }
 }
 

@@ -1,17 +1,25 @@
 //! candle custom ops for the network's hot paths, each with its own
-//! backward: the whole Chebyshev convolution fused into one op, and the
-//! constant node maps (pooling, unpooling).
+//! backward: the whole Chebyshev convolution (with its ELU) fused into one
+//! op, and the constant node maps (pooling, unpooling).
+//!
+//! Tensors inside the network are **node-major**, `(nodes, batch,
+//! channels)`: every patch of a batch shares the same graph, so a sparse
+//! product walks each node's neighbours once and combines rows of `batch *
+//! channels` contiguous values, which vectorises; the dense product sees
+//! `nodes * batch` rows either way.
 //!
 //! Why fused: a K = 6 Chebyshev chain written with candle's ops spends its
 //! time in elementwise kernels and allocating large intermediates (see
-//! `../shared/docs/CRATES.md`). Here the basis `T_0..T_{K-1}` is built in
-//! one buffer, multiplied by the stacked weights in one `gemm`, and the
-//! backward recomputes the basis (cheap sparse products) instead of keeping
-//! it, and runs the Chebyshev recursion backwards (Clenshaw) for the input
-//! gradient.
+//! `../shared/docs/CRATES.md`). Here the basis `T_0..T_{K-1}` is built
+//! in one scratch buffer, multiplied by the stacked weights in one `gemm`,
+//! and the backward recomputes the basis (sparse products are cheap)
+//! instead of keeping it, and runs the Chebyshev recursion backwards
+//! (Clenshaw) for the input gradient.
 
+use super::profile::{timed, Kind};
 use super::sparse::{matmul, parallelism, Csr, Mat};
 use candle_core::{CpuStorage, CustomOp1, CustomOp3, Layout, Result, Shape, Tensor};
+use std::cell::RefCell;
 use std::sync::Arc;
 
 fn slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
@@ -32,87 +40,88 @@ fn with_data<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<R> {
     }
 }
 
+thread_local! {
+    /// Scratch reused across calls: allocating (and page-faulting) tens of
+    /// megabytes per layer per batch cost more than the products.
+    static SCRATCH: RefCell<Vec<Vec<f32>>> = const { RefCell::new(Vec::new()) };
+}
+
+/// A scratch buffer of `len` from the pool, with stale contents: every
+/// caller overwrites it whole (or zeroes it) before reading. Give it back
+/// with [`put`].
+fn take(len: usize) -> Vec<f32> {
+    let mut v = SCRATCH.with(|s| s.borrow_mut().pop()).unwrap_or_default();
+    if v.len() != len {
+        v.clear();
+        v.resize(len, 0.0);
+    }
+    v
+}
+
+fn put(v: Vec<f32>) {
+    SCRATCH.with(|s| {
+        let mut s = s.borrow_mut();
+        if s.len() < 16 {
+            s.push(v);
+        }
+    });
+}
+
 /// The fused Chebyshev convolution: `(x, weight, bias) -> out` with
-/// `x: (batch, nodes, cin)`, `weight: (k * cin, cout)` (block `k` multiplies
-/// `T_k`), `bias: (cout)`, `out: (batch, nodes, cout)`.
+/// `x: (nodes, batch, cin)`, `weight: (k * cin, cout)` (block `k` multiplies
+/// `T_k`), `bias: (cout)`, `out: (nodes, batch, cout)`, optionally through
+/// an ELU (alpha 1).
 #[derive(Clone)]
 pub struct ChebOp {
     /// The scaled Laplacian `L^` of the patch graph (symmetric).
     pub lap: Arc<Csr>,
     /// Chebyshev order K (number of basis terms).
     pub k: usize,
-    /// Threads for the dense products.
+    /// Apply ELU to the output.
+    pub elu: bool,
+    /// Threads for the products.
     pub threads: usize,
 }
 
 impl ChebOp {
-    /// The basis `[T_0 | T_1 | ... | T_{K-1}]` per node: `batch * nodes * k * cin`.
-    pub fn basis(&self, x: &[f32], batch: usize, cin: usize) -> Vec<f32> {
+    /// The basis as `k` consecutive node-major blocks `T_k x`, each
+    /// `nodes * width` (a `(nodes * batch) x cin` matrix, ready for gemm).
+    fn basis(&self, x: &[f32], width: usize) -> Vec<f32> {
         let (n, k) = (self.lap.rows(), self.k);
-        let w = k * cin;
-        let mut t = vec![0f32; batch * n * w];
-        let mut scratch = vec![0f32; n * cin];
-        for b in 0..batch {
-            let tb = &mut t[b * n * w..(b + 1) * n * w];
-            for i in 0..n {
-                tb[i * w..i * w + cin].copy_from_slice(&x[(b * n + i) * cin..(b * n + i + 1) * cin]);
-            }
-            for kk in 1..k {
-                let scale = if kk == 1 { 1.0 } else { 2.0 };
-                self.lap.apply_strided(1, cin, &tb[(kk - 1) * cin..], w, 0, &mut scratch, cin, 0, scale);
-                for i in 0..n {
-                    let row = &mut tb[i * w..(i + 1) * w];
-                    let s = &scratch[i * cin..(i + 1) * cin];
-                    if kk == 1 {
-                        row[cin..2 * cin].copy_from_slice(s);
-                    } else {
-                        let (lo, hi) = row.split_at_mut(kk * cin);
-                        let prev2 = &lo[(kk - 2) * cin..(kk - 1) * cin];
-                        for ((d, &a), &p) in hi[..cin].iter_mut().zip(s).zip(prev2) {
-                            *d = a - p;
-                        }
-                    }
-                }
-            }
+        let len = n * width;
+        let mut t = take(k * len);
+        t[..len].copy_from_slice(x);
+        for kk in 1..k {
+            let (done, rest) = t.split_at_mut(kk * len);
+            let prev1 = &done[(kk - 1) * len..];
+            let sub: &[f32] = if kk == 1 { &[] } else { &done[(kk - 2) * len..(kk - 1) * len] };
+            let scale = if kk == 1 { 1.0 } else { 2.0 };
+            self.lap.apply_rows(prev1, width, &mut rest[..len], scale, sub, self.threads);
         }
         t
     }
 
-    /// `dx = sum_k T_k(L^) g_k` for per-node gradients `g = [g_0 | ... |
-    /// g_{K-1}]`, by Clenshaw's recurrence (L^ is symmetric, so each `T_k(L^)`
-    /// is its own adjoint).
-    pub fn basis_adjoint(&self, g: &[f32], batch: usize, cin: usize) -> Vec<f32> {
+    /// `dx = sum_k T_k(L^) g_k` for `g` in blocks like [`ChebOp::basis`],
+    /// by Clenshaw's recurrence (L^ is symmetric, so each `T_k(L^)` is its
+    /// own adjoint): `y_k = g_k + 2 L^ y_{k+1} - y_{k+2}`, `dx = g_0 + L^ y_1 - y_2`.
+    fn basis_adjoint(&self, g: &[f32], width: usize) -> Vec<f32> {
         let (n, k) = (self.lap.rows(), self.k);
-        let w = k * cin;
-        let mut dx = vec![0f32; batch * n * cin];
-        let (mut y1, mut y2, mut lap_y) = (vec![0f32; n * cin], vec![0f32; n * cin], vec![0f32; n * cin]);
-        for b in 0..batch {
-            let gb = &g[b * n * w..(b + 1) * n * w];
-            y1.fill(0.0);
-            y2.fill(0.0);
-            for kk in (1..k).rev() {
-                self.lap.apply_strided(1, cin, &y1, cin, 0, &mut lap_y, cin, 0, 2.0);
-                // y_k = g_k + 2 L^ y_{k+1} - y_{k+2}, written over y_{k+2}.
-                for i in 0..n {
-                    let gk = &gb[i * w + kk * cin..i * w + (kk + 1) * cin];
-                    for c in 0..cin {
-                        let j = i * cin + c;
-                        y2[j] = gk[c] + lap_y[j] - y2[j];
-                    }
-                }
-                std::mem::swap(&mut y1, &mut y2);
+        let len = n * width;
+        let (mut y1, mut y2, mut lap_y) = (take(len), take(len), take(len));
+        y1.fill(0.0);
+        y2.fill(0.0);
+        for kk in (1..k).rev() {
+            self.lap.apply_rows(&y1, width, &mut lap_y, 2.0, &y2, self.threads);
+            for ((y, l), g) in y2.iter_mut().zip(&lap_y).zip(&g[kk * len..(kk + 1) * len]) {
+                *y = g + l;
             }
-            // dx = g_0 + L^ y_1 - y_2
-            self.lap.apply_strided(1, cin, &y1, cin, 0, &mut lap_y, cin, 0, 1.0);
-            let db = &mut dx[b * n * cin..(b + 1) * n * cin];
-            for i in 0..n {
-                let g0 = &gb[i * w..i * w + cin];
-                for c in 0..cin {
-                    let j = i * cin + c;
-                    db[j] = g0[c] + lap_y[j] - y2[j];
-                }
-            }
+            std::mem::swap(&mut y1, &mut y2);
         }
+        self.lap.apply_rows(&y1, width, &mut lap_y, 1.0, &y2, self.threads);
+        let dx: Vec<f32> = lap_y.iter().zip(&g[..len]).map(|(l, g)| l + g).collect();
+        put(y1);
+        put(y2);
+        put(lap_y);
         dx
     }
 }
@@ -131,7 +140,7 @@ impl CustomOp3 for ChebOp {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let (batch, nodes, cin) = l1.shape().dims3()?;
+        let (nodes, batch, cin) = l1.shape().dims3()?;
         let (kc, cout) = l2.shape().dims2()?;
         if nodes != self.lap.rows() || kc != self.k * cin || l3.shape().dims1()? != cout {
             candle_core::bail!(
@@ -144,10 +153,27 @@ impl CustomOp3 for ChebOp {
             );
         }
         let (x, w, bias) = (slice(s1, l1, "x")?, slice(s2, l2, "weight")?, slice(s3, l3, "bias")?);
-        let t = self.basis(x, batch, cin);
-        let mut out: Vec<f32> = bias.iter().copied().cycle().take(batch * nodes * cout).collect();
-        matmul(Mat::new(&t, batch * nodes, kc), Mat::new(w, kc, cout), &mut out, true, parallelism(self.threads));
-        Ok((CpuStorage::F32(out), Shape::from((batch, nodes, cout))))
+        let t = timed(Kind::Laplacian, || self.basis(x, batch * cin));
+        let m = nodes * batch;
+        let mut out: Vec<f32> = bias.iter().copied().cycle().take(m * cout).collect();
+        // One product per basis term: each T_k block is already an m x cin
+        // matrix, so nothing is interleaved or copied.
+        timed(Kind::Dense, || {
+            for kk in 0..self.k {
+                let tk = Mat::new(&t[kk * m * cin..(kk + 1) * m * cin], m, cin);
+                let wk = Mat::new(&w[kk * cin * cout..(kk + 1) * cin * cout], cin, cout);
+                matmul(tk, wk, &mut out, true, parallelism(self.threads));
+            }
+        });
+        put(t);
+        if self.elu {
+            out.iter_mut().for_each(|v| {
+                if *v <= 0.0 {
+                    *v = v.exp_m1();
+                }
+            });
+        }
+        Ok((CpuStorage::F32(out), Shape::from((nodes, batch, cout))))
     }
 
     fn bwd(
@@ -155,51 +181,74 @@ impl CustomOp3 for ChebOp {
         x: &Tensor,
         w: &Tensor,
         _b: &Tensor,
-        _res: &Tensor,
+        res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (batch, nodes, cin) = x.dims3()?;
+        let (nodes, batch, cin) = x.dims3()?;
         let (kc, cout) = w.dims2()?;
         let par = parallelism(self.threads);
-        let t = with_data(x, |x| self.basis(x, batch, cin))?;
-        let (dx, dw, db) = with_data(grad, |g| {
-            with_data(w, |wd| {
-                let m = batch * nodes;
-                let mut dw = vec![0f32; kc * cout];
-                matmul(Mat::new(&t, m, kc).t(), Mat::new(g, m, cout), &mut dw, false, par);
-                let mut db = vec![0f32; cout];
-                for row in g.chunks_exact(cout) {
-                    db.iter_mut().zip(row).for_each(|(d, v)| *d += v);
+        let m = nodes * batch;
+        // Through the ELU: d elu(z)/dz = 1 for z > 0, elu(z) + 1 otherwise,
+        // and the output is positive exactly where z is.
+        let g: Vec<f32> = if self.elu {
+            with_data(grad, |g| {
+                with_data(res, |r| g.iter().zip(r).map(|(&g, &r)| if r > 0.0 { g } else { g * (r + 1.0) }).collect())
+            })??
+        } else {
+            with_data(grad, |g| g.to_vec())?
+        };
+        let t = with_data(x, |x| timed(Kind::Laplacian, || self.basis(x, batch * cin)))?;
+        let mut dw = vec![0f32; kc * cout];
+        let mut gt = take(self.k * m * cin);
+        with_data(w, |wd| {
+            timed(Kind::Dense, || {
+                for kk in 0..self.k {
+                    let (tb, wb) = (kk * m * cin..(kk + 1) * m * cin, kk * cin * cout..(kk + 1) * cin * cout);
+                    // dW_k = T_k^T g, g_k = g W_k^T.
+                    matmul(
+                        Mat::new(&t[tb.clone()], m, cin).t(),
+                        Mat::new(&g, m, cout),
+                        &mut dw[wb.clone()],
+                        false,
+                        par,
+                    );
+                    matmul(Mat::new(&g, m, cout), Mat::new(&wd[wb], cin, cout).t(), &mut gt[tb], false, par);
                 }
-                let mut gt = vec![0f32; m * kc];
-                matmul(Mat::new(g, m, cout), Mat::new(wd, kc, cout).t(), &mut gt, false, par);
-                (self.basis_adjoint(&gt, batch, cin), dw, db)
             })
-        })??;
+        })?;
+        put(t);
+        let mut db = vec![0f32; cout];
+        for row in g.chunks_exact(cout) {
+            db.iter_mut().zip(row).for_each(|(d, v)| *d += v);
+        }
+        let dx = timed(Kind::Laplacian, || self.basis_adjoint(&gt, batch * cin));
+        put(gt);
         let dev = x.device();
         Ok((
-            Some(Tensor::from_vec(dx, (batch, nodes, cin), dev)?),
+            Some(Tensor::from_vec(dx, (nodes, batch, cin), dev)?),
             Some(Tensor::from_vec(dw, (kc, cout), dev)?),
             Some(Tensor::from_vec(db, cout, dev)?),
         ))
     }
 }
 
-/// A constant linear map over the node axis, `(batch, nin, c) -> (batch,
-/// nout, c)`: pooling and unpooling. Backward applies the transpose.
+/// A constant linear map over the node axis, `(nin, batch, c) -> (nout,
+/// batch, c)`: pooling and unpooling. Backward applies the transpose.
 #[derive(Clone)]
 pub struct NodeMap {
     /// `nout x nin`.
     pub map: Arc<Csr>,
     /// Its transpose, for the backward pass.
     pub transpose: Arc<Csr>,
+    /// Threads for the product.
+    pub threads: usize,
 }
 
 impl NodeMap {
     /// The op for `map` (its transpose is built once here).
-    pub fn new(map: Csr) -> Self {
+    pub fn new(map: Csr, threads: usize) -> Self {
         let transpose = Arc::new(map.transpose());
-        Self { map: Arc::new(map), transpose }
+        Self { map: Arc::new(map), transpose, threads }
     }
 }
 
@@ -209,16 +258,18 @@ impl CustomOp1 for NodeMap {
     }
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let (batch, nodes, c) = l.shape().dims3()?;
+        let (nodes, batch, c) = l.shape().dims3()?;
         if nodes != self.map.cols() {
             candle_core::bail!("node-map: input has {nodes} nodes, the map takes {}", self.map.cols());
         }
-        let out = self.map.apply(batch, c, slice(s, l, "x")?);
-        Ok((CpuStorage::F32(out), Shape::from((batch, self.map.rows(), c))))
+        let x = slice(s, l, "x")?;
+        let mut out = vec![0f32; self.map.rows() * batch * c];
+        timed(Kind::Pool, || self.map.apply_rows(x, batch * c, &mut out, 1.0, &[], self.threads));
+        Ok((CpuStorage::F32(out), Shape::from((self.map.rows(), batch, c))))
     }
 
     fn bwd(&self, _arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        let back = NodeMap { map: self.transpose.clone(), transpose: self.map.clone() };
+        let back = NodeMap { map: self.transpose.clone(), transpose: self.map.clone(), threads: self.threads };
         Ok(Some(grad.contiguous()?.apply_op1(back)?))
     }
 }

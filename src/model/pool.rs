@@ -1,7 +1,8 @@
 //! Pooling and unpooling layers: constant node maps between the patch
 //! graphs of two levels (see [`super::graph`]).
 //!
-//! Shapes: `(batch, nodes_in, channels) -> (batch, nodes_out, channels)`.
+//! Shapes (node-major, see [`super::ops`]): `(nodes_in, batch, channels)
+//! -> (nodes_out, batch, channels)`.
 
 use super::ops::NodeMap;
 use super::sparse::Csr;
@@ -16,8 +17,8 @@ pub struct NodeMapLayer {
 
 impl NodeMapLayer {
     /// The layer for `map` (`nodes_out x nodes_in`).
-    pub fn new(map: Csr) -> Self {
-        Self { op: NodeMap::new(map) }
+    pub fn new(map: Csr, threads: usize) -> Self {
+        Self { op: NodeMap::new(map, threads) }
     }
 }
 
@@ -36,8 +37,8 @@ mod tests {
     #[test]
     fn pooling_forward_and_backward_by_hand() {
         // Level-1 triangle (3 rows) pooled to its corners.
-        let layer = NodeMapLayer::new(graph::avg_pool(3, &[0, 3, 5]));
-        let x = Var::new(&[[[3f32], [0.0], [0.0], [0.0], [0.0], [6.0]]], &Device::Cpu).unwrap();
+        let layer = NodeMapLayer::new(graph::avg_pool(3, &[0, 3, 5]), 1);
+        let x = Var::new(&[[[3f32]], [[0.0]], [[0.0]], [[0.0]], [[0.0]], [[6.0]]], &Device::Cpu).unwrap();
         let y = layer.forward(x.as_tensor()).unwrap();
         // Corner 0 averages 0,1,2 -> 1; corner 3 averages 1,3,4 -> 0; corner 5 averages 2,4,5 -> 2.
         assert_eq!(y.flatten_all().unwrap().to_vec1::<f32>().unwrap(), vec![1.0, 0.0, 2.0]);

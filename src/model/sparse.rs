@@ -113,6 +113,35 @@ impl Csr {
         }
     }
 
+    /// Node-major product for long rows: `out_i = scale * sum_j A_ij x_j
+    /// - sub_i` where every node's row holds `width` contiguous values (in the
+    /// network: all patches of a batch times their channels). `sub` may be
+    /// empty. Rows are split over `threads` with rayon.
+    pub fn apply_rows(&self, x: &[f32], width: usize, out: &mut [f32], scale: f32, sub: &[f32], threads: usize) {
+        debug_assert_eq!(x.len(), self.cols * width);
+        debug_assert_eq!(out.len(), self.rows() * width);
+        let row = |i: usize, o: &mut [f32]| {
+            o.fill(0.0);
+            for (c, v) in self.row(i) {
+                let v = scale * v;
+                for (d, s) in o.iter_mut().zip(&x[c * width..(c + 1) * width]) {
+                    *d += v * s;
+                }
+            }
+            if !sub.is_empty() {
+                for (d, s) in o.iter_mut().zip(&sub[i * width..(i + 1) * width]) {
+                    *d -= s;
+                }
+            }
+        };
+        if threads > 1 && width * self.nnz() > 1 << 16 {
+            use rayon::prelude::*;
+            out.par_chunks_mut(width).enumerate().for_each(|(i, o)| row(i, o));
+        } else {
+            out.chunks_mut(width).enumerate().for_each(|(i, o)| row(i, o));
+        }
+    }
+
     /// `out = self * x` per patch for contiguous `(batch, cols, width)` input.
     pub fn apply(&self, batch: usize, width: usize, x: &[f32]) -> Vec<f32> {
         let mut out = vec![0f32; batch * self.rows() * width];

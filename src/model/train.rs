@@ -57,10 +57,19 @@ impl PatchData {
 
     /// Appends every patch of one timestep (`positions`: vertices x 3) in
     /// the rotation of `set`. `scratch` is reused between calls.
-    pub fn push_timestep(&mut self, set: &PatchSet, positions: &[f32], scratch: &mut Vec<f32>) -> std::result::Result<(), SemiRegError> {
+    pub fn push_timestep(
+        &mut self,
+        set: &PatchSet,
+        positions: &[f32],
+        scratch: &mut Vec<f32>,
+    ) -> std::result::Result<(), SemiRegError> {
         let map = set.layout().network_map();
         if map.len() != self.nodes {
-            return Err(SemiRegError::Length { what: "network nodes of the patch layout", got: map.len(), expected: self.nodes });
+            return Err(SemiRegError::Length {
+                what: "network nodes of the patch layout",
+                got: map.len(),
+                expected: self.nodes,
+            });
         }
         let (p, l) = (set.num_patches(), set.padded_len());
         scratch.resize(p * l * 3, 0.0);
@@ -185,7 +194,8 @@ const EPS: f64 = 1e-8;
 
 impl Adam {
     fn new(varmap: &VarMap) -> Result<Self> {
-        let mut vars: Vec<(String, Var)> = varmap.data().lock().expect("varmap lock").iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+        let mut vars: Vec<(String, Var)> =
+            varmap.data().lock().expect("varmap lock").iter().map(|(k, v)| (k.clone(), v.clone())).collect();
         vars.sort_by(|a, b| a.0.cmp(&b.0));
         let m = vars.iter().map(|(_, v)| v.zeros_like()).collect::<Result<Vec<_>>>()?;
         let v = vars.iter().map(|(_, v)| v.zeros_like()).collect::<Result<Vec<_>>>()?;
@@ -313,12 +323,19 @@ impl Trainer {
 
     /// One epoch over `train` then validation on `val`; `progress` is told
     /// `(batch, batches, loss)` after every batch.
-    pub fn epoch(&mut self, train: &PatchData, val: &PatchData, mut progress: impl FnMut(usize, usize, f64)) -> Result<EpochStats> {
+    pub fn epoch(
+        &mut self,
+        train: &PatchData,
+        val: &PatchData,
+        mut progress: impl FnMut(usize, usize, f64),
+    ) -> Result<EpochStats> {
         let epoch = self.history.len() + 1;
         let mut order: Vec<usize> = (0..train.len()).collect();
         if self.config.shuffle {
             // A fresh generator per epoch: resuming reproduces the same order.
-            order.shuffle(&mut StdRng::seed_from_u64(self.config.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ epoch as u64));
+            order.shuffle(&mut StdRng::seed_from_u64(
+                self.config.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ epoch as u64,
+            ));
         }
         let batch = self.config.batch.max(1);
         let batches = order.len().div_ceil(batch);
@@ -331,7 +348,7 @@ impl Trainer {
             let loss = surface_aware_mse(&self.model.forward(&x)?, &x, &w)?;
             let grads = loss.backward()?;
             lr = self.config.schedule.rate(self.config.lr, self.adam.step, total_steps);
-            self.adam.update(&grads, lr)?;
+            super::profile::timed(super::profile::Kind::Optimiser, || self.adam.update(&grads, lr))?;
             let l = loss.to_scalar::<f32>()? as f64;
             sum += l;
             progress(b + 1, batches, l);
@@ -449,7 +466,8 @@ mod tests {
         let path = dir.path().join("m.safetensors");
         t.save(&path, serde_json::json!({"test": true})).unwrap();
         t.epoch(&data, &data, |_, _, _| {}).unwrap();
-        let card: ModelCard = serde_json::from_str(&std::fs::read_to_string(path.with_extension("json")).unwrap()).unwrap();
+        let card: ModelCard =
+            serde_json::from_str(&std::fs::read_to_string(path.with_extension("json")).unwrap()).unwrap();
         assert_eq!(card.epochs_done, 8);
         let mut r = Trainer::resume(&path, &card, None).unwrap();
         r.epoch(&data, &data, |_, _, _| {}).unwrap();

@@ -1,0 +1,130 @@
+//! Encoding and decoding whole meshes: a timestep's positions over a known
+//! semi-regular structure to per-patch latents, and latents back to a mesh.
+//! This is what the daemon calls for every new timestep, so the tables are
+//! built once per component and the buffers are reused.
+
+use super::Cosma;
+use crate::semireg::{PatchSet, Rotation, SemiRegError, SemiRegular};
+use candle_core::{Device, Tensor};
+
+/// Why a mesh cannot be encoded or decoded.
+#[derive(Debug, thiserror::Error)]
+pub enum CodecError {
+    /// The structure does not fit the model, or buffers have wrong sizes.
+    #[error(transparent)]
+    Structure(#[from] SemiRegError),
+    /// The network failed.
+    #[error("network: {0}")]
+    Network(#[from] candle_core::Error),
+    /// The model was trained for another refinement level.
+    #[error("the model reads level-{model} patches, the mesh is level {mesh}")]
+    Level { model: u32, mesh: u32 },
+}
+
+/// Per-patch latents of one timestep and the patch means that were removed.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Encoding {
+    /// `patches x latent`, row-major.
+    pub latents: Vec<f32>,
+    /// `patches x 3`: each patch's mean position (patches enter the network
+    /// translated to zero mean).
+    pub means: Vec<f32>,
+    /// Latent size.
+    pub latent: usize,
+}
+
+impl Encoding {
+    /// The shape embedding: all patch latents concatenated.
+    pub fn shape_embedding(&self) -> &[f32] {
+        &self.latents
+    }
+}
+
+/// Encodes and decodes timesteps of one component (one semi-regular
+/// structure) with one model, in rotation 0.
+pub struct MeshCodec<'a> {
+    model: &'a Cosma,
+    set: PatchSet,
+    /// For each grid slot of the stored layout (in unpadded order), the
+    /// network node that carries it.
+    grid_nodes: Vec<usize>,
+    scratch: Vec<f32>,
+    input: Vec<f32>,
+    device: Device,
+}
+
+impl<'a> MeshCodec<'a> {
+    /// Prepares the tables for `structure`.
+    pub fn new(model: &'a Cosma, structure: &SemiRegular) -> Result<Self, CodecError> {
+        if model.config().level != structure.level() {
+            return Err(CodecError::Level { model: model.config().level, mesh: structure.level() });
+        }
+        let set = PatchSet::new(structure, Rotation::ALL[0]);
+        let map = set.layout().network_map();
+        let mut node_of_slot = vec![usize::MAX; set.padded_len()];
+        for q in set.layout().network_unpadded() {
+            node_of_slot[map[q as usize] as usize] = q as usize;
+        }
+        let grid_nodes = set.layout().unpadded_slots().iter().map(|&s| node_of_slot[s as usize]).collect();
+        Ok(Self { model, set, grid_nodes, scratch: Vec::new(), input: Vec::new(), device: Device::Cpu })
+    }
+
+    /// Number of patches.
+    pub fn num_patches(&self) -> usize {
+        self.set.num_patches()
+    }
+
+    fn network_input(&mut self, positions: &[f32], means: &mut [f32]) -> Result<Tensor, CodecError> {
+        let (p, l) = (self.set.num_patches(), self.set.padded_len());
+        self.scratch.resize(p * l * 3, 0.0);
+        self.set.gather_centred(positions, 3, &mut self.scratch, means)?;
+        let map = self.set.layout().network_map();
+        self.input.clear();
+        for q in 0..p {
+            for &s in map {
+                let s = q * l + s as usize;
+                self.input.extend_from_slice(&self.scratch[3 * s..3 * s + 3]);
+            }
+        }
+        Ok(Tensor::from_slice(&self.input, (p, map.len(), 3), &self.device)?)
+    }
+
+    /// Latents of every patch of one timestep (`positions`: vertices x 3).
+    pub fn encode(&mut self, positions: &[f32]) -> Result<Encoding, CodecError> {
+        let mut means = vec![0f32; self.set.num_patches() * 3];
+        let x = self.network_input(positions, &mut means)?;
+        let z = self.model.encode(&x)?;
+        Ok(Encoding { latents: z.flatten_all()?.to_vec1()?, means, latent: self.model.config().latent })
+    }
+
+    /// Reassembled positions (vertices x 3) from latents and patch means.
+    pub fn decode(&mut self, enc: &Encoding) -> Result<Vec<f32>, CodecError> {
+        let p = self.set.num_patches();
+        let z = Tensor::from_slice(&enc.latents, (p, enc.latent), &self.device)?;
+        let out = self.model.decode(&z)?.flatten_all()?.to_vec1::<f32>()?;
+        self.reassemble(&out, &enc.means)
+    }
+
+    /// Encodes and decodes one timestep in one pass.
+    pub fn reconstruct(&mut self, positions: &[f32]) -> Result<Vec<f32>, CodecError> {
+        let mut means = vec![0f32; self.set.num_patches() * 3];
+        let x = self.network_input(positions, &mut means)?;
+        let out = self.model.forward_patches(&x)?.flatten_all()?.to_vec1::<f32>()?;
+        self.reassemble(&out, &means)
+    }
+
+    fn reassemble(&self, out: &[f32], means: &[f32]) -> Result<Vec<f32>, CodecError> {
+        let nodes = self.model.input_nodes();
+        let g = self.grid_nodes.len();
+        let mut grid = Vec::with_capacity(self.set.num_patches() * g * 3);
+        for (p, patch) in out.chunks_exact(nodes * 3).enumerate() {
+            let m = &means[3 * p..3 * p + 3];
+            for &q in &self.grid_nodes {
+                grid.extend((0..3).map(|c| patch[3 * q + c] + m[c]));
+            }
+        }
+        let mut positions = vec![0f32; self.set.multiplicity().len() * 3];
+        self.set.reassemble(&grid, 3, &mut positions)?;
+        Ok(positions)
+    }
+}
