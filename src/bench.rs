@@ -199,3 +199,137 @@ impl fmt::Display for TrainBench {
         write!(f, "  losses after the last epoch: train {:.3e}, validation {:.3e}", self.losses.0, self.losses.1)
     }
 }
+
+/// Results of [`cheb`]: forward + backward of one Chebyshev layer on a batch.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ChebBench {
+    /// Patches per batch.
+    pub batch: usize,
+    /// Graph nodes (276 at level 4).
+    pub nodes: usize,
+    /// Input and output channels.
+    pub channels: (usize, usize),
+    /// Chebyshev order.
+    pub k: usize,
+    /// cosma's fused custom op (sparse CSR basis, one gemm per term), ms.
+    pub fused_ms: f64,
+    /// candle ops with the Laplacian as a dense matrix, ms.
+    pub dense_ms: f64,
+    /// candle ops with the Laplacian applied by index_select / index_add, ms.
+    pub index_ms: f64,
+    /// Largest difference between the fused and dense outputs.
+    pub max_difference: f32,
+}
+
+/// Times one ChebConv layer (forward and backward) three ways on the level-4
+/// patch graph: the fused custom op, dense candle ops, index-based candle ops.
+pub fn cheb(
+    batch: usize,
+    cin: usize,
+    cout: usize,
+    k: usize,
+    iterations: usize,
+    threads: usize,
+) -> candle_core::Result<ChebBench> {
+    use crate::model::graph::cheb_laplacian;
+    use crate::model::ops::ChebOp;
+    use candle_core::{Device, Tensor, Var, D};
+    let dev = Device::Cpu;
+    let lap = cheb_laplacian(23);
+    let n = lap.rows();
+    let x: Vec<f32> = (0..n * batch * cin).map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0).collect();
+    let w: Vec<f32> = (0..k * cin * cout).map(|i| ((i * 13 % 29) as f32 / 140.0) - 0.1).collect();
+    let xv = Var::from_tensor(&Tensor::from_vec(x.clone(), (n, batch, cin), &dev)?)?;
+    let wv = Var::from_tensor(&Tensor::from_vec(w, (k * cin, cout), &dev)?)?;
+    let bv = Var::from_tensor(&Tensor::zeros(cout, candle_core::DType::F32, &dev)?)?;
+    let op = ChebOp { lap: std::sync::Arc::new(lap.clone()), k, elu: false, threads };
+    let fused =
+        || -> candle_core::Result<Tensor> { xv.as_tensor().apply_op3(wv.as_tensor(), bv.as_tensor(), op.clone()) };
+    // Dense: T_k = L T_{k-1} with L (n x n) against (n, batch * cin).
+    let dense_l = Tensor::from_vec(lap.to_dense().concat(), (n, n), &dev)?;
+    let cheb_chain = |apply: &dyn Fn(&Tensor) -> candle_core::Result<Tensor>| -> candle_core::Result<Tensor> {
+        let x0 = xv.as_tensor().reshape((n, batch * cin))?;
+        let mut ts = vec![x0.clone()];
+        if k > 1 {
+            ts.push(apply(&x0)?);
+        }
+        for kk in 2..k {
+            let next = ((apply(&ts[kk - 1])? * 2.0)? - &ts[kk - 2])?;
+            ts.push(next);
+        }
+        let ts: Vec<Tensor> = ts.iter().map(|t| t.reshape((n * batch, cin))).collect::<candle_core::Result<_>>()?;
+        let cat = Tensor::cat(&ts, D::Minus1)?;
+        // cat columns are [T_0 | T_1 | ...] per row, matching the stacked weight.
+        cat.matmul(wv.as_tensor())?.broadcast_add(bv.as_tensor())?.reshape((n, batch, cout))
+    };
+    let dense = || cheb_chain(&|t: &Tensor| dense_l.matmul(t));
+    // Index-based: gather the neighbour rows, scale, add into their rows.
+    let (mut rows, mut cols, mut vals) = (Vec::new(), Vec::new(), Vec::new());
+    for i in 0..n {
+        for (c, v) in lap.row(i) {
+            rows.push(i as u32);
+            cols.push(c as u32);
+            vals.push(v);
+        }
+    }
+    let (rows, cols) = (Tensor::new(rows.as_slice(), &dev)?, Tensor::new(cols.as_slice(), &dev)?);
+    let vals = Tensor::from_vec(vals.clone(), (vals.len(), 1), &dev)?;
+    let index = || {
+        cheb_chain(&|t: &Tensor| {
+            let g = t.index_select(&cols, 0)?.broadcast_mul(&vals)?;
+            t.zeros_like()?.index_add(&rows, &g, 0)
+        })
+    };
+    let time = |f: &dyn Fn() -> candle_core::Result<Tensor>| -> candle_core::Result<f64> {
+        let run = || -> candle_core::Result<()> {
+            let out = f()?;
+            out.sqr()?.sum_all()?.backward()?;
+            Ok(())
+        };
+        run()?;
+        let mut ts = Vec::new();
+        for _ in 0..iterations.max(1) {
+            let t = Instant::now();
+            run()?;
+            ts.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        Ok(median(ts))
+    };
+    let a = fused()?.flatten_all()?.to_vec1::<f32>()?;
+    let b = dense()?.flatten_all()?.to_vec1::<f32>()?;
+    let max_difference = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
+    Ok(ChebBench {
+        batch,
+        nodes: n,
+        channels: (cin, cout),
+        k,
+        fused_ms: time(&fused)?,
+        dense_ms: time(&dense)?,
+        index_ms: time(&index)?,
+        max_difference,
+    })
+}
+
+impl fmt::Display for ChebBench {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "ChebConv K = {}, {} -> {} channels, {} patches x {} nodes, forward + backward (median):",
+            self.k, self.channels.0, self.channels.1, self.batch, self.nodes
+        )?;
+        writeln!(f, "  fused custom op (CSR basis + gemm): {:8.2} ms", self.fused_ms)?;
+        writeln!(
+            f,
+            "  candle ops, dense Laplacian:        {:8.2} ms  ({:.1}x)",
+            self.dense_ms,
+            self.dense_ms / self.fused_ms
+        )?;
+        writeln!(
+            f,
+            "  candle ops, index_select/index_add: {:8.2} ms  ({:.1}x)",
+            self.index_ms,
+            self.index_ms / self.fused_ms
+        )?;
+        write!(f, "  fused vs dense output: max difference {:.2e}", self.max_difference)
+    }
+}

@@ -41,6 +41,9 @@ pub enum GallopError {
     /// A timestep is not semi-regular over its base mesh.
     #[error("{path}: {source}")]
     Structure { path: PathBuf, source: SemiRegError },
+    /// A component directory holds no timestep.
+    #[error("{dir}: no .obj timesteps")]
+    NoSteps { dir: PathBuf },
     /// A timestep's connectivity differs from the animal's first timestep.
     #[error("{path}: faces differ from timestep 0 of the same animal")]
     Connectivity { path: PathBuf },
@@ -61,14 +64,29 @@ pub struct Animal {
 }
 
 impl Animal {
-    /// Loads `dir/base/<name>.obj` and `dir/runs/version_0/<name>/gallop-XX.obj`.
+    /// Loads `dir/base/<name>.obj` and every timestep
+    /// `dir/runs/version_0/<name>/*.obj`, ordered by the number in the name.
     pub fn load(dir: &Path, name: &str) -> Result<Self, GallopError> {
         let base = io::read_obj(dir.join(format!("base/{name}.obj")))?;
-        let mut steps = Vec::with_capacity(STEPS);
+        let run = dir.join(format!("runs/version_0/{name}"));
+        let listing = std::fs::read_dir(&run).map_err(|source| IoError::Io { path: run.clone(), source })?;
+        let mut files: Vec<(u64, PathBuf)> = listing
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("obj")))
+            .map(|p| {
+                let stem = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+                let digits: String = stem.chars().filter(|c| c.is_ascii_digit()).collect();
+                (digits.parse().unwrap_or(u64::MAX), p)
+            })
+            .collect();
+        files.sort();
+        if files.is_empty() {
+            return Err(GallopError::NoSteps { dir: run });
+        }
+        let mut steps = Vec::with_capacity(files.len());
         let mut structure = None;
         let mut faces = Vec::new();
-        for t in 0..STEPS {
-            let path = dir.join(format!("runs/version_0/{name}/gallop-{t:02}.obj"));
+        for (t, (_, path)) in files.into_iter().enumerate() {
             let mesh = io::read_obj(&path)?;
             if t == 0 {
                 structure = Some(
@@ -81,7 +99,7 @@ impl Animal {
             }
             steps.push(mesh.positions.iter().flat_map(|p| p.map(|x| x as f32)).collect());
         }
-        Ok(Self { name: name.to_string(), base, structure: structure.expect("48 steps"), faces, steps })
+        Ok(Self { name: name.to_string(), base, structure: structure.expect("at least one step"), faces, steps })
     }
 
     /// Whether timestep `t` is a test timestep under the published protocol.
@@ -104,7 +122,12 @@ pub struct Gallop {
 impl Gallop {
     /// Loads every animal from the GALLOP directory.
     pub fn load(dir: &Path) -> Result<Self, GallopError> {
-        Ok(Self { animals: ANIMALS.iter().map(|a| Animal::load(dir, a)).collect::<Result<_, _>>()? })
+        Self::load_components(dir, &ANIMALS)
+    }
+
+    /// Loads the named components from a directory in the GALLOP layout.
+    pub fn load_components(dir: &Path, names: &[&str]) -> Result<Self, GallopError> {
+        Ok(Self { animals: names.iter().map(|a| Animal::load(dir, a)).collect::<Result<_, _>>()? })
     }
 
     /// Training and test patches of the published protocol (every rotation
@@ -125,4 +148,78 @@ impl Gallop {
         }
         Ok((train, test))
     }
+}
+
+/// Test errors of one animal under the published protocol.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct AnimalReport {
+    /// The animal.
+    pub animal: String,
+    /// Test timesteps evaluated.
+    pub test_steps: usize,
+    /// Mean over test vertices and timesteps of the squared vertex error.
+    pub mse_mean: f64,
+    /// Standard deviation of the same per-vertex squared errors.
+    pub mse_std: f64,
+    /// Mean squared distance of the reconstructed vertices to the
+    /// ground-truth semi-regular surface of the same timestep.
+    pub p2s_mean: f64,
+    /// Published vertex-to-vertex MSE.
+    pub published_mse: f64,
+    /// Published P2S (against the irregular original, which the data does
+    /// not include per timestep: not the same reference surface).
+    pub published_p2s: f64,
+}
+
+/// Why an evaluation failed.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    /// Encoding or decoding failed.
+    #[error(transparent)]
+    Codec(#[from] crate::model::codec::CodecError),
+    /// A distance query failed.
+    #[error(transparent)]
+    Distance(#[from] crate::mesh::DistanceError),
+}
+
+/// Reconstructs every test timestep of every animal with `model` (rotation
+/// 0, as the published evaluation) and measures the errors.
+pub fn evaluate(gallop: &Gallop, model: &crate::model::Cosma) -> Result<Vec<AnimalReport>, EvalError> {
+    let mut reports = Vec::new();
+    for a in &gallop.animals {
+        let mut codec = crate::model::codec::MeshCodec::new(model, &a.structure)?;
+        let mut errors = Vec::new();
+        let mut p2s_sum = 0.0;
+        let mut p2s_count = 0usize;
+        let steps = a.test_steps();
+        for &t in &steps {
+            let truth = &a.steps[t];
+            let pred = codec.reconstruct(truth)?;
+            for (p, q) in pred.chunks_exact(3).zip(truth.chunks_exact(3)) {
+                errors.push((0..3).map(|c| ((p[c] - q[c]) as f64).powi(2)).sum::<f64>());
+            }
+            let surface = crate::mesh::Surface::new(&TriMesh {
+                positions: truth.chunks_exact(3).map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]).collect(),
+                faces: a.faces.clone(),
+            })?;
+            let points: Vec<[f64; 3]> = pred.chunks_exact(3).map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]).collect();
+            let d = surface.p2s(&points)?;
+            p2s_sum += d.mean * d.count as f64;
+            p2s_count += d.count;
+        }
+        let n = errors.len().max(1) as f64;
+        let mean = errors.iter().sum::<f64>() / n;
+        let var = errors.iter().map(|e| (e - mean).powi(2)).sum::<f64>() / n;
+        let (published_mse, published_p2s) = published(&a.name).unwrap_or((f64::NAN, f64::NAN));
+        reports.push(AnimalReport {
+            animal: a.name.clone(),
+            test_steps: steps.len(),
+            mse_mean: mean,
+            mse_std: var.sqrt(),
+            p2s_mean: p2s_sum / p2s_count.max(1) as f64,
+            published_mse,
+            published_p2s,
+        });
+    }
+    Ok(reports)
 }

@@ -128,3 +128,36 @@ impl<'a> MeshCodec<'a> {
         Ok(positions)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::example::icosahedron;
+    use crate::model::{ModelConfig, Params};
+    use crate::semireg::subdivide;
+    use candle_nn::VarMap;
+
+    #[test]
+    fn encode_decode_and_reconstruct_agree() {
+        let (sr, mesh) = subdivide(&icosahedron(), 2).unwrap();
+        let vm = VarMap::new();
+        let arch = ModelConfig { level: 2, k: 3, channels: [4, 8], latent: 5, in_channels: 3 };
+        let model = Cosma::new(arch, &mut Params::new(&vm, 4, &Device::Cpu), 1).unwrap();
+        let mut codec = MeshCodec::new(&model, &sr).unwrap();
+        let pos: Vec<f32> = mesh.positions.iter().flat_map(|p| p.map(|x| x as f32)).collect();
+        let enc = codec.encode(&pos).unwrap();
+        assert_eq!((enc.latents.len(), enc.means.len(), enc.latent), (20 * 5, 20 * 3, 5));
+        let a = codec.decode(&enc).unwrap();
+        let b = codec.reconstruct(&pos).unwrap();
+        assert_eq!(a.len(), pos.len());
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() < 1e-6);
+        }
+        // An untrained network outputs ~0 per patch, so the reconstruction is
+        // close to each vertex's patch means: finite and near the sphere.
+        assert!(a.iter().all(|v| v.is_finite() && v.abs() < 2.0));
+        // A model of another level is refused.
+        let (sr3, _) = subdivide(&icosahedron(), 3).unwrap();
+        assert!(matches!(MeshCodec::new(&model, &sr3), Err(CodecError::Level { model: 2, mesh: 3 })));
+    }
+}

@@ -409,6 +409,39 @@ impl Trainer {
     }
 }
 
+/// Loads a model file written by [`Trainer::save`] and its sidecar.
+pub fn load_model(path: &Path, threads: usize) -> std::result::Result<(Cosma, VarMap, ModelCard), LoadError> {
+    let sidecar = path.with_extension("json");
+    let text = std::fs::read_to_string(&sidecar).map_err(|source| LoadError::Io { path: sidecar.clone(), source })?;
+    let card: ModelCard =
+        serde_json::from_str(&text).map_err(|source| LoadError::Card { path: sidecar.clone(), source })?;
+    if card.format != "cosma-model" {
+        return Err(LoadError::Format { path: sidecar, format: card.format });
+    }
+    let mut varmap = VarMap::new();
+    let model = Cosma::new(card.architecture, &mut Params::new(&varmap, 0, &Device::Cpu), threads)
+        .map_err(|source| LoadError::Weights { path: path.to_path_buf(), source })?;
+    varmap.load(path).map_err(|source| LoadError::Weights { path: path.to_path_buf(), source })?;
+    Ok((model, varmap, card))
+}
+
+/// Why a model file cannot be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    /// The sidecar cannot be read.
+    #[error("{path}: {source}")]
+    Io { path: std::path::PathBuf, source: std::io::Error },
+    /// The sidecar is not a model card.
+    #[error("{path}: not a cosma model card: {source}")]
+    Card { path: std::path::PathBuf, source: serde_json::Error },
+    /// The sidecar names another format.
+    #[error("{path}: format is {format:?}, expected \"cosma-model\"")]
+    Format { path: std::path::PathBuf, format: String },
+    /// The weights are missing or do not fit the architecture.
+    #[error("{path}: {source}")]
+    Weights { path: std::path::PathBuf, source: candle_core::Error },
+}
+
 /// Where the optimiser state of model file `path` lives.
 pub fn optimiser_path(path: &Path) -> std::path::PathBuf {
     path.with_extension("optim.safetensors")

@@ -12,6 +12,9 @@ use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+mod network;
+pub use network::{Schedule, TrainArgs};
+
 /// cosma: spectral CoSMA analysis of deforming semi-regular surface meshes.
 #[derive(Debug, Parser)]
 #[command(name = "cosma", version, about)]
@@ -62,6 +65,51 @@ pub enum Command {
         #[command(subcommand)]
         what: BenchCommand,
     },
+    /// Train the network on data in the GALLOP layout (published protocol:
+    /// horse and camel steps 0-33 with three rotations; validation on their
+    /// steps 34-47 and the unseen elephant).
+    Train {
+        /// Data directory (base/<c>.obj, runs/version_0/<c>/*.obj).
+        #[arg(long, default_value = "../shared/data/gallop")]
+        data: PathBuf,
+        #[command(flatten)]
+        train: TrainArgs,
+        /// Model file to write (safetensors; sidecar .json beside it).
+        #[arg(long, short, default_value = "models/gallop-r4.safetensors")]
+        out: PathBuf,
+        /// Resume from this model file (its .optim.safetensors beside it).
+        #[arg(long)]
+        resume: Option<PathBuf>,
+    },
+    /// Evaluate on a benchmark: `cosma eval gallop`.
+    Eval {
+        #[command(subcommand)]
+        what: EvalCommand,
+    },
+    /// Per-patch latents of one semi-regular mesh.
+    Encode {
+        /// Semi-regular mesh.
+        mesh: PathBuf,
+        /// Its base mesh.
+        #[arg(long)]
+        base: PathBuf,
+        /// Model file.
+        #[arg(long)]
+        model: PathBuf,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Mean and max squared distance from the vertices of A to the surface of B.
+    P2s {
+        /// Mesh whose vertices are measured.
+        a: PathBuf,
+        /// Mesh whose surface they are measured to.
+        b: PathBuf,
+        /// Print JSON (`{"mean": .., "max": ..}`).
+        #[arg(long)]
+        json: bool,
+    },
     /// Generate example meshes (an icosahedron and an open rail), refine them,
     /// read them back and show their semi-regular structure and patches.
     Demo {
@@ -71,6 +119,29 @@ pub enum Command {
         /// Refinement level.
         #[arg(long, default_value_t = 4)]
         level: u32,
+    },
+}
+
+/// Benchmarks `cosma eval` knows.
+#[derive(Debug, Subcommand)]
+pub enum EvalCommand {
+    /// The GALLOP table of the spectral CoSMA paper: without --model, trains
+    /// with the published protocol first.
+    Gallop {
+        /// GALLOP data directory.
+        #[arg(long, default_value = "../shared/data/gallop")]
+        data: PathBuf,
+        /// Evaluate this model instead of training one.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        #[command(flatten)]
+        train: TrainArgs,
+        /// Where a model trained here is written.
+        #[arg(long, default_value = "models/gallop-r4.safetensors")]
+        save: PathBuf,
+        /// Write the JSON report here.
+        #[arg(long)]
+        report: Option<PathBuf>,
     },
 }
 
@@ -94,6 +165,40 @@ pub enum BenchCommand {
         /// Print JSON.
         #[arg(long)]
         json: bool,
+    },
+    /// One Chebyshev layer, forward and backward: the fused custom op
+    /// against dense and index-based candle ops.
+    Cheb {
+        /// Patches per batch.
+        #[arg(long, default_value_t = 100)]
+        batch: usize,
+        /// Input channels.
+        #[arg(long, default_value_t = 32)]
+        cin: usize,
+        /// Output channels.
+        #[arg(long, default_value_t = 32)]
+        cout: usize,
+        /// Timed repetitions.
+        #[arg(long, default_value_t = 10)]
+        iterations: usize,
+        /// Threads.
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+    },
+    /// Encoding one timestep of a semi-regular mesh with a model.
+    Encode {
+        /// Model file.
+        #[arg(long, default_value = "models/gallop-r4.safetensors")]
+        model: PathBuf,
+        /// GALLOP data directory (the horse, step 0, is encoded).
+        #[arg(long, default_value = "../shared/data/gallop")]
+        data: PathBuf,
+        /// Timed repetitions.
+        #[arg(long, default_value_t = 50)]
+        iterations: usize,
+        /// Threads.
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
     },
     /// Training epochs of the paper's network on the GALLOP protocol.
     Train {
@@ -131,7 +236,23 @@ pub fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
+        Command::Bench { what: BenchCommand::Cheb { batch, cin, cout, iterations, threads } } => {
+            println!("{}", bench::cheb(batch, cin, cout, 6, iterations, threads)?);
+            Ok(())
+        }
+        Command::Bench { what: BenchCommand::Encode { model, data, iterations, threads } } => {
+            network::bench_encode(&model, &data, iterations, threads)
+        }
         Command::Demo { out, level } => demo(out, level),
+        Command::Train { data, train, out, resume } => {
+            network::check_resume(resume.as_deref(), &out)?;
+            network::train(&data, &train, &out, resume.as_deref())
+        }
+        Command::Eval { what: EvalCommand::Gallop { data, model, train, save, report } } => {
+            network::eval_gallop(&data, model.as_deref(), &train, &save, report.as_deref())
+        }
+        Command::Encode { mesh, base, model, json } => network::encode(&mesh, &base, &model, json),
+        Command::P2s { a, b, json } => network::p2s(&a, &b, json),
     }
 }
 

@@ -1,0 +1,307 @@
+//! The network commands: `train`, `eval gallop`, `encode`, `p2s`.
+
+use crate::gallop::{self, Gallop};
+use crate::mesh::io;
+use crate::model::codec::MeshCodec;
+use crate::model::train::{load_model, LrSchedule, TrainConfig, Trainer};
+use crate::model::{Cosma, ModelConfig};
+use crate::semireg::{ingest, PaddedLayout, Rotation};
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::Path;
+
+/// Learning-rate schedules on the command line.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum Schedule {
+    /// The published protocol: constant.
+    Constant,
+    /// 5 % linear warm-up, then cosine decay to 1 % of the peak.
+    Cosine,
+}
+
+/// Training options shared by `train` and `eval gallop`.
+#[derive(Debug, Clone, Args)]
+pub struct TrainArgs {
+    /// Epochs (in total when resuming).
+    #[arg(long, default_value_t = 150)]
+    pub epochs: usize,
+    /// Peak learning rate (published: 1e-4).
+    #[arg(long, default_value_t = 1e-4)]
+    pub lr: f64,
+    /// Patches per batch.
+    #[arg(long, default_value_t = 100)]
+    pub batch: usize,
+    /// Seed of the weights and the shuffling.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Learning-rate schedule.
+    #[arg(long, value_enum, default_value_t = Schedule::Constant)]
+    pub schedule: Schedule,
+    /// Threads (1 is reproducible bit for bit).
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// Train on rotation 0 only (no 120/240-degree augmentation).
+    #[arg(long)]
+    pub no_rotations: bool,
+}
+
+impl TrainArgs {
+    fn config(&self) -> TrainConfig {
+        TrainConfig {
+            epochs: self.epochs,
+            lr: self.lr,
+            batch: self.batch,
+            seed: self.seed,
+            shuffle: true,
+            schedule: match self.schedule {
+                Schedule::Constant => LrSchedule::Constant,
+                Schedule::Cosine => LrSchedule::Cosine { warmup: 0.05, final_factor: 0.01 },
+            },
+            threads: self.threads,
+        }
+    }
+
+    fn rotations(&self) -> Vec<Rotation> {
+        if self.no_rotations {
+            vec![Rotation::ALL[0]]
+        } else {
+            Rotation::ALL.to_vec()
+        }
+    }
+}
+
+fn load_data(dir: &Path) -> Result<Gallop> {
+    let t = std::time::Instant::now();
+    let g = Gallop::load(dir).with_context(|| format!("loading the GALLOP data from {}", dir.display()))?;
+    eprintln!("loaded {} components from {} in {:.1} s", g.animals.len(), dir.display(), t.elapsed().as_secs_f64());
+    Ok(g)
+}
+
+/// Trains (or resumes) on the published protocol, saving after every epoch.
+fn train_protocol(gallop: &Gallop, args: &TrainArgs, out: &Path, resume: Option<&Path>) -> Result<Trainer> {
+    let arch = ModelConfig::default();
+    let nodes = PaddedLayout::new(arch.level).network_map().len();
+    let (train, val) = gallop.protocol_data(&args.rotations(), nodes)?;
+    eprintln!("{} training and {} validation patches", train.len(), val.len());
+    let mut trainer = match resume {
+        Some(path) => {
+            let (_, _, card) = load_model(path, args.threads)?;
+            Trainer::resume(path, &card, Some(args.epochs))
+                .with_context(|| format!("resuming from {}", path.display()))?
+        }
+        None => Trainer::new(arch, args.config())?,
+    };
+    let data = serde_json::json!({
+        "dataset": "GALLOP (Sumner & Popovic 2004, semi-regular level 4 by Hahner et al.)",
+        "train": {"components": ["horse", "camel"], "timesteps": [0, gallop::SPLIT - 1], "rotations": args.rotations().len()},
+        "validation": {"horse_camel_timesteps": [gallop::SPLIT, gallop::STEPS - 1], "unseen": gallop::UNSEEN},
+        "train_patches": train.len(),
+        "validation_patches": val.len(),
+    });
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let total = trainer.config().epochs;
+    let batches = train.len().div_ceil(trainer.config().batch.max(1));
+    while trainer.epochs_done() < total {
+        let epoch = trainer.epochs_done() + 1;
+        let bar = ProgressBar::new(batches as u64);
+        bar.set_style(
+            ProgressStyle::with_template("epoch {prefix} [{bar:30}] {pos}/{len} {msg} eta {eta}")
+                .expect("valid template")
+                .progress_chars("=> "),
+        );
+        bar.set_prefix(format!("{epoch}/{total}"));
+        let stats = trainer.epoch(&train, &val, |b, _, loss| {
+            bar.set_position(b as u64);
+            bar.set_message(format!("loss {loss:.3e}"));
+        })?;
+        bar.finish_and_clear();
+        eprintln!(
+            "epoch {epoch}/{total}: train {:.4e}, validation {:.4e}, lr {:.2e}, {:.1} s + {:.1} s",
+            stats.train_loss, stats.val_loss, stats.lr, stats.train_seconds, stats.val_seconds
+        );
+        trainer.save(out, data.clone()).with_context(|| format!("saving {}", out.display()))?;
+    }
+    Ok(trainer)
+}
+
+/// `cosma train`.
+pub fn train(data: &Path, args: &TrainArgs, out: &Path, resume: Option<&Path>) -> Result<()> {
+    let gallop = load_data(data)?;
+    let t = train_protocol(&gallop, args, out, resume)?;
+    println!("trained {} epochs; model written to {} (+ .json sidecar)", t.epochs_done(), out.display());
+    Ok(())
+}
+
+/// `cosma eval gallop`.
+pub fn eval_gallop(
+    data: &Path,
+    model: Option<&Path>,
+    args: &TrainArgs,
+    save: &Path,
+    report: Option<&Path>,
+) -> Result<()> {
+    let gallop = load_data(data)?;
+    let (net, card, trained_here): (Cosma, _, bool) = match model {
+        Some(path) => {
+            let (m, _, card) = load_model(path, args.threads).with_context(|| format!("loading {}", path.display()))?;
+            (m, card, false)
+        }
+        None => {
+            let t = train_protocol(&gallop, args, save, None)?;
+            let (m, _, card) = load_model(save, args.threads)?;
+            drop(t);
+            (m, card, true)
+        }
+    };
+    let t = std::time::Instant::now();
+    let reports = gallop::evaluate(&gallop, &net)?;
+    let eval_seconds = t.elapsed().as_secs_f64();
+    let epochs = card.history.len();
+    let seconds_per_epoch = if epochs > 0 {
+        card.history.iter().map(|h| h.train_seconds + h.val_seconds).sum::<f64>() / epochs as f64
+    } else {
+        f64::NAN
+    };
+    println!("GALLOP test errors ({} epochs{}):", epochs, if trained_here { ", trained now" } else { "" });
+    println!(
+        "{:<10} {:>24} {:>14} {:>15} {:>15}",
+        "animal", "MSE (mean ± std)", "P2S vs GT", "published MSE", "published P2S*"
+    );
+    for r in &reports {
+        println!(
+            "{:<10} {:>11.6} ± {:>10.6} {:>14.6} {:>15.6} {:>15.6}",
+            r.animal, r.mse_mean, r.mse_std, r.p2s_mean, r.published_mse, r.published_p2s
+        );
+    }
+    println!(
+        "* published P2S is against the irregular original meshes, ours against the ground-truth semi-regular surface"
+    );
+    println!(
+        "seconds per epoch: {seconds_per_epoch:.1} (published: {} on a V100); evaluation {eval_seconds:.1} s",
+        gallop::PUBLISHED_SECONDS_PER_EPOCH
+    );
+    let json = serde_json::json!({
+        "animals": reports,
+        "epochs": epochs,
+        "seconds_per_epoch": seconds_per_epoch,
+        "published_seconds_per_epoch": gallop::PUBLISHED_SECONDS_PER_EPOCH,
+        "evaluation_seconds": eval_seconds,
+        "model": model.map(|p| p.display().to_string()).unwrap_or_else(|| save.display().to_string()),
+        "training": card.training,
+        "cosma_version": env!("CARGO_PKG_VERSION"),
+    });
+    if let Some(path) = report {
+        std::fs::write(path, serde_json::to_string_pretty(&json)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!("report written to {}", path.display());
+    }
+    Ok(())
+}
+
+/// `cosma encode`.
+pub fn encode(mesh_path: &Path, base_path: &Path, model: &Path, json: bool) -> Result<()> {
+    let mesh = io::read_mesh(mesh_path)?;
+    let base = io::read_mesh(base_path)?;
+    let structure = ingest(&mesh, &base, None)
+        .with_context(|| format!("{} is not semi-regular over {}", mesh_path.display(), base_path.display()))?;
+    let (net, _, _) = load_model(model, 1).with_context(|| format!("loading {}", model.display()))?;
+    let mut codec = MeshCodec::new(&net, &structure)?;
+    let positions: Vec<f32> = mesh.positions.iter().flat_map(|p| p.map(|x| x as f32)).collect();
+    let t = std::time::Instant::now();
+    let enc = codec.encode(&positions)?;
+    let seconds = t.elapsed().as_secs_f64();
+    let latents: Vec<&[f32]> = enc.latents.chunks(enc.latent).collect();
+    if json {
+        let means: Vec<&[f32]> = enc.means.chunks(3).collect();
+        println!(
+            "{}",
+            serde_json::json!({"patches": latents.len(), "latent": enc.latent, "latents": latents, "means": means})
+        );
+    } else {
+        println!(
+            "{}: {} patches x {} latent values ({:.2} ms)",
+            mesh_path.display(),
+            latents.len(),
+            enc.latent,
+            seconds * 1e3
+        );
+        for (p, z) in latents.iter().enumerate().take(5) {
+            println!("  patch {p}: {z:.4?}");
+        }
+        if latents.len() > 5 {
+            println!("  ... (--json prints all)");
+        }
+    }
+    Ok(())
+}
+
+/// `cosma p2s`.
+pub fn p2s(a: &Path, b: &Path, json: bool) -> Result<()> {
+    let (ma, mb) = (io::read_mesh(a)?, io::read_mesh(b)?);
+    let d = crate::mesh::p2s(&ma, &mb).with_context(|| format!("distances from {} to {}", a.display(), b.display()))?;
+    if json {
+        println!("{}", serde_json::json!({"mean": d.mean, "max": d.max}));
+    } else {
+        println!(
+            "squared distance from the {} vertices of {} to the surface of {}: mean {:.6e}, max {:.6e}",
+            d.count,
+            a.display(),
+            b.display(),
+            d.mean,
+            d.max
+        );
+    }
+    Ok(())
+}
+
+/// Rejects option combinations that make no sense.
+pub fn check_resume(resume: Option<&Path>, out: &Path) -> Result<()> {
+    if let Some(r) = resume {
+        if !r.exists() {
+            bail!("--resume {}: no such model file", r.display());
+        }
+        if r != out {
+            eprintln!("resuming from {} and writing to {}", r.display(), out.display());
+        }
+    }
+    Ok(())
+}
+
+/// `cosma bench encode`: one horse timestep through the encoder.
+pub fn bench_encode(model: &Path, data: &Path, iterations: usize, threads: usize) -> Result<()> {
+    let mesh_path = data.join("runs/version_0/horse/gallop-00.obj");
+    let mesh = io::read_mesh(&mesh_path)?;
+    let base = io::read_mesh(data.join("base/horse.obj"))?;
+    let structure = ingest(&mesh, &base, Some(4))?;
+    let (net, _, _) = load_model(model, threads).with_context(|| format!("loading {}", model.display()))?;
+    let mut codec = MeshCodec::new(&net, &structure)?;
+    let positions: Vec<f32> = mesh.positions.iter().flat_map(|p| p.map(|x| x as f32)).collect();
+    codec.encode(&positions)?;
+    let mut times: Vec<f64> = (0..iterations.max(1))
+        .map(|_| {
+            let t = std::time::Instant::now();
+            codec.encode(&positions).map(|_| t.elapsed().as_secs_f64() * 1e3)
+        })
+        .collect::<Result<_, _>>()?;
+    times.sort_by(f64::total_cmp);
+    let mut dec: Vec<f64> = Vec::new();
+    let enc = codec.encode(&positions)?;
+    for _ in 0..iterations.max(1) {
+        let t = std::time::Instant::now();
+        codec.decode(&enc)?;
+        dec.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    dec.sort_by(f64::total_cmp);
+    println!(
+        "encode one horse timestep ({} patches, {} thread(s)): {:.2} ms median, {:.2} ms min; decode {:.2} ms median",
+        codec.num_patches(),
+        threads,
+        times[times.len() / 2],
+        times[0],
+        dec[dec.len() / 2]
+    );
+    Ok(())
+}
