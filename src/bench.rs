@@ -242,7 +242,7 @@ pub fn cheb(
     let xv = Var::from_tensor(&Tensor::from_vec(x.clone(), (n, batch, cin), &dev)?)?;
     let wv = Var::from_tensor(&Tensor::from_vec(w, (k * cin, cout), &dev)?)?;
     let bv = Var::from_tensor(&Tensor::zeros(cout, candle_core::DType::F32, &dev)?)?;
-    let op = ChebOp { lap: std::sync::Arc::new(lap.clone()), k, elu: false, threads };
+    let op = ChebOp::new(std::sync::Arc::new(lap.clone()), k, false, threads);
     let fused =
         || -> candle_core::Result<Tensor> { xv.as_tensor().apply_op3(wv.as_tensor(), bv.as_tensor(), op.clone()) };
     // Dense: T_k = L T_{k-1} with L (n x n) against (n, batch * cin).

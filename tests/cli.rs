@@ -112,3 +112,55 @@ fn bad_input_names_the_file_and_line() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("is not semi-regular over"), "{err}");
 }
+
+#[test]
+fn p2s_of_a_mesh_to_itself_is_zero_and_to_a_coarser_one_is_not() {
+    let dir = tempfile::tempdir().unwrap();
+    demo(dir.path());
+    let fine = dir.path().join("icosahedron-level2.obj");
+    let base = dir.path().join("icosahedron-base.obj");
+    let json: Value =
+        serde_json::from_str(&ok(&["p2s", fine.to_str().unwrap(), fine.to_str().unwrap(), "--json"])).unwrap();
+    assert_eq!((json["mean"].as_f64(), json["max"].as_f64()), (Some(0.0), Some(0.0)));
+    // Midpoint subdivision stays on the base's flat faces: distance 0 too.
+    let json: Value =
+        serde_json::from_str(&ok(&["p2s", fine.to_str().unwrap(), base.to_str().unwrap(), "--json"])).unwrap();
+    assert!(json["max"].as_f64().unwrap() < 1e-20);
+    // A shifted copy is off the surface.
+    let mut moved = cosma::mesh::io::read_obj(&base).unwrap();
+    moved.positions.iter_mut().for_each(|p| p[0] += 0.5);
+    let moved_path = dir.path().join("moved.obj");
+    cosma::mesh::io::write_mesh(&moved_path, &moved, None).unwrap();
+    let json: Value =
+        serde_json::from_str(&ok(&["p2s", moved_path.to_str().unwrap(), base.to_str().unwrap(), "--json"])).unwrap();
+    assert!(json["mean"].as_f64().unwrap() > 1e-3);
+}
+
+#[test]
+fn encode_prints_one_latent_per_patch_with_the_shipped_model() {
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/gallop-r4.safetensors");
+    let dir = tempfile::tempdir().unwrap();
+    let text = ok(&["demo", "--out", dir.path().to_str().unwrap(), "--level", "4"]);
+    assert!(text.contains("level 4, 20 patches"));
+    let mesh = dir.path().join("icosahedron-level4.obj");
+    let base = dir.path().join("icosahedron-base.obj");
+    let out = ok(&[
+        "encode",
+        mesh.to_str().unwrap(),
+        "--base",
+        base.to_str().unwrap(),
+        "--model",
+        model.to_str().unwrap(),
+        "--json",
+    ]);
+    let json: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!((json["patches"].as_u64(), json["latent"].as_u64()), (Some(20), Some(10)));
+    let latents = json["latents"].as_array().unwrap();
+    assert_eq!(latents.len(), 20);
+    assert!(latents.iter().all(|z| z.as_array().unwrap().len() == 10));
+    // A missing model is an error naming the file.
+    let out =
+        cosma(&["encode", mesh.to_str().unwrap(), "--base", base.to_str().unwrap(), "--model", "nope.safetensors"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("nope"), "{err}");
+}

@@ -35,4 +35,4 @@ fn two_epochs_on_the_horse_lower_the_loss() {
 }
 
 /// The stated bound on the surface-aware validation loss after two epochs.
-const STATED: f64 = 1.5e-4;
+const STATED: f64 = 1.0e-4;

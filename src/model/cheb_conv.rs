@@ -44,7 +44,7 @@ impl ChebConv {
 
     /// A layer from existing weight `(k * cin, cout)` and bias `(cout)` tensors.
     pub fn from_parts(weight: Tensor, bias: Tensor, lap: Arc<Csr>, k: usize, elu: bool, threads: usize) -> Self {
-        Self { weight, bias, op: ChebOp { lap, k, elu, threads } }
+        Self { weight, bias, op: ChebOp::new(lap, k, elu, threads) }
     }
 
     /// Trainable parameters: `K * cin * cout + cout`.
@@ -117,7 +117,7 @@ mod tests {
         // T2 x = 2 L^ T1 x - x = 2 * (0.5, 0.25, 0.25) - (1,0,0) = (0, .5, .5).
         // Sum: (1, 0, 0).
         let dev = Device::Cpu;
-        let op = ChebOp { lap: Arc::new(cheb_laplacian(2)), k: 3, elu: false, threads: 1 };
+        let op = ChebOp::new(Arc::new(cheb_laplacian(2)), 3, false, 1);
         let x = Tensor::new(&[[[1f32]], [[0.0]], [[0.0]]], &dev).unwrap();
         let w = Tensor::new(&[[1f32], [1.0], [1.0]], &dev).unwrap();
         let b = Tensor::new(&[0f32], &dev).unwrap();
@@ -135,7 +135,7 @@ mod tests {
         let lap = cheb_laplacian(23);
         let dense = lap.to_dense();
         let (k, cin, cout, batch) = (6, 3, 4, 2);
-        let op = ChebOp { lap: Arc::new(lap), k, elu: false, threads: 2 };
+        let op = ChebOp::new(Arc::new(lap), k, false, 2);
         let n = 276;
         // Patch-major values, transposed to node-major for the op.
         let x: Vec<f32> = (0..batch * n * cin).map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0).collect();

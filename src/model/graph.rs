@@ -144,7 +144,7 @@ pub fn top_unpool(level: u32) -> Csr {
 /// the last row copies the row above (shifted left in its first half).
 pub fn middle_pad_source(level: u32) -> Vec<usize> {
     let [_, r, _] = level_rows(level);
-    let inner = |t: usize, c: usize| (2..=r - 2).contains(&t) && c >= 1 && c + 1 <= t;
+    let inner = |t: usize, c: usize| (2..=r - 2).contains(&t) && c >= 1 && c < t;
     fn resolve(r: usize, inner: &dyn Fn(usize, usize) -> bool, t: usize, c: usize) -> (usize, usize) {
         if inner(t, c) {
             return (t, c);
@@ -214,10 +214,10 @@ mod tests {
     #[test]
     fn laplacian_is_symmetric_with_zero_diagonal() {
         let d = cheb_laplacian(5).to_dense();
-        for i in 0..d.len() {
-            assert_eq!(d[i][i], 0.0);
-            for j in 0..d.len() {
-                assert_eq!(d[i][j], d[j][i]);
+        for (i, row) in d.iter().enumerate() {
+            assert_eq!(row[i], 0.0);
+            for (j, &v) in row.iter().enumerate() {
+                assert_eq!(v, d[j][i]);
             }
         }
         // Node 0 (degree 2) and node 1 (degree 4): -1/sqrt(8).

@@ -20,7 +20,7 @@ use super::profile::{timed, Kind};
 use super::sparse::{matmul, parallelism, Csr, Mat};
 use candle_core::{CpuStorage, CustomOp1, CustomOp3, Layout, Result, Shape, Tensor};
 use std::cell::RefCell;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 fn slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
     let data = s.as_slice::<f32>()?;
@@ -81,9 +81,42 @@ pub struct ChebOp {
     pub elu: bool,
     /// Threads for the products.
     pub threads: usize,
+    /// The basis of the last forward pass, keyed by the input's address, so
+    /// the backward that follows reuses it instead of recomputing it.
+    pub cache: Arc<Mutex<BasisCache>>,
+}
+
+/// See [`ChebOp::cache`].
+#[derive(Default)]
+pub struct BasisCache {
+    key: Option<(usize, usize)>,
+    basis: Vec<f32>,
 }
 
 impl ChebOp {
+    /// An op for `lap` of order `k`.
+    pub fn new(lap: Arc<Csr>, k: usize, elu: bool, threads: usize) -> Self {
+        Self { lap, k, elu, threads, cache: Arc::default() }
+    }
+
+    /// Keeps `basis` for input `x`; the previous cached buffer goes back to the pool.
+    fn remember(&self, x: &[f32], basis: Vec<f32>) {
+        let mut c = self.cache.lock().expect("basis cache lock");
+        c.key = Some((x.as_ptr() as usize, x.len()));
+        put(std::mem::replace(&mut c.basis, basis));
+    }
+
+    /// The cached basis of `x` if the last forward pass was on `x`.
+    fn recall(&self, x: &[f32]) -> Option<Vec<f32>> {
+        let mut c = self.cache.lock().expect("basis cache lock");
+        if c.key == Some((x.as_ptr() as usize, x.len())) {
+            c.key = None;
+            Some(std::mem::take(&mut c.basis))
+        } else {
+            None
+        }
+    }
+
     /// The basis as `k` consecutive node-major blocks `T_k x`, each
     /// `nodes * width` (a `(nodes * batch) x cin` matrix, ready for gemm).
     fn basis(&self, x: &[f32], width: usize) -> Vec<f32> {
@@ -165,7 +198,7 @@ impl CustomOp3 for ChebOp {
                 matmul(tk, wk, &mut out, true, parallelism(self.threads));
             }
         });
-        put(t);
+        self.remember(x, t);
         if self.elu {
             out.iter_mut().for_each(|v| {
                 if *v <= 0.0 {
@@ -197,7 +230,10 @@ impl CustomOp3 for ChebOp {
         } else {
             with_data(grad, |g| g.to_vec())?
         };
-        let t = with_data(x, |x| timed(Kind::Laplacian, || self.basis(x, batch * cin)))?;
+        // The input is alive (the graph holds it) and immutable, so a basis
+        // cached under its address was computed from exactly these values.
+        let t =
+            with_data(x, |x| self.recall(x).unwrap_or_else(|| timed(Kind::Laplacian, || self.basis(x, batch * cin))))?;
         let mut dw = vec![0f32; kc * cout];
         let mut gt = take(self.k * m * cin);
         with_data(w, |wd| {

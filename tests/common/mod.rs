@@ -30,4 +30,5 @@ pub fn gallop_dir(test: &str) -> Option<PathBuf> {
 }
 
 /// The three animals with their published patch counts.
+#[allow(dead_code)]
 pub const ANIMALS: [(&str, usize); 3] = [("horse", 115), ("camel", 100), ("elephant", 120)];
