@@ -10,6 +10,7 @@ fn main() -> std::process::ExitCode {
     if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
         std::env::set_var("CANDLE_NUM_THREADS", "1");
     }
+    tune_allocator();
     let cli = cosma::cli::Cli::parse();
     match cosma::cli::run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -17,5 +18,19 @@ fn main() -> std::process::ExitCode {
             eprintln!("cosma: {e:#}");
             std::process::ExitCode::FAILURE
         }
+    }
+}
+
+/// Training and encoding allocate and free buffers of megabytes per layer
+/// and batch. glibc serves those with mmap and unmaps them on free, so every
+/// batch paid page faults and zero-filling again (a sixth of training time).
+/// Keeping them on the heap lets freed buffers be reused.
+fn tune_allocator() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator thresholds; called before any
+    // other thread exists.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 1 << 30);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
     }
 }

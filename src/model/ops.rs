@@ -200,11 +200,7 @@ impl CustomOp3 for ChebOp {
         });
         self.remember(x, t);
         if self.elu {
-            out.iter_mut().for_each(|v| {
-                if *v <= 0.0 {
-                    *v = v.exp_m1();
-                }
-            });
+            elu_in_place(&mut out);
         }
         Ok((CpuStorage::F32(out), Shape::from((nodes, batch, cout))))
     }
@@ -268,6 +264,71 @@ impl CustomOp3 for ChebOp {
     }
 }
 
+/// [`elu`] over a buffer, compiled for AVX2 where the CPU has it.
+pub fn elu_in_place(v: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU supports the features the function is compiled for.
+        unsafe { elu_avx2(v) };
+        return;
+    }
+    v.iter_mut().for_each(|x| *x = elu(*x));
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn elu_avx2(v: &mut [f32]) {
+    v.iter_mut().for_each(|x| *x = elu(*x));
+}
+
+/// ELU with alpha 1: `x` for `x > 0`, `e^x - 1` otherwise.
+///
+/// libm's `expm1f` took a sixth of training time (one call per negative
+/// activation), so `e^x - 1` is computed here: a Taylor polynomial near 0
+/// (where `e^x - 1` loses digits), else `2^n e^r - 1` with
+/// `r = x - n ln 2` in `[-ln2/2, ln2/2]` and a degree-6 polynomial.
+/// Relative error below 4e-7 (a few f32 ulps) over `[-88, 0]`, tested
+/// against `exp_m1`.
+#[inline(always)]
+pub fn elu(x: f32) -> f32 {
+    // Branch-free (selects only), so the buffer loop vectorises.
+    let z = x.clamp(-87.0, 0.0);
+    // Near 0: x + x^2/2 + ... + x^9/9!, the first omitted term below 3e-10
+    // of the result for |x| < 0.5.
+    let t = 1.0 / 362_880.0;
+    let t = t * z + 1.0 / 40_320.0;
+    let t = t * z + 1.0 / 5040.0;
+    let t = t * z + 1.0 / 720.0;
+    let t = t * z + 1.0 / 120.0;
+    let t = t * z + 1.0 / 24.0;
+    let t = t * z + 1.0 / 6.0;
+    let t = t * z + 0.5;
+    let t = t * z + 1.0;
+    let small = t * z;
+    // Elsewhere: 2^n e^r - 1, r = z - n ln 2 in [-ln2/2, ln2/2]. Rounding by
+    // adding 1.5 * 2^23 avoids a call to roundf on baseline x86-64.
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    const SHIFTER: f32 = 12_582_912.0;
+    let n = (z * std::f32::consts::LOG2_E + SHIFTER) - SHIFTER;
+    let r = z - n * LN2_HI - n * LN2_LO;
+    let p = 1.0 / 720.0;
+    let p = p * r + 1.0 / 120.0;
+    let p = p * r + 1.0 / 24.0;
+    let p = p * r + 1.0 / 6.0;
+    let p = p * r + 0.5;
+    let p = p * r + 1.0;
+    let er = p * r + 1.0;
+    let scale = f32::from_bits(((n as i32 + 127).max(0) as u32) << 23);
+    let large = er * scale - 1.0;
+    let neg = if z > -0.5 { small } else { large };
+    if x > 0.0 {
+        x
+    } else {
+        neg
+    }
+}
+
 /// A constant linear map over the node axis, `(nin, batch, c) -> (nout,
 /// batch, c)`: pooling and unpooling. Backward applies the transpose.
 #[derive(Clone)]
@@ -307,5 +368,27 @@ impl CustomOp1 for NodeMap {
     fn bwd(&self, _arg: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
         let back = NodeMap { map: self.transpose.clone(), transpose: self.map.clone(), threads: self.threads };
         Ok(Some(grad.contiguous()?.apply_op1(back)?))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::elu;
+
+    #[test]
+    fn fast_elu_matches_exp_m1() {
+        let mut worst = 0f64;
+        let mut x = -88.0f32;
+        while x < 3.0 {
+            let want = if x > 0.0 { x as f64 } else { (x as f64).exp_m1() };
+            let got = elu(x) as f64;
+            let rel = (got - want).abs() / want.abs().max(1e-30);
+            worst = worst.max(rel);
+            x += 0.00137;
+        }
+        assert!(worst < 4e-7, "worst relative error {worst:e}");
+        assert_eq!(elu(0.0), 0.0);
+        assert_eq!(elu(-1000.0), -1.0);
+        assert_eq!(elu(2.5), 2.5);
     }
 }

@@ -120,19 +120,11 @@ impl Csr {
     pub fn apply_rows(&self, x: &[f32], width: usize, out: &mut [f32], scale: f32, sub: &[f32], threads: usize) {
         debug_assert_eq!(x.len(), self.cols * width);
         debug_assert_eq!(out.len(), self.rows() * width);
+        let kernel = row_kernel();
         let row = |i: usize, o: &mut [f32]| {
-            o.fill(0.0);
-            for (c, v) in self.row(i) {
-                let v = scale * v;
-                for (d, s) in o.iter_mut().zip(&x[c * width..(c + 1) * width]) {
-                    *d += v * s;
-                }
-            }
-            if !sub.is_empty() {
-                for (d, s) in o.iter_mut().zip(&sub[i * width..(i + 1) * width]) {
-                    *d -= s;
-                }
-            }
+            let (a, b) = (self.row_start[i] as usize, self.row_start[i + 1] as usize);
+            let sub = if sub.is_empty() { &[][..] } else { &sub[i * width..(i + 1) * width] };
+            kernel(&self.col[a..b], &self.val[a..b], x, width, o, scale, sub);
         };
         if threads > 1 && width * self.nnz() > 1 << 16 {
             use rayon::prelude::*;
@@ -148,6 +140,53 @@ impl Csr {
         self.apply_strided(batch, width, x, width, self.cols * width, &mut out, width, self.rows() * width, 1.0);
         out
     }
+}
+
+/// One output row of [`Csr::apply_rows`]: `o = scale * sum_c v_c x_c - sub`.
+type RowKernel = fn(&[u32], &[f32], &[f32], usize, &mut [f32], f32, &[f32]);
+
+#[inline(always)]
+fn row_generic(cols: &[u32], vals: &[f32], x: &[f32], width: usize, o: &mut [f32], scale: f32, sub: &[f32]) {
+    o.fill(0.0);
+    for (&c, &v) in cols.iter().zip(vals) {
+        let v = scale * v;
+        let c = c as usize;
+        for (d, s) in o.iter_mut().zip(&x[c * width..(c + 1) * width]) {
+            *d += v * s;
+        }
+    }
+    if !sub.is_empty() {
+        for (d, s) in o.iter_mut().zip(sub) {
+            *d -= s;
+        }
+    }
+}
+
+fn row_portable(cols: &[u32], vals: &[f32], x: &[f32], width: usize, o: &mut [f32], scale: f32, sub: &[f32]) {
+    row_generic(cols, vals, x, width, o, scale, sub)
+}
+
+/// The same loop compiled for AVX2 and FMA: the crate is built for the
+/// baseline x86-64 (SSE2), which would leave half the vector width unused
+/// on the machines this runs on. Chosen at run time by [`row_kernel`].
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn row_avx2(cols: &[u32], vals: &[f32], x: &[f32], width: usize, o: &mut [f32], scale: f32, sub: &[f32]) {
+    row_generic(cols, vals, x, width, o, scale, sub)
+}
+
+#[cfg(target_arch = "x86_64")]
+fn row_avx2_safe(cols: &[u32], vals: &[f32], x: &[f32], width: usize, o: &mut [f32], scale: f32, sub: &[f32]) {
+    // SAFETY: only handed out by `row_kernel` after checking the CPU has AVX2 and FMA.
+    unsafe { row_avx2(cols, vals, x, width, o, scale, sub) }
+}
+
+fn row_kernel() -> RowKernel {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+        return row_avx2_safe;
+    }
+    row_portable
 }
 
 /// How many threads the dense kernels use (1 makes training reproducible).
