@@ -217,6 +217,9 @@ pub enum BenchCommand {
     },
 }
 
+/// The model the commands use when none is named.
+pub const DEFAULT_MODEL: &str = "models/gallop-r4.safetensors";
+
 /// Runs one parsed command.
 pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
@@ -481,6 +484,7 @@ fn demo(out: Option<PathBuf>, level: u32) -> Result<()> {
         print_report(&report);
         let b = bench::patches(&read_back, &read(&base_path)?, 50)?;
         println!("  extracting all padded patches (3 rotations) of one timestep: {:.1} us", b.extract_us);
+        network::demo_encode(&sr2, &read_back, Path::new(DEFAULT_MODEL))?;
         println!("  wrote {}, {}, {}", base_path.display(), vtk_path.display(), ply_path.display());
         println!();
     }

@@ -305,3 +305,42 @@ pub fn bench_encode(model: &Path, data: &Path, iterations: usize, threads: usize
     );
     Ok(())
 }
+
+/// The demo's network step: encode a generated mesh with the shipped model
+/// and reconstruct it (skipped with a note when the model is not there).
+pub fn demo_encode(structure: &crate::semireg::SemiRegular, mesh: &crate::mesh::TriMesh, model: &Path) -> Result<()> {
+    if !model.exists() {
+        println!("  (no model at {}: run from the repository root to encode with it)", model.display());
+        return Ok(());
+    }
+    let (net, _, card) = load_model(model, 1).with_context(|| format!("loading {}", model.display()))?;
+    if net.config().level != structure.level() {
+        println!(
+            "  ({} reads level-{} patches; this mesh is level {})",
+            model.display(),
+            net.config().level,
+            structure.level()
+        );
+        return Ok(());
+    }
+    let mut codec = MeshCodec::new(&net, structure)?;
+    let positions: Vec<f32> = mesh.positions.iter().flat_map(|p| p.map(|x| x as f32)).collect();
+    let t = std::time::Instant::now();
+    let enc = codec.encode(&positions)?;
+    let encode_ms = t.elapsed().as_secs_f64() * 1e3;
+    let back = codec.decode(&enc)?;
+    let mse = back
+        .chunks_exact(3)
+        .zip(positions.chunks_exact(3))
+        .map(|(a, b)| (0..3).map(|c| ((a[c] - b[c]) as f64).powi(2)).sum::<f64>())
+        .sum::<f64>()
+        / mesh.num_vertices() as f64;
+    println!(
+        "  encoded with {} ({} epochs on GALLOP): {} patches x {} latents in {encode_ms:.1} ms; decoded vertex MSE {mse:.2e}",
+        model.display(),
+        card.epochs_done,
+        codec.num_patches(),
+        enc.latent
+    );
+    Ok(())
+}
