@@ -34,6 +34,7 @@ pub const PUBLISHED_SECONDS_PER_EPOCH: f64 = 13.9;
 
 /// Why the GALLOP data cannot be used.
 #[derive(Debug, thiserror::Error)]
+#[allow(missing_docs)] // variant fields are named in the messages
 pub enum GallopError {
     /// A mesh file is missing or malformed.
     #[error(transparent)]
@@ -173,6 +174,7 @@ pub struct AnimalReport {
 
 /// Why an evaluation failed.
 #[derive(Debug, thiserror::Error)]
+#[allow(missing_docs)] // variant fields are named in the messages
 pub enum EvalError {
     /// Encoding or decoding failed.
     #[error(transparent)]

@@ -15,6 +15,8 @@
 //! - [`cli`]: the commands of the `cosma` binary (argument types and their
 //!   execution; `main.rs` only parses and calls).
 
+#![warn(missing_docs)]
+
 pub mod bench;
 pub mod cli;
 pub mod example;

@@ -19,6 +19,7 @@ pub use network::{Schedule, TrainArgs};
 #[derive(Debug, Parser)]
 #[command(name = "cosma", version, about)]
 pub struct Cli {
+    /// The command to run.
     #[command(subcommand)]
     pub command: Command,
 }
@@ -62,6 +63,7 @@ pub enum Command {
     },
     /// Time the hot paths and print the figures.
     Bench {
+        /// What to time.
         #[command(subcommand)]
         what: BenchCommand,
     },
@@ -72,6 +74,7 @@ pub enum Command {
         /// Data directory (base/<c>.obj, runs/version_0/<c>/*.obj).
         #[arg(long, default_value = "../shared/data/gallop")]
         data: PathBuf,
+        /// Training options.
         #[command(flatten)]
         train: TrainArgs,
         /// Model file to write (safetensors; sidecar .json beside it).
@@ -83,6 +86,7 @@ pub enum Command {
     },
     /// Evaluate on a benchmark: `cosma eval gallop`.
     Eval {
+        /// Which benchmark.
         #[command(subcommand)]
         what: EvalCommand,
     },
@@ -134,6 +138,7 @@ pub enum EvalCommand {
         /// Evaluate this model instead of training one.
         #[arg(long)]
         model: Option<PathBuf>,
+        /// Training options.
         #[command(flatten)]
         train: TrainArgs,
         /// Where a model trained here is written.

@@ -29,6 +29,7 @@ use super::{MeshError, TriMesh};
 
 /// Why a distance could not be computed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[allow(missing_docs)] // variant fields are named in the messages
 pub enum DistanceError {
     /// The mesh whose surface is measured against is not valid.
     #[error("surface mesh: {0}")]

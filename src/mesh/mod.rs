@@ -30,6 +30,7 @@ pub struct TriMesh {
 
 /// Why a mesh is not valid: found by [`TriMesh::validate`], named by element.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[allow(missing_docs)] // variant fields are named in the messages
 pub enum MeshError {
     /// A face refers to a vertex that does not exist.
     #[error("face {face} uses vertex {index}, mesh has {len} vertices")]

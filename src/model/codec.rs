@@ -9,6 +9,7 @@ use candle_core::{Device, Tensor};
 
 /// Why a mesh cannot be encoded or decoded.
 #[derive(Debug, thiserror::Error)]
+#[allow(missing_docs)] // variant fields are named in the messages
 pub enum CodecError {
     /// The structure does not fit the model, or buffers have wrong sizes.
     #[error(transparent)]

@@ -427,6 +427,7 @@ pub fn load_model(path: &Path, threads: usize) -> std::result::Result<(Cosma, Va
 
 /// Why a model file cannot be loaded.
 #[derive(Debug, thiserror::Error)]
+#[allow(missing_docs)] // variant fields are named in the messages
 pub enum LoadError {
     /// The sidecar cannot be read.
     #[error("{path}: {source}")]

@@ -41,6 +41,7 @@ pub const LEVELS: std::ops::RangeInclusive<u32> = 1..=5;
 /// Why a mesh is not a semi-regular mesh over a base mesh, or a request
 /// cannot be met.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[allow(missing_docs)] // variant fields are named in the messages
 pub enum SemiRegError {
     /// The refinement level is outside [`LEVELS`].
     #[error("refinement level {0} is out of range (1 to 5)")]

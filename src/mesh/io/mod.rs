@@ -34,6 +34,7 @@ pub use vtk::write_vtk;
 
 /// Why a mesh file could not be read or written.
 #[derive(Debug, thiserror::Error)]
+#[allow(missing_docs)] // variant fields are named in the messages
 pub enum IoError {
     /// The file system failed (open, read, create, write).
     #[error("{}: {source}", path.display())]
