@@ -145,7 +145,7 @@ pub fn train(gallop: &crate::gallop::Gallop, epochs: usize, threads: usize) -> a
     use crate::model::{profile, train::TrainConfig, train::Trainer, ModelConfig};
     let arch = ModelConfig::default();
     let nodes = crate::semireg::PaddedLayout::new(arch.level).network_map().len();
-    let (train, val) = gallop.protocol_data(&Rotation::ALL, nodes)?;
+    let (train, val) = gallop.protocol_data(&Rotation::ALL, nodes, &crate::gallop::Split::default())?;
     let mut trainer = Trainer::new(arch, TrainConfig { epochs, threads, ..TrainConfig::default() })?;
     profile::reset();
     let mut last = None;

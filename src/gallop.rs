@@ -103,14 +103,31 @@ impl Animal {
         Ok(Self { name: name.to_string(), base, structure: structure.expect("at least one step"), faces, steps })
     }
 
-    /// Whether timestep `t` is a test timestep under the published protocol.
-    pub fn is_test(&self, t: usize) -> bool {
-        self.name == UNSEEN || t >= SPLIT
+    /// Whether timestep `t` is a test timestep under `split`.
+    pub fn is_test(&self, t: usize, split: &Split) -> bool {
+        split.unseen.iter().any(|u| *u == self.name) || t >= split.first_test_step
     }
 
-    /// The test timesteps.
-    pub fn test_steps(&self) -> Vec<usize> {
-        (0..self.steps.len()).filter(|&t| self.is_test(t)).collect()
+    /// The test timesteps under `split`.
+    pub fn test_steps(&self, split: &Split) -> Vec<usize> {
+        (0..self.steps.len()).filter(|&t| self.is_test(t, split)).collect()
+    }
+}
+
+/// Which timesteps train and which test: components in `unseen` only
+/// test; the others train on steps before `first_test_step` and test on the
+/// rest. The default is the published protocol.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Split {
+    /// Components the network never trains on.
+    pub unseen: Vec<String>,
+    /// First test timestep of the other components.
+    pub first_test_step: usize,
+}
+
+impl Default for Split {
+    fn default() -> Self {
+        Self { unseen: vec![UNSEEN.to_string()], first_test_step: SPLIT }
     }
 }
 
@@ -131,18 +148,23 @@ impl Gallop {
         Ok(Self { animals: names.iter().map(|a| Animal::load(dir, a)).collect::<Result<_, _>>()? })
     }
 
-    /// Training and test patches of the published protocol (every rotation
-    /// in `rotations`): train = horse and camel steps 0..34, test = their
-    /// steps 34..48 and the whole elephant. With all three rotations: 21,930
-    /// and 26,310 patches.
-    pub fn protocol_data(&self, rotations: &[Rotation], nodes: usize) -> Result<(PatchData, PatchData), SemiRegError> {
+    /// Training and test patches under `split` (every rotation in
+    /// `rotations`). The published protocol (the default split): train =
+    /// horse and camel steps 0..34, test = their steps 34..48 and the whole
+    /// elephant; with all three rotations 21,930 and 26,310 patches.
+    pub fn protocol_data(
+        &self,
+        rotations: &[Rotation],
+        nodes: usize,
+        split: &Split,
+    ) -> Result<(PatchData, PatchData), SemiRegError> {
         let (mut train, mut test) = (PatchData::new(nodes), PatchData::new(nodes));
         let mut scratch = Vec::new();
         for a in &self.animals {
             for &r in rotations {
                 let set = PatchSet::new(&a.structure, r);
                 for (t, pos) in a.steps.iter().enumerate() {
-                    let data = if a.is_test(t) { &mut test } else { &mut train };
+                    let data = if a.is_test(t, split) { &mut test } else { &mut train };
                     data.push_timestep(&set, pos, &mut scratch)?;
                 }
             }
@@ -184,16 +206,16 @@ pub enum EvalError {
     Distance(#[from] crate::mesh::DistanceError),
 }
 
-/// Reconstructs every test timestep of every animal with `model` (rotation
-/// 0, as the published evaluation) and measures the errors.
-pub fn evaluate(gallop: &Gallop, model: &crate::model::Cosma) -> Result<Vec<AnimalReport>, EvalError> {
+/// Reconstructs every test timestep (under `split`) of every animal with
+/// `model` (rotation 0, as the published evaluation) and measures the errors.
+pub fn evaluate(gallop: &Gallop, model: &crate::model::Cosma, split: &Split) -> Result<Vec<AnimalReport>, EvalError> {
     let mut reports = Vec::new();
     for a in &gallop.animals {
         let mut codec = crate::model::codec::MeshCodec::new(model, &a.structure)?;
         let mut errors = Vec::new();
         let mut p2s_sum = 0.0;
         let mut p2s_count = 0usize;
-        let steps = a.test_steps();
+        let steps = a.test_steps(split);
         for &t in &steps {
             let truth = &a.steps[t];
             let pred = codec.reconstruct(truth)?;

@@ -3,7 +3,7 @@
 
 mod common;
 
-use cosma::gallop::Gallop;
+use cosma::gallop::{Gallop, Split};
 use cosma::model::train::{LrSchedule, TrainConfig, Trainer};
 use cosma::model::ModelConfig;
 use cosma::semireg::{PaddedLayout, Rotation};
@@ -14,7 +14,7 @@ fn two_epochs_on_the_horse_lower_the_loss() {
     let horse = Gallop::load_components(&dir, &["horse"]).unwrap();
     let nodes = PaddedLayout::new(4).network_map().len();
     // Horse only: steps 0..34 train (3,910 patches), 34..48 validate.
-    let (train, val) = horse.protocol_data(&[Rotation::ALL[0]], nodes).unwrap();
+    let (train, val) = horse.protocol_data(&[Rotation::ALL[0]], nodes, &Split::default()).unwrap();
     assert_eq!((train.len(), val.len()), (115 * 34, 115 * 14));
     let config = TrainConfig {
         epochs: 2,

@@ -13,7 +13,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 mod network;
-pub use network::{Schedule, TrainArgs};
+pub use network::{DataArgs, Schedule, TrainArgs};
 
 /// cosma: spectral CoSMA analysis of deforming semi-regular surface meshes.
 #[derive(Debug, Parser)]
@@ -71,9 +71,9 @@ pub enum Command {
     /// horse and camel steps 0-33 with three rotations; validation on their
     /// steps 34-47 and the unseen elephant).
     Train {
-        /// Data directory (base/<c>.obj, runs/version_0/<c>/*.obj).
-        #[arg(long, default_value = "../shared/data/gallop")]
-        data: PathBuf,
+        /// Data and split.
+        #[command(flatten)]
+        data: DataArgs,
         /// Training options.
         #[command(flatten)]
         train: TrainArgs,
@@ -132,9 +132,9 @@ pub enum EvalCommand {
     /// The GALLOP table of the spectral CoSMA paper: without --model, trains
     /// with the published protocol first.
     Gallop {
-        /// GALLOP data directory.
-        #[arg(long, default_value = "../shared/data/gallop")]
-        data: PathBuf,
+        /// Data and split (default: the published protocol).
+        #[command(flatten)]
+        data: DataArgs,
         /// Evaluate this model instead of training one.
         #[arg(long)]
         model: Option<PathBuf>,

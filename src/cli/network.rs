@@ -20,6 +20,43 @@ pub enum Schedule {
     Cosine,
 }
 
+/// Which data and which split, shared by `train` and `eval gallop`.
+#[derive(Debug, Clone, Args)]
+pub struct DataArgs {
+    /// Data directory in the GALLOP layout (base/<c>.obj, runs/version_0/<c>/*.obj).
+    #[arg(long, default_value = "../shared/data/gallop")]
+    pub data: std::path::PathBuf,
+    /// Components to load.
+    #[arg(long, value_delimiter = ',', default_value = "horse,camel,elephant")]
+    pub components: Vec<String>,
+    /// Components used only for testing (never trained on).
+    #[arg(long, value_delimiter = ',', default_value = "elephant")]
+    pub unseen: Vec<String>,
+    /// First test timestep of the other components (the published 70 %: 34).
+    #[arg(long, default_value_t = gallop::SPLIT)]
+    pub split: usize,
+}
+
+impl DataArgs {
+    fn split(&self) -> gallop::Split {
+        gallop::Split { unseen: self.unseen.clone(), first_test_step: self.split }
+    }
+
+    fn load(&self) -> Result<Gallop> {
+        let t = std::time::Instant::now();
+        let names: Vec<&str> = self.components.iter().map(String::as_str).collect();
+        let g = Gallop::load_components(&self.data, &names)
+            .with_context(|| format!("loading {names:?} from {}", self.data.display()))?;
+        eprintln!(
+            "loaded {} components from {} in {:.1} s",
+            g.animals.len(),
+            self.data.display(),
+            t.elapsed().as_secs_f64()
+        );
+        Ok(g)
+    }
+}
+
 /// Training options shared by `train` and `eval gallop`.
 #[derive(Debug, Clone, Args)]
 pub struct TrainArgs {
@@ -71,18 +108,24 @@ impl TrainArgs {
     }
 }
 
-fn load_data(dir: &Path) -> Result<Gallop> {
-    let t = std::time::Instant::now();
-    let g = Gallop::load(dir).with_context(|| format!("loading the GALLOP data from {}", dir.display()))?;
-    eprintln!("loaded {} components from {} in {:.1} s", g.animals.len(), dir.display(), t.elapsed().as_secs_f64());
-    Ok(g)
-}
-
-/// Trains (or resumes) on the published protocol, saving after every epoch.
-fn train_protocol(gallop: &Gallop, args: &TrainArgs, out: &Path, resume: Option<&Path>) -> Result<Trainer> {
+/// Trains (or resumes) under `split`, saving after every epoch.
+fn train_protocol(
+    gallop: &Gallop,
+    split: &gallop::Split,
+    args: &TrainArgs,
+    out: &Path,
+    resume: Option<&Path>,
+) -> Result<Trainer> {
     let arch = ModelConfig::default();
     let nodes = PaddedLayout::new(arch.level).network_map().len();
-    let (train, val) = gallop.protocol_data(&args.rotations(), nodes)?;
+    let (train, val) = gallop.protocol_data(&args.rotations(), nodes, split)?;
+    if train.is_empty() {
+        bail!(
+            "the split leaves no training timesteps (unseen {:?}, first test step {})",
+            split.unseen,
+            split.first_test_step
+        );
+    }
     eprintln!("{} training and {} validation patches", train.len(), val.len());
     let mut trainer = match resume {
         Some(path) => {
@@ -92,10 +135,12 @@ fn train_protocol(gallop: &Gallop, args: &TrainArgs, out: &Path, resume: Option<
         }
         None => Trainer::new(arch, args.config())?,
     };
+    let components: Vec<&str> = gallop.animals.iter().map(|a| a.name.as_str()).collect();
     let data = serde_json::json!({
-        "dataset": "GALLOP (Sumner & Popovic 2004, semi-regular level 4 by Hahner et al.)",
-        "train": {"components": ["horse", "camel"], "timesteps": [0, gallop::SPLIT - 1], "rotations": args.rotations().len()},
-        "validation": {"horse_camel_timesteps": [gallop::SPLIT, gallop::STEPS - 1], "unseen": gallop::UNSEEN},
+        "dataset": "GALLOP layout (the GALLOP set: Sumner & Popovic 2004, semi-regular level 4 by Hahner et al.)",
+        "components": components,
+        "split": split,
+        "rotations": args.rotations().len(),
         "train_patches": train.len(),
         "validation_patches": val.len(),
     });
@@ -128,36 +173,37 @@ fn train_protocol(gallop: &Gallop, args: &TrainArgs, out: &Path, resume: Option<
 }
 
 /// `cosma train`.
-pub fn train(data: &Path, args: &TrainArgs, out: &Path, resume: Option<&Path>) -> Result<()> {
-    let gallop = load_data(data)?;
-    let t = train_protocol(&gallop, args, out, resume)?;
+pub fn train(data: &DataArgs, args: &TrainArgs, out: &Path, resume: Option<&Path>) -> Result<()> {
+    let gallop = data.load()?;
+    let t = train_protocol(&gallop, &data.split(), args, out, resume)?;
     println!("trained {} epochs; model written to {} (+ .json sidecar)", t.epochs_done(), out.display());
     Ok(())
 }
 
 /// `cosma eval gallop`.
 pub fn eval_gallop(
-    data: &Path,
+    data: &DataArgs,
     model: Option<&Path>,
     args: &TrainArgs,
     save: &Path,
     report: Option<&Path>,
 ) -> Result<()> {
-    let gallop = load_data(data)?;
+    let gallop = data.load()?;
+    let split = data.split();
     let (net, card, trained_here): (Cosma, _, bool) = match model {
         Some(path) => {
             let (m, _, card) = load_model(path, args.threads).with_context(|| format!("loading {}", path.display()))?;
             (m, card, false)
         }
         None => {
-            let t = train_protocol(&gallop, args, save, None)?;
+            let t = train_protocol(&gallop, &split, args, save, None)?;
             let (m, _, card) = load_model(save, args.threads)?;
             drop(t);
             (m, card, true)
         }
     };
     let t = std::time::Instant::now();
-    let reports = gallop::evaluate(&gallop, &net)?;
+    let reports = gallop::evaluate(&gallop, &net, &split)?;
     let eval_seconds = t.elapsed().as_secs_f64();
     let epochs = card.history.len();
     let seconds_per_epoch = if epochs > 0 {
@@ -191,6 +237,7 @@ pub fn eval_gallop(
         "evaluation_seconds": eval_seconds,
         "model": model.map(|p| p.display().to_string()).unwrap_or_else(|| save.display().to_string()),
         "training": card.training,
+        "split": split,
         "cosma_version": env!("CARGO_PKG_VERSION"),
     });
     if let Some(path) = report {
