@@ -105,7 +105,7 @@ impl Animal {
 
     /// Whether timestep `t` is a test timestep under `split`.
     pub fn is_test(&self, t: usize, split: &Split) -> bool {
-        split.unseen.iter().any(|u| *u == self.name) || t >= split.first_test_step
+        split.unseen.contains(&self.name) || t >= split.first_test_step
     }
 
     /// The test timesteps under `split`.

@@ -7,6 +7,8 @@
 
 pub mod distance;
 pub mod io;
+#[cfg(test)]
+pub(crate) mod test_meshes;
 mod topology;
 
 pub use distance::{p2s, p2s_symmetric, ClosestPoint, DistanceError, P2s, P2sSymmetric, Surface};
@@ -112,9 +114,7 @@ impl TriMesh {
 mod tests {
     use super::*;
 
-    fn tri() -> TriMesh {
-        TriMesh { positions: vec![[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], faces: vec![[0, 1, 2]] }
-    }
+    use super::test_meshes::triangle as tri;
 
     #[test]
     fn validate_accepts_a_triangle() {

@@ -296,8 +296,8 @@ fn check_coverage(
 #[cfg(test)]
 mod tests {
     use super::super::subdivide;
-    use super::super::test_meshes::*;
     use super::*;
+    use crate::mesh::test_meshes::*;
 
     #[test]
     fn ingest_recovers_the_subdivision_grids() {

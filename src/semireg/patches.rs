@@ -465,8 +465,8 @@ impl PatchSet {
 mod tests {
     use super::super::lattice::{grid_len, grid_weights};
     use super::super::subdivide;
-    use super::super::test_meshes::*;
     use super::*;
+    use crate::mesh::test_meshes::*;
     use crate::mesh::TriMesh;
     use std::collections::HashSet;
 

@@ -76,8 +76,8 @@ fn refine_grids(old: &[u32], n: usize, mid: &impl Fn(u32, u32) -> u32) -> Vec<u3
 
 #[cfg(test)]
 mod tests {
-    use super::super::test_meshes::*;
     use super::*;
+    use crate::mesh::test_meshes::*;
     use std::collections::HashSet;
 
     /// V, E, F after one round: V' = V + E, E' = 2E + 3F, F' = 4F.

@@ -300,9 +300,7 @@ fn one_line(msg: &str, max_chars: usize) -> String {
 mod tests {
     use super::*;
 
-    fn tri() -> TriMesh {
-        TriMesh { positions: vec![[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], faces: vec![[0, 1, 2]] }
-    }
+    use crate::mesh::test_meshes::triangle as tri;
 
     #[test]
     fn format_follows_extension_case_insensitively() {
