@@ -127,6 +127,9 @@ fn train_protocol(
         );
     }
     eprintln!("{} training and {} validation patches", train.len(), val.len());
+    if val.is_empty() {
+        eprintln!("no validation timesteps under this split: validation losses are reported as NaN");
+    }
     let mut trainer = match resume {
         Some(path) => {
             let (_, _, card) = load_model(path, args.threads)?;
