@@ -79,15 +79,10 @@ impl<'a> MeshCodec<'a> {
         let (p, l) = (self.set.num_patches(), self.set.padded_len());
         self.scratch.resize(p * l * 3, 0.0);
         self.set.gather_centred(positions, 3, &mut self.scratch, means)?;
-        let map = self.set.layout().network_map();
         self.input.clear();
-        for q in 0..p {
-            for &s in map {
-                let s = q * l + s as usize;
-                self.input.extend_from_slice(&self.scratch[3 * s..3 * s + 3]);
-            }
-        }
-        Ok(Tensor::from_slice(&self.input, (p, map.len(), 3), &self.device)?)
+        self.set.to_network_order(&self.scratch, 3, &mut self.input);
+        let nodes = self.set.layout().network_map().len();
+        Ok(Tensor::from_slice(&self.input, (p, nodes, 3), &self.device)?)
     }
 
     /// Latents of every patch of one timestep (`positions`: vertices x 3).

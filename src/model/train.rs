@@ -76,16 +76,8 @@ impl PatchData {
         let start = self.means.len();
         self.means.resize(start + p * 3, 0.0);
         set.gather_centred(positions, 3, scratch, &mut self.means[start..])?;
-        let weights = set.loss_weights();
-        self.inputs.reserve(p * self.nodes * 3);
-        self.weights.reserve(p * self.nodes);
-        for q in 0..p {
-            for &s in map {
-                let s = q * l + s as usize;
-                self.inputs.extend_from_slice(&scratch[3 * s..3 * s + 3]);
-                self.weights.push(weights[s]);
-            }
-        }
+        set.to_network_order(scratch, 3, &mut self.inputs);
+        set.to_network_order(&set.loss_weights(), 1, &mut self.weights);
         Ok(())
     }
 

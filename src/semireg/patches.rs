@@ -423,6 +423,20 @@ impl PatchSet {
         Ok(())
     }
 
+    /// Appends per-patch values in stored order (`patches * padded_len *
+    /// channels`) to `out` in the network's node order (`patches * nodes *
+    /// channels`, see [`PaddedLayout::network_map`]).
+    pub fn to_network_order(&self, stored: &[f32], channels: usize, out: &mut Vec<f32>) {
+        let (l, map) = (self.layout.len(), self.layout.network_map());
+        out.reserve(self.num_patches() * map.len() * channels);
+        for patch in stored.chunks_exact(l * channels) {
+            for &s in map {
+                let s = s as usize * channels;
+                out.extend_from_slice(&patch[s..s + channels]);
+            }
+        }
+    }
+
     /// Per-patch values on the grid nodes (`patches * unpadded_len *
     /// channels`, stored order) back to one value per mesh vertex, averaging
     /// over the patches that share a vertex. `out` = `vertices * channels`.
