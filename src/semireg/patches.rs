@@ -733,6 +733,26 @@ mod tests {
     }
 
     #[test]
+    fn network_order_reads_the_mapped_stored_nodes() {
+        let (sr, _) = subdivide(&two_triangles(), 1).unwrap();
+        let ps = PatchSet::new(&sr, Rotation(0));
+        let (l, map) = (ps.padded_len(), ps.layout().network_map().to_vec());
+        // Stored value = its flat index, two channels (value, -value).
+        let stored: Vec<f32> = (0..ps.num_patches() * l).flat_map(|i| [i as f32, -(i as f32)]).collect();
+        let mut out = vec![7.0];
+        ps.to_network_order(&stored, 2, &mut out);
+        assert_eq!(out.len(), 1 + ps.num_patches() * map.len() * 2);
+        assert_eq!(out[0], 7.0, "appends, keeps what was there");
+        for p in 0..ps.num_patches() {
+            for (q, &s) in map.iter().enumerate() {
+                let at = 1 + (p * map.len() + q) * 2;
+                assert_eq!(out[at], (p * l + s as usize) as f32);
+                assert_eq!(out[at + 1], -((p * l + s as usize) as f32));
+            }
+        }
+    }
+
+    #[test]
     fn loss_weights_on_a_two_patch_mesh() {
         // Two triangles, level 1: the 3 vertices of the shared edge weigh 1/2.
         let (sr, _) = subdivide(&two_triangles(), 1).unwrap();
