@@ -216,17 +216,20 @@ pub fn evaluate(gallop: &Gallop, model: &crate::model::Cosma, split: &Split) -> 
         let mut p2s_sum = 0.0;
         let mut p2s_count = 0usize;
         let steps = a.test_steps(split);
+        // One mesh per animal; only its positions change per timestep.
+        let mut truth_mesh = TriMesh { positions: Vec::new(), faces: a.faces.clone() };
+        let mut points: Vec<[f64; 3]> = Vec::new();
         for &t in &steps {
             let truth = &a.steps[t];
             let pred = codec.reconstruct(truth)?;
             for (p, q) in pred.chunks_exact(3).zip(truth.chunks_exact(3)) {
                 errors.push((0..3).map(|c| ((p[c] - q[c]) as f64).powi(2)).sum::<f64>());
             }
-            let surface = crate::mesh::Surface::new(&TriMesh {
-                positions: truth.chunks_exact(3).map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]).collect(),
-                faces: a.faces.clone(),
-            })?;
-            let points: Vec<[f64; 3]> = pred.chunks_exact(3).map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]).collect();
+            truth_mesh.positions.clear();
+            truth_mesh.positions.extend(truth.chunks_exact(3).map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]));
+            let surface = crate::mesh::Surface::new(&truth_mesh)?;
+            points.clear();
+            points.extend(pred.chunks_exact(3).map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]));
             let d = surface.p2s(&points)?;
             p2s_sum += d.mean * d.count as f64;
             p2s_count += d.count;

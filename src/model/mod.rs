@@ -134,8 +134,11 @@ impl Cosma {
     /// Builds the network for `config`, its variables in `params`.
     /// `threads` is used by the dense products (1: reproducible).
     pub fn new(config: ModelConfig, params: &mut Params, threads: usize) -> Result<Self> {
-        if !(2..=6).contains(&config.level) || config.k == 0 || config.latent == 0 || config.channels.contains(&0) {
-            candle_core::bail!("unsupported architecture {config:?}: level 2 to 6, K, channels and latent above 0");
+        // Level 2 is the least with a bottom level (n/4 + 1 rows); the top is
+        // the highest level a semi-regular structure may have.
+        let levels = 2..=*crate::semireg::LEVELS.end();
+        if !levels.contains(&config.level) || config.k == 0 || config.latent == 0 || config.channels.contains(&0) {
+            candle_core::bail!("unsupported architecture {config:?}: level {levels:?}, K, channels and latent above 0");
         }
         let rows = graph::level_rows(config.level);
         let nodes = rows.map(graph::triangle_nodes);

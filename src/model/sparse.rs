@@ -3,8 +3,8 @@
 //!
 //! Every operator of the network that mixes nodes (the Chebyshev Laplacian,
 //! pooling, unpooling) is the same small matrix for every patch, so a batch
-//! `(batch, nodes, channels)` is processed patch by patch with the matrix's
-//! rows applied to contiguous channel vectors.
+//! is stored node-major, `(nodes, batch, channels)`, and each matrix row
+//! combines whole node rows of `batch * channels` contiguous values.
 
 /// A sparse `rows x cols` matrix in compressed rows, `f32` values.
 #[derive(Debug, Clone, PartialEq)]
@@ -75,44 +75,6 @@ impl Csr {
             .collect()
     }
 
-    /// `out[b] = scale * self * x[b] (+ out[b] if accumulate)` for a batch of
-    /// patches: `x` is `batch * cols * width`, `out` `batch * rows * width`,
-    /// row-major with `width` contiguous values per node. `x_stride` and
-    /// `out_stride` are the distances between consecutive nodes (>= width),
-    /// so a block of a wider row can be read or written in place.
-    #[allow(clippy::too_many_arguments)]
-    pub fn apply_strided(
-        &self,
-        batch: usize,
-        width: usize,
-        x: &[f32],
-        x_stride: usize,
-        x_patch: usize,
-        out: &mut [f32],
-        out_stride: usize,
-        out_patch: usize,
-        scale: f32,
-    ) {
-        let mut acc = vec![0f32; width];
-        for b in 0..batch {
-            let xb = &x[b * x_patch..];
-            let ob = &mut out[b * out_patch..];
-            for i in 0..self.rows() {
-                acc.fill(0.0);
-                for (c, v) in self.row(i) {
-                    let src = &xb[c * x_stride..c * x_stride + width];
-                    for (a, s) in acc.iter_mut().zip(src) {
-                        *a += v * s;
-                    }
-                }
-                let dst = &mut ob[i * out_stride..i * out_stride + width];
-                for (d, a) in dst.iter_mut().zip(&acc) {
-                    *d = scale * a;
-                }
-            }
-        }
-    }
-
     /// Node-major product for long rows: `out_i = scale * sum_j A_ij x_j
     /// - sub_i` where every node's row holds `width` contiguous values (in the
     /// network: all patches of a batch times their channels). `sub` may be
@@ -132,13 +94,6 @@ impl Csr {
         } else {
             out.chunks_mut(width).enumerate().for_each(|(i, o)| row(i, o));
         }
-    }
-
-    /// `out = self * x` per patch for contiguous `(batch, cols, width)` input.
-    pub fn apply(&self, batch: usize, width: usize, x: &[f32]) -> Vec<f32> {
-        let mut out = vec![0f32; batch * self.rows() * width];
-        self.apply_strided(batch, width, x, width, self.cols * width, &mut out, width, self.rows() * width, 1.0);
-        out
     }
 }
 
@@ -281,9 +236,15 @@ mod tests {
 
     #[test]
     fn csr_applies_per_patch() {
-        // [[1, 2], [0, 3]] on two patches of 2 nodes x 1 channel.
+        // [[1, 2], [0, 3]] on two patches of 2 nodes x 1 channel, node-major:
+        // node 0 holds (1, 2), node 1 holds (10, 20).
         let m = Csr::from_rows(2, vec![vec![(0, 1.0), (1, 2.0)], vec![(1, 3.0)]]);
-        assert_eq!(m.apply(2, 1, &[1.0, 10.0, 2.0, 20.0]), vec![21.0, 30.0, 42.0, 60.0]);
+        let mut out = vec![0f32; 4];
+        m.apply_rows(&[1.0, 2.0, 10.0, 20.0], 2, &mut out, 1.0, &[], 1);
+        assert_eq!(out, vec![21.0, 42.0, 30.0, 60.0]);
+        // Scaled, minus `sub`.
+        m.apply_rows(&[1.0, 2.0, 10.0, 20.0], 2, &mut out, 2.0, &[1.0, 1.0, 1.0, 1.0], 1);
+        assert_eq!(out, vec![41.0, 83.0, 59.0, 119.0]);
         assert_eq!(m.transpose().to_dense(), vec![vec![1.0, 0.0], vec![2.0, 3.0]]);
     }
 
