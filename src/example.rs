@@ -48,6 +48,21 @@ pub fn icosahedron() -> TriMesh {
     TriMesh { positions, faces }
 }
 
+/// The icosahedron subdivided `level` times with its vertices pushed onto
+/// the unit sphere: `10·4^level + 2` vertices, a closed, nearly uniform
+/// triangulation of a sphere.
+pub fn icosphere(level: u32) -> TriMesh {
+    let mut m = icosahedron();
+    if level > 0 {
+        m = crate::semireg::subdivide(&m, level).expect("the icosahedron is a valid base mesh for levels 1 to 5").1;
+    }
+    for p in &mut m.positions {
+        let r = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+        *p = p.map(|x| x / r);
+    }
+    m
+}
+
 /// A thin-walled rectangular tube along x, open at both ends, like a front
 /// rail of a car body: `width` x `height` cross-section, `length` long,
 /// `around` segments round the section (a multiple of 4, split evenly over

@@ -6,7 +6,10 @@
 //! Positions are `f64` for geometry; the network converts to `f32` itself.
 
 pub mod distance;
+pub mod geometry;
 pub mod io;
+pub mod repair;
+pub mod simplify;
 #[cfg(test)]
 pub(crate) mod test_meshes;
 mod topology;

@@ -1,0 +1,429 @@
+//! Cleaning solver and scan meshes before remeshing: what is safe to repair
+//! is repaired and counted, what is not is rejected with the element named.
+//!
+//! Repaired, in this order:
+//! - faces that repeat a vertex id are dropped (they have no surface);
+//! - vertices at exactly the same position are welded (solvers write one
+//!   node per part at shared interfaces; a tolerance would weld a thin
+//!   gap shut, so only exact duplicates are merged);
+//! - faces over the same three vertices as an earlier face are dropped;
+//! - non-manifold edges (three or more faces) are cut open and vertices
+//!   where surface sheets touch (bow-ties) are split, so every edge has one
+//!   or two faces: the surface is unchanged, it gains boundaries;
+//! - faces are oriented consistently per connected piece (closed pieces
+//!   outward);
+//! - vertices used by no face are dropped.
+//!
+//! Rejected: out-of-range indices, non-finite coordinates, no faces left, and
+//! a piece that cannot be oriented (a Möbius strip).
+//!
+//! The result keeps the provenance of every vertex and face, so that a map
+//! built on the repaired mesh can be applied to the original's later
+//! timesteps (same connectivity, moved vertices).
+
+use std::collections::HashMap;
+
+use super::geometry::{area, area_vector, dot, sub};
+use super::{MeshError, TriMesh};
+
+/// Why a mesh cannot be repaired.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[allow(missing_docs)] // variant fields are named in the messages
+pub enum RepairError {
+    /// An index is out of range or a coordinate is not finite.
+    #[error("{0}")]
+    Invalid(MeshError),
+    /// Nothing is left after dropping degenerate faces.
+    #[error("no usable faces: all {faces} faces repeat a vertex")]
+    NoFaces { faces: usize },
+    /// A piece is not orientable; `face` is an input face of it.
+    #[error("the piece containing input face {face} is not orientable (a Möbius strip): cannot be remeshed")]
+    NonOrientable { face: usize },
+}
+
+/// What [`repair`] changed, for the user to read.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct RepairReport {
+    /// Faces dropped because they repeat a vertex id (before or after welding).
+    pub degenerate_faces: usize,
+    /// Vertices merged into an earlier vertex at exactly the same position.
+    pub welded_vertices: usize,
+    /// Faces dropped because an earlier face has the same three vertices.
+    pub duplicate_faces: usize,
+    /// Edges that had three or more faces and were cut open.
+    pub non_manifold_edges: usize,
+    /// Extra vertices created by splitting where sheets touch.
+    pub split_vertices: usize,
+    /// Faces whose orientation was reversed to agree with their piece.
+    pub reoriented_faces: usize,
+    /// Input vertices used by no face (dropped).
+    pub isolated_vertices: usize,
+    /// Faces with distinct corners but zero area (kept: they cover a segment).
+    pub zero_area_faces: usize,
+    /// Faces per connected piece, largest first.
+    pub pieces: Vec<usize>,
+}
+
+impl RepairReport {
+    /// Whether anything was changed (zero-area faces and pieces are
+    /// information, not changes).
+    pub fn changed(&self) -> bool {
+        self.degenerate_faces
+            + self.welded_vertices
+            + self.duplicate_faces
+            + self.non_manifold_edges
+            + self.split_vertices
+            + self.reoriented_faces
+            + self.isolated_vertices
+            > 0
+    }
+
+    /// One line per change, for logs (empty when nothing changed).
+    pub fn lines(&self) -> Vec<String> {
+        let items = [
+            (self.degenerate_faces, "faces repeating a vertex dropped"),
+            (self.welded_vertices, "duplicate vertices welded"),
+            (self.duplicate_faces, "duplicate faces dropped"),
+            (self.non_manifold_edges, "non-manifold edges cut open"),
+            (self.split_vertices, "vertices split where sheets touch"),
+            (self.reoriented_faces, "faces reoriented"),
+            (self.isolated_vertices, "isolated vertices dropped"),
+        ];
+        items.iter().filter(|(n, _)| *n > 0).map(|(n, what)| format!("{n} {what}")).collect()
+    }
+}
+
+/// A repaired mesh with the provenance of its elements.
+#[derive(Debug, Clone)]
+pub struct Repaired {
+    /// The clean mesh: manifold edges, consistent orientation, no unused
+    /// vertices.
+    pub mesh: TriMesh,
+    /// For each vertex of `mesh`, the input vertex it comes from.
+    pub vertex_origin: Vec<u32>,
+    /// For each face of `mesh`, the input face it comes from.
+    pub face_origin: Vec<u32>,
+    /// What was changed.
+    pub report: RepairReport,
+}
+
+struct UnionFind(Vec<u32>);
+
+impl UnionFind {
+    fn new(n: usize) -> Self {
+        Self((0..n as u32).collect())
+    }
+    fn find(&mut self, mut x: u32) -> u32 {
+        while self.0[x as usize] != x {
+            let up = self.0[self.0[x as usize] as usize];
+            self.0[x as usize] = up;
+            x = up;
+        }
+        x
+    }
+    fn union(&mut self, a: u32, b: u32) {
+        let (a, b) = (self.find(a), self.find(b));
+        if a != b {
+            self.0[a.max(b) as usize] = a.min(b);
+        }
+    }
+}
+
+/// Repairs `input` as the module docs describe.
+pub fn repair(input: &TriMesh) -> Result<Repaired, RepairError> {
+    let n = input.positions.len();
+    for (vertex, p) in input.positions.iter().enumerate() {
+        if let Some(&value) = p.iter().find(|x| !x.is_finite()) {
+            return Err(RepairError::Invalid(MeshError::NonFinite { vertex, value }));
+        }
+    }
+    for (face, f) in input.faces.iter().enumerate() {
+        if let Some(&index) = f.iter().find(|&&v| v as usize >= n) {
+            return Err(RepairError::Invalid(MeshError::IndexOutOfRange { face, index: index as u64, len: n }));
+        }
+    }
+    if input.faces.is_empty() {
+        return Err(RepairError::Invalid(MeshError::Empty));
+    }
+    let mut report = RepairReport::default();
+
+    // Weld exact duplicates (-0.0 and 0.0 are the same position).
+    let key = |p: [f64; 3]| p.map(|x| if x == 0.0 { 0u64 } else { x.to_bits() });
+    let mut first_at: HashMap<[u64; 3], u32> = HashMap::with_capacity(n);
+    let weld: Vec<u32> = (0..n as u32).map(|v| *first_at.entry(key(input.positions[v as usize])).or_insert(v)).collect();
+
+    // Faces after welding, without repeated corners or duplicates.
+    let mut faces: Vec<[u32; 3]> = Vec::with_capacity(input.faces.len());
+    let mut origin: Vec<u32> = Vec::with_capacity(input.faces.len());
+    let mut seen: HashMap<[u32; 3], ()> = HashMap::with_capacity(input.faces.len());
+    for (f, t) in input.faces.iter().enumerate() {
+        let w = t.map(|v| weld[v as usize]);
+        if w[0] == w[1] || w[1] == w[2] || w[0] == w[2] {
+            report.degenerate_faces += 1;
+            continue;
+        }
+        let mut s = w;
+        s.sort_unstable();
+        if seen.insert(s, ()).is_some() {
+            report.duplicate_faces += 1;
+            continue;
+        }
+        faces.push(w);
+        origin.push(f as u32);
+    }
+    if faces.is_empty() {
+        return Err(RepairError::NoFaces { faces: input.faces.len() });
+    }
+    let used = {
+        let mut used = vec![false; n];
+        faces.iter().flatten().for_each(|&v| used[v as usize] = true);
+        used
+    };
+    report.welded_vertices = (0..n).filter(|&v| weld[v] as usize != v && used[weld[v] as usize]).count();
+    report.isolated_vertices = (0..n).filter(|&v| weld[v] as usize == v && !used[v]).count();
+
+    // Edges -> (face, corner) uses, to find manifold edges.
+    let mut uses: Vec<([u32; 2], u32)> = Vec::with_capacity(3 * faces.len());
+    for (f, t) in faces.iter().enumerate() {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            uses.push(([a.min(b), a.max(b)], f as u32));
+        }
+    }
+    uses.sort_unstable();
+    // Corner ids: 3 f + k. Corners of one vertex joined across manifold edges
+    // become one output vertex; a vertex whose corners stay in several groups
+    // is split.
+    let mut uf = UnionFind::new(3 * faces.len());
+    let corner = |faces: &[[u32; 3]], f: u32, v: u32| 3 * f + faces[f as usize].iter().position(|&x| x == v).unwrap() as u32;
+    let mut manifold_pairs: Vec<(u32, u32, [u32; 2])> = Vec::new();
+    let mut i = 0;
+    while i < uses.len() {
+        let mut j = i + 1;
+        while j < uses.len() && uses[j].0 == uses[i].0 {
+            j += 1;
+        }
+        match j - i {
+            2 => {
+                let (e, f, g) = (uses[i].0, uses[i].1, uses[i + 1].1);
+                for v in e {
+                    uf.union(corner(&faces, f, v), corner(&faces, g, v));
+                }
+                manifold_pairs.push((f, g, e));
+            }
+            1 => {}
+            _ => report.non_manifold_edges += 1,
+        }
+        i = j;
+    }
+    // Output vertex per corner group, numbered by first appearance.
+    let mut group_vertex: HashMap<u32, u32> = HashMap::new();
+    let mut vertex_origin: Vec<u32> = Vec::new();
+    let mut out_faces: Vec<[u32; 3]> = Vec::with_capacity(faces.len());
+    let mut groups_per_vertex = vec![0u32; n];
+    for (f, t) in faces.iter().enumerate() {
+        let mut o = [0u32; 3];
+        for k in 0..3 {
+            let root = uf.find(3 * f as u32 + k as u32);
+            o[k] = *group_vertex.entry(root).or_insert_with(|| {
+                vertex_origin.push(t[k]);
+                groups_per_vertex[t[k] as usize] += 1;
+                (vertex_origin.len() - 1) as u32
+            });
+        }
+        out_faces.push(o);
+    }
+    report.split_vertices = groups_per_vertex.iter().map(|&g| g.saturating_sub(1) as usize).sum();
+
+    // Orientation: breadth-first over manifold edges, per piece.
+    let mut adj: Vec<Vec<(u32, [u32; 2])>> = vec![Vec::new(); faces.len()];
+    for &(f, g, e) in &manifold_pairs {
+        adj[f as usize].push((g, e));
+        adj[g as usize].push((f, e));
+    }
+    let runs_forward = |t: [u32; 3], a: u32, b: u32| (0..3).any(|k| t[k] == a && t[(k + 1) % 3] == b);
+    let mut flip = vec![false; faces.len()];
+    let mut piece = vec![u32::MAX; faces.len()];
+    let mut pieces: Vec<Vec<u32>> = Vec::new();
+    for start in 0..faces.len() {
+        if piece[start] != u32::MAX {
+            continue;
+        }
+        let id = pieces.len() as u32;
+        let mut members = vec![start as u32];
+        piece[start] = id;
+        let mut head = 0;
+        while head < members.len() {
+            let f = members[head] as usize;
+            head += 1;
+            for &(g, [a, b]) in &adj[f] {
+                let g = g as usize;
+                // Faces agree when they run their shared edge in opposite directions.
+                let f_fwd = runs_forward(faces[f], a, b) != flip[f];
+                let g_fwd_as_is = runs_forward(faces[g], a, b);
+                let want_flip_g = g_fwd_as_is == f_fwd;
+                if piece[g] == u32::MAX {
+                    piece[g] = id;
+                    flip[g] = want_flip_g;
+                    members.push(g as u32);
+                } else if flip[g] != want_flip_g {
+                    return Err(RepairError::NonOrientable { face: origin[start] as usize });
+                }
+            }
+        }
+        pieces.push(members);
+    }
+    let positions: Vec<[f64; 3]> = vertex_origin.iter().map(|&v| input.positions[v as usize]).collect();
+    for members in &pieces {
+        let closed = members.iter().all(|&f| adj[f as usize].len() == 3);
+        let flipped = members.iter().filter(|&&f| flip[f as usize]).count();
+        // Closed pieces outward (positive signed volume); open ones keep the
+        // orientation most of their input faces had.
+        let reverse_all = if closed {
+            let vol: f64 = members
+                .iter()
+                .map(|&f| {
+                    let mut t = out_faces[f as usize].map(|v| positions[v as usize]);
+                    if flip[f as usize] {
+                        t.swap(1, 2);
+                    }
+                    dot(t[0], area_vector(t[0], t[1], t[2]))
+                })
+                .sum();
+            vol < 0.0
+        } else {
+            2 * flipped > members.len()
+        };
+        for &f in members {
+            let f = f as usize;
+            flip[f] ^= reverse_all;
+            if flip[f] {
+                out_faces[f].swap(1, 2);
+                report.reoriented_faces += 1;
+            }
+        }
+    }
+    let mut sizes: Vec<usize> = pieces.iter().map(Vec::len).collect();
+    sizes.sort_unstable_by(|a, b| b.cmp(a));
+    report.pieces = sizes;
+    report.zero_area_faces = out_faces
+        .iter()
+        .filter(|t| {
+            let [a, b, c] = t.map(|v| positions[v as usize]);
+            area(a, b, c) == 0.0 || sub(a, b) == [0.0; 3]
+        })
+        .count();
+    Ok(Repaired { mesh: TriMesh { positions, faces: out_faces }, vertex_origin, face_origin: origin, report })
+}
+
+/// Connected pieces of a mesh (faces joined across shared edges): for each
+/// face its piece id, pieces numbered by their lowest face.
+pub fn pieces(mesh: &TriMesh) -> Vec<u32> {
+    let topo = mesh.topology();
+    let mut uf = UnionFind::new(mesh.faces.len());
+    for e in 0..topo.edges().len() {
+        let fs = topo.edge_faces(e);
+        for w in fs.windows(2) {
+            uf.union(w[0], w[1]);
+        }
+    }
+    let mut id: HashMap<u32, u32> = HashMap::new();
+    (0..mesh.faces.len() as u32)
+        .map(|f| {
+            let r = uf.find(f);
+            let next = id.len() as u32;
+            *id.entry(r).or_insert(next)
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::test_meshes::*;
+
+    #[test]
+    fn clean_mesh_is_unchanged() {
+        let m = tetrahedron();
+        let r = repair(&m).unwrap();
+        assert!(!r.report.changed(), "{:?}", r.report);
+        assert_eq!(r.mesh.faces.len(), 4);
+        assert_eq!(r.report.pieces, vec![4]);
+        assert_eq!(r.mesh, m);
+        assert_eq!(r.vertex_origin, vec![0, 1, 2, 3]);
+    }
+
+    #[test]
+    fn duplicates_are_welded_and_dropped() {
+        // Two triangles sharing an edge, written with separate vertices 3, 4
+        // at the positions of 1, 2, one face twice and one degenerate face,
+        // plus an unused vertex.
+        let positions = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0], [5.0; 3]];
+        let faces = vec![[0, 1, 2], [3, 5, 4], [0, 1, 2], [0, 0, 1]];
+        let r = repair(&TriMesh { positions, faces }).unwrap();
+        assert_eq!(r.report.welded_vertices, 2);
+        assert_eq!(r.report.duplicate_faces, 1);
+        assert_eq!(r.report.degenerate_faces, 1);
+        assert_eq!(r.report.isolated_vertices, 1);
+        assert_eq!(r.mesh.faces.len(), 2);
+        assert_eq!(r.mesh.positions.len(), 4);
+        assert_eq!(r.face_origin, vec![0, 1]);
+        assert_eq!(r.report.pieces, vec![2]);
+        assert_eq!(r.mesh.topology().boundary_edges().count(), 4);
+    }
+
+    #[test]
+    fn non_manifold_edge_is_cut_into_sheets() {
+        // `book`: pages around one spine edge.
+        let m = book();
+        let spine_faces = m.topology().non_manifold_edges().count();
+        assert!(spine_faces > 0);
+        let r = repair(&m).unwrap();
+        assert_eq!(r.report.non_manifold_edges, spine_faces);
+        let topo = r.mesh.topology();
+        assert_eq!(topo.non_manifold_edges().count(), 0);
+        assert!(r.report.split_vertices > 0);
+        // Every output vertex sits where its origin was.
+        for (v, &o) in r.vertex_origin.iter().enumerate() {
+            assert_eq!(r.mesh.positions[v], m.positions[o as usize]);
+        }
+    }
+
+    #[test]
+    fn orientation_is_made_consistent_and_outward() {
+        let mut m = tetrahedron();
+        m.faces[1].swap(1, 2);
+        let r = repair(&m).unwrap();
+        assert_eq!(r.report.reoriented_faces, 1);
+        let topo = r.mesh.topology();
+        for &[a, b] in topo.edges() {
+            let fwd = r.mesh.faces.iter().filter(|t| (0..3).any(|k| t[k] == a && t[(k + 1) % 3] == b)).count();
+            assert_eq!(fwd, 1, "edge {a}-{b} must run once each way");
+        }
+        // Inside-out tetrahedron: every face is turned.
+        let mut m = tetrahedron();
+        m.faces.iter_mut().for_each(|t| t.swap(1, 2));
+        assert_eq!(repair(&m).unwrap().report.reoriented_faces, 4);
+    }
+
+    #[test]
+    fn bad_input_is_rejected_by_element() {
+        let mut m = triangle();
+        m.faces.push([0, 1, 9]);
+        assert!(matches!(repair(&m), Err(RepairError::Invalid(MeshError::IndexOutOfRange { face: 1, .. }))));
+        let m = TriMesh { positions: triangle().positions, faces: vec![[0, 0, 1]] };
+        assert_eq!(repair(&m).unwrap_err(), RepairError::NoFaces { faces: 1 });
+    }
+
+    #[test]
+    fn pieces_are_counted() {
+        let mut m = tetrahedron();
+        let k = m.positions.len() as u32;
+        m.positions.extend(triangle().positions.iter().map(|p| [p[0] + 5.0, p[1], p[2]]));
+        m.faces.push([k, k + 1, k + 2]);
+        let r = repair(&m).unwrap();
+        assert_eq!(r.report.pieces, vec![4, 1]);
+        let ids = pieces(&r.mesh);
+        assert_eq!(ids.iter().filter(|&&p| p == ids[4]).count(), 1);
+    }
+}

@@ -1,0 +1,618 @@
+//! Coarse base meshes by quadric-error edge collapse (Garland & Heckbert
+//! 1997), shaped for semi-regular remeshing rather than for rendering.
+//!
+//! Every step removes one vertex by moving it onto a neighbour (a
+//! *half-edge* collapse): the base vertices are input vertices, so they lie
+//! on the surface exactly and are known by id. The cheapest collapse is taken
+//! first, by a cost of three parts:
+//!
+//! - the quadric error of the kept vertex against the planes of all input
+//!   faces merged into it (area-weighted), plus planes through boundary and
+//!   crease edges perpendicular to their faces, so that a feature line stays
+//!   straight where it is straight;
+//! - `length_weight · A · |uv|²`, with `A` the mean face area at the target:
+//!   plain QEM makes long slivers along cylinders (legs, rails), while a
+//!   patch of the semi-regular mesh wants a roughly equilateral base face of
+//!   roughly the target size;
+//! - divided by the worst shape quality of the faces the collapse creates
+//!   ([`geometry::quality`](super::geometry::quality)), so well-shaped
+//!   results are preferred.
+//!
+//! A collapse is refused when it would change the topology (the link
+//! condition; a face created twice), turn any face by more than
+//! `max_normal_change_deg` (a fold-over), create a face worse than
+//! `min_quality` that is also worse than the faces it replaces, or move a
+//! feature: a vertex on a boundary or crease line may only slide along its
+//! line, and a corner of the feature graph (an end or a junction) never
+//! moves. Each connected piece therefore survives (a closed piece keeps at
+//! least a tetrahedron, a boundary keeps at least its corners).
+//!
+//! Creases are edges whose faces meet at more than `crease_angle_deg`
+//! (dihedral angle between normals); chains of crease edges shorter than the
+//! target edge length are ignored, so that scan noise does not pin vertices.
+
+use std::cmp::Ordering;
+use std::collections::{BinaryHeap, HashSet};
+
+use super::geometry::{area, area_vector, cross, dist2, dot, norm, normalize, quality, sub, Vec3};
+use super::{Topology, TriMesh};
+
+/// Parameters of [`simplify`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimplifyOptions {
+    /// Stop when this many faces are left (or no collapse is allowed).
+    pub target_faces: usize,
+    /// Dihedral angle (between face normals, degrees) above which an edge is
+    /// a crease; `None` keeps only boundaries as features.
+    pub crease_angle_deg: Option<f64>,
+    /// Faces worse than this ([`quality`]) are not created unless the faces
+    /// they replace are worse still.
+    pub min_quality: f64,
+    /// Weight of the edge-length term (see the module docs).
+    pub length_weight: f64,
+    /// Largest change of a face normal a collapse may cause, in degrees.
+    pub max_normal_change_deg: f64,
+}
+
+impl Default for SimplifyOptions {
+    fn default() -> Self {
+        Self {
+            target_faces: 120,
+            crease_angle_deg: Some(60.0),
+            min_quality: 0.3,
+            length_weight: 1.0,
+            max_normal_change_deg: 75.0,
+        }
+    }
+}
+
+/// Why [`simplify`] cannot run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[allow(missing_docs)] // variant fields are named in the messages
+pub enum SimplifyError {
+    /// The input is not a valid mesh.
+    #[error("{0}")]
+    Invalid(super::MeshError),
+    /// An edge has more than two faces; run [`super::repair::repair`] first.
+    #[error("edge {a}-{b} has {faces} faces; repair the mesh first (non-manifold input)")]
+    NonManifold { a: u32, b: u32, faces: usize },
+    /// The target is not a positive face count.
+    #[error("target face count must be at least 1")]
+    ZeroTarget,
+}
+
+/// The feature lines of a mesh: boundary edges and creases.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Features {
+    /// Feature edges as `[low, high]` vertex ids, sorted.
+    pub edges: Vec<[u32; 2]>,
+    /// How many of them are boundary edges (the rest are creases).
+    pub boundary: usize,
+}
+
+impl Features {
+    /// Boundary edges, plus crease edges (dihedral angle above
+    /// `crease_angle_deg`) in chains at least `min_chain` long.
+    pub fn find(mesh: &TriMesh, topo: &Topology, crease_angle_deg: Option<f64>, min_chain: f64) -> Self {
+        let normals: Vec<Vec3> = mesh
+            .faces
+            .iter()
+            .map(|t| normalize(area_vector(mesh.positions[t[0] as usize], mesh.positions[t[1] as usize], mesh.positions[t[2] as usize])))
+            .collect();
+        let cos_crease = crease_angle_deg.map(|a| a.to_radians().cos());
+        let mut boundary = Vec::new();
+        let mut crease = Vec::new();
+        for (e, &edge) in topo.edges().iter().enumerate() {
+            match topo.edge_faces(e) {
+                [_] => boundary.push(edge),
+                &[f, g] => {
+                    if let Some(c) = cos_crease {
+                        let (n, m) = (normals[f as usize], normals[g as usize]);
+                        if n != [0.0; 3] && m != [0.0; 3] && dot(n, m) < c {
+                            crease.push(edge);
+                        }
+                    }
+                }
+                _ => {}
+            }
+        }
+        let crease = long_chains(&mesh.positions, &crease, min_chain);
+        let nb = boundary.len();
+        let mut edges = boundary;
+        edges.extend(crease);
+        edges.sort_unstable();
+        edges.dedup();
+        Self { edges, boundary: nb }
+    }
+
+    /// How many feature edges meet at each vertex.
+    pub fn degrees(&self, num_vertices: usize) -> Vec<u8> {
+        let mut d = vec![0u8; num_vertices];
+        for &[a, b] in &self.edges {
+            d[a as usize] = d[a as usize].saturating_add(1);
+            d[b as usize] = d[b as usize].saturating_add(1);
+        }
+        d
+    }
+}
+
+/// The edges of the chains (maximal paths through vertices of degree 2, or
+/// closed loops) of `edges` whose total length is at least `min_len`.
+fn long_chains(pos: &[Vec3], edges: &[[u32; 2]], min_len: f64) -> Vec<[u32; 2]> {
+    if edges.is_empty() {
+        return Vec::new();
+    }
+    let mut adj: std::collections::HashMap<u32, Vec<usize>> = std::collections::HashMap::new();
+    for (i, &[a, b]) in edges.iter().enumerate() {
+        adj.entry(a).or_default().push(i);
+        adj.entry(b).or_default().push(i);
+    }
+    let mut used = vec![false; edges.len()];
+    let mut keep = Vec::new();
+    let walk = |start_edge: usize, from: u32, used: &mut Vec<bool>| {
+        let mut chain = vec![start_edge];
+        used[start_edge] = true;
+        let [a, b] = edges[start_edge];
+        let mut at = if a == from { b } else { a };
+        loop {
+            let next = match adj.get(&at) {
+                Some(list) if list.len() == 2 => list.iter().copied().find(|&i| !used[i]),
+                _ => None,
+            };
+            let Some(i) = next else { break };
+            used[i] = true;
+            chain.push(i);
+            let [a, b] = edges[i];
+            at = if a == at { b } else { a };
+        }
+        chain
+    };
+    let mut chains = Vec::new();
+    // Open chains start at ends and junctions; what is left are loops.
+    let mut starts: Vec<u32> = adj.iter().filter(|(_, l)| l.len() != 2).map(|(&v, _)| v).collect();
+    starts.sort_unstable();
+    for v in starts {
+        for &i in &adj[&v] {
+            if !used[i] {
+                chains.push(walk(i, v, &mut used));
+            }
+        }
+    }
+    for i in 0..edges.len() {
+        if !used[i] {
+            chains.push(walk(i, edges[i][0], &mut used));
+        }
+    }
+    for chain in chains {
+        let len: f64 = chain.iter().map(|&i| dist2(pos[edges[i][0] as usize], pos[edges[i][1] as usize]).sqrt()).sum();
+        if len >= min_len {
+            keep.extend(chain.iter().map(|&i| edges[i]));
+        }
+    }
+    keep
+}
+
+/// A simplified mesh and where its vertices come from.
+#[derive(Debug, Clone)]
+pub struct Simplified {
+    /// The coarse mesh. Its vertices are input vertices, in increasing input
+    /// id order; faces keep the input orientation.
+    pub mesh: TriMesh,
+    /// For each vertex of `mesh`, its input vertex id.
+    pub vertex_origin: Vec<u32>,
+    /// Edges of `mesh` (its own ids, `[low, high]`) that stand for a chain of
+    /// input feature edges.
+    pub feature_edges: Vec<[u32; 2]>,
+    /// The input's feature lines that were kept.
+    pub features: Features,
+    /// Whether the target face count was reached (otherwise no allowed
+    /// collapse was left).
+    pub reached_target: bool,
+}
+
+/// Symmetric 4×4 quadric `[a², ab, ac, ad, b², bc, bd, c², cd, d²]`.
+#[derive(Debug, Clone, Copy, Default)]
+struct Quadric([f64; 10]);
+
+impl Quadric {
+    /// `w · (n·x + d)²` for the plane through `p` with unit normal `n`.
+    fn plane(n: Vec3, p: Vec3, w: f64) -> Self {
+        let d = -dot(n, p);
+        let [a, b, c] = n;
+        Self([a * a, a * b, a * c, a * d, b * b, b * c, b * d, c * c, c * d, d * d].map(|x| x * w))
+    }
+    fn add(&mut self, o: &Self) {
+        for i in 0..10 {
+            self.0[i] += o.0[i];
+        }
+    }
+    fn eval(&self, p: Vec3) -> f64 {
+        let q = &self.0;
+        let [x, y, z] = p;
+        q[0] * x * x + 2.0 * q[1] * x * y + 2.0 * q[2] * x * z + 2.0 * q[3] * x + q[4] * y * y + 2.0 * q[5] * y * z
+            + 2.0 * q[6] * y
+            + q[7] * z * z
+            + 2.0 * q[8] * z
+            + q[9]
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Candidate {
+    cost: f64,
+    u: u32,
+    v: u32,
+    stamp: u32,
+}
+
+impl Eq for Candidate {}
+impl Ord for Candidate {
+    // Reversed: BinaryHeap is a max-heap and the cheapest collapse goes first;
+    // ties broken by vertex ids so that the result is deterministic.
+    fn cmp(&self, o: &Self) -> Ordering {
+        o.cost.total_cmp(&self.cost).then_with(|| o.u.cmp(&self.u)).then_with(|| o.v.cmp(&self.v))
+    }
+}
+impl PartialOrd for Candidate {
+    fn partial_cmp(&self, o: &Self) -> Option<Ordering> {
+        Some(self.cmp(o))
+    }
+}
+
+struct State<'a> {
+    pos: &'a [Vec3],
+    faces: Vec<[u32; 3]>,
+    alive: Vec<bool>,
+    vf: Vec<Vec<u32>>,
+    quadric: Vec<Quadric>,
+    feature: HashSet<[u32; 2]>,
+    fdeg: Vec<u8>,
+    locked: Vec<bool>,
+    stamp: Vec<u32>,
+    opts: &'a SimplifyOptions,
+    area_target: f64,
+    cos_normal: f64,
+}
+
+fn key(a: u32, b: u32) -> [u32; 2] {
+    [a.min(b), a.max(b)]
+}
+
+impl State<'_> {
+    fn neighbours(&self, u: u32) -> Vec<u32> {
+        let mut n: Vec<u32> =
+            self.vf[u as usize].iter().flat_map(|&f| self.faces[f as usize]).filter(|&w| w != u).collect();
+        n.sort_unstable();
+        n.dedup();
+        n
+    }
+
+    /// Cost of moving `u` onto `v`, or `None` when the collapse is refused.
+    fn evaluate(&self, u: u32, v: u32) -> Option<f64> {
+        let fd = self.fdeg[u as usize];
+        if self.locked[u as usize] || fd != 0 && (fd != 2 || !self.feature.contains(&key(u, v))) {
+            return None;
+        }
+        let fu = &self.vf[u as usize];
+        let mut opposite: Vec<u32> = Vec::with_capacity(2);
+        for &f in fu {
+            let t = self.faces[f as usize];
+            if t.contains(&v) {
+                opposite.push(t.into_iter().find(|&w| w != u && w != v).unwrap());
+            }
+        }
+        if opposite.is_empty() {
+            return None;
+        }
+        // Link condition: the only common neighbours are the opposite corners
+        // of the faces on the edge, else the collapse pinches the surface.
+        let nu = self.neighbours(u);
+        let nv = self.neighbours(v);
+        opposite.sort_unstable();
+        let common: Vec<u32> = nu.iter().copied().filter(|w| nv.binary_search(w).is_ok()).collect();
+        if common != opposite {
+            return None;
+        }
+        let (pu, pv) = (self.pos[u as usize], self.pos[v as usize]);
+        let mut q_old = f64::INFINITY;
+        let mut q_new = f64::INFINITY;
+        for &f in fu {
+            let t = self.faces[f as usize];
+            let old = t.map(|w| self.pos[w as usize]);
+            q_old = q_old.min(quality(old[0], old[1], old[2]));
+            if t.contains(&v) {
+                continue;
+            }
+            let [a, b] = {
+                let k = t.iter().position(|&w| w == u).unwrap();
+                [t[(k + 1) % 3], t[(k + 2) % 3]]
+            };
+            // (v, a, b) must not exist already (a tetrahedron would fold flat).
+            if self.vf[v as usize].iter().any(|&g| {
+                let s = self.faces[g as usize];
+                s.contains(&a) && s.contains(&b)
+            }) {
+                return None;
+            }
+            let new = t.map(|w| if w == u { pv } else { self.pos[w as usize] });
+            let (n0, n1) = (area_vector(old[0], old[1], old[2]), area_vector(new[0], new[1], new[2]));
+            let (l0, l1) = (norm(n0), norm(n1));
+            if l1 == 0.0 {
+                return None;
+            }
+            if l0 > 0.0 && dot(n0, n1) < self.cos_normal * l0 * l1 {
+                return None;
+            }
+            q_new = q_new.min(quality(new[0], new[1], new[2]));
+        }
+        if q_new < self.opts.min_quality && q_new < q_old {
+            return None;
+        }
+        let mut q = self.quadric[u as usize];
+        q.add(&self.quadric[v as usize]);
+        let cost = q.eval(pv).max(0.0) + self.opts.length_weight * self.area_target * dist2(pu, pv);
+        Some(cost / q_new.clamp(0.05, 1.0))
+    }
+
+    fn best(&self, u: u32) -> Option<Candidate> {
+        let mut best: Option<Candidate> = None;
+        for v in self.neighbours(u) {
+            if let Some(cost) = self.evaluate(u, v) {
+                let c = Candidate { cost, u, v, stamp: self.stamp[u as usize] };
+                if best.is_none_or(|b| c > b) {
+                    best = Some(c);
+                }
+            }
+        }
+        best
+    }
+
+    fn collapse(&mut self, u: u32, v: u32) -> usize {
+        let qu = self.quadric[u as usize];
+        self.quadric[v as usize].add(&qu);
+        let mut removed = 0;
+        for f in std::mem::take(&mut self.vf[u as usize]) {
+            let t = self.faces[f as usize];
+            if t.contains(&v) {
+                self.alive[f as usize] = false;
+                removed += 1;
+                for w in t {
+                    if w != u {
+                        self.vf[w as usize].retain(|&g| g != f);
+                    }
+                }
+            } else {
+                self.faces[f as usize] = t.map(|w| if w == u { v } else { w });
+                self.vf[v as usize].push(f);
+            }
+        }
+        // Feature lines follow the collapse: u's other feature edge now ends at v.
+        let moved: Vec<[u32; 2]> = self.feature.iter().copied().filter(|e| e.contains(&u)).collect();
+        for e in moved {
+            self.feature.remove(&e);
+            e.iter().for_each(|&x| self.fdeg[x as usize] -= 1);
+            let w = if e[0] == u { e[1] } else { e[0] };
+            if w != v && self.feature.insert(key(v, w)) {
+                self.fdeg[v as usize] += 1;
+                self.fdeg[w as usize] += 1;
+            }
+        }
+        removed
+    }
+}
+
+/// Simplifies `mesh` (manifold: every edge with one or two faces; see
+/// [`super::repair::repair`]) towards `opts.target_faces` faces.
+pub fn simplify(mesh: &TriMesh, opts: &SimplifyOptions) -> Result<Simplified, SimplifyError> {
+    mesh.validate().map_err(SimplifyError::Invalid)?;
+    if opts.target_faces == 0 {
+        return Err(SimplifyError::ZeroTarget);
+    }
+    let topo = mesh.topology();
+    if let Some(e) = (0..topo.edges().len()).find(|&e| topo.edge_faces(e).len() > 2) {
+        let [a, b] = topo.edges()[e];
+        return Err(SimplifyError::NonManifold { a, b, faces: topo.edge_faces(e).len() });
+    }
+    let pos = &mesh.positions;
+    let total_area: f64 =
+        mesh.faces.iter().map(|t| area(pos[t[0] as usize], pos[t[1] as usize], pos[t[2] as usize])).sum();
+    let area_target = total_area / opts.target_faces as f64;
+    // Side of an equilateral triangle of the target area.
+    let target_edge = (4.0 * area_target / 3f64.sqrt()).sqrt();
+    let features = Features::find(mesh, &topo, opts.crease_angle_deg, target_edge);
+
+    let n = pos.len();
+    let mut quadric = vec![Quadric::default(); n];
+    for t in &mesh.faces {
+        let p = t.map(|v| pos[v as usize]);
+        let nv = area_vector(p[0], p[1], p[2]);
+        let a = 0.5 * norm(nv);
+        if a > 0.0 {
+            let q = Quadric::plane(normalize(nv), p[0], a);
+            t.iter().for_each(|&v| quadric[v as usize].add(&q));
+        }
+    }
+    let feature: HashSet<[u32; 2]> = features.edges.iter().copied().collect();
+    for &[a, b] in &features.edges {
+        let (pa, pb) = (pos[a as usize], pos[b as usize]);
+        for &f in topo.faces_on_edge(a, b) {
+            let t = mesh.faces[f as usize].map(|v| pos[v as usize]);
+            let nf = normalize(area_vector(t[0], t[1], t[2]));
+            let side = normalize(cross(sub(pb, pa), nf));
+            if side != [0.0; 3] {
+                let q = Quadric::plane(side, pa, dist2(pa, pb));
+                quadric[a as usize].add(&q);
+                quadric[b as usize].add(&q);
+            }
+        }
+    }
+    let mut vf: Vec<Vec<u32>> = vec![Vec::new(); n];
+    for (f, t) in mesh.faces.iter().enumerate() {
+        t.iter().for_each(|&v| vf[v as usize].push(f as u32));
+    }
+    // Corners of the feature graph never move: ends, junctions, and feature
+    // lines that turn by more than the crease angle (the corners of a
+    // rectangular tube's open end).
+    let fdeg = features.degrees(n);
+    let cos_turn = opts.crease_angle_deg.unwrap_or(60.0).to_radians().cos();
+    let mut locked: Vec<bool> = fdeg.iter().map(|&d| d != 0 && d != 2).collect();
+    let mut ends: Vec<Vec<u32>> = vec![Vec::new(); n];
+    for &[a, b] in &features.edges {
+        ends[a as usize].push(b);
+        ends[b as usize].push(a);
+    }
+    for v in 0..n {
+        if let [a, b] = ends[v][..] {
+            let (d1, d2) = (normalize(sub(pos[v], pos[a as usize])), normalize(sub(pos[b as usize], pos[v])));
+            locked[v] |= dot(d1, d2) < cos_turn;
+        }
+    }
+    let mut st = State {
+        pos,
+        faces: mesh.faces.clone(),
+        alive: vec![true; mesh.faces.len()],
+        vf,
+        quadric,
+        fdeg,
+        locked,
+        feature,
+        stamp: vec![0; n],
+        opts,
+        area_target,
+        cos_normal: opts.max_normal_change_deg.to_radians().cos(),
+    };
+    let mut heap: BinaryHeap<Candidate> = (0..n as u32).filter_map(|u| st.best(u)).collect();
+    let mut faces_left = mesh.faces.len();
+    while faces_left > opts.target_faces {
+        let Some(c) = heap.pop() else { break };
+        let (u, v) = (c.u, c.v);
+        if c.stamp != st.stamp[u as usize] || st.vf[u as usize].is_empty() {
+            continue;
+        }
+        // The neighbourhood may have changed without touching u's stamp
+        // (a collapse next to v): check again before acting.
+        match st.evaluate(u, v) {
+            Some(cost) if cost <= c.cost * (1.0 + 1e-9) + 1e-300 => {}
+            _ => {
+                st.stamp[u as usize] += 1;
+                if let Some(b) = st.best(u) {
+                    heap.push(b);
+                }
+                continue;
+            }
+        }
+        faces_left -= st.collapse(u, v);
+        st.stamp[u as usize] += 1;
+        let mut touched = st.neighbours(v);
+        touched.push(v);
+        for w in touched {
+            st.stamp[w as usize] += 1;
+            if let Some(b) = st.best(w) {
+                heap.push(b);
+            }
+        }
+    }
+    // Compact: kept vertices in input order.
+    let mut new_id = vec![u32::MAX; n];
+    let mut vertex_origin = Vec::new();
+    for t in st.faces.iter().zip(&st.alive).filter(|(_, &a)| a).map(|(t, _)| t) {
+        for &v in t {
+            new_id[v as usize] = 0;
+        }
+    }
+    for v in 0..n {
+        if new_id[v] == 0 {
+            new_id[v] = vertex_origin.len() as u32;
+            vertex_origin.push(v as u32);
+        }
+    }
+    let faces: Vec<[u32; 3]> =
+        st.faces.iter().zip(&st.alive).filter(|(_, &a)| a).map(|(t, _)| t.map(|v| new_id[v as usize])).collect();
+    let mut feature_edges: Vec<[u32; 2]> =
+        st.feature.iter().map(|&[a, b]| key(new_id[a as usize], new_id[b as usize])).collect();
+    feature_edges.sort_unstable();
+    let positions = vertex_origin.iter().map(|&v| pos[v as usize]).collect();
+    Ok(Simplified {
+        mesh: TriMesh { positions, faces },
+        vertex_origin,
+        feature_edges,
+        features,
+        reached_target: faces_left <= opts.target_faces,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::example::icosphere;
+    use crate::mesh::geometry::dot;
+
+    fn opts(target: usize) -> SimplifyOptions {
+        SimplifyOptions { target_faces: target, ..Default::default() }
+    }
+
+    #[test]
+    fn quadric_measures_squared_plane_distance() {
+        let q = Quadric::plane([0.0, 0.0, 1.0], [0.0, 0.0, 1.0], 2.0);
+        assert!((q.eval([3.0, -1.0, 4.0]) - 2.0 * 9.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn sphere_reduces_to_target_without_folds() {
+        let m = icosphere(3);
+        let s = simplify(&m, &opts(80)).unwrap();
+        assert!(s.reached_target);
+        assert!((79..=80).contains(&s.mesh.faces.len()), "{}", s.mesh.faces.len());
+        // Closed and manifold, outward everywhere: a sphere around the origin.
+        let topo = s.mesh.topology();
+        assert_eq!(topo.boundary_edges().count(), 0);
+        assert_eq!(topo.non_manifold_edges().count(), 0);
+        for t in &s.mesh.faces {
+            let [a, b, c] = t.map(|v| s.mesh.positions[v as usize]);
+            assert!(dot(area_vector(a, b, c), a) > 0.0);
+            assert!(quality(a, b, c) > 0.3, "quality {}", quality(a, b, c));
+        }
+        // Vertices are input vertices.
+        for (v, &o) in s.vertex_origin.iter().enumerate() {
+            assert_eq!(s.mesh.positions[v], m.positions[o as usize]);
+        }
+    }
+
+    #[test]
+    fn tetrahedron_is_the_floor() {
+        let s = simplify(&crate::mesh::test_meshes::tetrahedron(), &opts(1)).unwrap();
+        assert!(!s.reached_target);
+        assert_eq!(s.mesh.faces.len(), 4);
+    }
+
+    #[test]
+    fn open_square_keeps_its_corners_and_boundary() {
+        // A 6×6 grid of the unit square: boundary corners never move, the
+        // boundary stays a loop of feature edges.
+        let k = 6u32;
+        let positions: Vec<Vec3> =
+            (0..=k).flat_map(|j| (0..=k).map(move |i| [i as f64 / k as f64, j as f64 / k as f64, 0.0])).collect();
+        let id = |i: u32, j: u32| j * (k + 1) + i;
+        let mut faces = Vec::new();
+        for j in 0..k {
+            for i in 0..k {
+                faces.push([id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
+                faces.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
+            }
+        }
+        let m = TriMesh { positions, faces };
+        let s = simplify(&m, &opts(2)).unwrap();
+        // The boundary turns by 90° at the corners, so they are locked; the
+        // square ends as two triangles over them.
+        let corners = [id(0, 0), id(k, 0), id(0, k), id(k, k)];
+        for c in corners {
+            assert!(s.vertex_origin.contains(&c), "corner {c} lost: {:?}", s.vertex_origin);
+        }
+        assert_eq!(s.mesh.faces.len(), 2);
+        assert_eq!(s.feature_edges.len(), 4);
+        for t in &s.mesh.faces {
+            let [a, b, c] = t.map(|v| s.mesh.positions[v as usize]);
+            assert!(area_vector(a, b, c)[2] > 0.0, "orientation kept");
+        }
+    }
+}
