@@ -13,6 +13,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 mod network;
+mod remesh;
 pub use network::{DataArgs, Schedule, TrainArgs};
 
 /// cosma: spectral CoSMA analysis of deforming semi-regular surface meshes.
@@ -113,6 +114,43 @@ pub enum Command {
         /// Print JSON (`{"mean": .., "max": ..}`).
         #[arg(long)]
         json: bool,
+    },
+    /// Remesh an irregular surface (one solver component) into a
+    /// semi-regular mesh: writes base.obj, semireg.obj, transfer.map and
+    /// remesh.json into DIR and prints the fit quality.
+    Remesh {
+        /// Input mesh (.obj, .ply or .vtk).
+        input: PathBuf,
+        /// Refinement level of the semi-regular mesh.
+        #[arg(long, default_value_t = 4)]
+        level: u32,
+        /// Base faces (patches) asked for.
+        #[arg(long, default_value_t = 120)]
+        base_faces: usize,
+        /// Dihedral angle (degrees) above which an edge is a crease to keep;
+        /// 180 keeps only boundaries.
+        #[arg(long, default_value_t = 60.0)]
+        crease_angle: f64,
+        /// Relaxation steps per level.
+        #[arg(long, default_value_t = 8)]
+        iterations: u32,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// Print the JSON report instead of text.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Carry one timestep of a remeshed component over to its semi-regular
+    /// mesh with the saved map.
+    Transfer {
+        /// Directory written by `cosma remesh`.
+        dir: PathBuf,
+        /// The timestep (same connectivity as the remeshed input).
+        step: PathBuf,
+        /// Output semi-regular mesh.
+        #[arg(short, long)]
+        out: PathBuf,
     },
     /// Generate example meshes (an icosahedron and an open rail), refine them,
     /// read them back and show their semi-regular structure and patches.
@@ -261,6 +299,12 @@ pub fn run(cli: Cli) -> Result<()> {
         }
         Command::Encode { mesh, base, model, json } => network::encode(&mesh, &base, &model, json),
         Command::P2s { a, b, json } => network::p2s(&a, &b, json),
+        Command::Remesh { input, level, base_faces, crease_angle, iterations, out, json } => {
+            let crease_angle_deg = (crease_angle < 180.0).then_some(crease_angle);
+            let opts = crate::semireg::RemeshOptions { level, base_faces, crease_angle_deg, iterations };
+            remesh::remesh(&input, &opts, &out, json)
+        }
+        Command::Transfer { dir, step, out } => remesh::transfer(&dir, &step, &out),
     }
 }
 

@@ -174,6 +174,16 @@ impl Surface {
         })
     }
 
+    /// The first hit of the ray from `origin` along `dir` (any length) within
+    /// `max_dist` of `origin` (in units of `|dir|`): the point, its face and
+    /// the ray parameter.
+    pub fn cast_ray(&self, origin: [f64; 3], dir: [f64; 3], max_dist: f64) -> Option<([f64; 3], usize, f64)> {
+        use parry3d_f64::query::{Ray, RayCast};
+        let ray = Ray::new(vector(origin), vector(dir));
+        let hit = self.bvh.cast_local_ray_and_get_normal(&ray, max_dist, false)?;
+        Some((array(ray.point_at(hit.time_of_impact)), hit.subshape as usize, hit.time_of_impact))
+    }
+
     /// Squared distance from each point to the surface, in order.
     pub fn squared_distances(&self, points: &[[f64; 3]]) -> Result<Vec<f64>, DistanceError> {
         let mut out = Vec::with_capacity(points.len());
@@ -234,6 +244,36 @@ impl Surface {
             }
         }
         (best.0, best.1)
+    }
+}
+
+/// Line segments prepared for closest-point queries (boundary and crease
+/// lines of a mesh), through parry's polyline BVH.
+#[derive(Clone)]
+pub struct Curves {
+    bvh: parry3d_f64::shape::Polyline,
+}
+
+impl std::fmt::Debug for Curves {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Curves").field("segments", &self.bvh.num_segments()).finish()
+    }
+}
+
+impl Curves {
+    /// Segments `[a, b]` between `positions`; `None` when there are none.
+    pub fn new(positions: &[[f64; 3]], segments: &[[u32; 2]]) -> Option<Self> {
+        if segments.is_empty() {
+            return None;
+        }
+        let vertices = positions.iter().map(|&p| vector(p)).collect();
+        Some(Self { bvh: parry3d_f64::shape::Polyline::new(vertices, Some(segments.to_vec())) })
+    }
+
+    /// The nearest point to a finite `p` and the index of its segment.
+    pub fn closest_point(&self, p: [f64; 3]) -> ([f64; 3], usize) {
+        let (proj, (segment, _)) = self.bvh.project_local_point_and_get_location(vector(p), false);
+        (array(proj.point), segment as usize)
     }
 }
 

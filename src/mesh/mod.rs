@@ -14,7 +14,7 @@ pub mod simplify;
 pub(crate) mod test_meshes;
 mod topology;
 
-pub use distance::{p2s, p2s_symmetric, ClosestPoint, DistanceError, P2s, P2sSymmetric, Surface};
+pub use distance::{p2s, p2s_symmetric, ClosestPoint, Curves, DistanceError, P2s, P2sSymmetric, Surface};
 pub use io::{IoError, MeshFormat, ScalarLocation, Scalars};
 
 pub use topology::{EdgeFaces, Topology, ValenceHistogram};

@@ -48,8 +48,12 @@ pub struct RepairReport {
     pub degenerate_faces: usize,
     /// Vertices merged into an earlier vertex at exactly the same position.
     pub welded_vertices: usize,
-    /// Faces dropped because an earlier face has the same three vertices.
+    /// Faces dropped because an earlier face has the same three vertices in
+    /// the same orientation.
     pub duplicate_faces: usize,
+    /// Faces dropped in pairs: the same three vertices in both orientations
+    /// (a zero-thickness flap).
+    pub flap_faces: usize,
     /// Edges that had three or more faces and were cut open.
     pub non_manifold_edges: usize,
     /// Extra vertices created by splitting where sheets touch.
@@ -71,6 +75,7 @@ impl RepairReport {
         self.degenerate_faces
             + self.welded_vertices
             + self.duplicate_faces
+            + self.flap_faces
             + self.non_manifold_edges
             + self.split_vertices
             + self.reoriented_faces
@@ -84,6 +89,7 @@ impl RepairReport {
             (self.degenerate_faces, "faces repeating a vertex dropped"),
             (self.welded_vertices, "duplicate vertices welded"),
             (self.duplicate_faces, "duplicate faces dropped"),
+            (self.flap_faces, "faces of zero-thickness flaps (a face in both orientations) dropped"),
             (self.non_manifold_edges, "non-manifold edges cut open"),
             (self.split_vertices, "vertices split where sheets touch"),
             (self.reoriented_faces, "faces reoriented"),
@@ -152,24 +158,50 @@ pub fn repair(input: &TriMesh) -> Result<Repaired, RepairError> {
     let mut first_at: HashMap<[u64; 3], u32> = HashMap::with_capacity(n);
     let weld: Vec<u32> = (0..n as u32).map(|v| *first_at.entry(key(input.positions[v as usize])).or_insert(v)).collect();
 
-    // Faces after welding, without repeated corners or duplicates.
-    let mut faces: Vec<[u32; 3]> = Vec::with_capacity(input.faces.len());
-    let mut origin: Vec<u32> = Vec::with_capacity(input.faces.len());
-    let mut seen: HashMap<[u32; 3], ()> = HashMap::with_capacity(input.faces.len());
-    for (f, t) in input.faces.iter().enumerate() {
+    // Faces after welding, without repeated corners or duplicates. A face
+    // written twice with opposite orientations is a zero-thickness flap (the
+    // two sides of one membrane): both copies go, or their edges would be
+    // non-manifold. The same orientation twice is one face.
+    let canonical = |w: [u32; 3]| {
+        let k = (0..3).min_by_key(|&k| w[k]).unwrap();
+        [w[k], w[(k + 1) % 3], w[(k + 2) % 3]]
+    };
+    let mut welded: Vec<Option<[u32; 3]>> = Vec::with_capacity(input.faces.len());
+    let mut first: HashMap<[u32; 3], usize> = HashMap::with_capacity(input.faces.len());
+    for t in &input.faces {
         let w = t.map(|v| weld[v as usize]);
         if w[0] == w[1] || w[1] == w[2] || w[0] == w[2] {
             report.degenerate_faces += 1;
+            welded.push(None);
             continue;
         }
+        let c = canonical(w);
         let mut s = w;
         s.sort_unstable();
-        if seen.insert(s, ()).is_some() {
-            report.duplicate_faces += 1;
-            continue;
+        match first.get(&s) {
+            Some(&g) => {
+                let other = welded[g].map(canonical);
+                if other == Some(c) {
+                    report.duplicate_faces += 1;
+                } else if other.is_some() {
+                    report.flap_faces += 2;
+                    welded[g] = None;
+                }
+                welded.push(None);
+            }
+            None => {
+                first.insert(s, welded.len());
+                welded.push(Some(w));
+            }
         }
-        faces.push(w);
-        origin.push(f as u32);
+    }
+    let mut faces: Vec<[u32; 3]> = Vec::with_capacity(input.faces.len());
+    let mut origin: Vec<u32> = Vec::with_capacity(input.faces.len());
+    for (f, w) in welded.iter().enumerate() {
+        if let Some(w) = w {
+            faces.push(*w);
+            origin.push(f as u32);
+        }
     }
     if faces.is_empty() {
         return Err(RepairError::NoFaces { faces: input.faces.len() });
@@ -370,6 +402,17 @@ mod tests {
         assert_eq!(r.face_origin, vec![0, 1]);
         assert_eq!(r.report.pieces, vec![2]);
         assert_eq!(r.mesh.topology().boundary_edges().count(), 4);
+    }
+
+    #[test]
+    fn a_face_in_both_orientations_is_a_flap_and_goes() {
+        let mut m = tetrahedron();
+        let extra = [m.faces[0][0], m.faces[0][2], m.faces[0][1]];
+        m.faces.push(extra);
+        let r = repair(&m).unwrap();
+        assert_eq!(r.report.flap_faces, 2);
+        assert_eq!(r.mesh.faces.len(), 3);
+        assert_eq!(r.face_origin, vec![1, 2, 3]);
     }
 
     #[test]

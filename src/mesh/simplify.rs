@@ -52,6 +52,9 @@ pub struct SimplifyOptions {
     pub length_weight: f64,
     /// Largest change of a face normal a collapse may cause, in degrees.
     pub max_normal_change_deg: f64,
+    /// Largest angle, in degrees, between a face's normal and the input's
+    /// vertex normals at its corners.
+    pub max_surface_deviation_deg: f64,
 }
 
 impl Default for SimplifyOptions {
@@ -59,9 +62,10 @@ impl Default for SimplifyOptions {
         Self {
             target_faces: 120,
             crease_angle_deg: Some(60.0),
-            min_quality: 0.3,
-            length_weight: 1.0,
-            max_normal_change_deg: 75.0,
+            min_quality: 0.1,
+            length_weight: 0.0,
+            max_normal_change_deg: 179.0,
+            max_surface_deviation_deg: 180.0,
         }
     }
 }
@@ -272,6 +276,10 @@ struct State<'a> {
     opts: &'a SimplifyOptions,
     area_target: f64,
     cos_normal: f64,
+    /// Unit vertex normals of the input, and the cosine a new face's normal
+    /// must keep with those of its corners.
+    input_normals: Vec<Vec3>,
+    cos_surface: f64,
 }
 
 fn key(a: u32, b: u32) -> [u32; 2] {
@@ -341,6 +349,14 @@ impl State<'_> {
                 return None;
             }
             if l0 > 0.0 && dot(n0, n1) < self.cos_normal * l0 * l1 {
+                return None;
+            }
+            // Against the input surface, not only the previous face: a
+            // sequence of small turns must not add up to a fold, and a face
+            // spanning a thin part (across a leg) would have corners facing
+            // away from it.
+            let corners = t.map(|w| if w == u { v } else { w });
+            if corners.iter().any(|&c| dot(n1, self.input_normals[c as usize]) < self.cos_surface * l1) {
                 return None;
             }
             q_new = q_new.min(quality(new[0], new[1], new[2]));
@@ -467,6 +483,14 @@ pub fn simplify(mesh: &TriMesh, opts: &SimplifyOptions) -> Result<Simplified, Si
             locked[v] |= dot(d1, d2) < cos_turn;
         }
     }
+    let mut input_normals = vec![[0.0; 3]; n];
+    for t in &mesh.faces {
+        let a = area_vector(pos[t[0] as usize], pos[t[1] as usize], pos[t[2] as usize]);
+        for &v in t {
+            input_normals[v as usize] = super::geometry::add(input_normals[v as usize], a);
+        }
+    }
+    let input_normals = input_normals.into_iter().map(normalize).collect();
     let mut st = State {
         pos,
         faces: mesh.faces.clone(),
@@ -480,6 +504,8 @@ pub fn simplify(mesh: &TriMesh, opts: &SimplifyOptions) -> Result<Simplified, Si
         opts,
         area_target,
         cos_normal: opts.max_normal_change_deg.to_radians().cos(),
+        input_normals,
+        cos_surface: opts.max_surface_deviation_deg.to_radians().cos(),
     };
     let mut heap: BinaryHeap<Candidate> = (0..n as u32).filter_map(|u| st.best(u)).collect();
     let mut faces_left = mesh.faces.len();

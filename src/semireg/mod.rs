@@ -7,6 +7,8 @@
 //!   alone, and says where it is not.
 //! - [`SemiRegular`] holds the structure: for every base face the mesh vertex
 //!   id at each node of its patch grid (grid order: see [`lattice`]).
+//! - [`remesh`] makes a semi-regular mesh of an irregular one (a solver's
+//!   component), with the [`TransferMap`] that carries its later timesteps.
 //! - [`PatchSet`] turns it into the padded patches the network reads, for one
 //!   of three rotations, as precomputed gather tables.
 //!
@@ -25,12 +27,16 @@
 mod ingest;
 pub mod lattice;
 mod patches;
+pub mod remesh;
 mod subdivide;
+pub mod transfer;
 
 pub use ingest::ingest;
 pub use lattice::PaddedLayout;
 pub use patches::{multiplicity, PadSource, PatchSet, Rotation};
+pub use remesh::{remesh, FitQuality, RemeshError, RemeshOptions, Remeshed};
 pub use subdivide::subdivide;
+pub use transfer::{Anchor, TransferError, TransferMap};
 
 use crate::mesh::{MeshError, Topology};
 use lattice::{grid_index, grid_len, side};

@@ -18,32 +18,37 @@ pub fn subdivide(base: &TriMesh, level: u32) -> Result<(SemiRegular, TriMesh), S
     // Level-0 grids: n = 1, grid order is (f1, f0, f2).
     let mut grids: Vec<u32> = base.faces.iter().flat_map(|f| [f[1], f[0], f[2]]).collect();
     for k in 1..=level {
-        let topo = Topology::new(positions.len(), &faces);
         let offset = positions.len() as u32;
-        let mids: Vec<[f64; 3]> = topo
-            .edges()
-            .iter()
-            .map(|&[a, b]| {
-                let (p, q) = (positions[a as usize], positions[b as usize]);
-                [0.5 * (p[0] + q[0]), 0.5 * (p[1] + q[1]), 0.5 * (p[2] + q[2])]
-            })
-            .collect();
-        positions.extend(mids);
+        let (next, topo) = refine(&mut positions, &faces);
         let mid = |a: u32, b: u32| offset + topo.edge_index(a, b).expect("edge of the mesh") as u32;
-        let nf = faces.len();
-        let mut next = vec![[0u32; 3]; 4 * nf];
-        for (j, &[a0, a1, a2]) in faces.iter().enumerate() {
-            let (m01, m12, m20) = (mid(a0, a1), mid(a1, a2), mid(a2, a0));
-            next[j] = [a0, m01, m20];
-            next[nf + j] = [a1, m12, m01];
-            next[2 * nf + j] = [a2, m20, m12];
-            next[3 * nf + j] = [m01, m12, m20];
-        }
         faces = next;
         grids = refine_grids(&grids, 1 << (k - 1), &mid);
     }
     let sr = SemiRegular::from_parts(level, positions.len(), base.positions.len(), base.faces.clone(), grids);
     Ok((sr, TriMesh { positions, faces }))
+}
+
+/// One 1-to-4 step: appends one midpoint per edge of `faces` to `positions`
+/// (edge `e` of the returned topology gets vertex `old_len + e`) and returns
+/// the refined faces in cosma's order with the topology of the old faces.
+pub(crate) fn refine(positions: &mut Vec<[f64; 3]>, faces: &[[u32; 3]]) -> (Vec<[u32; 3]>, Topology) {
+    let topo = Topology::new(positions.len(), faces);
+    let offset = positions.len() as u32;
+    positions.extend(topo.edges().iter().map(|&[a, b]| {
+        let (p, q) = (positions[a as usize], positions[b as usize]);
+        [0.5 * (p[0] + q[0]), 0.5 * (p[1] + q[1]), 0.5 * (p[2] + q[2])]
+    }).collect::<Vec<_>>());
+    let mid = |a: u32, b: u32| offset + topo.edge_index(a, b).expect("edge of the mesh") as u32;
+    let nf = faces.len();
+    let mut next = vec![[0u32; 3]; 4 * nf];
+    for (j, &[a0, a1, a2]) in faces.iter().enumerate() {
+        let (m01, m12, m20) = (mid(a0, a1), mid(a1, a2), mid(a2, a0));
+        next[j] = [a0, m01, m20];
+        next[nf + j] = [a1, m12, m01];
+        next[2 * nf + j] = [a2, m20, m12];
+        next[3 * nf + j] = [m01, m12, m20];
+    }
+    (next, topo)
 }
 
 /// Grids with `2n` edges per side from grids with `n`: even nodes are the

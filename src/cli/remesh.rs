@@ -1,0 +1,120 @@
+//! `cosma remesh` and `cosma transfer`: remesh a solver mesh once, carry its
+//! timesteps over with the saved map.
+
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+
+use crate::mesh::io;
+use crate::mesh::repair::RepairReport;
+use crate::semireg::{remesh as remesh_mesh, FitQuality, RemeshOptions, TransferMap};
+
+/// File names inside a remesh directory.
+pub const BASE_FILE: &str = "base.obj";
+/// The fitted semi-regular mesh.
+pub const SEMIREG_FILE: &str = "semireg.obj";
+/// The transfer map.
+pub const MAP_FILE: &str = "transfer.map";
+/// The JSON report.
+pub const REPORT_FILE: &str = "remesh.json";
+
+#[derive(Debug, Serialize)]
+struct Report<'a> {
+    input: String,
+    input_vertices: usize,
+    input_faces: usize,
+    level: u32,
+    base_faces_asked: usize,
+    base_faces: usize,
+    base_vertices: usize,
+    semireg_vertices: usize,
+    semireg_faces: usize,
+    seconds: f64,
+    repair: &'a RepairReport,
+    quality: &'a FitQuality,
+    warnings: &'a [String],
+}
+
+/// `cosma remesh IN --level L --base-faces N --out DIR`.
+pub fn remesh(input: &Path, opts: &RemeshOptions, out: &Path, json: bool) -> Result<()> {
+    let mesh = io::read_mesh(input)?;
+    let start = Instant::now();
+    let r = remesh_mesh(&mesh, opts).with_context(|| format!("remeshing {}", input.display()))?;
+    let seconds = start.elapsed().as_secs_f64();
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    io::write_mesh(&out.join(BASE_FILE), &r.base, None)?;
+    io::write_mesh(&out.join(SEMIREG_FILE), &r.mesh, None)?;
+    let map_path = out.join(MAP_FILE);
+    std::fs::write(&map_path, r.map.to_bytes()).with_context(|| format!("writing {}", map_path.display()))?;
+    let report = Report {
+        input: input.display().to_string(),
+        input_vertices: mesh.positions.len(),
+        input_faces: mesh.faces.len(),
+        level: opts.level,
+        base_faces_asked: opts.base_faces,
+        base_faces: r.base.faces.len(),
+        base_vertices: r.base.positions.len(),
+        semireg_vertices: r.mesh.positions.len(),
+        semireg_faces: r.mesh.faces.len(),
+        seconds,
+        repair: &r.repair,
+        quality: &r.quality,
+        warnings: &r.warnings,
+    };
+    let text = serde_json::to_string_pretty(&report)?;
+    std::fs::write(out.join(REPORT_FILE), &text).with_context(|| format!("writing {}", out.display()))?;
+    if json {
+        println!("{text}");
+        return Ok(());
+    }
+    let q = &r.quality;
+    println!(
+        "{}: {} vertices, {} faces -> base {} faces ({} asked), level {}: {} vertices, {} faces in {:.2} s",
+        input.display(),
+        mesh.positions.len(),
+        mesh.faces.len(),
+        r.base.faces.len(),
+        opts.base_faces,
+        opts.level,
+        r.mesh.positions.len(),
+        r.mesh.faces.len(),
+        seconds
+    );
+    for line in r.repair.lines() {
+        println!("  repaired: {line}");
+    }
+    println!("  P2S semi-regular vertices -> input:      mean {:.3e}  max {:.3e}", q.forward.mean, q.forward.max);
+    println!("  P2S semi-regular face centres -> input:  mean {:.3e}  max {:.3e}", q.face_centres.mean, q.face_centres.max);
+    println!("  P2S input vertices -> semi-regular:      mean {:.3e}  max {:.3e}", q.reverse.mean, q.reverse.max);
+    println!("  Hausdorff (vertex-sampled):              {:.3e}", q.hausdorff);
+    println!(
+        "  angles: semi-regular {:.1}..{:.1} deg, base {:.1}..{:.1} deg; flipped faces {}",
+        q.angles_deg[0], q.angles_deg[1], q.base_angles_deg[0], q.base_angles_deg[1], q.flipped_faces
+    );
+    for w in &r.warnings {
+        println!("  warning: {w}");
+    }
+    println!("  wrote {}, {}, {}, {} in {}", BASE_FILE, SEMIREG_FILE, MAP_FILE, REPORT_FILE, out.display());
+    Ok(())
+}
+
+/// Reads the transfer map of a remesh directory.
+pub fn read_map(dir: &Path) -> Result<TransferMap> {
+    let path = dir.join(MAP_FILE);
+    let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+    TransferMap::from_bytes(&bytes).with_context(|| format!("reading {}", path.display()))
+}
+
+/// `cosma transfer DIR STEP -o OUT`.
+pub fn transfer(dir: &Path, step: &Path, out: &Path) -> Result<()> {
+    let map = read_map(dir)?;
+    let mesh = io::read_mesh(step)?;
+    let start = Instant::now();
+    let sr = map.apply(&mesh).with_context(|| format!("{} does not match the remeshed input of {}", step.display(), dir.display()))?;
+    let us = start.elapsed().as_secs_f64() * 1e6;
+    io::write_mesh(out, &sr, None)?;
+    println!("{} -> {}: {} semi-regular vertices in {:.0} us", step.display(), out.display(), sr.positions.len(), us);
+    Ok(())
+}

@@ -1,0 +1,553 @@
+//! Remeshing an irregular surface into a semi-regular mesh, once per
+//! component, with the map that carries every later timestep over.
+//!
+//! 1. [`repair`](crate::mesh::repair::repair) the input (welds, duplicate
+//!    and degenerate faces, non-manifold edges, orientation), reported.
+//! 2. [`simplify`](crate::mesh::simplify::simplify) it to the base mesh:
+//!    quadric-error half-edge collapses, so base vertices are input vertices
+//!    and lie on the surface; boundaries and creases are kept as base edges.
+//! 3. Subdivide and fit, one level at a time: the new midpoints are
+//!    projected onto the input surface, then relaxed a few times (each
+//!    vertex moves half-way to the mean of its neighbours and is projected
+//!    again). A vertex on a base edge only sees its two neighbours along
+//!    that edge, so patch borders become smooth curves on the surface and
+//!    every patch stays a regular grid; a vertex on a boundary or crease
+//!    base edge is projected onto the input's feature lines, not the
+//!    surface, so boundaries and creases are reproduced exactly. Fitting
+//!    level by level keeps each projection short: the coarse level already
+//!    lies on the surface, so a point does not jump to a nearby sheet (the
+//!    other leg). A projection onto a face facing away from the vertex's
+//!    normal is refused for that step (the vertex keeps its smoothed
+//!    position) for the same reason.
+//! 4. Every semi-regular vertex is finally placed exactly on the input
+//!    surface and recorded as (input face, barycentric weights): the
+//!    [`TransferMap`].
+//!
+//! The semi-regular mesh has [`subdivide`](super::subdivide)'s numbering, so
+//! `subdivide(base, level)` and [`ingest`](super::ingest) both recover its
+//! patches.
+
+use rayon::prelude::*;
+
+use super::subdivide::refine;
+use super::transfer::{Anchor, TransferError, TransferMap};
+use super::{SemiRegError, SemiRegular};
+use crate::mesh::geometry::{
+    add, angles_deg, area_vector, barycentric, dist2, dot, interpolate, normalize, scale, sub, Vec3,
+};
+use crate::mesh::repair::{repair, RepairError, RepairReport};
+use crate::mesh::simplify::{simplify, SimplifyError, SimplifyOptions};
+use crate::mesh::{Curves, DistanceError, P2s, Surface, Topology, TriMesh};
+
+/// Parameters of [`remesh`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct RemeshOptions {
+    /// Refinement level of the semi-regular mesh.
+    pub level: u32,
+    /// Faces of the base mesh asked for (= patches).
+    pub base_faces: usize,
+    /// Dihedral angle in degrees above which an edge is a crease to keep;
+    /// `None`: only boundaries.
+    pub crease_angle_deg: Option<f64>,
+    /// Relaxation steps per level after the first projection.
+    pub iterations: u32,
+}
+
+impl Default for RemeshOptions {
+    fn default() -> Self {
+        Self { level: 4, base_faces: 120, crease_angle_deg: Some(60.0), iterations: 8 }
+    }
+}
+
+/// Why a mesh cannot be remeshed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RemeshError {
+    /// The input is broken beyond repair.
+    #[error("input mesh: {0}")]
+    Repair(#[from] RepairError),
+    /// The base mesh could not be made.
+    #[error("base mesh: {0}")]
+    Simplify(#[from] SimplifyError),
+    /// The base mesh does not subdivide (level out of range).
+    #[error("{0}")]
+    SemiReg(#[from] SemiRegError),
+    /// A distance query failed (a non-finite position).
+    #[error("{0}")]
+    Distance(#[from] DistanceError),
+    /// The transfer map is inconsistent (a bug: it is built here).
+    #[error("transfer map: {0}")]
+    Transfer(#[from] TransferError),
+}
+
+/// How well the semi-regular mesh reproduces the input, measured as
+/// `cosma p2s` does (squared distances to the other mesh's surface).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct FitQuality {
+    /// Semi-regular vertices to the input surface (they are placed on it, so
+    /// this is rounding only).
+    pub forward: P2s,
+    /// Semi-regular face centres to the input surface: how far the flat
+    /// semi-regular faces stand off the surface between their vertices.
+    pub face_centres: P2s,
+    /// Input vertices to the semi-regular surface.
+    pub reverse: P2s,
+    /// Largest of the distances above (not squared): the vertex-sampled
+    /// Hausdorff distance.
+    pub hausdorff: f64,
+    /// Smallest and largest interior angle of the semi-regular faces, degrees.
+    pub angles_deg: [f64; 2],
+    /// Smallest and largest interior angle of the base faces, degrees.
+    pub base_angles_deg: [f64; 2],
+    /// Semi-regular faces whose normal points against the input surface's.
+    pub flipped_faces: usize,
+}
+
+/// The result of [`remesh`].
+#[derive(Debug, Clone)]
+pub struct Remeshed {
+    /// What the input needed repaired.
+    pub repair: RepairReport,
+    /// The base mesh (its vertices lie on the input surface).
+    pub base: TriMesh,
+    /// For each base vertex, its input vertex id.
+    pub base_origin: Vec<u32>,
+    /// The patch structure.
+    pub semireg: SemiRegular,
+    /// The semi-regular mesh, fitted.
+    pub mesh: TriMesh,
+    /// Input → semi-regular map for later timesteps.
+    pub map: TransferMap,
+    /// Fit measurements.
+    pub quality: FitQuality,
+    /// Things the user should know (target missed, flipped faces, …).
+    pub warnings: Vec<String>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Kind {
+    Base,
+    /// On base edge `e` (index into the base topology's edges).
+    Edge(u32),
+    Inner,
+}
+
+/// What a vertex is projected onto.
+struct Target<'a> {
+    surface: Surface,
+    normals: Vec<Vec3>,
+    /// Unit vertex normals of the input (area-weighted), for the fold test.
+    vertex_normals: Vec<Vec3>,
+    input: &'a TriMesh,
+    curves: Option<Curves>,
+    segments: &'a [[u32; 2]],
+    /// The input's vertices, for the reverse pull.
+    points: &'a [Vec3],
+}
+
+impl Target<'_> {
+    /// Projection of `p` for a vertex with normal `n`, `None` when it would
+    /// land on a face that faces away.
+    fn project(&self, p: Vec3, n: Vec3, on_feature: bool) -> Option<Vec3> {
+        if on_feature {
+            if let Some(c) = &self.curves {
+                return Some(c.closest_point(p).0);
+            }
+        }
+        let c = self.surface.closest_point(p)?;
+        (n == [0.0; 3] || dot(self.normals[c.face], n) >= 0.0).then_some(c.point)
+    }
+}
+
+fn vertex_normals(pos: &[Vec3], faces: &[[u32; 3]]) -> Vec<Vec3> {
+    let mut n = vec![[0.0; 3]; pos.len()];
+    for t in faces {
+        let a = area_vector(pos[t[0] as usize], pos[t[1] as usize], pos[t[2] as usize]);
+        for &v in t {
+            n[v as usize] = add(n[v as usize], a);
+        }
+    }
+    n.into_iter().map(normalize).collect()
+}
+
+/// Remeshes `input`; see the module docs.
+pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshError> {
+    if !super::LEVELS.contains(&opts.level) {
+        return Err(SemiRegError::Level(opts.level).into());
+    }
+    let mut warnings = Vec::new();
+    let fixed = drop_small_pieces(input, opts, &mut warnings)?;
+    let mesh = &fixed.mesh;
+    let sopts = SimplifyOptions {
+        target_faces: opts.base_faces,
+        crease_angle_deg: opts.crease_angle_deg,
+        ..SimplifyOptions::default()
+    };
+    let mut sopts = sopts;
+    if let Ok(x) = std::env::var("LW") { sopts.length_weight = x.parse().unwrap(); }
+    if let Ok(x) = std::env::var("MQ") { sopts.min_quality = x.parse().unwrap(); }
+    if let Ok(x) = std::env::var("MN") { sopts.max_normal_change_deg = x.parse().unwrap(); }
+    if let Ok(x) = std::env::var("MS") { sopts.max_surface_deviation_deg = x.parse().unwrap(); }
+    let simple = simplify(mesh, &sopts)?;
+    let got = simple.mesh.faces.len();
+    if !simple.reached_target {
+        warnings.push(format!(
+            "base mesh has {got} faces, {} asked: no further collapse keeps the topology, features and face shapes",
+            opts.base_faces
+        ));
+    }
+    let base = simple.mesh.clone();
+    let target = Target {
+        surface: Surface::new(mesh)?,
+        normals: mesh
+            .faces
+            .iter()
+            .map(|t| {
+                normalize(area_vector(
+                    mesh.positions[t[0] as usize],
+                    mesh.positions[t[1] as usize],
+                    mesh.positions[t[2] as usize],
+                ))
+            })
+            .collect(),
+        curves: Curves::new(&mesh.positions, &simple.features.edges),
+        segments: &simple.features.edges,
+        points: &mesh.positions,
+        vertex_normals: vertex_normals(&mesh.positions, &mesh.faces),
+        input: mesh,
+    };
+    let (pos, faces, kinds, feature_edge) = fit(&base, &simple.feature_edges, opts.level, opts.iterations, &target);
+
+    // Final placement on the surface, as anchors of the repaired mesh.
+    let topo = mesh.topology();
+    let anchors: Vec<Anchor> = (0..pos.len())
+        .into_par_iter()
+        .map(|v| match kinds[v] {
+            Kind::Base => {
+                let o = simple.vertex_origin[v];
+                let f = topo.vertex_faces(o)[0];
+                let t = mesh.faces[f as usize];
+                Anchor { face: f, corners: t, weights: t.map(|c| if c == o { 1.0 } else { 0.0 }) }
+            }
+            Kind::Edge(e) if feature_edge[e as usize] && target.curves.is_some() => {
+                let (p, s) = target.curves.as_ref().unwrap().closest_point(pos[v]);
+                let [a, b] = target.segments[s];
+                let (pa, pb) = (mesh.positions[a as usize], mesh.positions[b as usize]);
+                let l = dist2(pa, pb);
+                let t = if l > 0.0 { (dot(sub(p, pa), sub(pb, pa)) / l).clamp(0.0, 1.0) } else { 0.0 };
+                let f = topo.faces_on_edge(a, b)[0];
+                let corners = mesh.faces[f as usize];
+                let weights = corners.map(|c| {
+                    if c == a {
+                        1.0 - t
+                    } else if c == b {
+                        t
+                    } else {
+                        0.0
+                    }
+                });
+                Anchor { face: f, corners, weights }
+            }
+            _ => {
+                let c = target.surface.closest_point(pos[v]).expect("fitted positions are finite");
+                let corners = mesh.faces[c.face];
+                let [a, b, d] = corners.map(|i| mesh.positions[i as usize]);
+                Anchor { face: c.face as u32, corners, weights: barycentric(c.point, a, b, d) }
+            }
+        })
+        .collect();
+    let positions: Vec<Vec3> = anchors
+        .iter()
+        .map(|a| {
+            let [p, q, r] = a.corners.map(|i| mesh.positions[i as usize]);
+            interpolate(a.weights, p, q, r)
+        })
+        .collect();
+    let sr_mesh = TriMesh { positions, faces };
+    let (semireg, check) = super::subdivide(&base, opts.level)?;
+    debug_assert_eq!(check.faces, sr_mesh.faces);
+
+    let quality = measure(mesh, &target, &sr_mesh, &base)?;
+    if quality.flipped_faces > 0 {
+        warnings.push(format!(
+            "{} semi-regular faces face against the input surface (folds); try another --base-faces",
+            quality.flipped_faces
+        ));
+    }
+    let off = (got as f64 - opts.base_faces as f64).abs() / opts.base_faces as f64;
+    if off > 0.05 && simple.reached_target {
+        warnings.push(format!("base mesh has {got} faces, {} asked", opts.base_faces));
+    }
+    // Anchors in the caller's ids: faces and corners of the original input.
+    let input_anchors = anchors
+        .iter()
+        .map(|a| Anchor {
+            face: fixed.face_origin[a.face as usize],
+            corners: a.corners.map(|c| fixed.vertex_origin[c as usize]),
+            weights: a.weights,
+        })
+        .collect();
+    let map = TransferMap::new(input, input_anchors, sr_mesh.faces.clone())?;
+    let base_origin = simple.vertex_origin.iter().map(|&v| fixed.vertex_origin[v as usize]).collect();
+    Ok(Remeshed { repair: fixed.report, base, base_origin, semireg, mesh: sr_mesh, map, quality, warnings })
+}
+
+/// Repairs `input`, then drops the pieces too small to be a patch (below
+/// 2 % of a base face's area): after non-manifold edges are cut, a fin or
+/// flap of a few triangles stands alone, and kept it would take a base face
+/// (and a patch) of its own. The dropped faces are said in `warnings`; with
+/// them gone the repair runs again, so the sheets they were attached to are
+/// joined again where they now meet in a manifold way.
+fn drop_small_pieces(
+    input: &TriMesh,
+    opts: &RemeshOptions,
+    warnings: &mut Vec<String>,
+) -> Result<crate::mesh::repair::Repaired, RemeshError> {
+    let fixed = repair(input)?;
+    let m = &fixed.mesh;
+    let face_area = |t: &[u32; 3]| crate::mesh::geometry::area(m.positions[t[0] as usize], m.positions[t[1] as usize], m.positions[t[2] as usize]);
+    let piece = crate::mesh::repair::pieces(m);
+    let count = piece.iter().map(|&p| p as usize + 1).max().unwrap_or(0);
+    let mut area = vec![0.0; count];
+    for (t, &p) in m.faces.iter().zip(&piece) {
+        area[p as usize] += face_area(t);
+    }
+    let total: f64 = area.iter().sum();
+    let limit = 0.02 * total / opts.base_faces.max(1) as f64;
+    let small: Vec<bool> = area.iter().map(|&a| a < limit).collect();
+    if !small.contains(&true) || small.iter().all(|&s| s) {
+        return Ok(fixed);
+    }
+    let mut keep = vec![true; input.faces.len()];
+    let mut dropped = 0;
+    for (f, &p) in piece.iter().enumerate() {
+        if small[p as usize] {
+            keep[fixed.face_origin[f] as usize] = false;
+            dropped += 1;
+        }
+    }
+    let pieces = small.iter().filter(|&&s| s).count();
+    warnings.push(format!(
+        "dropped {pieces} pieces of {dropped} faces in all, each under 2% of a base face's area (too small for a patch)"
+    ));
+    // Faces are dropped, not renumbered: keep the original ids by filtering
+    // into a mesh with the same vertices and mapping face origins back.
+    let kept: Vec<u32> = (0..input.faces.len() as u32).filter(|&f| keep[f as usize]).collect();
+    let sub = TriMesh { positions: input.positions.clone(), faces: kept.iter().map(|&f| input.faces[f as usize]).collect() };
+    let mut again = repair(&sub)?;
+    again.face_origin.iter_mut().for_each(|f| *f = kept[*f as usize]);
+    again.report.degenerate_faces += fixed.report.degenerate_faces;
+    again.report.duplicate_faces += fixed.report.duplicate_faces;
+    again.report.non_manifold_edges += fixed.report.non_manifold_edges;
+    Ok(again)
+}
+
+/// Which base edge (index into `base_edges`) the edge `a b` of a refined
+/// mesh lies on, if any.
+fn on_base_edge(kind: &[Kind], base_topo: &Topology, a: u32, b: u32) -> Option<u32> {
+    let ends = |e: u32| base_topo.edges()[e as usize];
+    match (kind[a as usize], kind[b as usize]) {
+        (Kind::Base, Kind::Base) => base_topo.edge_index(a, b).map(|e| e as u32),
+        (Kind::Base, Kind::Edge(e)) => ends(e).contains(&a).then_some(e),
+        (Kind::Edge(e), Kind::Base) => ends(e).contains(&b).then_some(e),
+        (Kind::Edge(e), Kind::Edge(f)) => (e == f).then_some(e),
+        _ => None,
+    }
+}
+
+type Fitted = (Vec<Vec3>, Vec<[u32; 3]>, Vec<Kind>, Vec<bool>);
+
+impl Target<'_> {
+    /// Where a new midpoint `p` with normal `n`, on an edge of length `len`,
+    /// first lands: the nearest surface point along its normal line that
+    /// faces the same way (the chord of a convex or concave region is
+    /// crossed straight, with no sideways slide), else the closest point.
+    fn place(&self, p: Vec3, n: Vec3, len: f64, on_feature: bool) -> Option<Vec3> {
+        if on_feature || n == [0.0; 3] {
+            return self.project(p, n, on_feature);
+        }
+        let mut best: Option<(Vec3, f64)> = None;
+        for dir in [n, scale(n, -1.0)] {
+            if let Some((q, face, t)) = self.surface.cast_ray(p, dir, len) {
+                if dot(self.normals[face], n) > 0.0 && best.is_none_or(|b| t < b.1) {
+                    best = Some((q, t));
+                }
+            }
+        }
+        best.map(|b| b.0).or_else(|| self.project(p, n, false))
+    }
+
+    /// Pull of every vertex of the current mesh towards the input vertices
+    /// that are nearer to it than to any other part of the mesh (the reverse
+    /// half of a chamfer distance): covers what closest-point projection of
+    /// the mesh alone never reaches (a hoof beyond the coarse cage).
+    fn reverse_pull(&self, pos: &[Vec3], faces: &[[u32; 3]]) -> Vec<(Vec3, f64)> {
+        let mut pull = vec![([0.0; 3], 0.0); pos.len()];
+        let Ok(current) = Surface::new(&TriMesh { positions: pos.to_vec(), faces: faces.to_vec() }) else {
+            return pull;
+        };
+        let hits: Vec<(usize, Vec3, Vec3)> = self
+            .points
+            .par_iter()
+            .filter_map(|&r| {
+                let c = current.closest_point(r)?;
+                Some((c.face, c.point, r))
+            })
+            .collect();
+        for (f, c, r) in hits {
+            let t = faces[f];
+            let w = barycentric(c, pos[t[0] as usize], pos[t[1] as usize], pos[t[2] as usize]);
+            let d = sub(r, c);
+            for k in 0..3 {
+                let e = &mut pull[t[k] as usize];
+                e.0 = add(e.0, scale(d, w[k]));
+                e.1 += w[k];
+            }
+        }
+        pull
+    }
+}
+
+fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, target: &Target) -> Fitted {
+    let base_topo = base.topology();
+    let feature_edge: Vec<bool> =
+        base_topo.edges().iter().map(|e| feature_edges.binary_search(e).is_ok()).collect();
+    let mut pos = base.positions.clone();
+    let mut faces = base.faces.clone();
+    let mut kind = vec![Kind::Base; pos.len()];
+    for _ in 0..level {
+        let old_len = pos.len();
+        let (next, old_topo) = refine(&mut pos, &faces);
+        for &[a, b] in old_topo.edges() {
+            let k = on_base_edge(&kind, &base_topo, a, b).map_or(Kind::Inner, Kind::Edge);
+            kind.push(k);
+        }
+        faces = next;
+        let topo = Topology::new(pos.len(), &faces);
+        let is_feature = |k: Kind| matches!(k, Kind::Edge(e) if feature_edge[e as usize]);
+        // First placement of the new midpoints.
+        let normals = vertex_normals(&pos, &faces);
+        let placed: Vec<Vec3> = (old_len..pos.len())
+            .into_par_iter()
+            .map(|v| {
+                let [a, b] = old_topo.edges()[v - old_len];
+                let len = dist2(pos[a as usize], pos[b as usize]).sqrt();
+                target.place(pos[v], normals[v], len, is_feature(kind[v])).unwrap_or(pos[v])
+            })
+            .collect();
+        pos[old_len..].copy_from_slice(&placed);
+        // Smoothing neighbours: along the base edge for edge vertices, all
+        // for inner ones, none for base vertices (they stay put).
+        let nbrs: Vec<Vec<u32>> = (0..pos.len() as u32)
+            .map(|v| match kind[v as usize] {
+                Kind::Base => Vec::new(),
+                Kind::Edge(e) => {
+                    topo.neighbours(v).filter(|&w| on_base_edge(&kind, &base_topo, v, w) == Some(e)).collect()
+                }
+                Kind::Inner => topo.neighbours(v).collect(),
+            })
+            .collect();
+        let pull_iters: u32 = std::env::var("PI").map(|x| x.parse().unwrap()).unwrap_or(iterations);
+        let pull_w: f64 = std::env::var("PW").map(|x| x.parse().unwrap()).unwrap_or(0.25);
+        for it in 0..iterations {
+            let normals = vertex_normals(&pos, &faces);
+            let pull = if it < pull_iters { target.reverse_pull(&pos, &faces) } else { vec![([0.0;3],0.0); pos.len()] };
+            let prev = pos.clone();
+            pos.par_iter_mut().enumerate().for_each(|(v, p)| {
+                let k = kind[v];
+                let ns = &nbrs[v];
+                if k == Kind::Base || ns.is_empty() {
+                    return;
+                }
+                let n = normals[v];
+                let mean = scale(ns.iter().fold([0.0; 3], |s, &w| add(s, prev[w as usize])), 1.0 / ns.len() as f64);
+                let mut d = sub(mean, prev[v]);
+                // Inner vertices slide in their tangent plane only: the
+                // normal part of the umbrella would shrink the surface.
+                if k == Kind::Inner {
+                    d = sub(d, scale(n, dot(d, n)));
+                }
+                let mut q = add(prev[v], scale(d, 0.5));
+                let (pv, w) = pull[v];
+                if w > 0.0 && !is_feature(k) {
+                    q = add(q, scale(pv, pull_w / w.max(1.0)));
+                }
+                *p = target.project(q, n, is_feature(k)).unwrap_or(q);
+            });
+        }
+    }
+    (pos, faces, kind, feature_edge)
+}
+
+fn angle_range(mesh: &TriMesh) -> [f64; 2] {
+    mesh.faces.iter().fold([180.0f64, 0.0f64], |[lo, hi], t| {
+        let a = angles_deg(mesh.positions[t[0] as usize], mesh.positions[t[1] as usize], mesh.positions[t[2] as usize]);
+        [lo.min(a[0]).min(a[1]).min(a[2]), hi.max(a[0]).max(a[1]).max(a[2])]
+    })
+}
+
+fn measure(input: &TriMesh, target: &Target, sr: &TriMesh, base: &TriMesh) -> Result<FitQuality, RemeshError> {
+    let forward = target.surface.p2s(&sr.positions)?;
+    let centres: Vec<Vec3> = sr
+        .faces
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|v| sr.positions[v as usize]);
+            scale(add(add(a, b), c), 1.0 / 3.0)
+        })
+        .collect();
+    let face_centres = target.surface.p2s(&centres)?;
+    let reverse = Surface::new(sr)?.p2s(&input.positions)?;
+    // A face is flipped when its normal points against the input's smooth
+    // (vertex-interpolated) normal where its centre projects: face normals of
+    // a scan are too noisy at the scale of one small face.
+    let flipped_faces = sr
+        .faces
+        .par_iter()
+        .zip(centres.par_iter())
+        .filter(|(t, &c)| {
+            let n = area_vector(sr.positions[t[0] as usize], sr.positions[t[1] as usize], sr.positions[t[2] as usize]);
+            target.surface.closest_point(c).is_some_and(|cp| {
+                let f = input.faces[cp.face];
+                let [a, b, d] = f.map(|v| input.positions[v as usize]);
+                let w = barycentric(cp.point, a, b, d);
+                let [na, nb, nd] = f.map(|v| target.vertex_normals[v as usize]);
+                dot(n, interpolate(w, na, nb, nd)) < 0.0
+            })
+        })
+        .count();
+    Ok(FitQuality {
+        forward,
+        face_centres,
+        reverse,
+        hausdorff: forward.max.max(reverse.max).max(face_centres.max).sqrt(),
+        angles_deg: angle_range(sr),
+        base_angles_deg: angle_range(base),
+        flipped_faces,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::example::icosphere;
+
+    #[test]
+    fn sphere_remeshes_to_a_sphere() {
+        let input = icosphere(4);
+        let opts = RemeshOptions { level: 3, base_faces: 40, ..Default::default() };
+        let r = remesh(&input, &opts).unwrap();
+        assert!(r.warnings.is_empty(), "{:?}", r.warnings);
+        assert!((38..=42).contains(&r.base.faces.len()));
+        assert_eq!(r.semireg.num_patches(), r.base.faces.len());
+        for p in &r.mesh.positions {
+            let radius = dot(*p, *p).sqrt();
+            assert!((radius - 1.0).abs() < 2e-3, "radius {radius}");
+        }
+        assert!(r.quality.reverse.mean < 1e-5, "{:?}", r.quality.reverse);
+        assert_eq!(r.quality.flipped_faces, 0);
+        assert!(r.quality.angles_deg[0] > 15.0, "{:?}", r.quality.angles_deg);
+        // The map reproduces the fitted mesh on the input itself.
+        let again = r.map.apply(&input).unwrap();
+        assert_eq!(again, r.mesh);
+    }
+}
