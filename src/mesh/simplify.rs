@@ -52,6 +52,9 @@ pub struct SimplifyOptions {
     pub length_weight: f64,
     /// Largest change of a face normal a collapse may cause, in degrees.
     pub max_normal_change_deg: f64,
+    /// Largest root-mean-square distance (in target edge lengths) between a
+    /// collapsed vertex and the planes of the input faces merged into it.
+    pub max_error_edges: f64,
     /// Largest angle, in degrees, between a face's normal and the input's
     /// vertex normals at its corners.
     pub max_surface_deviation_deg: f64,
@@ -64,7 +67,8 @@ impl Default for SimplifyOptions {
             crease_angle_deg: Some(60.0),
             min_quality: 0.1,
             length_weight: 0.0,
-            max_normal_change_deg: 179.0,
+            max_normal_change_deg: 90.0,
+            max_error_edges: 0.5,
             max_surface_deviation_deg: 180.0,
         }
     }
@@ -269,6 +273,11 @@ struct State<'a> {
     alive: Vec<bool>,
     vf: Vec<Vec<u32>>,
     quadric: Vec<Quadric>,
+    /// Total plane weight merged into each vertex, to turn a quadric error
+    /// into a mean squared distance.
+    weight: Vec<f64>,
+    /// Largest mean squared distance a collapse may cause.
+    max_error: f64,
     feature: HashSet<[u32; 2]>,
     fdeg: Vec<u8>,
     locked: Vec<bool>,
@@ -366,7 +375,13 @@ impl State<'_> {
         }
         let mut q = self.quadric[u as usize];
         q.add(&self.quadric[v as usize]);
-        let cost = q.eval(pv).max(0.0) + self.opts.length_weight * self.area_target * dist2(pu, pv);
+        let err = q.eval(pv).max(0.0);
+        // Past this the collapse would remove a part (a leg) rather than
+        // simplify it: better to stop short of the target and say so.
+        if err > self.max_error * (self.weight[u as usize] + self.weight[v as usize]) {
+            return None;
+        }
+        let cost = err + self.opts.length_weight * self.area_target * dist2(pu, pv);
         Some(cost / q_new.clamp(0.05, 1.0))
     }
 
@@ -386,6 +401,7 @@ impl State<'_> {
     fn collapse(&mut self, u: u32, v: u32) -> usize {
         let qu = self.quadric[u as usize];
         self.quadric[v as usize].add(&qu);
+        self.weight[v as usize] += self.weight[u as usize];
         let mut removed = 0;
         for f in std::mem::take(&mut self.vf[u as usize]) {
             let t = self.faces[f as usize];
@@ -439,12 +455,18 @@ pub fn simplify(mesh: &TriMesh, opts: &SimplifyOptions) -> Result<Simplified, Si
 
     let n = pos.len();
     let mut quadric = vec![Quadric::default(); n];
+    let mean_area = total_area / mesh.faces.len() as f64;
+    let mut weight = vec![0.0f64; n];
     for t in &mesh.faces {
         let p = t.map(|v| pos[v as usize]);
         let nv = area_vector(p[0], p[1], p[2]);
         let a = 0.5 * norm(nv);
         if a > 0.0 {
-            let q = Quadric::plane(normalize(nv), p[0], a);
+            // Every face weighs the same (the mean face area), not its own
+            // area: scans and solver meshes use small faces on thin parts,
+            // and area weights would make a leg or a flange cheap to remove.
+            let q = Quadric::plane(normalize(nv), p[0], mean_area);
+            t.iter().for_each(|&v| weight[v as usize] += mean_area);
             t.iter().for_each(|&v| quadric[v as usize].add(&q));
         }
     }
@@ -497,6 +519,8 @@ pub fn simplify(mesh: &TriMesh, opts: &SimplifyOptions) -> Result<Simplified, Si
         alive: vec![true; mesh.faces.len()],
         vf,
         quadric,
+        weight,
+        max_error: (opts.max_error_edges * target_edge).powi(2),
         fdeg,
         locked,
         feature,

@@ -182,11 +182,6 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
         crease_angle_deg: opts.crease_angle_deg,
         ..SimplifyOptions::default()
     };
-    let mut sopts = sopts;
-    if let Ok(x) = std::env::var("LW") { sopts.length_weight = x.parse().unwrap(); }
-    if let Ok(x) = std::env::var("MQ") { sopts.min_quality = x.parse().unwrap(); }
-    if let Ok(x) = std::env::var("MN") { sopts.max_normal_change_deg = x.parse().unwrap(); }
-    if let Ok(x) = std::env::var("MS") { sopts.max_surface_deviation_deg = x.parse().unwrap(); }
     let simple = simplify(mesh, &sopts)?;
     let got = simple.mesh.faces.len();
     if !simple.reached_target {
@@ -446,11 +441,9 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
                 Kind::Inner => topo.neighbours(v).collect(),
             })
             .collect();
-        let pull_iters: u32 = std::env::var("PI").map(|x| x.parse().unwrap()).unwrap_or(iterations);
-        let pull_w: f64 = std::env::var("PW").map(|x| x.parse().unwrap()).unwrap_or(0.25);
-        for it in 0..iterations {
+        for _ in 0..iterations {
             let normals = vertex_normals(&pos, &faces);
-            let pull = if it < pull_iters { target.reverse_pull(&pos, &faces) } else { vec![([0.0;3],0.0); pos.len()] };
+            let pull = target.reverse_pull(&pos, &faces);
             let prev = pos.clone();
             pos.par_iter_mut().enumerate().for_each(|(v, p)| {
                 let k = kind[v];
@@ -469,7 +462,9 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
                 let mut q = add(prev[v], scale(d, 0.5));
                 let (pv, w) = pull[v];
                 if w > 0.0 && !is_feature(k) {
-                    q = add(q, scale(pv, pull_w / w.max(1.0)));
+                    // A quarter of the mean pull per step: enough to reach a hoof in
+                    // a few steps, gentle enough not to bunch vertices.
+                    q = add(q, scale(pv, 0.25 / w.max(1.0)));
                 }
                 *p = target.project(q, n, is_feature(k)).unwrap_or(q);
             });
