@@ -66,7 +66,7 @@ impl Default for SimplifyOptions {
             target_faces: 120,
             crease_angle_deg: Some(60.0),
             min_quality: 0.1,
-            length_weight: 0.0,
+            length_weight: 0.01,
             max_normal_change_deg: 90.0,
             max_error_edges: 0.5,
             max_surface_deviation_deg: 180.0,
