@@ -333,3 +333,65 @@ impl fmt::Display for ChebBench {
         write!(f, "  fused vs dense output: max difference {:.2e}", self.max_difference)
     }
 }
+
+/// Results of [`remesh`].
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RemeshBench {
+    /// Input vertices and faces.
+    pub input: [usize; 2],
+    /// Base faces (patches) and semi-regular vertices.
+    pub output: [usize; 2],
+    /// Remeshing once (repair, simplify, fit, map), seconds.
+    pub remesh_s: f64,
+    /// Carrying one timestep over with the map (median), microseconds.
+    pub transfer_us: f64,
+    /// The same per 10,000 semi-regular vertices.
+    pub transfer_us_per_10k: f64,
+    /// Checking a timestep's connectivity against the map (median), microseconds.
+    pub check_us: f64,
+    /// Iterations timed.
+    pub iterations: usize,
+}
+
+/// Times remeshing `input` once and transferring a timestep with the map.
+pub fn remesh(
+    input: &TriMesh,
+    opts: &crate::semireg::RemeshOptions,
+    iterations: usize,
+) -> Result<RemeshBench, crate::semireg::RemeshError> {
+    let iterations = iterations.max(1);
+    let t = Instant::now();
+    let r = crate::semireg::remesh(input, opts)?;
+    let remesh_s = t.elapsed().as_secs_f64();
+    // A moved "timestep": same connectivity, other positions.
+    let step: Vec<[f64; 3]> = input.positions.iter().map(|p| [p[0] * 1.01, p[1] + 0.02, p[2]]).collect();
+    let mut out = Vec::with_capacity(r.map.len());
+    let transfer_us = time_us(iterations, || r.map.apply_positions(&step, &mut out).expect("same vertex count"));
+    let step_mesh = TriMesh { positions: step.clone(), faces: input.faces.clone() };
+    let check_us = time_us(iterations, || r.map.check(&step_mesh).expect("same connectivity"));
+    Ok(RemeshBench {
+        input: [input.num_vertices(), input.num_faces()],
+        output: [r.base.num_faces(), r.mesh.num_vertices()],
+        remesh_s,
+        transfer_us,
+        transfer_us_per_10k: transfer_us * 1e4 / r.mesh.num_vertices() as f64,
+        check_us,
+        iterations,
+    })
+}
+
+impl fmt::Display for RemeshBench {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "remesh {} vertices / {} faces -> {} patches, {} semi-regular vertices: {:.2} s",
+            self.input[0], self.input[1], self.output[0], self.output[1], self.remesh_s
+        )?;
+        writeln!(
+            f,
+            "transfer one timestep: {:.1} us ({:.1} us per 10k semi-regular vertices, median of {})",
+            self.transfer_us, self.transfer_us_per_10k, self.iterations
+        )?;
+        write!(f, "connectivity check of one timestep: {:.1} us", self.check_us)
+    }
+}

@@ -164,3 +164,70 @@ fn encode_prints_one_latent_per_patch_with_the_shipped_model() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("nope"), "{err}");
 }
+
+/// An open tube (48 × 12 quads split in two), written as OBJ.
+fn write_tube(path: &Path, twist: f64) {
+    use std::fmt::Write;
+    let (around, along) = (48usize, 12usize);
+    let mut s = String::new();
+    for j in 0..=along {
+        for i in 0..around {
+            let a = std::f64::consts::TAU * i as f64 / around as f64 + twist * j as f64;
+            writeln!(s, "v {} {} {}", a.cos(), a.sin(), 3.0 * j as f64 / along as f64).unwrap();
+        }
+    }
+    let id = |i: usize, j: usize| j * around + i % around + 1;
+    for j in 0..along {
+        for i in 0..around {
+            writeln!(s, "f {} {} {}", id(i, j), id(i + 1, j), id(i + 1, j + 1)).unwrap();
+            writeln!(s, "f {} {} {}", id(i, j), id(i + 1, j + 1), id(i, j + 1)).unwrap();
+        }
+    }
+    std::fs::write(path, s).unwrap();
+}
+
+#[test]
+fn remesh_writes_the_map_and_transfer_applies_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let tube = dir.path().join("tube.obj");
+    write_tube(&tube, 0.0);
+    let out = dir.path().join("remeshed");
+    let report: Value = serde_json::from_str(&ok(&[
+        "remesh",
+        tube.to_str().unwrap(),
+        "--level",
+        "3",
+        "--base-faces",
+        "40",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]))
+    .unwrap();
+    let patches = report["base_faces"].as_u64().unwrap();
+    assert!((38..=42).contains(&patches), "{report}");
+    assert_eq!(report["semireg_faces"].as_u64(), Some(patches * 64));
+    assert!(report["quality"]["reverse"]["mean"].as_f64().unwrap() < 1e-3, "{report}");
+    for f in ["base.obj", "semireg.obj", "transfer.map", "remesh.json"] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    // The written semi-regular mesh is semi-regular over the written base.
+    let text =
+        ok(&["inspect", out.join("semireg.obj").to_str().unwrap(), "--base", out.join("base.obj").to_str().unwrap()]);
+    assert!(text.contains(&format!("level 3, {patches} patches")), "{text}");
+    // A later timestep (the tube twisted) goes through the map.
+    let step = dir.path().join("step.obj");
+    write_tube(&step, 0.02);
+    let moved = dir.path().join("step-sr.obj");
+    let text = ok(&["transfer", out.to_str().unwrap(), step.to_str().unwrap(), "-o", moved.to_str().unwrap()]);
+    assert!(text.contains("semi-regular vertices"), "{text}");
+    let text = ok(&["inspect", moved.to_str().unwrap(), "--base", out.join("base.obj").to_str().unwrap()]);
+    assert!(text.contains(&format!("level 3, {patches} patches")), "{text}");
+    // Another mesh is refused, naming the mismatch.
+    let other = dir.path().join("other.obj");
+    std::fs::write(&other, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+    let res = cosma(&["transfer", out.to_str().unwrap(), other.to_str().unwrap(), "-o", moved.to_str().unwrap()]);
+    assert!(!res.status.success());
+    let err = String::from_utf8_lossy(&res.stderr);
+    assert!(err.contains("other.obj") && err.contains("3 vertices") && err.contains("built for 624"), "{err}");
+}

@@ -191,6 +191,26 @@ pub enum EvalCommand {
 /// What `cosma bench` times.
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
+    /// Remeshing one irregular mesh and transferring a timestep with its map.
+    Remesh {
+        /// Irregular input mesh (default: the GALLOP elephant reference, under --data).
+        input: Option<PathBuf>,
+        /// GALLOP data directory.
+        #[arg(long, default_value = "../shared/data/gallop")]
+        data: PathBuf,
+        /// Refinement level.
+        #[arg(long, default_value_t = 4)]
+        level: u32,
+        /// Base faces asked for.
+        #[arg(long, default_value_t = 120)]
+        base_faces: usize,
+        /// Timed repetitions of the transfer.
+        #[arg(long, default_value_t = 200)]
+        iterations: usize,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Extraction of all padded patches of one timestep (3 rotations).
     Patches {
         /// Semi-regular mesh (default: the GALLOP horse, step 0, under --data).
@@ -279,6 +299,18 @@ pub fn run(cli: Cli) -> Result<()> {
                 println!("{}", serde_json::to_string_pretty(&b)?);
             } else {
                 println!("{b}");
+            }
+            Ok(())
+        }
+        Command::Bench { what: BenchCommand::Remesh { input, data, level, base_faces, iterations, json } } => {
+            let path = input.unwrap_or_else(|| data.join("reference/elephant.obj"));
+            let mesh = read(&path)?;
+            let opts = crate::semireg::RemeshOptions { level, base_faces, ..Default::default() };
+            let b = bench::remesh(&mesh, &opts, iterations).with_context(|| format!("remeshing {}", path.display()))?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&b)?);
+            } else {
+                println!("{}: {b}", path.display());
             }
             Ok(())
         }

@@ -44,8 +44,8 @@ pub fn remesh(input: &Path, opts: &RemeshOptions, out: &Path, json: bool) -> Res
     let r = remesh_mesh(&mesh, opts).with_context(|| format!("remeshing {}", input.display()))?;
     let seconds = start.elapsed().as_secs_f64();
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    io::write_mesh(&out.join(BASE_FILE), &r.base, None)?;
-    io::write_mesh(&out.join(SEMIREG_FILE), &r.mesh, None)?;
+    io::write_mesh(out.join(BASE_FILE), &r.base, None)?;
+    io::write_mesh(out.join(SEMIREG_FILE), &r.mesh, None)?;
     let map_path = out.join(MAP_FILE);
     std::fs::write(&map_path, r.map.to_bytes()).with_context(|| format!("writing {}", map_path.display()))?;
     let report = Report {
@@ -86,7 +86,10 @@ pub fn remesh(input: &Path, opts: &RemeshOptions, out: &Path, json: bool) -> Res
         println!("  repaired: {line}");
     }
     println!("  P2S semi-regular vertices -> input:      mean {:.3e}  max {:.3e}", q.forward.mean, q.forward.max);
-    println!("  P2S semi-regular face centres -> input:  mean {:.3e}  max {:.3e}", q.face_centres.mean, q.face_centres.max);
+    println!(
+        "  P2S semi-regular face centres -> input:  mean {:.3e}  max {:.3e}",
+        q.face_centres.mean, q.face_centres.max
+    );
     println!("  P2S input vertices -> semi-regular:      mean {:.3e}  max {:.3e}", q.reverse.mean, q.reverse.max);
     println!("  Hausdorff (vertex-sampled):              {:.3e}", q.hausdorff);
     println!(
@@ -112,7 +115,9 @@ pub fn transfer(dir: &Path, step: &Path, out: &Path) -> Result<()> {
     let map = read_map(dir)?;
     let mesh = io::read_mesh(step)?;
     let start = Instant::now();
-    let sr = map.apply(&mesh).with_context(|| format!("{} does not match the remeshed input of {}", step.display(), dir.display()))?;
+    let sr = map
+        .apply(&mesh)
+        .with_context(|| format!("{} does not match the remeshed input of {}", step.display(), dir.display()))?;
     let us = start.elapsed().as_secs_f64() * 1e6;
     io::write_mesh(out, &sr, None)?;
     println!("{} -> {}: {} semi-regular vertices in {:.0} us", step.display(), out.display(), sr.positions.len(), us);

@@ -156,7 +156,8 @@ pub fn repair(input: &TriMesh) -> Result<Repaired, RepairError> {
     // Weld exact duplicates (-0.0 and 0.0 are the same position).
     let key = |p: [f64; 3]| p.map(|x| if x == 0.0 { 0u64 } else { x.to_bits() });
     let mut first_at: HashMap<[u64; 3], u32> = HashMap::with_capacity(n);
-    let weld: Vec<u32> = (0..n as u32).map(|v| *first_at.entry(key(input.positions[v as usize])).or_insert(v)).collect();
+    let weld: Vec<u32> =
+        (0..n as u32).map(|v| *first_at.entry(key(input.positions[v as usize])).or_insert(v)).collect();
 
     // Faces after welding, without repeated corners or duplicates. A face
     // written twice with opposite orientations is a zero-thickness flap (the
@@ -227,7 +228,8 @@ pub fn repair(input: &TriMesh) -> Result<Repaired, RepairError> {
     // become one output vertex; a vertex whose corners stay in several groups
     // is split.
     let mut uf = UnionFind::new(3 * faces.len());
-    let corner = |faces: &[[u32; 3]], f: u32, v: u32| 3 * f + faces[f as usize].iter().position(|&x| x == v).unwrap() as u32;
+    let corner =
+        |faces: &[[u32; 3]], f: u32, v: u32| 3 * f + faces[f as usize].iter().position(|&x| x == v).unwrap() as u32;
     let mut manifold_pairs: Vec<(u32, u32, [u32; 2])> = Vec::new();
     let mut i = 0;
     while i < uses.len() {
@@ -390,7 +392,15 @@ mod tests {
         // Two triangles sharing an edge, written with separate vertices 3, 4
         // at the positions of 1, 2, one face twice and one degenerate face,
         // plus an unused vertex.
-        let positions = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0], [5.0; 3]];
+        let positions = vec![
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [1.0, 1.0, 0.0],
+            [5.0; 3],
+        ];
         let faces = vec![[0, 1, 2], [3, 5, 4], [0, 1, 2], [0, 0, 1]];
         let r = repair(&TriMesh { positions, faces }).unwrap();
         assert_eq!(r.report.welded_vertices, 2);

@@ -105,7 +105,13 @@ impl Features {
         let normals: Vec<Vec3> = mesh
             .faces
             .iter()
-            .map(|t| normalize(area_vector(mesh.positions[t[0] as usize], mesh.positions[t[1] as usize], mesh.positions[t[2] as usize])))
+            .map(|t| {
+                normalize(area_vector(
+                    mesh.positions[t[0] as usize],
+                    mesh.positions[t[1] as usize],
+                    mesh.positions[t[2] as usize],
+                ))
+            })
             .collect();
         let cos_crease = crease_angle_deg.map(|a| a.to_radians().cos());
         let mut boundary = Vec::new();
@@ -237,7 +243,12 @@ impl Quadric {
     fn eval(&self, p: Vec3) -> f64 {
         let q = &self.0;
         let [x, y, z] = p;
-        q[0] * x * x + 2.0 * q[1] * x * y + 2.0 * q[2] * x * z + 2.0 * q[3] * x + q[4] * y * y + 2.0 * q[5] * y * z
+        q[0] * x * x
+            + 2.0 * q[1] * x * y
+            + 2.0 * q[2] * x * z
+            + 2.0 * q[3] * x
+            + q[4] * y * y
+            + 2.0 * q[5] * y * z
             + 2.0 * q[6] * y
             + q[7] * z * z
             + 2.0 * q[8] * z
@@ -564,17 +575,13 @@ pub fn simplify(mesh: &TriMesh, opts: &SimplifyOptions) -> Result<Simplified, Si
     }
     // Compact: kept vertices in input order.
     let mut new_id = vec![u32::MAX; n];
-    let mut vertex_origin = Vec::new();
+    let mut used = vec![false; n];
     for t in st.faces.iter().zip(&st.alive).filter(|(_, &a)| a).map(|(t, _)| t) {
-        for &v in t {
-            new_id[v as usize] = 0;
-        }
+        t.iter().for_each(|&v| used[v as usize] = true);
     }
-    for v in 0..n {
-        if new_id[v] == 0 {
-            new_id[v] = vertex_origin.len() as u32;
-            vertex_origin.push(v as u32);
-        }
+    let vertex_origin: Vec<u32> = (0..n as u32).filter(|&v| used[v as usize]).collect();
+    for (i, &v) in vertex_origin.iter().enumerate() {
+        new_id[v as usize] = i as u32;
     }
     let faces: Vec<[u32; 3]> =
         st.faces.iter().zip(&st.alive).filter(|(_, &a)| a).map(|(t, _)| t.map(|v| new_id[v as usize])).collect();

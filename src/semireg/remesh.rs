@@ -137,7 +137,6 @@ struct Target<'a> {
     normals: Vec<Vec3>,
     /// Unit vertex normals of the input (area-weighted), for the fold test.
     vertex_normals: Vec<Vec3>,
-    input: &'a TriMesh,
     curves: Option<Curves>,
     segments: &'a [[u32; 2]],
     /// The input's vertices, for the reverse pull.
@@ -208,7 +207,6 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
         segments: &simple.features.edges,
         points: &mesh.positions,
         vertex_normals: vertex_normals(&mesh.positions, &mesh.faces),
-        input: mesh,
     };
     let (pos, faces, kinds, feature_edge) = fit(&base, &simple.feature_edges, opts.level, opts.iterations, &target);
 
@@ -299,7 +297,9 @@ fn drop_small_pieces(
 ) -> Result<crate::mesh::repair::Repaired, RemeshError> {
     let fixed = repair(input)?;
     let m = &fixed.mesh;
-    let face_area = |t: &[u32; 3]| crate::mesh::geometry::area(m.positions[t[0] as usize], m.positions[t[1] as usize], m.positions[t[2] as usize]);
+    let face_area = |t: &[u32; 3]| {
+        crate::mesh::geometry::area(m.positions[t[0] as usize], m.positions[t[1] as usize], m.positions[t[2] as usize])
+    };
     let piece = crate::mesh::repair::pieces(m);
     let count = piece.iter().map(|&p| p as usize + 1).max().unwrap_or(0);
     let mut area = vec![0.0; count];
@@ -327,7 +327,8 @@ fn drop_small_pieces(
     // Faces are dropped, not renumbered: keep the original ids by filtering
     // into a mesh with the same vertices and mapping face origins back.
     let kept: Vec<u32> = (0..input.faces.len() as u32).filter(|&f| keep[f as usize]).collect();
-    let sub = TriMesh { positions: input.positions.clone(), faces: kept.iter().map(|&f| input.faces[f as usize]).collect() };
+    let sub =
+        TriMesh { positions: input.positions.clone(), faces: kept.iter().map(|&f| input.faces[f as usize]).collect() };
     let mut again = repair(&sub)?;
     again.face_origin.iter_mut().for_each(|f| *f = kept[*f as usize]);
     again.report.degenerate_faces += fixed.report.degenerate_faces;
@@ -404,8 +405,7 @@ impl Target<'_> {
 
 fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, target: &Target) -> Fitted {
     let base_topo = base.topology();
-    let feature_edge: Vec<bool> =
-        base_topo.edges().iter().map(|e| feature_edges.binary_search(e).is_ok()).collect();
+    let feature_edge: Vec<bool> = base_topo.edges().iter().map(|e| feature_edges.binary_search(e).is_ok()).collect();
     let mut pos = base.positions.clone();
     let mut faces = base.faces.clone();
     let mut kind = vec![Kind::Base; pos.len()];

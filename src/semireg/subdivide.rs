@@ -34,10 +34,15 @@ pub fn subdivide(base: &TriMesh, level: u32) -> Result<(SemiRegular, TriMesh), S
 pub(crate) fn refine(positions: &mut Vec<[f64; 3]>, faces: &[[u32; 3]]) -> (Vec<[u32; 3]>, Topology) {
     let topo = Topology::new(positions.len(), faces);
     let offset = positions.len() as u32;
-    positions.extend(topo.edges().iter().map(|&[a, b]| {
-        let (p, q) = (positions[a as usize], positions[b as usize]);
-        [0.5 * (p[0] + q[0]), 0.5 * (p[1] + q[1]), 0.5 * (p[2] + q[2])]
-    }).collect::<Vec<_>>());
+    positions.extend(
+        topo.edges()
+            .iter()
+            .map(|&[a, b]| {
+                let (p, q) = (positions[a as usize], positions[b as usize]);
+                [0.5 * (p[0] + q[0]), 0.5 * (p[1] + q[1]), 0.5 * (p[2] + q[2])]
+            })
+            .collect::<Vec<_>>(),
+    );
     let mid = |a: u32, b: u32| offset + topo.edge_index(a, b).expect("edge of the mesh") as u32;
     let nf = faces.len();
     let mut next = vec![[0u32; 3]; 4 * nf];
