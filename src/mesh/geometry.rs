@@ -146,6 +146,27 @@ pub fn interpolate(w: [f64; 3], a: Vec3, b: Vec3, c: Vec3) -> Vec3 {
     ]
 }
 
+/// Unit normal of every face (zero for a zero-area face).
+pub fn face_normals(positions: &[Vec3], faces: &[[u32; 3]]) -> Vec<Vec3> {
+    faces
+        .iter()
+        .map(|t| normalize(area_vector(positions[t[0] as usize], positions[t[1] as usize], positions[t[2] as usize])))
+        .collect()
+}
+
+/// Unit normal of every vertex: the area-weighted mean of its faces'
+/// normals (zero for an unused vertex).
+pub fn vertex_normals(positions: &[Vec3], faces: &[[u32; 3]]) -> Vec<Vec3> {
+    let mut n = vec![[0.0; 3]; positions.len()];
+    for t in faces {
+        let a = area_vector(positions[t[0] as usize], positions[t[1] as usize], positions[t[2] as usize]);
+        for &v in t {
+            n[v as usize] = add(n[v as usize], a);
+        }
+    }
+    n.into_iter().map(normalize).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

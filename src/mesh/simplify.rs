@@ -34,7 +34,9 @@
 use std::cmp::Ordering;
 use std::collections::{BinaryHeap, HashSet};
 
-use super::geometry::{area, area_vector, cross, dist2, dot, norm, normalize, quality, sub, Vec3};
+use super::geometry::{
+    area, area_vector, cross, dist2, dot, face_normals, norm, normalize, quality, sub, vertex_normals, Vec3,
+};
 use super::{Topology, TriMesh};
 
 /// Parameters of [`simplify`].
@@ -102,17 +104,7 @@ impl Features {
     /// Boundary edges, plus crease edges (dihedral angle above
     /// `crease_angle_deg`) in chains at least `min_chain` long.
     pub fn find(mesh: &TriMesh, topo: &Topology, crease_angle_deg: Option<f64>, min_chain: f64) -> Self {
-        let normals: Vec<Vec3> = mesh
-            .faces
-            .iter()
-            .map(|t| {
-                normalize(area_vector(
-                    mesh.positions[t[0] as usize],
-                    mesh.positions[t[1] as usize],
-                    mesh.positions[t[2] as usize],
-                ))
-            })
-            .collect();
+        let normals = face_normals(&mesh.positions, &mesh.faces);
         let cos_crease = crease_angle_deg.map(|a| a.to_radians().cos());
         let mut boundary = Vec::new();
         let mut crease = Vec::new();
@@ -516,14 +508,7 @@ pub fn simplify(mesh: &TriMesh, opts: &SimplifyOptions) -> Result<Simplified, Si
             locked[v] |= dot(d1, d2) < cos_turn;
         }
     }
-    let mut input_normals = vec![[0.0; 3]; n];
-    for t in &mesh.faces {
-        let a = area_vector(pos[t[0] as usize], pos[t[1] as usize], pos[t[2] as usize]);
-        for &v in t {
-            input_normals[v as usize] = super::geometry::add(input_normals[v as usize], a);
-        }
-    }
-    let input_normals = input_normals.into_iter().map(normalize).collect();
+    let input_normals = vertex_normals(pos, &mesh.faces);
     let mut st = State {
         pos,
         faces: mesh.faces.clone(),

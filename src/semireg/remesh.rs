@@ -33,7 +33,7 @@ use super::subdivide::refine;
 use super::transfer::{Anchor, TransferError, TransferMap};
 use super::{SemiRegError, SemiRegular};
 use crate::mesh::geometry::{
-    add, angles_deg, area_vector, barycentric, dist2, dot, interpolate, normalize, scale, sub, Vec3,
+    add, angles_deg, area_vector, barycentric, dist2, dot, face_normals, interpolate, scale, sub, vertex_normals, Vec3,
 };
 use crate::mesh::repair::{repair, RepairError, RepairReport};
 use crate::mesh::simplify::{simplify, SimplifyError, SimplifyOptions};
@@ -157,17 +157,6 @@ impl Target<'_> {
     }
 }
 
-fn vertex_normals(pos: &[Vec3], faces: &[[u32; 3]]) -> Vec<Vec3> {
-    let mut n = vec![[0.0; 3]; pos.len()];
-    for t in faces {
-        let a = area_vector(pos[t[0] as usize], pos[t[1] as usize], pos[t[2] as usize]);
-        for &v in t {
-            n[v as usize] = add(n[v as usize], a);
-        }
-    }
-    n.into_iter().map(normalize).collect()
-}
-
 /// Remeshes `input`; see the module docs.
 pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshError> {
     if !super::LEVELS.contains(&opts.level) {
@@ -192,17 +181,7 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
     let base = simple.mesh.clone();
     let target = Target {
         surface: Surface::new(mesh)?,
-        normals: mesh
-            .faces
-            .iter()
-            .map(|t| {
-                normalize(area_vector(
-                    mesh.positions[t[0] as usize],
-                    mesh.positions[t[1] as usize],
-                    mesh.positions[t[2] as usize],
-                ))
-            })
-            .collect(),
+        normals: face_normals(&mesh.positions, &mesh.faces),
         curves: Curves::new(&mesh.positions, &simple.features.edges),
         segments: &simple.features.edges,
         points: &mesh.positions,
