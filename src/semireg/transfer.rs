@@ -69,16 +69,11 @@ pub struct TransferMap {
     faces: Vec<[u32; 3]>,
 }
 
-/// FNV-1a over the face ids: cheap, and any renumbering changes it.
+/// FNV-1a style hash over the face ids, one id per step (a byte per step
+/// took 1.1 ms on an 85k-face mesh, more than the transfer itself); any
+/// renumbering changes it.
 fn faces_hash(faces: &[[u32; 3]]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &v in faces.iter().flatten() {
-        for b in v.to_le_bytes() {
-            h ^= b as u64;
-            h = h.wrapping_mul(0x0100_0000_01b3);
-        }
-    }
-    h
+    faces.iter().flatten().fold(0xcbf2_9ce4_8422_2325u64, |h, &v| (h ^ v as u64).wrapping_mul(0x0100_0000_01b3))
 }
 
 impl TransferMap {
