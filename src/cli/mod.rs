@@ -569,5 +569,20 @@ fn demo(out: Option<PathBuf>, level: u32) -> Result<()> {
         println!("  wrote {}, {}, {}", base_path.display(), vtk_path.display(), ply_path.display());
         println!();
     }
+    // Remesh a fine, irregular-sized rail (a solver's component: open ends,
+    // sharp corners) into a semi-regular mesh, as the daemon does once per
+    // component, and carry a "later timestep" over with the map.
+    let fine = example::rail(0.12, 0.08, 0.6, 48, 60);
+    let fine_path = out.join("rail-fine.obj");
+    io::write_mesh(&fine_path, &fine, None)?;
+    let opts = crate::semireg::RemeshOptions { level: level.min(3), base_faces: 48, ..Default::default() };
+    remesh::remesh(&fine_path, &opts, &out.join("rail-remeshed"), false)?;
+    let step = TriMesh {
+        positions: fine.positions.iter().map(|p| [p[0] * 0.9, p[1] + 0.2 * p[0] * p[0], p[2]]).collect(),
+        faces: fine.faces.clone(),
+    };
+    let step_path = out.join("rail-fine-step.obj");
+    io::write_mesh(&step_path, &step, None)?;
+    remesh::transfer(&out.join("rail-remeshed"), &step_path, &out.join("rail-remeshed-step.obj"))?;
     Ok(())
 }
