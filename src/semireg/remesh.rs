@@ -227,14 +227,21 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
             }
         })
         .collect();
-    let positions: Vec<Vec3> = anchors
-        .iter()
-        .map(|a| {
-            let [p, q, r] = a.corners.map(|i| mesh.positions[i as usize]);
-            interpolate(a.weights, p, q, r)
+    // Anchors in the caller's ids: faces and corners of the original input
+    // (repaired vertices sit exactly where their originals are, so the map
+    // applied to the input is the fitted mesh).
+    let input_anchors = anchors
+        .into_iter()
+        .map(|a| Anchor {
+            face: fixed.face_origin[a.face as usize],
+            corners: a.corners.map(|c| fixed.vertex_origin[c as usize]),
+            weights: a.weights,
         })
         .collect();
-    let sr_mesh = TriMesh { positions, faces };
+    let map = TransferMap::new(input, input_anchors, faces)?;
+    let mut positions = Vec::new();
+    map.apply_positions(&input.positions, &mut positions)?;
+    let sr_mesh = TriMesh { positions, faces: map.faces().to_vec() };
     let (semireg, check) = super::subdivide(&base, opts.level)?;
     debug_assert_eq!(check.faces, sr_mesh.faces);
 
@@ -249,16 +256,6 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
     if off > 0.05 && simple.reached_target {
         warnings.push(format!("base mesh has {got} faces, {} asked", opts.base_faces));
     }
-    // Anchors in the caller's ids: faces and corners of the original input.
-    let input_anchors = anchors
-        .iter()
-        .map(|a| Anchor {
-            face: fixed.face_origin[a.face as usize],
-            corners: a.corners.map(|c| fixed.vertex_origin[c as usize]),
-            weights: a.weights,
-        })
-        .collect();
-    let map = TransferMap::new(input, input_anchors, sr_mesh.faces.clone())?;
     let base_origin = simple.vertex_origin.iter().map(|&v| fixed.vertex_origin[v as usize]).collect();
     Ok(Remeshed { repair: fixed.report, base, base_origin, semireg, mesh: sr_mesh, map, quality, warnings })
 }
@@ -308,11 +305,11 @@ fn drop_small_pieces(
     let kept: Vec<u32> = (0..input.faces.len() as u32).filter(|&f| keep[f as usize]).collect();
     let sub =
         TriMesh { positions: input.positions.clone(), faces: kept.iter().map(|&f| input.faces[f as usize]).collect() };
+    // The second pass sees every input face but the dropped ones, so its
+    // report counts the degenerate, duplicate and non-manifold faces again:
+    // it replaces the first report rather than adding to it.
     let mut again = repair(&sub)?;
     again.face_origin.iter_mut().for_each(|f| *f = kept[*f as usize]);
-    again.report.degenerate_faces += fixed.report.degenerate_faces;
-    again.report.duplicate_faces += fixed.report.duplicate_faces;
-    again.report.non_manifold_edges += fixed.report.non_manifold_edges;
     Ok(again)
 }
 
