@@ -5,6 +5,8 @@
 //!
 //! # Layout
 //!
+//! - [`analysis`]: PCA, deformation branches, per-patch pattern scores and
+//!   their pictures.
 //! - [`mesh`]: triangle meshes, their adjacency, OBJ / PLY / VTK files.
 //! - [`model`]: the spectral CoSMA network (candle), losses and training.
 //! - [`semireg`]: semi-regular meshes (subdivision, ingest, patch grids) and
@@ -17,6 +19,7 @@
 
 #![warn(missing_docs)]
 
+pub mod analysis;
 pub mod bench;
 pub mod cli;
 pub mod example;

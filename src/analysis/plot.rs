@@ -1,0 +1,1 @@
+//! 2D embedding pictures (PNG and SVG).

@@ -1,0 +1,1 @@
+//! Meshes drawn to PNG with a per-face scalar.
