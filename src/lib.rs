@@ -7,6 +7,8 @@
 //!
 //! - [`analysis`]: PCA, deformation branches, per-patch pattern scores and
 //!   their pictures.
+//! - [`campaign`]: solver output on disk (runs, components, steps).
+//! - [`component`]: one component prepared for encoding (remesh once, frame).
 //! - [`mesh`]: triangle meshes, their adjacency, OBJ / PLY / VTK files.
 //! - [`model`]: the spectral CoSMA network (candle), losses and training.
 //! - [`semireg`]: semi-regular meshes (subdivision, ingest, patch grids) and
@@ -21,7 +23,9 @@
 
 pub mod analysis;
 pub mod bench;
+pub mod campaign;
 pub mod cli;
+pub mod component;
 pub mod example;
 pub mod gallop;
 pub mod mesh;

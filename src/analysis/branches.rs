@@ -1,0 +1,410 @@
+//! Deformation branches found without labels: the runs of a component are
+//! clustered by how they end up.
+//!
+//! Each run is summarised by the mean shape embedding over its **late
+//! window** (by default the last quarter of its steps). Branches are
+//! defined by where a run ends up: before an instability sets in all runs
+//! look alike, so whole trajectories would dilute the split with identical
+//! early steps, and a window instead of the last step alone damps
+//! step-to-step noise. The summaries are reduced by PCA, clustered by
+//! k-means (linfa-clustering) for k = 2..=max, and a k is accepted only if
+//! (a) every cluster has at least `min_runs` runs, (b) the mean silhouette
+//! reaches `min_silhouette`, and (c) every pair of clusters is separated:
+//! along the line through their centres, the centres are at least
+//! `min_separation` pooled within-cluster standard deviations apart. A
+//! mixture of two equal Gaussians only becomes bimodal beyond 2σ, and
+//! k-means happily cuts one Gaussian blob (≈ 2.7σ between the halves) or a
+//! uniform smear (≈ 3.5σ) in two, so the default of 4σ keeps noise from
+//! becoming a branch. Among accepted k the best silhouette wins; none
+//! accepted means one branch.
+
+use super::{AnalysisError, Embeddings, Projection};
+use linfa::metrics::SilhouetteScore;
+use linfa::traits::{Fit, Predict};
+use linfa::DatasetBase;
+use linfa_clustering::KMeans;
+use ndarray::{Array1, Array2, ArrayView2, Axis};
+use serde::Serialize;
+
+/// How branches are searched for.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct BranchOptions {
+    /// Late window: the last fraction of each run's steps (0..1].
+    pub window: f64,
+    /// Largest number of branches tried.
+    pub max_branches: usize,
+    /// Fewest runs in a branch.
+    pub min_runs: usize,
+    /// Smallest mean silhouette of an accepted clustering.
+    pub min_silhouette: f64,
+    /// Smallest centre distance between two branches, in pooled
+    /// within-branch standard deviations along the line through the centres.
+    pub min_separation: f64,
+    /// Most PCA dimensions the run summaries are reduced to before
+    /// clustering (fewer if fewer explain 99 % of the variance).
+    pub dims: usize,
+}
+
+impl Default for BranchOptions {
+    fn default() -> Self {
+        Self { window: 0.25, max_branches: 6, min_runs: 2, min_silhouette: 0.5, min_separation: 4.0, dims: 8 }
+    }
+}
+
+/// One k that was tried.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Candidate {
+    /// Number of clusters.
+    pub k: usize,
+    /// Mean silhouette.
+    pub silhouette: f64,
+    /// Smallest pairwise separation (in within-branch standard deviations).
+    pub separation: f64,
+    /// Smallest cluster size.
+    pub smallest: usize,
+    /// Whether it passed all three tests.
+    pub accepted: bool,
+}
+
+/// The branches of one component's runs.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Branches {
+    /// Number of branches (1 when the runs do not split).
+    pub count: usize,
+    /// Branch of every run, in run order; branches are numbered by their
+    /// first run, so run 0 is in branch 0.
+    pub labels: Vec<usize>,
+    /// Distance of each run's summary to its branch centre, in units of the
+    /// branch's RMS radius (about 1 for a typical member; floored radius).
+    pub distance: Vec<f64>,
+    /// The same for the nearest other branch (infinite with one branch).
+    pub nearest_other: Vec<f64>,
+    /// RMS radius of each branch in the reduced space.
+    pub radius: Vec<f64>,
+    /// Every k tried.
+    pub candidates: Vec<Candidate>,
+    /// Dimensions the summaries were reduced to.
+    pub dims: usize,
+    /// Share of the summaries' variance those dimensions explain.
+    pub explained: f64,
+    /// The reduced run summaries (`runs x dims`), for plots and alerts.
+    #[serde(skip)]
+    pub features: Array2<f64>,
+    /// Branch centres (`count x dims`).
+    #[serde(skip)]
+    pub centres: Array2<f64>,
+}
+
+/// Per-run late-window means of the shape embedding (`runs x width`).
+pub fn run_summaries(emb: &Embeddings, window: f64) -> Array2<f64> {
+    let mut x = Array2::zeros((emb.runs().len(), emb.width()));
+    for r in 0..emb.runs().len() {
+        let win = emb.late_window(r, window);
+        let n = win.len() as f64;
+        for s in win {
+            x.row_mut(r).iter_mut().zip(emb.shape(r, s)).for_each(|(d, &v)| *d += v as f64 / n);
+        }
+    }
+    x
+}
+
+/// Finds the branches of the runs in `emb` (see the module doc).
+pub fn find_branches(emb: &Embeddings, opts: &BranchOptions) -> Result<Branches, AnalysisError> {
+    let n = emb.runs().len();
+    if n == 0 {
+        return Err(AnalysisError::TooFew { what: "runs to cluster", need: 1, got: 0 });
+    }
+    let x = run_summaries(emb, opts.window);
+    if n < 2 {
+        return cluster(x.view(), 1.0, opts);
+    }
+    let full = Projection::fit(x.view(), opts.dims.clamp(1, (n - 1).min(x.ncols())))?;
+    let ratio = full.explained_ratio();
+    // Keep the dimensions that carry the structure; the rest is noise that
+    // only blurs distances.
+    let mut dims = ratio.len();
+    let mut acc = 0.0;
+    for (i, r) in ratio.iter().enumerate() {
+        acc += r;
+        if acc >= 0.99 {
+            dims = i + 1;
+            break;
+        }
+    }
+    let y = full.project(x.view())?;
+    let y = y.slice(ndarray::s![.., ..dims]).to_owned();
+    cluster(y.view(), ratio[..dims].iter().sum(), opts)
+}
+
+/// Clusters points (`runs x dims`) into branches; the core of
+/// [`find_branches`], usable on any features.
+pub fn cluster(x: ArrayView2<f64>, explained: f64, opts: &BranchOptions) -> Result<Branches, AnalysisError> {
+    let n = x.nrows();
+    if n == 0 {
+        return Err(AnalysisError::TooFew { what: "runs to cluster", need: 1, got: 0 });
+    }
+    if let Some(i) = x.iter().position(|v| !v.is_finite()) {
+        return Err(AnalysisError::NonFinite { what: "run features".into(), index: i });
+    }
+    let mut candidates = Vec::new();
+    let mut best: Option<(f64, Vec<usize>)> = None;
+    let kmax = opts.max_branches.min(n / opts.min_runs.max(1));
+    let spread = x.iter().map(|v| v * v).sum::<f64>();
+    for k in 2..=kmax {
+        if spread == 0.0 {
+            break;
+        }
+        let ds = DatasetBase::from(x.to_owned());
+        let model = KMeans::params(k)
+            .n_runs(16)
+            .tolerance(1e-9)
+            .max_n_iterations(500)
+            .fit(&ds)
+            .map_err(|e| AnalysisError::Pca(format!("k-means: {e}")))?;
+        let labels: Array1<usize> = model.predict(&x.to_owned());
+        let labels = renumber(labels.as_slice().expect("contiguous"));
+        let used = labels.iter().max().map_or(0, |m| m + 1);
+        if used < k {
+            continue; // an empty cluster: k is more than the data holds
+        }
+        let sizes = sizes(&labels, k);
+        let smallest = *sizes.iter().min().unwrap_or(&0);
+        let silhouette = if smallest >= 1 {
+            DatasetBase::new(x.to_owned(), Array1::from(labels.clone()))
+                .silhouette_score()
+                .unwrap_or(f64::NAN)
+        } else {
+            f64::NAN
+        };
+        let separation = min_separation(x, &labels, k);
+        let accepted = smallest >= opts.min_runs
+            && silhouette.is_finite()
+            && silhouette >= opts.min_silhouette
+            && separation >= opts.min_separation;
+        candidates.push(Candidate { k, silhouette, separation, smallest, accepted });
+        if accepted && best.as_ref().is_none_or(|(s, _)| silhouette > *s) {
+            best = Some((silhouette, labels));
+        }
+    }
+    let labels = best.map(|(_, l)| l).unwrap_or_else(|| vec![0; n]);
+    let count = labels.iter().max().map_or(1, |m| m + 1);
+    let (centres, radius) = centres(x, &labels, count);
+    let mut distance = vec![0.0; n];
+    let mut nearest_other = vec![f64::INFINITY; n];
+    for i in 0..n {
+        for b in 0..count {
+            let d = x.row(i).iter().zip(centres.row(b)).map(|(p, q)| (p - q) * (p - q)).sum::<f64>().sqrt() / radius[b];
+            if b == labels[i] {
+                distance[i] = d;
+            } else {
+                nearest_other[i] = nearest_other[i].min(d);
+            }
+        }
+    }
+    Ok(Branches {
+        count,
+        labels,
+        distance,
+        nearest_other,
+        radius,
+        candidates,
+        dims: x.ncols(),
+        explained,
+        features: x.to_owned(),
+        centres,
+    })
+}
+
+/// Renumbers labels by first appearance.
+fn renumber(labels: &[usize]) -> Vec<usize> {
+    let mut map = std::collections::HashMap::new();
+    labels
+        .iter()
+        .map(|&l| {
+            let next = map.len();
+            *map.entry(l).or_insert(next)
+        })
+        .collect()
+}
+
+fn sizes(labels: &[usize], k: usize) -> Vec<usize> {
+    let mut s = vec![0; k];
+    labels.iter().for_each(|&l| s[l] += 1);
+    s
+}
+
+/// Centres and RMS radii; a radius is floored at a millionth of the overall
+/// spread so a branch of identical runs does not divide by zero.
+fn centres(x: ArrayView2<f64>, labels: &[usize], k: usize) -> (Array2<f64>, Vec<f64>) {
+    let d = x.ncols();
+    let mut c = Array2::zeros((k, d));
+    let sizes = sizes(labels, k);
+    for (i, &l) in labels.iter().enumerate() {
+        let mut row = c.row_mut(l);
+        row += &x.row(i);
+    }
+    for (b, mut row) in c.axis_iter_mut(Axis(0)).enumerate() {
+        row /= sizes[b].max(1) as f64;
+    }
+    let overall = x.var_axis(Axis(0), 0.0).sum().sqrt();
+    let floor = (overall * 1e-6).max(f64::MIN_POSITIVE);
+    let mut r2 = vec![0.0; k];
+    for (i, &l) in labels.iter().enumerate() {
+        r2[l] += x.row(i).iter().zip(c.row(l)).map(|(a, b)| (a - b) * (a - b)).sum::<f64>();
+    }
+    let radius = r2.iter().zip(&sizes).map(|(s, &n)| (s / n.max(1) as f64).sqrt().max(floor)).collect();
+    (c, radius)
+}
+
+/// Smallest pairwise separation: centre distance over the pooled standard
+/// deviation of the members' projections on the line through the centres.
+fn min_separation(x: ArrayView2<f64>, labels: &[usize], k: usize) -> f64 {
+    let (c, _) = centres(x, labels, k);
+    let mut worst = f64::INFINITY;
+    for a in 0..k {
+        for b in a + 1..k {
+            let axis = &c.row(b) - &c.row(a);
+            let gap = axis.iter().map(|v| v * v).sum::<f64>().sqrt();
+            if gap == 0.0 {
+                return 0.0;
+            }
+            let u = axis / gap;
+            let mut var = [0.0f64; 2];
+            let mut cnt = [0usize; 2];
+            for (i, &l) in labels.iter().enumerate() {
+                let side = if l == a {
+                    0
+                } else if l == b {
+                    1
+                } else {
+                    continue;
+                };
+                let centre = c.row(l);
+                let t: f64 = x.row(i).iter().zip(centre).zip(u.iter()).map(|((p, q), w)| (p - q) * w).sum();
+                var[side] += t * t;
+                cnt[side] += 1;
+            }
+            let pooled = ((var[0] + var[1]) / (cnt[0] + cnt[1]).max(1) as f64).sqrt();
+            let sep = if pooled == 0.0 { f64::INFINITY } else { gap / pooled };
+            worst = worst.min(sep);
+        }
+    }
+    worst
+}
+
+/// The adjusted Rand index of two labelings of the same items (1 for the
+/// same partition up to renaming, about 0 for independent ones).
+pub fn adjusted_rand_index(a: &[usize], b: &[usize]) -> f64 {
+    assert_eq!(a.len(), b.len(), "labelings of different lengths");
+    let n = a.len();
+    let ka = a.iter().max().map_or(0, |m| m + 1);
+    let kb = b.iter().max().map_or(0, |m| m + 1);
+    let mut table = vec![vec![0u64; kb]; ka];
+    for (&i, &j) in a.iter().zip(b) {
+        table[i][j] += 1;
+    }
+    let c2 = |m: u64| (m * m.saturating_sub(1)) as f64 / 2.0;
+    let index: f64 = table.iter().flatten().map(|&m| c2(m)).sum();
+    let rows: f64 = table.iter().map(|r| c2(r.iter().sum())).sum();
+    let cols: f64 = (0..kb).map(|j| c2(table.iter().map(|r| r[j]).sum())).sum();
+    let total = c2(n as u64);
+    let expected = rows * cols / total.max(1.0);
+    let max = (rows + cols) / 2.0;
+    if max == expected {
+        // Both labelings put everything in one cluster (or each item alone).
+        return 1.0;
+    }
+    (index - expected) / (max - expected)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_distr_free::normal;
+
+    /// A few normal draws without another crate: Box-Muller.
+    mod rand_distr_free {
+        use rand::Rng;
+        pub fn normal(rng: &mut impl Rng) -> f64 {
+            let (u, v): (f64, f64) = (rng.random::<f64>().max(1e-300), rng.random());
+            (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
+        }
+    }
+
+    fn blobs(centres: &[[f64; 3]], per: usize, sigma: f64, seed: u64) -> (Array2<f64>, Vec<usize>) {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let mut x = Array2::zeros((centres.len() * per, 3));
+        let mut truth = Vec::new();
+        for (c, centre) in centres.iter().enumerate() {
+            for i in 0..per {
+                for d in 0..3 {
+                    x[[c * per + i, d]] = centre[d] + sigma * normal(&mut rng);
+                }
+                truth.push(c);
+            }
+        }
+        (x, truth)
+    }
+
+    #[test]
+    fn one_blob_is_one_branch() {
+        for seed in 0..5 {
+            let (x, _) = blobs(&[[0.0; 3]], 30, 1.0, seed);
+            let b = cluster(x.view(), 1.0, &BranchOptions::default()).unwrap();
+            assert_eq!(b.count, 1, "seed {seed}: {:?}", b.candidates);
+            assert!(b.labels.iter().all(|&l| l == 0));
+        }
+    }
+
+    #[test]
+    fn a_uniform_smear_is_one_branch() {
+        let x = Array2::from_shape_fn((40, 2), |(i, j)| if j == 0 { i as f64 } else { 0.0 });
+        let b = cluster(x.view(), 1.0, &BranchOptions::default()).unwrap();
+        assert_eq!(b.count, 1, "{:?}", b.candidates);
+    }
+
+    #[test]
+    fn two_separated_blobs_are_two_branches() {
+        for seed in 0..5 {
+            let (x, truth) = blobs(&[[0.0; 3], [10.0, 0.0, 0.0]], 12, 1.0, seed);
+            let b = cluster(x.view(), 1.0, &BranchOptions::default()).unwrap();
+            assert_eq!(b.count, 2, "seed {seed}: {:?}", b.candidates);
+            assert_eq!(adjusted_rand_index(&b.labels, &truth), 1.0);
+            // Members sit about one radius from their centre, far from the other.
+            let mean: f64 = b.distance.iter().sum::<f64>() / b.distance.len() as f64;
+            assert!(mean < 1.2, "{mean}");
+            assert!(b.nearest_other.iter().all(|&d| d > 4.0), "{:?}", b.nearest_other);
+        }
+    }
+
+    #[test]
+    fn three_blobs_are_three_branches() {
+        let (x, truth) = blobs(&[[0.0; 3], [12.0, 0.0, 0.0], [0.0, 12.0, 0.0]], 8, 1.0, 7);
+        let b = cluster(x.view(), 1.0, &BranchOptions::default()).unwrap();
+        assert_eq!(b.count, 3, "{:?}", b.candidates);
+        assert_eq!(adjusted_rand_index(&b.labels, &truth), 1.0);
+    }
+
+    #[test]
+    fn a_single_outlier_is_not_a_branch() {
+        let (mut x, _) = blobs(&[[0.0; 3]], 20, 1.0, 3);
+        x.row_mut(5).fill(50.0);
+        let b = cluster(x.view(), 1.0, &BranchOptions::default()).unwrap();
+        assert_eq!(b.count, 1, "{:?}", b.candidates);
+        // ...but it is far from its branch: that is what alerts look at.
+        assert!(b.distance[5] > 3.0, "{:?}", b.distance);
+    }
+
+    #[test]
+    fn adjusted_rand_index_by_hand() {
+        assert_eq!(adjusted_rand_index(&[0, 0, 1, 1], &[1, 1, 0, 0]), 1.0);
+        assert_eq!(adjusted_rand_index(&[0, 0, 0], &[0, 0, 0]), 1.0);
+        // Contingency [[1,1],[1,1]]: index 0, expected (2·2)/6 = 2/3, max 2 -> -0.5.
+        assert!((adjusted_rand_index(&[0, 0, 1, 1], &[0, 1, 0, 1]) + 0.5).abs() < 1e-12);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(1);
+        let a: Vec<usize> = (0..2000).map(|_| rng.random_range(0..2)).collect();
+        let b: Vec<usize> = (0..2000).map(|_| rng.random_range(0..2)).collect();
+        assert!(adjusted_rand_index(&a, &b).abs() < 0.01);
+    }
+}

@@ -1,0 +1,312 @@
+//! Per-patch pattern scores (the paper's figure 2c): how well one patch's
+//! latents alone predict a run's branch.
+//!
+//! For each patch an SVM (linfa-svm, Gaussian kernel on standardised
+//! latents) is trained and tested by cross-validation in which **all
+//! timesteps of a run stay on the same side of every split** (folds are
+//! built from runs, stratified by branch). The published code split
+//! timesteps at random, so neighbouring steps of one run sat on both sides
+//! and even patches unrelated to the branch scored high. The score is the
+//! *balanced* accuracy (mean per-branch recall) of the out-of-fold
+//! predictions, so chance is 0.5 for any branch sizes and a perfect patch
+//! scores 1. Only late-window steps are used, for the same reason as in
+//! [`super::branches`]: before the branches part, no patch can tell them
+//! apart. Two branches give one score per patch; more give one per branch
+//! pair (one-vs-one) and one per branch against the rest.
+
+use super::{AnalysisError, Embeddings};
+use linfa::traits::{Fit, Predict};
+use linfa::DatasetBase;
+use linfa_svm::Svm;
+use ndarray::{Array1, Array2, ArrayView2, Axis};
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rayon::prelude::*;
+use serde::Serialize;
+
+/// How patch scores are computed.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ScoreOptions {
+    /// Late window: the last fraction of each run's steps.
+    pub window: f64,
+    /// Cross-validation folds (fewer if a branch has fewer runs).
+    pub folds: usize,
+    /// SVM regularisation C (per class, balanced by class size).
+    pub c: f64,
+    /// Seed of the fold assignment.
+    pub seed: u64,
+}
+
+impl Default for ScoreOptions {
+    fn default() -> Self {
+        Self { window: 0.25, folds: 5, c: 1.0, seed: 1 }
+    }
+}
+
+/// Scores of every patch for one comparison.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Comparison {
+    /// Branches on the positive side.
+    pub positive: Vec<usize>,
+    /// Branches on the negative side.
+    pub negative: Vec<usize>,
+    /// Balanced accuracy per patch (0.5 chance, 1 perfect).
+    pub scores: Vec<f64>,
+}
+
+/// All patch scores of one component.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PatchScores {
+    /// One comparison per branch pair (a < b), one-vs-one.
+    pub pairs: Vec<Comparison>,
+    /// One comparison per branch against the rest (empty for two branches,
+    /// where it equals the pair).
+    pub one_vs_rest: Vec<Comparison>,
+    /// Folds used.
+    pub folds: usize,
+    /// Samples (timesteps) per patch that entered.
+    pub samples: usize,
+}
+
+impl PatchScores {
+    /// The headline score of each patch: with two branches the pair's
+    /// score, with more the best pair score (the pair this patch separates
+    /// best).
+    pub fn headline(&self) -> Vec<f64> {
+        let n = self.pairs.first().map_or(0, |c| c.scores.len());
+        (0..n).map(|p| self.pairs.iter().map(|c| c.scores[p]).fold(f64::NAN, f64::max)).collect()
+    }
+}
+
+/// Assigns every run a fold, `folds` folds, stratified by branch: within a
+/// branch the runs are shuffled (seeded) and dealt round-robin, so each
+/// fold sees every branch and no run is ever split.
+pub fn grouped_folds(branch_of_run: &[usize], folds: usize, seed: u64) -> Vec<usize> {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let k = branch_of_run.iter().max().map_or(0, |m| m + 1);
+    let mut fold = vec![0; branch_of_run.len()];
+    let mut next = 0;
+    for b in 0..k {
+        let mut runs: Vec<usize> = (0..branch_of_run.len()).filter(|&r| branch_of_run[r] == b).collect();
+        runs.shuffle(&mut rng);
+        for r in runs {
+            fold[r] = next % folds.max(1);
+            next += 1;
+        }
+    }
+    fold
+}
+
+/// Mean per-class recall of boolean predictions.
+pub fn balanced_accuracy(truth: &[bool], pred: &[bool]) -> f64 {
+    let mut hit = [0usize; 2];
+    let mut all = [0usize; 2];
+    for (&t, &p) in truth.iter().zip(pred) {
+        all[t as usize] += 1;
+        hit[t as usize] += (t == p) as usize;
+    }
+    let recalls: Vec<f64> = (0..2).filter(|&c| all[c] > 0).map(|c| hit[c] as f64 / all[c] as f64).collect();
+    recalls.iter().sum::<f64>() / recalls.len().max(1) as f64
+}
+
+/// Out-of-fold balanced accuracy of a Gaussian SVM on `x` (`samples x
+/// features`) with labels `y`, each sample in fold `fold[i]`.
+/// Standardisation is fitted on the training part of each split only.
+pub fn cv_score(x: ArrayView2<f64>, y: &[bool], fold: &[usize], c: f64) -> Result<f64, AnalysisError> {
+    let folds = fold.iter().max().map_or(0, |m| m + 1);
+    let mut pred = vec![false; y.len()];
+    for f in 0..folds {
+        let train: Vec<usize> = (0..y.len()).filter(|&i| fold[i] != f).collect();
+        let test: Vec<usize> = (0..y.len()).filter(|&i| fold[i] == f).collect();
+        if test.is_empty() {
+            continue;
+        }
+        let xt = x.select(Axis(0), &train);
+        let yt: Vec<bool> = train.iter().map(|&i| y[i]).collect();
+        let pos = yt.iter().filter(|&&v| v).count();
+        if pos == 0 || pos == yt.len() {
+            return Err(AnalysisError::TooFew { what: "runs of each class in a training fold", need: 1, got: 0 });
+        }
+        let mean = xt.mean_axis(Axis(0)).expect("non-empty");
+        let std = xt.std_axis(Axis(0), 0.0).mapv(|s| if s > 1e-12 { s } else { 1.0 });
+        let scale = |m: Array2<f64>| (m - &mean) / &std;
+        let xt = scale(xt);
+        let xs = scale(x.select(Axis(0), &test));
+        let n = yt.len() as f64;
+        // Balanced class weights: each class carries half the total C.
+        let (cp, cn) = (c * n / (2.0 * pos as f64), c * n / (2.0 * (n - pos as f64)));
+        let model = Svm::<f64, bool>::params()
+            .pos_neg_weights(cp, cn)
+            .gaussian_kernel(x.ncols() as f64)
+            .fit(&DatasetBase::new(xt, Array1::from(yt)))
+            .map_err(|e| AnalysisError::Svm(e.to_string()))?;
+        let p: Array1<bool> = model.predict(&xs);
+        for (k, &i) in test.iter().enumerate() {
+            pred[i] = p[k];
+        }
+    }
+    Ok(balanced_accuracy(y, &pred))
+}
+
+/// Per-patch scores for the branch labels of the runs (`branch_of_run`,
+/// e.g. from [`super::find_branches`]).
+pub fn patch_scores(emb: &Embeddings, branch_of_run: &[usize], opts: &ScoreOptions) -> Result<PatchScores, AnalysisError> {
+    let runs = emb.runs().len();
+    if branch_of_run.len() != runs {
+        return Err(AnalysisError::Shape { what: "branch labels".into(), expected: runs, got: branch_of_run.len() });
+    }
+    let k = branch_of_run.iter().max().map_or(0, |m| m + 1);
+    if k < 2 {
+        return Err(AnalysisError::TooFew { what: "branches to score patches", need: 2, got: k });
+    }
+    let mut sizes = vec![0; k];
+    branch_of_run.iter().for_each(|&b| sizes[b] += 1);
+    let smallest = *sizes.iter().min().expect("k >= 2");
+    if smallest < 2 {
+        return Err(AnalysisError::TooFew { what: "runs in every branch for cross-validation", need: 2, got: smallest });
+    }
+    let folds = opts.folds.clamp(2, smallest);
+    let fold_of_run = grouped_folds(branch_of_run, folds, opts.seed);
+    // Sample rows: (run, step) over late windows.
+    let rows: Vec<(usize, usize)> =
+        (0..runs).flat_map(|r| emb.late_window(r, opts.window).map(move |s| (r, s))).collect();
+    let comparisons: Vec<(Vec<usize>, Vec<usize>)> = {
+        let mut c: Vec<_> = (0..k).flat_map(|a| (a + 1..k).map(move |b| (vec![a], vec![b]))).collect();
+        if k > 2 {
+            c.extend((0..k).map(|a| (vec![a], (0..k).filter(|&b| b != a).collect())));
+        }
+        c
+    };
+    let latent = emb.latent();
+    let per_patch: Vec<Result<Vec<f64>, AnalysisError>> = (0..emb.patches())
+        .into_par_iter()
+        .map(|p| {
+            let mut x = Array2::zeros((rows.len(), latent));
+            for (i, &(r, s)) in rows.iter().enumerate() {
+                x.row_mut(i).iter_mut().zip(emb.patch(r, s, p)).for_each(|(d, &v)| *d = v as f64);
+            }
+            comparisons
+                .iter()
+                .map(|(pos, neg)| {
+                    let keep: Vec<usize> = (0..rows.len())
+                        .filter(|&i| {
+                            let b = branch_of_run[rows[i].0];
+                            pos.contains(&b) || neg.contains(&b)
+                        })
+                        .collect();
+                    let xs = x.select(Axis(0), &keep);
+                    let y: Vec<bool> = keep.iter().map(|&i| pos.contains(&branch_of_run[rows[i].0])).collect();
+                    let f: Vec<usize> = keep.iter().map(|&i| fold_of_run[rows[i].0]).collect();
+                    cv_score(xs.view(), &y, &f, opts.c)
+                })
+                .collect()
+        })
+        .collect();
+    let mut table = Vec::with_capacity(per_patch.len());
+    for r in per_patch {
+        table.push(r?);
+    }
+    let mut pairs = Vec::new();
+    let mut one_vs_rest = Vec::new();
+    for (ci, (pos, neg)) in comparisons.into_iter().enumerate() {
+        let scores = table.iter().map(|t| t[ci]).collect();
+        let c = Comparison { positive: pos, negative: neg, scores };
+        if c.positive.len() + c.negative.len() == 2 {
+            pairs.push(c);
+        } else {
+            one_vs_rest.push(c);
+        }
+    }
+    Ok(PatchScores { pairs, one_vs_rest, folds, samples: rows.len() })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::analysis::RunEmbedding;
+    use rand::{Rng, SeedableRng};
+
+    /// 12 runs x 4 steps, 2 patches of 2 latents: patch 0 carries the
+    /// branch (±3 plus noise), patch 1 is noise only.
+    fn campaign(seed: u64) -> (Embeddings, Vec<usize>) {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let mut e = Embeddings::new(2, 2);
+        let branch: Vec<usize> = (0..12).map(|r| r % 2).collect();
+        for (r, &b) in branch.iter().enumerate() {
+            let sign = if b == 0 { 3.0 } else { -3.0 };
+            let mut latents = Vec::new();
+            for _ in 0..4 {
+                latents.push(sign + rng.random_range(-1.0..1.0));
+                latents.push(rng.random_range(-1.0..1.0));
+                latents.push(rng.random_range(-1.0..1.0));
+                latents.push(rng.random_range(-1.0..1.0));
+            }
+            e.push(RunEmbedding { name: format!("r{r}"), steps: (0..4).collect(), latents }).unwrap();
+        }
+        (e, branch)
+    }
+
+    #[test]
+    fn separable_patch_scores_one_and_noise_about_half() {
+        let mut noise = Vec::new();
+        for seed in 0..6 {
+            let (e, b) = campaign(seed);
+            let opts = ScoreOptions { window: 1.0, ..Default::default() };
+            let s = patch_scores(&e, &b, &opts).unwrap();
+            assert_eq!(s.pairs.len(), 1);
+            assert!(s.one_vs_rest.is_empty());
+            assert_eq!(s.samples, 48);
+            assert_eq!(s.pairs[0].scores[0], 1.0, "seed {seed}");
+            noise.push(s.pairs[0].scores[1]);
+        }
+        let mean = noise.iter().sum::<f64>() / noise.len() as f64;
+        assert!((mean - 0.5).abs() < 0.15, "noise patch scores {noise:?}");
+        assert!(noise.iter().all(|&v| v < 0.8), "{noise:?}");
+    }
+
+    #[test]
+    fn grouped_folds_never_split_a_run_and_are_stratified() {
+        let branch = [0, 1, 0, 1, 0, 1, 0, 0, 1, 1, 0, 1];
+        let fold = grouped_folds(&branch, 3, 5);
+        // One fold per run by construction; every fold holds both branches.
+        for f in 0..3 {
+            for b in 0..2 {
+                assert!((0..12).any(|r| fold[r] == f && branch[r] == b), "fold {f} lacks branch {b}");
+            }
+        }
+        // And the sample-level folds used for CV follow the run's fold.
+        let (e, b) = campaign(1);
+        let rows: Vec<(usize, usize)> = (0..12).flat_map(|r| e.late_window(r, 1.0).map(move |s| (r, s))).collect();
+        let f = grouped_folds(&b, 5, 1);
+        for r in 0..12 {
+            let folds: std::collections::BTreeSet<usize> =
+                rows.iter().filter(|&&(rr, _)| rr == r).map(|&(rr, _)| f[rr]).collect();
+            assert_eq!(folds.len(), 1);
+        }
+    }
+
+    #[test]
+    fn balanced_accuracy_by_hand() {
+        // Always "true" on 3 true / 1 false: plain accuracy 0.75, balanced 0.5.
+        assert_eq!(balanced_accuracy(&[true, true, true, false], &[true; 4]), 0.5);
+        assert_eq!(balanced_accuracy(&[true, false], &[true, false]), 1.0);
+    }
+
+    #[test]
+    fn three_branches_give_pairs_and_one_vs_rest() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(2);
+        let mut e = Embeddings::new(1, 2);
+        let branch: Vec<usize> = (0..9).map(|r| r % 3).collect();
+        for (r, &b) in branch.iter().enumerate() {
+            let centre = [[0.0, 0.0], [4.0, 0.0], [0.0, 4.0]][b];
+            let latents =
+                (0..3).flat_map(|_| [centre[0] + rng.random_range(-0.5..0.5), centre[1] + rng.random_range(-0.5..0.5)]).collect();
+            e.push(RunEmbedding { name: format!("r{r}"), steps: (0..3).collect(), latents }).unwrap();
+        }
+        let s = patch_scores(&e, &branch, &ScoreOptions { window: 1.0, ..Default::default() }).unwrap();
+        assert_eq!((s.pairs.len(), s.one_vs_rest.len()), (3, 3));
+        assert!(s.pairs.iter().all(|c| c.scores[0] == 1.0), "{:?}", s.pairs);
+        assert_eq!(s.headline(), vec![1.0]);
+        assert!(patch_scores(&e, &[0; 9], &ScoreOptions::default()).is_err());
+    }
+}

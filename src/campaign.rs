@@ -1,0 +1,172 @@
+//! Solver output on disk: `<root>/<run>/<component>/<step>.{obj,ply,vtk}`,
+//! one mesh file per timestep, steps ordered by the number in the file
+//! name. Shared by `cosma analyze` (one scan) and the daemon (scan at
+//! start-up, then watching).
+
+use crate::mesh::MeshFormat;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Why a directory cannot be read as solver output.
+#[derive(Debug, thiserror::Error)]
+#[allow(missing_docs)] // variant fields are named in the messages
+pub enum CampaignError {
+    /// The file system failed.
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    /// Two files claim the same step of one run and component.
+    #[error("{} and {} are both step {step}", first.display(), second.display())]
+    DuplicateStep { step: u64, first: PathBuf, second: PathBuf },
+    /// Nothing in the layout.
+    #[error("{}: no mesh files in the layout <run>/<component>/<step>.{{obj,ply,vtk}}", root.display())]
+    Empty { root: PathBuf },
+}
+
+/// One timestep file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StepFile {
+    /// The number in its name.
+    pub step: u64,
+    /// Where it is.
+    pub path: PathBuf,
+}
+
+/// Everything found under a root: run → component → steps (ascending).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Layout {
+    /// Runs by name (sorted), each with its components by name.
+    pub runs: BTreeMap<String, BTreeMap<String, Vec<StepFile>>>,
+    /// Files in the layout's place that are not timesteps (no number in the
+    /// name, or not a mesh format), so the user can be told.
+    pub skipped: Vec<PathBuf>,
+}
+
+impl Layout {
+    /// Component names over all runs, sorted.
+    pub fn components(&self) -> Vec<String> {
+        let mut c: Vec<String> = self.runs.values().flat_map(|m| m.keys().cloned()).collect();
+        c.sort();
+        c.dedup();
+        c
+    }
+
+    /// The runs that have `component`, with its steps, in run order.
+    pub fn runs_of<'a>(&'a self, component: &'a str) -> impl Iterator<Item = (&'a str, &'a [StepFile])> + 'a {
+        self.runs.iter().filter_map(move |(r, m)| m.get(component).map(|s| (r.as_str(), s.as_slice())))
+    }
+}
+
+/// The step number of a file name: the last run of digits in its stem
+/// (`step-012.obj` → 12, `gallop-07.obj` → 7, `t1e3.obj` → 3). None if the
+/// stem has no digits.
+pub fn step_number(path: &Path) -> Option<u64> {
+    let stem = path.file_stem()?.to_str()?;
+    let end = stem.rfind(|c: char| c.is_ascii_digit())? + 1;
+    let start = stem[..end].rfind(|c: char| !c.is_ascii_digit()).map_or(0, |i| i + 1);
+    stem[start..end].parse().ok()
+}
+
+fn read_dir(path: &Path) -> Result<Vec<PathBuf>, CampaignError> {
+    let io = |source| CampaignError::Io { path: path.to_path_buf(), source };
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir(path).map_err(io)? {
+        let entry = entry.map_err(io)?;
+        out.push(entry.path());
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// Scans `root` for the layout. Hidden files and temporary names (leading
+/// `.`, trailing `~`, `.tmp`/`.part`) are never timesteps: solvers and
+/// copy tools write there before renaming.
+pub fn scan(root: &Path) -> Result<Layout, CampaignError> {
+    let mut layout = Layout::default();
+    for run in read_dir(root)?.into_iter().filter(|p| p.is_dir()) {
+        let run_name = name(&run);
+        if run_name.starts_with('.') {
+            continue;
+        }
+        for comp in read_dir(&run)?.into_iter().filter(|p| p.is_dir()) {
+            let comp_name = name(&comp);
+            if comp_name.starts_with('.') {
+                continue;
+            }
+            let mut steps: Vec<StepFile> = Vec::new();
+            for file in read_dir(&comp)?.into_iter().filter(|p| p.is_file()) {
+                if is_temporary(&file) {
+                    continue;
+                }
+                match (MeshFormat::from_path(&file), step_number(&file)) {
+                    (Some(_), Some(step)) => steps.push(StepFile { step, path: file }),
+                    _ => layout.skipped.push(file),
+                }
+            }
+            steps.sort_by_key(|s| s.step);
+            if let Some(w) = steps.windows(2).find(|w| w[0].step == w[1].step) {
+                return Err(CampaignError::DuplicateStep {
+                    step: w[0].step,
+                    first: w[0].path.clone(),
+                    second: w[1].path.clone(),
+                });
+            }
+            if !steps.is_empty() {
+                layout.runs.entry(run_name.clone()).or_default().insert(comp_name, steps);
+            }
+        }
+    }
+    if layout.runs.is_empty() {
+        return Err(CampaignError::Empty { root: root.to_path_buf() });
+    }
+    Ok(layout)
+}
+
+fn name(p: &Path) -> String {
+    p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+}
+
+/// Names that are still being written by convention.
+pub fn is_temporary(p: &Path) -> bool {
+    let n = name(p);
+    n.starts_with('.') || n.ends_with('~') || n.ends_with(".tmp") || n.ends_with(".part") || n.ends_with(".partial")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn step_numbers_from_names() {
+        assert_eq!(step_number(Path::new("a/step-012.obj")), Some(12));
+        assert_eq!(step_number(Path::new("gallop-07.obj")), Some(7));
+        assert_eq!(step_number(Path::new("t1e3.ply")), Some(3));
+        assert_eq!(step_number(Path::new("42.vtk")), Some(42));
+        assert_eq!(step_number(Path::new("rest.obj")), None);
+    }
+
+    #[test]
+    fn scan_finds_runs_components_and_orders_steps() {
+        let dir = tempfile::tempdir().unwrap();
+        let touch = |p: &str| {
+            let p = dir.path().join(p);
+            std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+            std::fs::write(p, b"").unwrap();
+        };
+        for p in ["r1/rail/s10.obj", "r1/rail/s2.obj", "r1/rail/notes.txt", "r1/rail/.s3.obj", "r1/rail/s4.obj.tmp"] {
+            touch(p);
+        }
+        touch("r0/beam/0.ply");
+        touch("r0/rail/1.obj");
+        let l = scan(dir.path()).unwrap();
+        assert_eq!(l.runs.keys().collect::<Vec<_>>(), vec!["r0", "r1"]);
+        assert_eq!(l.components(), vec!["beam", "rail"]);
+        let steps: Vec<u64> = l.runs["r1"]["rail"].iter().map(|s| s.step).collect();
+        assert_eq!(steps, vec![2, 10]);
+        assert_eq!(l.skipped.len(), 1, "{:?}", l.skipped);
+        assert_eq!(l.runs_of("rail").map(|(r, s)| (r, s.len())).collect::<Vec<_>>(), vec![("r0", 1), ("r1", 2)]);
+        touch("r0/rail/001.ply");
+        let err = scan(dir.path()).unwrap_err().to_string();
+        assert!(err.contains("both step 1"), "{err}");
+        assert!(scan(&dir.path().join("r0/rail")).is_err());
+    }
+}
