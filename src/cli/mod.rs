@@ -12,6 +12,7 @@ use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+mod example_cmd;
 mod network;
 mod remesh;
 pub use network::{DataArgs, Schedule, TrainArgs};
@@ -151,6 +152,13 @@ pub enum Command {
         /// Output semi-regular mesh.
         #[arg(short, long)]
         out: PathBuf,
+    },
+    /// Generate example data sets: `cosma example crash` writes a synthetic
+    /// crash campaign (runs x steps of irregular meshes and its ground truth).
+    Example {
+        /// Which example.
+        #[command(subcommand)]
+        what: example_cmd::ExampleCommand,
     },
     /// Generate example meshes (an icosahedron and an open rail), refine them,
     /// read them back and show their semi-regular structure and patches.
@@ -322,6 +330,7 @@ pub fn run(cli: Cli) -> Result<()> {
             network::bench_encode(&model, &data, iterations, threads)
         }
         Command::Demo { out, level } => demo(out, level),
+        Command::Example { what } => example_cmd::run(what),
         Command::Train { data, train, out, resume } => {
             network::check_resume(resume.as_deref(), &out)?;
             network::train(&data, &train, &out, resume.as_deref())

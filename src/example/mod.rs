@@ -1,5 +1,11 @@
 //! Meshes cosma generates itself, for the demo, the tests and benchmarks:
 //! no shipped data file is needed to try any command.
+//!
+//! [`crash`] generates a whole crash campaign (irregular solver-like meshes
+//! of a rail and a crossmember over many runs and timesteps, with a known
+//! branching instability) and writes its ground truth.
+
+pub mod crash;
 
 use crate::mesh::TriMesh;
 

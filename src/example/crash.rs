@@ -1,0 +1,1187 @@
+//! A synthetic crash campaign: cosma's own demo and test data for the
+//! branch analysis.
+//!
+//! A campaign is `runs` simulation runs of `steps` timesteps each, with two
+//! components meshed like a solver would mesh them (irregular triangles,
+//! graded rows, sharp corners, open ends):
+//!
+//! - `rail`: a thin-walled 0.06 x 0.08 x 0.6 m tube crushed axially from its
+//!   `x = L` end (symmetric folding mode), with a known branching instability
+//!   on its `y = -W/2` wall around `x = 0.3 L`: a dent that grows from an
+//!   onset step and goes outward (branch 0), inward (branch 1) or, with three
+//!   branches, becomes an axial shear bump (branch 2).
+//! - `crossmember`: a 0.04 x 0.04 x 0.4 m tube that only sags mildly, with
+//!   run-to-run noise and no branch.
+//!
+//! Every run of a component has the same connectivity and rest shape; runs
+//! differ by their branch and by smooth seeded noise (no per-vertex noise:
+//! solver output is smooth). Positions are computed on demand, so a campaign
+//! costs memory only for its rest meshes. [`Campaign::truth`] records which
+//! run took which branch and where the instability lives, for the tests of
+//! the analysis to compare against.
+
+use std::collections::BTreeMap;
+use std::f64::consts::PI;
+use std::path::{Path, PathBuf};
+
+use rand::rngs::StdRng;
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::mesh::geometry::{add, dist2, scale};
+use crate::mesh::io::write_mesh;
+use crate::mesh::{IoError, TriMesh};
+
+/// What campaign to generate; see [`Campaign::new`] for the valid ranges.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CampaignSpec {
+    /// Number of simulation runs.
+    pub runs: usize,
+    /// Timesteps per run; step 0 is the undeformed rest shape.
+    pub steps: usize,
+    /// Seed of everything random: meshes, branch labels, run noise.
+    pub seed: u64,
+    /// Branches of the rail's instability: 1 (none), 2 (dent out / in) or 3
+    /// (plus an axial shear bump).
+    pub branches: usize,
+    /// Vertices of the rail, roughly; the crossmember gets 40 % of that.
+    pub vertices: usize,
+}
+
+impl Default for CampaignSpec {
+    fn default() -> Self {
+        Self { runs: 12, steps: 20, seed: 1, branches: 2, vertices: 5000 }
+    }
+}
+
+/// Why a campaign could not be made, written or read back.
+///
+/// The I/O and JSON causes are part of the message, not a `source()`, so an
+/// `anyhow` chain (`{:#}`) does not print them twice.
+#[derive(Debug, thiserror::Error)]
+pub enum CrashError {
+    /// A field of [`CampaignSpec`] is out of range.
+    #[error("campaign spec: {field} = {value} is invalid: {reason}")]
+    Spec {
+        /// The field's name.
+        field: &'static str,
+        /// The value given.
+        value: String,
+        /// The valid range.
+        reason: &'static str,
+    },
+    /// Creating a directory or reading a file failed.
+    #[error("{}: {error}", path.display())]
+    Io {
+        /// The directory or file concerned.
+        path: PathBuf,
+        /// What the operating system said.
+        error: std::io::Error,
+    },
+    /// Writing a mesh file failed (the error names the file).
+    #[error(transparent)]
+    Mesh(#[from] IoError),
+    /// `truth.json` could not be written or parsed.
+    #[error("{}: {error}", path.display())]
+    Json {
+        /// The file concerned.
+        path: PathBuf,
+        /// What serde_json said.
+        error: serde_json::Error,
+    },
+}
+
+/// Where a component's instability lives, in its rest frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Region {
+    /// Lower corner of the core box: inside it the final instability
+    /// displacement is at least 40 % of its peak.
+    pub min: [f64; 3],
+    /// Upper corner of the core box.
+    pub max: [f64; 3],
+    /// Distance from the box beyond which the instability displaces nothing
+    /// at all; it includes one longest mesh edge, so a face whose centroid is
+    /// farther than this has all its corners outside the region too.
+    pub influence: f64,
+}
+
+impl Region {
+    /// Euclidean distance from `p` to the core box (0 inside).
+    pub fn distance(&self, p: [f64; 3]) -> f64 {
+        let d: [f64; 3] = std::array::from_fn(|a| (self.min[a] - p[a]).max(p[a] - self.max[a]).max(0.0));
+        (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
+    }
+
+    /// Centre of the core box.
+    pub fn centre(&self) -> [f64; 3] {
+        std::array::from_fn(|a| 0.5 * (self.min[a] + self.max[a]))
+    }
+}
+
+/// One component of every run: its name, rest mesh and instability.
+#[derive(Debug, Clone)]
+pub struct Component {
+    /// File-system name (`rail`, `crossmember`).
+    pub name: String,
+    /// The rest shape (step 0), the same for every run.
+    pub rest: TriMesh,
+    /// How many branches its deformation has (1: none).
+    pub branches: usize,
+    /// Where the branches differ; `None` when there is only one.
+    pub region: Option<Region>,
+}
+
+/// One run: its name and the branch each component took.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunInfo {
+    /// Directory name, `run-000`, `run-001`, ...
+    pub name: String,
+    /// Branch per component name (0 for a component without branches).
+    pub branch: BTreeMap<String, usize>,
+    /// Step from which the instability grows, per component that has one
+    /// (the displacement is exactly zero up to and including it).
+    pub onset: BTreeMap<String, usize>,
+}
+
+/// The ground truth of a component, as written to `truth.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ComponentTruth {
+    /// Component name.
+    pub name: String,
+    /// Number of branches (1: none).
+    pub branches: usize,
+    /// What each branch looks like, indexed by branch.
+    pub branch_labels: Vec<String>,
+    /// Where the branches differ, in the rest frame.
+    pub region: Option<Region>,
+    /// Vertices of its mesh.
+    pub vertices: usize,
+    /// Faces of its mesh.
+    pub faces: usize,
+}
+
+/// Everything a test of the analysis needs to know about a campaign; written
+/// as `truth.json` beside the runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Truth {
+    /// What the campaign is, for a human.
+    pub description: String,
+    /// The seed it was generated with.
+    pub seed: u64,
+    /// Timesteps per run.
+    pub steps: usize,
+    /// Where the files are, relative to the campaign directory.
+    pub layout: String,
+    /// The runs, in order.
+    pub runs: Vec<RunInfo>,
+    /// The components, in order.
+    pub components: Vec<ComponentTruth>,
+}
+
+/// File name of the ground truth inside a campaign directory.
+pub const TRUTH_FILE: &str = "truth.json";
+
+impl Truth {
+    /// Reads a `truth.json` written by [`Campaign::write`].
+    pub fn load(path: impl AsRef<Path>) -> Result<Self, CrashError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|error| CrashError::Io { path: path.into(), error })?;
+        serde_json::from_str(&text).map_err(|error| CrashError::Json { path: path.into(), error })
+    }
+}
+
+/// What [`Campaign::write`] wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WriteSummary {
+    /// The campaign directory.
+    pub dir: PathBuf,
+    /// Mesh files written.
+    pub files: usize,
+    /// Bytes of all mesh files.
+    pub bytes: u64,
+    /// The ground-truth file.
+    pub truth: PathBuf,
+}
+
+// Rail geometry (metres). The rail runs along +x; the width is along y.
+const RAIL_W: f64 = 0.06;
+const RAIL_H: f64 = 0.08;
+const RAIL_L: f64 = 0.6;
+/// Row spacing factor at `x = 0` and `x = L`: finer where the folds are.
+const RAIL_GRADE: [f64; 2] = [1.25, 0.7];
+/// Where the crush front stops, as a fraction of L (nominal crush speed).
+const CRUSH_END: f64 = 0.55;
+/// Length that stays of crushed material (`dx'/dx` behind the front).
+const COMPRESSION: f64 = 0.3;
+/// Width of the ramp from uncrushed to crushed; many rows wide, so every
+/// triangle sees a nearly affine map and none inverts.
+const RAMP: f64 = 0.08;
+const FOLD_WAVELENGTH: f64 = 0.045;
+const FOLD_AMPLITUDE: f64 = 0.01;
+/// The instability: on side 3 (`y = -W/2`), centred at `x = 0.3 L`.
+const DENT_SIDE: u8 = 3;
+const DENT_X: f64 = 0.3 * RAIL_L;
+const DENT_RADIUS: f64 = 0.06;
+const DENT_AMPLITUDE: f64 = 0.012;
+const DENT_ONSET: f64 = 0.35;
+/// The core box holds the points where the final dent is at least this
+/// fraction of its peak.
+const CORE_FRACTION: f64 = 0.4;
+/// Amplitude (each of y and z) of the per-run whole-rail bend.
+const BEND_NOISE: f64 = 0.0015;
+
+// Crossmember: along +y from the rail's +y wall, near its uncrushed end.
+const CROSS_W: f64 = 0.04;
+const CROSS_H: f64 = 0.04;
+const CROSS_L: f64 = 0.4;
+const CROSS_ORIGIN: [f64; 3] = [0.08, RAIL_W / 2.0, 0.0];
+const CROSS_FRACTION: f64 = 0.4;
+const CROSS_SAG: f64 = 0.006;
+
+/// Positions are rounded to 0.1 µm, like a solver's single-precision output;
+/// the OBJ files then hold exactly what [`Campaign::positions`] returns in
+/// short lines.
+fn quantize(p: [f64; 3]) -> [f64; 3] {
+    p.map(|v| (v * 1e7).round() / 1e7 + 0.0)
+}
+
+fn smoothstep(a: f64) -> f64 {
+    let a = a.clamp(0.0, 1.0);
+    a * a * (3.0 - 2.0 * a)
+}
+
+/// `∫_0^a smoothstep`, continued linearly beyond 1.
+fn smoothstep_integral(a: f64) -> f64 {
+    if a <= 0.0 {
+        0.0
+    } else if a < 1.0 {
+        a * a * a - 0.5 * a * a * a * a
+    } else {
+        a - 0.5
+    }
+}
+
+/// The dent's shape along the axis: C1, and exactly zero from `r = 1` on.
+fn bump(r: f64) -> f64 {
+    let q = 1.0 - r * r;
+    if q > 0.0 {
+        q * q
+    } else {
+        0.0
+    }
+}
+
+/// Independent seeds for independent streams (mesh, labels, run `i`).
+fn derive_seed(seed: u64, stream: u64, index: u64) -> u64 {
+    // splitmix64 finaliser: nearby inputs give unrelated outputs.
+    let mut z = seed ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ index.wrapping_mul(0xD1B5_4A32_D192_ED03);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// A tube's placement: world = origin + x·axis + a·across + b·up, with
+/// `axis × across = up` so that faces built counter-clockwise in the section
+/// face outward in the world too.
+#[derive(Debug, Clone, Copy)]
+struct Frame {
+    origin: [f64; 3],
+    axis: [f64; 3],
+    across: [f64; 3],
+    up: [f64; 3],
+}
+
+impl Frame {
+    fn point(&self, local: [f64; 3]) -> [f64; 3] {
+        add(add(self.origin, scale(self.axis, local[0])), add(scale(self.across, local[1]), scale(self.up, local[2])))
+    }
+
+    fn vector(&self, local: [f64; 3]) -> [f64; 3] {
+        add(scale(self.axis, local[0]), add(scale(self.across, local[1]), scale(self.up, local[2])))
+    }
+}
+
+/// Where a tube vertex sits on the undeformed tube: axial `x`, the side it
+/// belongs to (0 bottom, 1 `+a`, 2 top, 3 `-a`, counter-clockwise) and `u` in
+/// `[0, 1)` along that side; corner `s` is `(side s, u = 0)`.
+#[derive(Debug, Clone, Copy)]
+struct Material {
+    x: f64,
+    side: u8,
+    u: f64,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct TubeShape {
+    width: f64,
+    height: f64,
+    length: f64,
+    grade: [f64; 2],
+    vertices: usize,
+}
+
+impl TubeShape {
+    fn side_length(&self, side: u8) -> f64 {
+        if side % 2 == 0 {
+            self.width
+        } else {
+            self.height
+        }
+    }
+
+    /// The point of the section at `(side, u)`.
+    fn section(&self, side: u8, u: f64) -> [f64; 2] {
+        let (w, h) = (self.width / 2.0, self.height / 2.0);
+        match side {
+            0 => [-w + u * self.width, -h],
+            1 => [w, -h + u * self.height],
+            2 => [w - u * self.width, h],
+            _ => [-w, h - u * self.height],
+        }
+    }
+
+    fn local(&self, m: Material) -> [f64; 3] {
+        let [a, b] = self.section(m.side, m.u);
+        [m.x, a, b]
+    }
+
+    fn spacing_factor(&self, x: f64) -> f64 {
+        self.grade[0] + (self.grade[1] - self.grade[0]) * (x / self.length)
+    }
+}
+
+/// Outward unit normal of a side in section coordinates.
+fn side_normal(side: u8) -> [f64; 2] {
+    match side {
+        0 => [0.0, -1.0],
+        1 => [1.0, 0.0],
+        2 => [0.0, 1.0],
+        _ => [-1.0, 0.0],
+    }
+}
+
+/// One row of vertices: its nominal axial position and vertex count per side.
+struct RowPlan {
+    x: f64,
+    per_side: [usize; 4],
+}
+
+fn plan_rows(shape: &TubeShape, h: f64, rng: &mut StdRng) -> Vec<RowPlan> {
+    // Rows √3/2 of the in-row spacing apart make near-equilateral triangles.
+    let mut xs = vec![0.0];
+    while let Some(&x) = xs.last().filter(|&&x| x < shape.length) {
+        let dx = h * 0.75f64.sqrt() * shape.spacing_factor(x.min(shape.length)) * (1.0 + rng.random_range(-0.15..0.15));
+        xs.push(x + dx);
+    }
+    let stretch = shape.length / xs[xs.len() - 1];
+    xs.iter()
+        .map(|&x| {
+            let x = x * stretch;
+            let local = h * shape.spacing_factor(x);
+            // A count that wanders by one between rows is what mixes the
+            // valences, as in a solver's free mesh.
+            let per_side = std::array::from_fn(|s| {
+                let n = shape.side_length(s as u8) / local + rng.random_range(-0.75..0.75);
+                (n.round() as usize).max(2)
+            });
+            RowPlan { x, per_side }
+        })
+        .collect()
+}
+
+/// Stitches two rows of one side (corner to corner, both ends shared with the
+/// neighbouring sides), always closing the shorter diagonal next.
+fn zipper(lo: &[u32], hi: &[u32], pos: &[[f64; 3]], faces: &mut Vec<[u32; 3]>) {
+    let (n1, n2) = (lo.len() - 1, hi.len() - 1);
+    let p_of = |v: u32| pos[v as usize];
+    let (mut p, mut q) = (0, 0);
+    while p < n1 || q < n2 {
+        let advance_lo = if p == n1 {
+            false
+        } else if q == n2 {
+            true
+        } else {
+            dist2(p_of(lo[p + 1]), p_of(hi[q])) <= dist2(p_of(lo[p]), p_of(hi[q + 1]))
+        };
+        if advance_lo {
+            faces.push([lo[p], lo[p + 1], hi[q]]);
+            p += 1;
+        } else {
+            faces.push([lo[p], hi[q + 1], hi[q]]);
+            q += 1;
+        }
+    }
+}
+
+/// An irregularly meshed open rectangular tube and how it sits in the world.
+#[derive(Debug, Clone)]
+struct Tube {
+    shape: TubeShape,
+    frame: Frame,
+    material: Vec<Material>,
+    /// Unrounded world rest positions, the base every step displaces.
+    rest: Vec<[f64; 3]>,
+    mesh: TriMesh,
+    /// Rows of vertices along the axis (each corner line has `rows - 1` edges).
+    #[cfg_attr(not(test), allow(dead_code))]
+    rows: usize,
+    max_edge: f64,
+}
+
+impl Tube {
+    fn new(shape: TubeShape, frame: Frame, seed: u64) -> Self {
+        let perimeter = 2.0 * (shape.width + shape.height);
+        let area = perimeter * shape.length;
+        let mean_grade = 0.5 * (shape.grade[0] + shape.grade[1]);
+        // Vertex density of near-equilateral rows: 1 / (h · √3/2 · h).
+        let mut h = (area / (0.75f64.sqrt() * shape.vertices as f64)).sqrt() / mean_grade;
+        let mut plan = Vec::new();
+        for _ in 0..8 {
+            plan = plan_rows(&shape, h, &mut StdRng::seed_from_u64(seed));
+            let count: usize = plan.iter().map(|r| r.per_side.iter().sum::<usize>()).sum();
+            let ratio = count as f64 / shape.vertices as f64;
+            if (ratio - 1.0).abs() < 0.02 {
+                break;
+            }
+            h *= ratio.sqrt();
+        }
+        let mut rng = StdRng::seed_from_u64(derive_seed(seed, 1, 0));
+        let rows = plan.len();
+        let mut material = Vec::new();
+        let mut ring_start = Vec::with_capacity(rows);
+        for (i, row) in plan.iter().enumerate() {
+            ring_start.push(material.len() as u32);
+            // Interior rows wobble axially by a fraction of the smaller gap
+            // to their neighbours (rows never cross); the end rows stay flat.
+            let x_jitter =
+                if i == 0 || i + 1 == rows { 0.0 } else { 0.15 * (row.x - plan[i - 1].x).min(plan[i + 1].x - row.x) };
+            for side in 0..4u8 {
+                let n = row.per_side[side as usize];
+                for j in 0..n {
+                    let u = if j == 0 { 0.0 } else { (j as f64 + rng.random_range(-0.25..0.25)) / n as f64 };
+                    let x = row.x + x_jitter * rng.random_range(-1.0..1.0);
+                    material.push(Material { x, side, u });
+                }
+            }
+        }
+        let local: Vec<[f64; 3]> = material.iter().map(|&m| shape.local(m)).collect();
+        // The vertices of side `s` of row `i`, corner to corner.
+        let side_of = |i: usize, s: usize| -> Vec<u32> {
+            let start = ring_start[i] + plan[i].per_side[..s].iter().sum::<usize>() as u32;
+            let mut v: Vec<u32> = (start..start + plan[i].per_side[s] as u32).collect();
+            let next = if s == 3 { ring_start[i] } else { start + plan[i].per_side[s] as u32 };
+            v.push(next);
+            v
+        };
+        let mut faces = Vec::new();
+        for i in 0..rows - 1 {
+            for s in 0..4 {
+                zipper(&side_of(i, s), &side_of(i + 1, s), &local, &mut faces);
+            }
+        }
+        let rest: Vec<[f64; 3]> = local.iter().map(|&p| frame.point(p)).collect();
+        let mesh = TriMesh { positions: rest.iter().map(|&p| quantize(p)).collect(), faces };
+        let max_edge = mesh
+            .faces
+            .iter()
+            .flat_map(|f| (0..3).map(move |k| (f[k], f[(k + 1) % 3])))
+            .map(|(a, b)| dist2(rest[a as usize], rest[b as usize]))
+            .fold(0.0, f64::max)
+            .sqrt();
+        Self { shape, frame, material, rest, mesh, rows, max_edge }
+    }
+
+    /// World positions from local displacements `(axial, across, up)`.
+    fn displaced(&self, mut displacement: impl FnMut(usize, Material) -> [f64; 3]) -> Vec<[f64; 3]> {
+        self.material
+            .iter()
+            .enumerate()
+            .map(|(v, &m)| quantize(add(self.rest[v], self.frame.vector(displacement(v, m)))))
+            .collect()
+    }
+}
+
+/// The seeded noise of one run.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct RunParams {
+    /// Rail branch.
+    branch: usize,
+    fold_amplitude: f64,
+    fold_phase: f64,
+    crush_speed: f64,
+    dent_amplitude: f64,
+    onset: usize,
+    /// Whole-rail bend at the last step, `(y, z)` at `x = L`.
+    bend: [f64; 2],
+    cross_sag: f64,
+    cross_wave: f64,
+    cross_sway: f64,
+    cross_shortening: f64,
+}
+
+impl RunParams {
+    fn draw(seed: u64, run: usize, steps: usize, branch: usize) -> Self {
+        let mut rng = StdRng::seed_from_u64(derive_seed(seed, 2, run as u64));
+        let mut within = |f: f64| 1.0 + rng.random_range(-f..=f);
+        let fold_amplitude = FOLD_AMPLITUDE * within(0.15);
+        let crush_speed = within(0.05);
+        let dent_amplitude = DENT_AMPLITUDE * within(0.2);
+        let cross_sag = CROSS_SAG * within(0.2);
+        let cross_shortening = 0.01 * within(0.2);
+        let fold_phase = rng.random_range(-0.3..=0.3);
+        let last = steps - 1;
+        let nominal = (DENT_ONSET * steps as f64).round() as i64;
+        let onset = (nominal + rng.random_range(-1..=1)).clamp(0, last as i64 - 1) as usize;
+        let bend = [rng.random_range(-1.0..=1.0) * BEND_NOISE, rng.random_range(-1.0..=1.0) * BEND_NOISE];
+        let cross_wave = rng.random_range(-1.0..=1.0) * 0.0008;
+        let cross_sway = rng.random_range(-1.0..=1.0) * 0.001;
+        Self {
+            branch,
+            fold_amplitude,
+            fold_phase,
+            crush_speed,
+            dent_amplitude,
+            onset,
+            bend,
+            cross_sag,
+            cross_wave,
+            cross_sway,
+            cross_shortening,
+        }
+    }
+}
+
+const RAIL: usize = 0;
+const CROSSMEMBER: usize = 1;
+
+const BRANCH_LABELS: [&str; 3] =
+    ["outward dent of the y = -W/2 wall", "inward dent of the y = -W/2 wall", "axial shear bump on the y = -W/2 wall"];
+
+/// A generated campaign: rest meshes, runs and their parameters; positions
+/// of any run, component and step on demand.
+#[derive(Debug, Clone)]
+pub struct Campaign {
+    spec: CampaignSpec,
+    tubes: Vec<Tube>,
+    components: Vec<Component>,
+    runs: Vec<RunInfo>,
+    params: Vec<RunParams>,
+}
+
+impl Campaign {
+    /// Generates the meshes and draws the runs. The spec needs `runs >= 1`,
+    /// `steps >= 2`, `branches` in `1..=3` and `vertices` in
+    /// `500..=2_000_000`; the error names the field that is not.
+    pub fn new(spec: &CampaignSpec) -> Result<Self, CrashError> {
+        let bad = |field, value: usize, reason| CrashError::Spec { field, value: value.to_string(), reason };
+        if spec.runs == 0 {
+            return Err(bad("runs", spec.runs, "at least 1 run is needed"));
+        }
+        if spec.steps < 2 {
+            return Err(bad("steps", spec.steps, "at least 2 steps are needed (rest and one deformed)"));
+        }
+        if !(1..=3).contains(&spec.branches) {
+            return Err(bad("branches", spec.branches, "1 (no instability), 2 or 3 branches"));
+        }
+        if !(500..=2_000_000).contains(&spec.vertices) {
+            return Err(bad("vertices", spec.vertices, "between 500 and 2000000"));
+        }
+        let rail_shape =
+            TubeShape { width: RAIL_W, height: RAIL_H, length: RAIL_L, grade: RAIL_GRADE, vertices: spec.vertices };
+        let rail_frame =
+            Frame { origin: [0.0; 3], axis: [1.0, 0.0, 0.0], across: [0.0, 1.0, 0.0], up: [0.0, 0.0, 1.0] };
+        let cross_shape = TubeShape {
+            width: CROSS_W,
+            height: CROSS_H,
+            length: CROSS_L,
+            grade: [1.0, 1.0],
+            vertices: (spec.vertices as f64 * CROSS_FRACTION).round() as usize,
+        };
+        let cross_frame =
+            Frame { origin: CROSS_ORIGIN, axis: [0.0, 1.0, 0.0], across: [-1.0, 0.0, 0.0], up: [0.0, 0.0, 1.0] };
+        let rail = Tube::new(rail_shape, rail_frame, derive_seed(spec.seed, 0, RAIL as u64));
+        let cross = Tube::new(cross_shape, cross_frame, derive_seed(spec.seed, 0, CROSSMEMBER as u64));
+        let region = (spec.branches > 1).then(|| dent_region(&rail));
+        let components = vec![
+            Component { name: "rail".into(), rest: rail.mesh.clone(), branches: spec.branches, region },
+            Component { name: "crossmember".into(), rest: cross.mesh.clone(), branches: 1, region: None },
+        ];
+        // Round-robin labels, shuffled: balanced to within one run per branch.
+        let mut labels: Vec<usize> = (0..spec.runs).map(|r| r % spec.branches).collect();
+        labels.shuffle(&mut StdRng::seed_from_u64(derive_seed(spec.seed, 3, 0)));
+        let params: Vec<RunParams> =
+            labels.iter().enumerate().map(|(r, &b)| RunParams::draw(spec.seed, r, spec.steps, b)).collect();
+        let runs = params
+            .iter()
+            .enumerate()
+            .map(|(r, p)| {
+                let branch = BTreeMap::from([("rail".to_string(), p.branch), ("crossmember".to_string(), 0)]);
+                let onset =
+                    if spec.branches > 1 { BTreeMap::from([("rail".to_string(), p.onset)]) } else { BTreeMap::new() };
+                RunInfo { name: format!("run-{r:03}"), branch, onset }
+            })
+            .collect();
+        Ok(Self { spec: spec.clone(), tubes: vec![rail, cross], components, runs, params })
+    }
+
+    /// The spec it was made from.
+    pub fn spec(&self) -> &CampaignSpec {
+        &self.spec
+    }
+
+    /// The components, `rail` first.
+    pub fn components(&self) -> &[Component] {
+        &self.components
+    }
+
+    /// The runs, in order.
+    pub fn runs(&self) -> &[RunInfo] {
+        &self.runs
+    }
+
+    /// Vertex positions of `component` in `run` at `step` (same order as the
+    /// rest mesh). Deterministic; step 0 equals the rest positions.
+    ///
+    /// # Panics
+    ///
+    /// When an index is out of range (like slice indexing).
+    pub fn positions(&self, run: usize, component: usize, step: usize) -> Vec<[f64; 3]> {
+        assert!(step < self.spec.steps, "step {step} out of range (campaign has {} steps)", self.spec.steps);
+        let params = &self.params[run];
+        match component {
+            RAIL => rail_positions(&self.tubes[RAIL], params, step, self.spec.steps),
+            CROSSMEMBER => cross_positions(&self.tubes[CROSSMEMBER], params, step, self.spec.steps),
+            _ => panic!("component {component} out of range (campaign has {})", self.components.len()),
+        }
+    }
+
+    /// The mesh of `component` in `run` at `step`: rest connectivity,
+    /// [`Campaign::positions`].
+    ///
+    /// # Panics
+    ///
+    /// When an index is out of range.
+    pub fn mesh(&self, run: usize, component: usize, step: usize) -> TriMesh {
+        TriMesh {
+            positions: self.positions(run, component, step),
+            faces: self.components[component].rest.faces.clone(),
+        }
+    }
+
+    /// File stem of a step: `step-000`, `step-001`, ...
+    pub fn step_name(step: usize) -> String {
+        format!("step-{step:03}")
+    }
+
+    /// The ground truth of this campaign.
+    pub fn truth(&self) -> Truth {
+        let rail = &self.components[RAIL];
+        let region = match &rail.region {
+            Some(r) => {
+                let c = r.centre();
+                format!(
+                    "instability on the y = {:.3} wall around x = {:.3} m (core box {:?}..{:?}, influence {:.4} m), \
+                     growing from about step {}",
+                    c[1],
+                    c[0],
+                    r.min,
+                    r.max,
+                    r.influence,
+                    (DENT_ONSET * self.spec.steps as f64).round()
+                )
+            }
+            None => "no instability (one branch)".into(),
+        };
+        let description = format!(
+            "Synthetic crash campaign: {} runs x {} steps, seed {}. rail: {} x {} x {} m open tube along x, crushed \
+             axially from x = {} towards x = {:.2} m with symmetric folding; {}. crossmember: {} x {} x {} m tube \
+             along y that only sags, no branches. Step 0 is the rest shape; positions in metres.",
+            self.spec.runs,
+            self.spec.steps,
+            self.spec.seed,
+            RAIL_W,
+            RAIL_H,
+            RAIL_L,
+            RAIL_L,
+            CRUSH_END * RAIL_L,
+            region,
+            CROSS_W,
+            CROSS_H,
+            CROSS_L
+        );
+        let components = self
+            .components
+            .iter()
+            .map(|c| ComponentTruth {
+                name: c.name.clone(),
+                branches: c.branches,
+                branch_labels: if c.branches > 1 {
+                    BRANCH_LABELS[..c.branches].iter().map(|s| s.to_string()).collect()
+                } else {
+                    vec!["no instability".into()]
+                },
+                region: c.region.clone(),
+                vertices: c.rest.num_vertices(),
+                faces: c.rest.num_faces(),
+            })
+            .collect();
+        Truth {
+            description,
+            seed: self.spec.seed,
+            steps: self.spec.steps,
+            layout: "<run>/<component>/step-NNN.obj".into(),
+            runs: self.runs.clone(),
+            components,
+        }
+    }
+
+    /// Writes every step of every run and component as
+    /// `dir/<run>/<component>/<step_name>.obj`, and `dir/truth.json`.
+    pub fn write(&self, dir: &Path) -> Result<WriteSummary, CrashError> {
+        let mkdir = |path: PathBuf| std::fs::create_dir_all(&path).map_err(|error| CrashError::Io { path, error });
+        for run in &self.runs {
+            for c in &self.components {
+                mkdir(dir.join(&run.name).join(&c.name))?;
+            }
+        }
+        let jobs: Vec<(usize, usize)> =
+            (0..self.runs.len()).flat_map(|r| (0..self.spec.steps).map(move |s| (r, s))).collect();
+        let bytes = jobs
+            .par_iter()
+            .map(|&(r, step)| -> Result<u64, CrashError> {
+                let mut bytes = 0;
+                for (ci, c) in self.components.iter().enumerate() {
+                    let path =
+                        dir.join(&self.runs[r].name).join(&c.name).join(format!("{}.obj", Self::step_name(step)));
+                    write_mesh(&path, &self.mesh(r, ci, step), None)?;
+                    bytes += std::fs::metadata(&path).map_err(|error| CrashError::Io { path, error })?.len();
+                }
+                Ok(bytes)
+            })
+            .try_reduce(|| 0, |a, b| Ok(a + b))?;
+        let truth = dir.join(TRUTH_FILE);
+        let text = serde_json::to_string_pretty(&self.truth())
+            .map_err(|error| CrashError::Json { path: truth.clone(), error })?;
+        std::fs::write(&truth, text).map_err(|error| CrashError::Io { path: truth.clone(), error })?;
+        Ok(WriteSummary { dir: dir.to_path_buf(), files: jobs.len() * self.components.len(), bytes, truth })
+    }
+}
+
+/// The rail's region: the core box where both factors of the dent shape are
+/// at least √0.4 (so the product is at least 0.4 everywhere in it).
+fn dent_region(rail: &Tube) -> Region {
+    let shape = &rail.shape;
+    let factor = CORE_FRACTION.sqrt();
+    // bump(r) >= factor  <=>  r <= sqrt(1 - factor^(1/2)).
+    let r_core = (1.0 - factor.sqrt()).sqrt() * DENT_RADIUS;
+    // sin(π u) >= factor  <=>  u in [u0, 1 - u0].
+    let u0 = factor.asin() / PI;
+    let [_, a0, b0] = shape.local(Material { x: 0.0, side: DENT_SIDE, u: u0 });
+    let [_, a1, b1] = shape.local(Material { x: 0.0, side: DENT_SIDE, u: 1.0 - u0 });
+    let lo = rail.frame.point([DENT_X - r_core, a0.min(a1), b0.min(b1)]);
+    let hi = rail.frame.point([DENT_X + r_core, a0.max(a1), b0.max(b1)]);
+    // Rounded to the position grid so that truth.json reads back exactly;
+    // the box only shrinks and the influence only grows.
+    let min = std::array::from_fn(|k| (lo[k].min(hi[k]) * 1e7).ceil() / 1e7 + 0.0);
+    let max = std::array::from_fn(|k| (lo[k].max(hi[k]) * 1e7).floor() / 1e7 + 0.0);
+    // The support is the wall strip |x - x_c| < R; its farthest point from
+    // the box is a corner of that strip.
+    let along = DENT_RADIUS - r_core;
+    let across = u0 * shape.side_length(DENT_SIDE);
+    let influence = (along * along + across * across).sqrt() + rail.max_edge;
+    Region { min, max, influence: (influence * 1e7).ceil() / 1e7 }
+}
+
+/// Amplitude of the instability at `step`: zero up to the onset, then a
+/// smooth growth to the full amplitude at the last step.
+fn dent_growth(params: &RunParams, step: usize, steps: usize) -> f64 {
+    let last = steps - 1;
+    if step <= params.onset || last <= params.onset {
+        return 0.0;
+    }
+    params.dent_amplitude * smoothstep((step - params.onset) as f64 / (last - params.onset) as f64)
+}
+
+/// The branch's displacement `(axial, across, up)` in the rail's frame, for
+/// the vertex at `m` with the growth `amplitude`.
+fn dent_displacement(branch: usize, amplitude: f64, m: Material) -> [f64; 3] {
+    if amplitude == 0.0 || m.side != DENT_SIDE {
+        return [0.0; 3];
+    }
+    let shape = bump((m.x - DENT_X).abs() / DENT_RADIUS) * (PI * m.u).sin();
+    if shape == 0.0 {
+        return [0.0; 3];
+    }
+    let d = amplitude * shape;
+    let [na, nb] = side_normal(m.side);
+    match branch {
+        0 => [0.0, d * na, d * nb],
+        1 => [0.0, -d * na, -d * nb],
+        _ => [d, 0.0, 0.0],
+    }
+}
+
+fn rail_positions(tube: &Tube, params: &RunParams, step: usize, steps: usize) -> Vec<[f64; 3]> {
+    let t = step as f64 / (steps - 1) as f64;
+    let length = tube.shape.length;
+    let front = length - (1.0 - CRUSH_END) * length * params.crush_speed * t;
+    let dent = dent_growth(params, step, steps);
+    tube.displaced(|_, m| {
+        let a = (m.x - front) / RAMP;
+        // dx'/dx = 1 - (1 - c)·s >= c > 0: the axis never folds back on itself.
+        let axial = -(1.0 - COMPRESSION) * RAMP * smoothstep_integral(a);
+        // The symmetric mode: adjacent walls fold in opposite directions,
+        // corners (u = 0) stay on the crease line.
+        let sign = if m.side % 2 == 0 { 1.0 } else { -1.0 };
+        let fold = sign
+            * params.fold_amplitude
+            * smoothstep(a)
+            * (2.0 * PI * m.x / FOLD_WAVELENGTH + params.fold_phase).sin()
+            * (PI * m.u).sin();
+        let [na, nb] = side_normal(m.side);
+        let bend = (m.x / length).powi(2) * t;
+        let d = dent_displacement(params.branch, dent, m);
+        [axial + d[0], fold * na + bend * params.bend[0] + d[1], fold * nb + bend * params.bend[1] + d[2]]
+    })
+}
+
+fn cross_positions(tube: &Tube, params: &RunParams, step: usize, steps: usize) -> Vec<[f64; 3]> {
+    let t = step as f64 / (steps - 1) as f64;
+    let length = tube.shape.length;
+    // Whole sections move together (bending and a slight shortening), so
+    // no face of the crossmember can invert.
+    tube.displaced(|_, m| {
+        let eta = m.x / length;
+        let sag = -params.cross_sag * t * t * (PI * eta).sin() + params.cross_wave * t * (2.0 * PI * eta).sin();
+        [-params.cross_shortening * t * m.x, params.cross_sway * t * (PI * eta).sin(), sag]
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::geometry::{area_vector, dot, face_normals, norm, normalize, sub};
+    use std::collections::{BTreeSet, HashSet};
+
+    fn small() -> CampaignSpec {
+        CampaignSpec { runs: 6, steps: 8, seed: 7, branches: 2, vertices: 2000 }
+    }
+
+    /// Number of connected pieces of the boundary, each a simple loop.
+    fn boundary_loops(mesh: &TriMesh) -> usize {
+        let topo = mesh.topology();
+        let mut next: BTreeMap<u32, Vec<u32>> = BTreeMap::new();
+        for [a, b] in topo.boundary_edges() {
+            next.entry(a).or_default().push(b);
+            next.entry(b).or_default().push(a);
+        }
+        assert!(next.values().all(|n| n.len() == 2), "a boundary vertex without exactly two boundary edges");
+        let mut seen = BTreeSet::new();
+        let mut loops = 0;
+        for &start in next.keys() {
+            if seen.insert(start) {
+                loops += 1;
+                let mut stack = vec![start];
+                while let Some(v) = stack.pop() {
+                    stack.extend(next[&v].iter().copied().filter(|&w| seen.insert(w)));
+                }
+            }
+        }
+        loops
+    }
+
+    #[test]
+    fn rail_rest_mesh_is_an_oriented_manifold_tube_with_creases() {
+        let c = Campaign::new(&CampaignSpec::default()).unwrap();
+        let tube = &c.tubes[RAIL];
+        let m = &c.components()[RAIL].rest;
+        m.validate().unwrap();
+        let topo = m.topology();
+        assert_eq!(topo.non_manifold_edges().count(), 0);
+        let n = m.num_vertices() as f64;
+        assert!((n / 5000.0 - 1.0).abs() < 0.15, "{n} vertices for 5000 asked");
+        // Each directed edge once: consistently oriented.
+        let mut directed = HashSet::new();
+        for f in &m.faces {
+            for k in 0..3 {
+                assert!(directed.insert((f[k], f[(k + 1) % 3])), "directed edge twice: face {f:?}");
+            }
+        }
+        let unique: HashSet<[u32; 3]> = m
+            .faces
+            .iter()
+            .map(|f| {
+                let mut s = *f;
+                s.sort_unstable();
+                s
+            })
+            .collect();
+        assert_eq!(unique.len(), m.num_faces(), "duplicate faces");
+        // Outward: the section is centred on the axis.
+        let normals = face_normals(&m.positions, &m.faces);
+        for (f, nrm) in m.faces.iter().zip(&normals) {
+            let c: [f64; 3] = std::array::from_fn(|a| f.iter().map(|&v| m.positions[v as usize][a]).sum::<f64>() / 3.0);
+            assert!(dot(*nrm, [0.0, c[1], c[2]]) > 0.0, "face {f:?} points inward");
+        }
+        assert_eq!(boundary_loops(m), 2);
+        // The 90° edges are exactly the four corner lines.
+        let mut creases = 0;
+        for (e, &[a, b]) in topo.edges().iter().enumerate() {
+            let fs = topo.edge_faces(e);
+            if fs.len() != 2 {
+                continue;
+            }
+            let angle = dot(normals[fs[0] as usize], normals[fs[1] as usize]).clamp(-1.0, 1.0).acos().to_degrees();
+            let corner = |v: u32| tube.material[v as usize].u == 0.0;
+            if angle > 45.0 {
+                assert!((angle - 90.0).abs() < 1e-3, "edge {a}-{b}: dihedral {angle}");
+                assert!(corner(a) && corner(b));
+                creases += 1;
+            } else {
+                // acos near 1 resolves only ~1e-6 degrees.
+                assert!(angle < 1e-3, "wall edge {a}-{b} bends by {angle} degrees");
+            }
+        }
+        assert_eq!(creases, 4 * (tube.rows - 1));
+        // Mixed valences away from the ends, as in a solver's free mesh.
+        let valences: BTreeSet<usize> =
+            (0..m.num_vertices() as u32).filter(|&v| !topo.is_boundary_vertex(v)).map(|v| topo.valence(v)).collect();
+        assert!(valences.len() >= 4, "valences {valences:?}");
+        assert!(valences.iter().all(|v| (4..=10).contains(v)), "valences {valences:?}");
+        // No sliver: every rest triangle has a reasonable shape.
+        let worst = m
+            .faces
+            .iter()
+            .map(|f| {
+                let p = f.map(|v| m.positions[v as usize]);
+                crate::mesh::geometry::quality(p[0], p[1], p[2])
+            })
+            .fold(1.0, f64::min);
+        assert!(worst > 0.2, "worst rest triangle quality {worst}");
+    }
+
+    #[test]
+    fn crossmember_is_an_open_tube_of_forty_percent_size() {
+        let c = Campaign::new(&small()).unwrap();
+        let m = &c.components()[CROSSMEMBER].rest;
+        m.validate().unwrap();
+        assert_eq!(m.topology().non_manifold_edges().count(), 0);
+        assert_eq!(boundary_loops(m), 2);
+        let n = m.num_vertices() as f64;
+        assert!((n / 800.0 - 1.0).abs() < 0.15, "{n} vertices");
+        let (lo, hi) = m.bounding_box().unwrap();
+        assert!((hi[1] - lo[1] - CROSS_L).abs() < 1e-9 && (hi[0] - lo[0] - CROSS_W).abs() < 1e-9);
+        assert_eq!(c.components()[CROSSMEMBER].branches, 1);
+        assert!(c.components()[CROSSMEMBER].region.is_none());
+    }
+
+    #[test]
+    fn same_seed_same_positions_other_seed_other_positions() {
+        let a = Campaign::new(&small()).unwrap();
+        let b = Campaign::new(&small()).unwrap();
+        let other = Campaign::new(&CampaignSpec { seed: 8, ..small() }).unwrap();
+        for comp in 0..2 {
+            assert_eq!(a.positions(3, comp, 5), b.positions(3, comp, 5));
+            assert_ne!(a.positions(3, comp, 5), other.positions(3, comp, 5));
+            assert_eq!(a.positions(2, comp, 0), a.components()[comp].rest.positions);
+        }
+        assert_eq!(a.runs(), b.runs());
+        // No two runs alike.
+        let last: Vec<_> = (0..6).map(|r| a.positions(r, RAIL, 7)).collect();
+        for i in 0..6 {
+            for j in i + 1..6 {
+                assert_ne!(last[i], last[j]);
+            }
+        }
+    }
+
+    #[test]
+    fn branches_are_balanced_and_one_branch_means_none() {
+        for (runs, k) in [(12, 2), (7, 3), (5, 2)] {
+            let c = Campaign::new(&CampaignSpec { runs, branches: k, ..small() }).unwrap();
+            let mut count = vec![0; k];
+            for r in c.runs() {
+                count[r.branch["rail"]] += 1;
+                assert_eq!(r.branch["crossmember"], 0);
+            }
+            assert!(count.iter().max().unwrap() - count.iter().min().unwrap() <= 1, "{count:?}");
+        }
+        let one = Campaign::new(&CampaignSpec { branches: 1, ..small() }).unwrap();
+        assert!(one.runs().iter().all(|r| r.branch["rail"] == 0 && r.onset.is_empty()));
+        assert!(one.components()[RAIL].region.is_none());
+        let p = one.params[0];
+        let moved_by_dent = one.tubes[RAIL].material.iter().any(|&m| dent_displacement(p.branch, 0.0, m) != [0.0; 3]);
+        assert!(!moved_by_dent);
+    }
+
+    /// The rail vertex nearest to the centre of the region.
+    fn centre_vertex(c: &Campaign) -> usize {
+        let centre = c.components()[RAIL].region.as_ref().unwrap().centre();
+        let rest = &c.components()[RAIL].rest.positions;
+        (0..rest.len()).min_by(|&a, &b| dist2(rest[a], centre).total_cmp(&dist2(rest[b], centre))).unwrap()
+    }
+
+    #[test]
+    fn dent_goes_out_for_branch_0_and_in_for_branch_1() {
+        let c = Campaign::new(&small()).unwrap();
+        let v = centre_vertex(&c);
+        let tube = &c.tubes[RAIL];
+        let steps = c.spec.steps;
+        let p0 = RunParams { branch: 0, ..c.params[0] };
+        let p1 = RunParams { branch: 1, ..p0 };
+        let p2 = RunParams { branch: 2, ..p0 };
+        let last = steps - 1;
+        let [r0, r1, r2] = [p0, p1, p2].map(|p| rail_positions(tube, &p, last, steps));
+        // The dent wall faces -y: outward is more negative y.
+        let outward = sub(r0[v], r1[v])[1];
+        assert!(outward < -1.5 * DENT_AMPLITUDE, "outward - inward = {outward}");
+        assert!(r2[v][0] - r0[v][0] > 0.5 * DENT_AMPLITUDE, "axial bump {}", r2[v][0] - r0[v][0]);
+        for p in [p0, p1, p2] {
+            assert_eq!(rail_positions(tube, &p, 0, steps), c.components()[RAIL].rest.positions);
+            assert_eq!(dent_growth(&p, p.onset, steps), 0.0);
+            assert!((dent_growth(&p, last, steps) - p.dent_amplitude).abs() < 1e-15);
+        }
+        // Every run's own dent has the sign of its branch.
+        let rest = c.components()[RAIL].rest.positions[v];
+        for (r, info) in c.runs().iter().enumerate() {
+            let dy = c.positions(r, RAIL, last)[v][1] - rest[1];
+            let bend = c.params[r].bend[0] * (rest[0] / RAIL_L).powi(2);
+            match info.branch["rail"] {
+                0 => assert!(dy - bend < -0.5 * DENT_AMPLITUDE, "run {r}: {dy}"),
+                _ => assert!(dy - bend > 0.5 * DENT_AMPLITUDE, "run {r}: {dy}"),
+            }
+        }
+    }
+
+    #[test]
+    fn far_from_the_region_the_branches_move_identically() {
+        let c = Campaign::new(&CampaignSpec { branches: 3, ..small() }).unwrap();
+        let region = c.components()[RAIL].region.clone().unwrap();
+        let rest = &c.components()[RAIL].rest;
+        let tube = &c.tubes[RAIL];
+        let steps = c.spec.steps;
+        let p0 = RunParams { branch: 0, ..c.params[0] };
+        let runs: Vec<Vec<Vec<[f64; 3]>>> = (0..3)
+            .map(|b| (0..steps).map(|s| rail_positions(tube, &RunParams { branch: b, ..p0 }, s, steps)).collect())
+            .collect();
+        let far: Vec<bool> = rest.positions.iter().map(|&p| region.distance(p) > region.influence).collect();
+        assert!(far.iter().filter(|&&f| f).count() > rest.num_vertices() / 2);
+        let mut near_moved = 0;
+        for (s, ((out, inward), shear)) in runs[0].iter().zip(&runs[1]).zip(&runs[2]).enumerate() {
+            for (v, &is_far) in far.iter().enumerate() {
+                if is_far {
+                    assert_eq!(out[v], inward[v], "vertex {v} step {s}");
+                    assert_eq!(out[v], shear[v], "vertex {v} step {s}");
+                } else if out[v] != inward[v] {
+                    near_moved += 1;
+                }
+            }
+        }
+        assert!(near_moved > 0);
+        // A face whose centroid is far has every corner unmoved by the dent.
+        for f in &rest.faces {
+            let c: [f64; 3] =
+                std::array::from_fn(|a| f.iter().map(|&v| rest.positions[v as usize][a]).sum::<f64>() / 3.0);
+            if region.distance(c) > region.influence {
+                for &v in f {
+                    assert_eq!(runs[0][steps - 1][v as usize], runs[1][steps - 1][v as usize]);
+                }
+            }
+        }
+        // The core box really is where the dent is large.
+        let last = steps - 1;
+        let amplitude = dent_growth(&p0, last, steps);
+        for (v, &p) in rest.positions.iter().enumerate() {
+            if region.distance(p) == 0.0 {
+                let d = norm(dent_displacement(0, amplitude, tube.material[v]));
+                assert!(d >= CORE_FRACTION * amplitude * (1.0 - 1e-9), "vertex {v}: {d}");
+            }
+        }
+        // The crush front never reaches the region's influence.
+        let slowest_front = RAIL_L - (1.0 - CRUSH_END) * RAIL_L * 1.05;
+        assert!(region.max[0] + region.influence < slowest_front);
+    }
+
+    #[test]
+    fn no_face_inverts() {
+        let c = Campaign::new(&CampaignSpec { branches: 3, runs: 3, ..small() }).unwrap();
+        for comp in 0..2 {
+            let rest = &c.components()[comp].rest;
+            for run in 0..3 {
+                for step in [c.spec.steps / 2, c.spec.steps - 1] {
+                    let p = c.positions(run, comp, step);
+                    for f in &rest.faces {
+                        let [a, b, d] = f.map(|v| rest.positions[v as usize]);
+                        let rest_area = area_vector(a, b, d);
+                        let [a2, b2, d2] = f.map(|v| p[v as usize]);
+                        // The deformed face projected on its rest plane keeps
+                        // a good share of its area with the same sign.
+                        let kept = dot(area_vector(a2, b2, d2), normalize(rest_area)) / norm(rest_area);
+                        assert!(kept > 0.1, "component {comp} run {run} step {step} face {f:?}: {kept}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn crush_shortens_the_rail_and_folds_the_walls() {
+        let c = Campaign::new(&small()).unwrap();
+        let last = c.spec.steps - 1;
+        let (_, hi) = TriMesh { positions: c.positions(0, RAIL, last), faces: vec![] }.bounding_box().unwrap();
+        assert!(hi[0] < 0.5, "rail still {} long", hi[0]);
+        let cross = c.positions(0, CROSSMEMBER, last);
+        let rest = &c.components()[CROSSMEMBER].rest.positions;
+        let sag = cross.iter().zip(rest).map(|(p, r)| r[2] - p[2]).fold(0.0, f64::max);
+        assert!(sag > 0.5 * CROSS_SAG && sag < 2.0 * CROSS_SAG, "crossmember sag {sag}");
+    }
+
+    #[test]
+    fn write_lays_out_runs_and_a_truth_that_loads_back() {
+        let spec = CampaignSpec { runs: 2, steps: 3, seed: 3, branches: 2, vertices: 500 };
+        let c = Campaign::new(&spec).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let summary = c.write(dir.path()).unwrap();
+        assert_eq!(summary.files, 2 * 3 * 2);
+        assert!(summary.bytes > 0);
+        for run in c.runs() {
+            for (ci, comp) in c.components().iter().enumerate() {
+                for step in 0..3 {
+                    let path =
+                        dir.path().join(&run.name).join(&comp.name).join(format!("{}.obj", Campaign::step_name(step)));
+                    let m = crate::mesh::io::read_mesh(&path).unwrap();
+                    let r: usize = run.name[4..].parse().unwrap();
+                    assert_eq!(m, c.mesh(r, ci, step), "{}", path.display());
+                }
+            }
+        }
+        assert_eq!(summary.truth, dir.path().join("truth.json"));
+        let truth = Truth::load(&summary.truth).unwrap();
+        assert_eq!(truth, c.truth());
+        assert_eq!(truth.runs[0].name, "run-000");
+        assert_eq!(truth.components[0].vertices, c.components()[0].rest.num_vertices());
+        assert!(truth.components[0].region.is_some());
+        assert!(matches!(Truth::load(dir.path().join("nope.json")), Err(CrashError::Io { .. })));
+    }
+
+    #[test]
+    fn bad_specs_name_the_field() {
+        for (spec, field) in [
+            (CampaignSpec { runs: 0, ..small() }, "runs"),
+            (CampaignSpec { steps: 1, ..small() }, "steps"),
+            (CampaignSpec { branches: 0, ..small() }, "branches"),
+            (CampaignSpec { branches: 4, ..small() }, "branches"),
+            (CampaignSpec { vertices: 499, ..small() }, "vertices"),
+        ] {
+            let e = Campaign::new(&spec).unwrap_err();
+            assert!(matches!(&e, CrashError::Spec { field: f, .. } if *f == field), "{e}");
+            assert!(e.to_string().contains(field), "{e}");
+        }
+        // The smallest valid campaign works.
+        let c = Campaign::new(&CampaignSpec { runs: 1, steps: 2, branches: 3, vertices: 500, seed: 0 }).unwrap();
+        assert_eq!(c.positions(0, RAIL, 0), c.components()[RAIL].rest.positions);
+        assert_ne!(c.positions(0, RAIL, 1), c.components()[RAIL].rest.positions);
+    }
+}
