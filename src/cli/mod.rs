@@ -12,6 +12,7 @@ use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+mod analyze;
 mod example_cmd;
 mod network;
 mod remesh;
@@ -62,6 +63,30 @@ pub enum Command {
         /// without it, a summary.
         #[arg(long)]
         json: bool,
+    },
+    /// Analyse a campaign (`DIR/<run>/<component>/<step>.obj`): remesh each
+    /// component once, encode every timestep, find deformation branches
+    /// without labels, score every patch, write plots and mesh files.
+    Analyze(analyze::AnalyzeArgs),
+    /// Decode a blend of two timesteps' latents into a mesh (the paper's
+    /// generation experiment).
+    Interpolate {
+        /// First semi-regular timestep.
+        a: PathBuf,
+        /// Second semi-regular timestep (same connectivity).
+        b: PathBuf,
+        /// Their base mesh.
+        #[arg(long)]
+        base: PathBuf,
+        /// Model file.
+        #[arg(long, default_value = "models/gallop-r4.safetensors")]
+        model: PathBuf,
+        /// Blend: 0 gives A's latents, 1 B's, 0.5 their average.
+        #[arg(long, default_value_t = 0.5)]
+        t: f64,
+        /// Output mesh.
+        #[arg(long, short)]
+        out: PathBuf,
     },
     /// Time the hot paths and print the figures.
     Bench {
@@ -346,6 +371,8 @@ pub fn run(cli: Cli) -> Result<()> {
             remesh::remesh(&input, &opts, &out, json)
         }
         Command::Transfer { dir, step, out } => remesh::transfer(&dir, &step, &out),
+        Command::Analyze(args) => analyze::analyze(&args),
+        Command::Interpolate { a, b, base, model, t, out } => analyze::interpolate(&a, &b, &base, &model, t, &out),
     }
 }
 

@@ -93,6 +93,33 @@ impl<'a> MeshCodec<'a> {
         Ok(Encoding { latents: z.flatten_all()?.to_vec1()?, means, latent: self.model.config().latent })
     }
 
+    /// Latents of several timesteps in one pass through the network (the
+    /// daemon's and `cosma analyze`'s path: one large batch amortises the
+    /// per-call overhead of the layers).
+    pub fn encode_batch(&mut self, steps: &[&[f32]]) -> Result<Vec<Encoding>, CodecError> {
+        let (p, l) = (self.set.num_patches(), self.set.padded_len());
+        let nodes = self.set.layout().network_map().len();
+        let mut means = vec![0f32; steps.len() * p * 3];
+        let mut batch = Vec::with_capacity(steps.len() * p * nodes * 3);
+        self.scratch.resize(p * l * 3, 0.0);
+        for (t, positions) in steps.iter().enumerate() {
+            self.set.gather_centred(positions, 3, &mut self.scratch, &mut means[t * p * 3..(t + 1) * p * 3])?;
+            self.input.clear();
+            self.set.to_network_order(&self.scratch, 3, &mut self.input);
+            batch.extend_from_slice(&self.input);
+        }
+        if steps.is_empty() {
+            return Ok(Vec::new());
+        }
+        let x = Tensor::from_vec(batch, (steps.len() * p, nodes, 3), &self.device)?;
+        let z: Vec<f32> = self.model.encode(&x)?.flatten_all()?.to_vec1()?;
+        let latent = self.model.config().latent;
+        Ok(z.chunks_exact(p * latent)
+            .zip(means.chunks_exact(p * 3))
+            .map(|(z, m)| Encoding { latents: z.to_vec(), means: m.to_vec(), latent })
+            .collect())
+    }
+
     /// Reassembled positions (vertices x 3) from latents and patch means.
     pub fn decode(&mut self, enc: &Encoding) -> Result<Vec<f32>, CodecError> {
         let p = self.set.num_patches();
@@ -143,6 +170,17 @@ mod tests {
         let pos: Vec<f32> = mesh.positions.iter().flat_map(|p| p.map(|x| x as f32)).collect();
         let enc = codec.encode(&pos).unwrap();
         assert_eq!((enc.latents.len(), enc.means.len(), enc.latent), (20 * 5, 20 * 3, 5));
+        let moved: Vec<f32> = pos.iter().map(|v| v * 1.5).collect();
+        let both = codec.encode_batch(&[&pos, &moved]).unwrap();
+        assert_eq!(both[0].means, enc.means);
+        for (x, y) in both[0].latents.iter().zip(&enc.latents) {
+            assert!((x - y).abs() < 1e-5);
+        }
+        let single = codec.encode(&moved).unwrap();
+        assert_eq!(both[1].means, single.means);
+        for (x, y) in both[1].latents.iter().zip(&single.latents) {
+            assert!((x - y).abs() < 1e-5);
+        }
         let a = codec.decode(&enc).unwrap();
         let b = codec.reconstruct(&pos).unwrap();
         assert_eq!(a.len(), pos.len());
