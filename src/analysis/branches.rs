@@ -6,24 +6,30 @@
 //! defined by where a run ends up: before an instability sets in all runs
 //! look alike, so whole trajectories would dilute the split with identical
 //! early steps, and a window instead of the last step alone damps
-//! step-to-step noise. The summaries are reduced by PCA, clustered by
-//! k-means (linfa-clustering) for k = 2..=max, and a k is accepted only if
-//! (a) every cluster has at least `min_runs` runs, (b) the mean silhouette
-//! reaches `min_silhouette`, and (c) every pair of clusters is separated:
-//! along the line through their centres, the centres are at least
-//! `min_separation` pooled within-cluster standard deviations apart. A
-//! mixture of two equal Gaussians only becomes bimodal beyond 2σ, and
-//! k-means happily cuts one Gaussian blob (≈ 2.7σ between the halves) or a
-//! uniform smear (≈ 3.5σ) in two, so the default of 4σ keeps noise from
-//! becoming a branch. Among accepted k the best silhouette wins; none
-//! accepted means one branch.
-
+//! step-to-step noise. The summaries are reduced by PCA to the dimensions
+//! that carry 99 % of their variance.
+//!
+//! The number of branches comes from the data by **bisection**: starting
+//! from one branch of all runs, the branch whose best two-way split
+//! (k-means, linfa-clustering) is the most separated is split, as long as
+//! that split is real: both halves have at least `min_runs` runs and, along
+//! the line through the two centres, the centres are at least
+//! `min_separation` pooled within-half standard deviations apart. A mixture
+//! of two equal Gaussians only becomes bimodal beyond 2σ, and k-means
+//! happily cuts one Gaussian blob (≈ 2.7σ between the halves) or a uniform
+//! smear (≈ 3.5σ) in two, so the default of 4σ keeps noise from becoming a
+//! branch. Testing one split at a time keeps the test honest: a direct
+//! k = 6 clustering of 12 runs makes pairs that look separated by chance.
+//! The mean silhouette of the result is reported but not used to decide:
+//! it also counts the continuous run-to-run variation inside a branch (on
+//! a generated rail campaign, branches 11σ apart had a silhouette of 0.44).
 use super::{AnalysisError, Embeddings, Projection};
 use linfa::metrics::SilhouetteScore;
 use linfa::traits::{Fit, Predict};
 use linfa::DatasetBase;
 use linfa_clustering::KMeans;
 use ndarray::{Array1, Array2, ArrayView2, Axis};
+use rand::SeedableRng;
 use serde::Serialize;
 
 /// How branches are searched for.
@@ -35,11 +41,11 @@ pub struct BranchOptions {
     pub max_branches: usize,
     /// Fewest runs in a branch.
     pub min_runs: usize,
-    /// Smallest mean silhouette of an accepted clustering.
-    pub min_silhouette: f64,
     /// Smallest centre distance between two branches, in pooled
     /// within-branch standard deviations along the line through the centres.
     pub min_separation: f64,
+    /// Gaussian groups simulated to calibrate each split (see [`Candidate`]).
+    pub null_samples: usize,
     /// Most PCA dimensions the run summaries are reduced to before
     /// clustering (fewer if fewer explain 99 % of the variance).
     pub dims: usize,
@@ -47,22 +53,26 @@ pub struct BranchOptions {
 
 impl Default for BranchOptions {
     fn default() -> Self {
-        Self { window: 0.25, max_branches: 6, min_runs: 2, min_silhouette: 0.5, min_separation: 4.0, dims: 8 }
+        Self { window: 0.25, max_branches: 6, min_runs: 2, min_separation: 4.0, null_samples: 39, dims: 8 }
     }
 }
 
-/// One k that was tried.
+/// One two-way split that was tried.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Candidate {
-    /// Number of clusters.
-    pub k: usize,
-    /// Mean silhouette.
-    pub silhouette: f64,
-    /// Smallest pairwise separation (in within-branch standard deviations).
+    /// Runs in the branch that was tested.
+    pub runs: usize,
+    /// Branches before this split.
+    pub branches: usize,
+    /// Separation of the two halves (in within-half standard deviations).
     pub separation: f64,
-    /// Smallest cluster size.
+    /// The most any of `null_samples` single Gaussian groups of the same
+    /// size and covariance reached (NaN when not simulated because the
+    /// split failed already).
+    pub null_separation: f64,
+    /// Size of the smaller half.
     pub smallest: usize,
-    /// Whether it passed all three tests.
+    /// Whether the split was made.
     pub accepted: bool,
 }
 
@@ -81,8 +91,10 @@ pub struct Branches {
     pub nearest_other: Vec<f64>,
     /// RMS radius of each branch in the reduced space.
     pub radius: Vec<f64>,
-    /// Every k tried.
+    /// Every split tried, in order.
     pub candidates: Vec<Candidate>,
+    /// Mean silhouette of the result (None with one branch).
+    pub silhouette: Option<f64>,
     /// Dimensions the summaries were reduced to.
     pub dims: usize,
     /// Share of the summaries' variance those dimensions explain.
@@ -93,6 +105,10 @@ pub struct Branches {
     /// Branch centres (`count x dims`).
     #[serde(skip)]
     pub centres: Array2<f64>,
+    /// Shape embedding → the reduced space (None when it is the identity,
+    /// with a single run): projects any timestep to see when a run departs.
+    #[serde(skip)]
+    pub projection: Option<Projection>,
 }
 
 /// Per-run late-window means of the shape embedding (`runs x width`).
@@ -133,7 +149,12 @@ pub fn find_branches(emb: &Embeddings, opts: &BranchOptions) -> Result<Branches,
     }
     let y = full.project(x.view())?;
     let y = y.slice(ndarray::s![.., ..dims]).to_owned();
-    cluster(y.view(), ratio[..dims].iter().sum(), opts)
+    let mut b = cluster(y.view(), ratio[..dims].iter().sum(), opts)?;
+    let mut p = full;
+    p.components = p.components.slice(ndarray::s![..dims, ..]).to_owned();
+    p.variance.truncate(dims);
+    b.projection = Some(p);
+    Ok(b)
 }
 
 /// Clusters points (`runs x dims`) into branches; the core of
@@ -147,46 +168,58 @@ pub fn cluster(x: ArrayView2<f64>, explained: f64, opts: &BranchOptions) -> Resu
         return Err(AnalysisError::NonFinite { what: "run features".into(), index: i });
     }
     let mut candidates = Vec::new();
-    let mut best: Option<(f64, Vec<usize>)> = None;
-    let kmax = opts.max_branches.min(n / opts.min_runs.max(1));
-    let spread = x.iter().map(|v| v * v).sum::<f64>();
-    for k in 2..=kmax {
-        if spread == 0.0 {
+    let mut groups: Vec<Vec<usize>> = vec![(0..n).collect()];
+    // Best split of each group, computed once per group.
+    let mut splits: Vec<Option<Split>> = vec![best_split(x, &groups[0], opts)];
+    while groups.len() < opts.max_branches.max(1) {
+        let Some((g, _)) = splits
+            .iter()
+            .enumerate()
+            .filter_map(|(g, s)| s.as_ref().map(|s| (g, s.separation)))
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+        else {
+            break;
+        };
+        let split = splits[g].take().expect("chosen split exists");
+        let accepted = split.accepted(opts);
+        candidates.push(Candidate {
+            runs: groups[g].len(),
+            branches: groups.len(),
+            separation: split.separation,
+            null_separation: split.null,
+            smallest: split.a.len().min(split.b.len()),
+            accepted,
+        });
+        if !accepted {
+            // The most separated split fails: no other can pass.
             break;
         }
-        let ds = DatasetBase::from(x.to_owned());
-        let model = KMeans::params(k)
-            .n_runs(16)
-            .tolerance(1e-9)
-            .max_n_iterations(500)
-            .fit(&ds)
-            .map_err(|e| AnalysisError::Pca(format!("k-means: {e}")))?;
-        let labels: Array1<usize> = model.predict(&x.to_owned());
-        let labels = renumber(labels.as_slice().expect("contiguous"));
-        let used = labels.iter().max().map_or(0, |m| m + 1);
-        if used < k {
-            continue; // an empty cluster: k is more than the data holds
-        }
-        let sizes = sizes(&labels, k);
-        let smallest = *sizes.iter().min().unwrap_or(&0);
-        let silhouette = if smallest >= 1 {
-            DatasetBase::new(x.to_owned(), Array1::from(labels.clone()))
-                .silhouette_score()
-                .unwrap_or(f64::NAN)
-        } else {
-            f64::NAN
-        };
-        let separation = min_separation(x, &labels, k);
-        let accepted = smallest >= opts.min_runs
-            && silhouette.is_finite()
-            && silhouette >= opts.min_silhouette
-            && separation >= opts.min_separation;
-        candidates.push(Candidate { k, silhouette, separation, smallest, accepted });
-        if accepted && best.as_ref().is_none_or(|(s, _)| silhouette > *s) {
-            best = Some((silhouette, labels));
-        }
+        groups[g] = split.a;
+        groups.push(split.b);
+        splits[g] = best_split(x, &groups[g], opts);
+        splits.push(best_split(x, &groups[groups.len() - 1], opts));
     }
-    let labels = best.map(|(_, l)| l).unwrap_or_else(|| vec![0; n]);
+    // The other branches' best splits were less separated than the one
+    // that failed (or the branch limit was reached): record them too, so
+    // the report shows how far each final branch is from splitting again.
+    for s in splits.into_iter().flatten() {
+        candidates.push(Candidate {
+            runs: s.a.len() + s.b.len(),
+            branches: groups.len(),
+            separation: s.separation,
+            null_separation: s.null,
+            smallest: s.a.len().min(s.b.len()),
+            accepted: false,
+        });
+    }
+    let mut raw = vec![0; n];
+    for (g, members) in groups.iter().enumerate() {
+        members.iter().for_each(|&i| raw[i] = g);
+    }
+    let labels = renumber(&raw);
+    let silhouette = (groups.len() > 1)
+        .then(|| DatasetBase::new(x.to_owned(), Array1::from(labels.clone())).silhouette_score().ok())
+        .flatten();
     let count = labels.iter().max().map_or(1, |m| m + 1);
     let (centres, radius) = centres(x, &labels, count);
     let mut distance = vec![0.0; n];
@@ -208,11 +241,96 @@ pub fn cluster(x: ArrayView2<f64>, explained: f64, opts: &BranchOptions) -> Resu
         nearest_other,
         radius,
         candidates,
+        silhouette,
         dims: x.ncols(),
         explained,
         features: x.to_owned(),
+        projection: None,
         centres,
     })
+}
+
+/// A two-way split of one group of runs.
+struct Split {
+    a: Vec<usize>,
+    b: Vec<usize>,
+    separation: f64,
+    /// Largest separation of the same split on Gaussian data of the
+    /// group's size and covariance (the null of "one branch").
+    null: f64,
+}
+
+impl Split {
+    fn accepted(&self, opts: &BranchOptions) -> bool {
+        self.a.len().min(self.b.len()) >= opts.min_runs.max(1)
+            && self.separation >= opts.min_separation
+            && self.separation > self.null
+    }
+}
+
+/// One standard normal draw (Box-Muller; one crate less than rand_distr).
+fn normal(rng: &mut impl rand::Rng) -> f64 {
+    let (u, v): (f64, f64) = (rng.random::<f64>().max(1e-300), rng.random());
+    (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
+}
+
+/// Separation of the k-means split of `sub` in two (None if degenerate).
+fn split_separation(sub: &Array2<f64>) -> Option<(Vec<usize>, f64)> {
+    let model = KMeans::params(2)
+        .n_runs(8)
+        .tolerance(1e-9)
+        .max_n_iterations(300)
+        .fit(&DatasetBase::from(sub.clone()))
+        .ok()?;
+    let labels: Vec<usize> = Predict::<_, Array1<usize>>::predict(&model, sub).to_vec();
+    if labels.iter().all(|&l| l == labels[0]) {
+        return None;
+    }
+    Some((labels.clone(), min_separation(sub.view(), &labels, 2)))
+}
+
+/// The largest separation over `sims` splits of Gaussian samples with the
+/// size and principal variances of `sub`. Small groups in several
+/// dimensions split "well" by chance (12 points of one 3D blob reached
+/// 5.5σ), so a split must beat what one branch of that size gives.
+fn null_separation(sub: &Array2<f64>, sims: usize, seed: u64) -> f64 {
+    let (n, d) = sub.dim();
+    let dims = d.min(n - 1).max(1);
+    let Ok(p) = Projection::fit(sub.view(), dims) else { return f64::INFINITY };
+    let sd: Vec<f64> = p.variance.iter().map(|v| v.max(0.0).sqrt()).collect();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ (n as u64) << 32);
+    let mut worst: f64 = 0.0;
+    for _ in 0..sims {
+        let z = Array2::from_shape_fn((n, dims), |(_, k)| sd[k] * normal(&mut rng));
+        if let Some((_, s)) = split_separation(&z) {
+            worst = worst.max(if s.is_finite() { s } else { 0.0 });
+        }
+    }
+    worst
+}
+
+/// The k-means split of `members` in two, or None if the group is too
+/// small to give two halves of `min_runs` or has no spread.
+fn best_split(x: ArrayView2<f64>, members: &[usize], opts: &BranchOptions) -> Option<Split> {
+    if members.len() < 2 * opts.min_runs.max(1) {
+        return None;
+    }
+    let sub = x.select(Axis(0), members);
+    if sub.var_axis(Axis(0), 0.0).sum() == 0.0 {
+        return None;
+    }
+    let (labels, separation) = split_separation(&sub)?;
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    for (k, &l) in labels.iter().enumerate() {
+        if l == 0 {
+            a.push(members[k])
+        } else {
+            b.push(members[k])
+        }
+    }
+    // The null is only worth simulating for a split that passes the rest.
+    let null = if separation >= opts.min_separation { null_separation(&sub, opts.null_samples, 1) } else { f64::NAN };
+    Some(Split { a, b, separation, null })
 }
 
 /// Renumbers labels by first appearance.
@@ -321,16 +439,7 @@ pub fn adjusted_rand_index(a: &[usize], b: &[usize]) -> f64 {
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
-    use rand_distr_free::normal;
-
-    /// A few normal draws without another crate: Box-Muller.
-    mod rand_distr_free {
-        use rand::Rng;
-        pub fn normal(rng: &mut impl Rng) -> f64 {
-            let (u, v): (f64, f64) = (rng.random::<f64>().max(1e-300), rng.random());
-            (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
-        }
-    }
+    use super::normal;
 
     fn blobs(centres: &[[f64; 3]], per: usize, sigma: f64, seed: u64) -> (Array2<f64>, Vec<usize>) {
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);

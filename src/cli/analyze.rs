@@ -126,12 +126,13 @@ struct TruthCheck {
     branches_expected: usize,
     branches_found: usize,
     adjusted_rand_index: f64,
-    /// Patches whose rest centroid lies in the known region, and their
-    /// lowest score.
+    /// Patches with a rest vertex in the known region, and their lowest
+    /// score.
     region_patches: Vec<usize>,
     region_min_score: Option<f64>,
-    /// Patches farther than the region's influence, and the share of them
-    /// scoring at most 0.7.
+    /// Patches whose every vertex is farther than the region's influence
+    /// (untouched by the instability), and the share of them scoring at
+    /// most 0.7.
     far_patches: usize,
     far_low_share: Option<f64>,
 }
@@ -343,7 +344,7 @@ fn analyze_component(
     top_patches.sort_by(|a, b| b.score.total_cmp(&a.score).then(a.patch.cmp(&b.patch)));
     top_patches.truncate(10);
 
-    let truth_check = truth.and_then(|t| check_truth(t, name, &emb, &branches, headline.as_deref(), &centroids));
+    let truth_check = truth.and_then(|t| check_truth(t, name, &emb, &branches, headline.as_deref(), &component));
 
     // Files.
     let t = Instant::now();
@@ -372,6 +373,30 @@ fn analyze_component(
         Some(&svg),
     )?;
     files.extend([png, svg]);
+    if let (Some(p), true) = (&branches.projection, branches.projection.as_ref().is_some_and(|p| p.dims() >= 2)) {
+        // Every timestep in the space the branches were found in: runs
+        // start together and part where the instability sets in.
+        let y = p.project(emb.shape_rows().view())?;
+        let mut i = 0;
+        let split: Vec<Trajectory> = trajectories
+            .iter()
+            .map(|t| {
+                let pts = (0..t.points.len()).map(|k| [y[[i + k, 0]], y[[i + k, 1]]]).collect();
+                i += t.points.len();
+                Trajectory { points: pts, ..t.clone() }
+            })
+            .collect();
+        let r = p.explained_ratio();
+        let title = format!("{name}: timesteps in the branch space (PCA of late-window run means)");
+        let (xl, yl) = (format!("B 1 ({:.0} %)", 100.0 * r[0]), format!("B 2 ({:.0} %)", 100.0 * r[1]));
+        let (png, svg) = (dir.join("branches.png"), dir.join("branches.svg"));
+        write_embedding(
+            &EmbeddingPlot { title: &title, x_label: &xl, y_label: &yl, trajectories: &split, highlight: None },
+            Some(&png),
+            Some(&svg),
+        )?;
+        files.extend([png, svg]);
+    }
     let rest = TriMesh { positions: component.rest.positions.clone(), faces: component.semireg.faces() };
     let face_patch = component.face_patches();
     let outline = patch_outline(&rest.faces, &face_patch);
@@ -485,7 +510,7 @@ fn check_truth(
     emb: &Embeddings,
     branches: &Branches,
     headline: Option<&[f64]>,
-    centroids: &[[f64; 3]],
+    component: &Component,
 ) -> Option<TruthCheck> {
     let comp = truth.components.iter().find(|c| c.name == name)?;
     let by_name: BTreeMap<&str, usize> =
@@ -495,13 +520,18 @@ fn check_truth(
     let (mut region_patches, mut far, mut far_low) = (Vec::new(), 0, 0);
     let mut region_min: Option<f64> = None;
     if let Some(region) = &comp.region {
-        for (p, &c) in centroids.iter().enumerate() {
-            let d = region.distance(c);
+        for p in 0..component.semireg.num_patches() {
+            // A patch is in the region if any of its rest vertices is (on a
+            // flat wall, up to rounding), and far from it if all its
+            // vertices are beyond the dent's reach.
+            let d: Vec<f64> =
+                component.semireg.grid(p).iter().map(|&v| region.distance(component.rest.positions[v as usize])).collect();
+            let (near, nearest) = (d.iter().copied().fold(f64::INFINITY, f64::min), 1e-6 * region.influence);
             let s = headline.map_or(f64::NAN, |h| h[p]);
-            if d == 0.0 {
+            if near <= nearest {
                 region_patches.push(p);
                 region_min = Some(region_min.map_or(s, |m: f64| m.min(s)));
-            } else if d > region.influence {
+            } else if near > region.influence {
                 far += 1;
                 far_low += (s <= 0.7) as usize;
             }
@@ -539,9 +569,17 @@ fn print_report(r: &ComponentReport) {
     let tried: Vec<String> = b
         .candidates
         .iter()
-        .map(|c| format!("k={} silhouette {:.2} separation {:.1}{}", c.k, c.silhouette, c.separation, if c.accepted { " ok" } else { "" }))
+        .map(|c| {
+            format!("{} runs -> {}+{}: {:.1} sigma{}", c.runs, c.runs - c.smallest, c.smallest, c.separation, if c.accepted { " split" } else { "" })
+        })
         .collect();
-    println!("   branches (late window {:.0} %): {} [{}]", 100.0 * r.window, r.branches, tried.join("; "));
+    println!(
+        "   branches (late window {:.0} %): {}{} [splits tried: {}]",
+        100.0 * r.window,
+        r.branches,
+        b.silhouette.map_or(String::new(), |s| format!(", silhouette {s:.2}")),
+        tried.join("; ")
+    );
     for k in 0..r.branches {
         let members: Vec<&str> = r.run_branches.iter().filter(|x| x.branch == k).map(|x| x.run.as_str()).collect();
         println!("     branch {k}: {} runs: {}", members.len(), members.join(" "));
