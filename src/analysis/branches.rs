@@ -17,12 +17,21 @@
 //! `min_separation` pooled within-half standard deviations apart. A mixture
 //! of two equal Gaussians only becomes bimodal beyond 2σ, and k-means
 //! happily cuts one Gaussian blob (≈ 2.7σ between the halves) or a uniform
-//! smear (≈ 3.5σ) in two, so the default of 4σ keeps noise from becoming a
-//! branch. Testing one split at a time keeps the test honest: a direct
-//! k = 6 clustering of 12 runs makes pairs that look separated by chance.
+//! smear (≈ 3.5σ) in two; the default asks for 6σ, so that members of two
+//! branches sit at least 3σ from the midpoint between them (on generated
+//! campaigns real branches stood 8.6–17.8σ apart, while splits of runs
+//! without branches reached 4.7σ with 40 runs and 6.7σ with 12).
+//!
+//! Small groups in several dimensions split "well" by chance (12 points of
+//! one 3D blob reached 5.5σ), so a split must also beat every one of 40
+//! simulated unimodal groups (half Gaussian, half flat) of the same size
+//! and principal variances. Testing one split at a time keeps this honest:
+//! a direct k = 6 clustering of 12 runs makes pairs that look separated by
+//! chance.
 //! The mean silhouette of the result is reported but not used to decide:
 //! it also counts the continuous run-to-run variation inside a branch (on
 //! a generated rail campaign, branches 11σ apart had a silhouette of 0.44).
+
 use super::{AnalysisError, Embeddings, Projection};
 use linfa::metrics::SilhouetteScore;
 use linfa::traits::{Fit, Predict};
@@ -53,7 +62,7 @@ pub struct BranchOptions {
 
 impl Default for BranchOptions {
     fn default() -> Self {
-        Self { window: 0.25, max_branches: 6, min_runs: 2, min_separation: 4.0, null_samples: 39, dims: 8 }
+        Self { window: 0.25, max_branches: 6, min_runs: 2, min_separation: 6.0, null_samples: 40, dims: 8 }
     }
 }
 
@@ -289,8 +298,8 @@ fn split_separation(sub: &Array2<f64>) -> Option<(Vec<usize>, f64)> {
     Some((labels.clone(), min_separation(sub.view(), &labels, 2)))
 }
 
-/// The largest separation over `sims` splits of Gaussian samples with the
-/// size and principal variances of `sub`. Small groups in several
+/// The largest separation over `sims` splits of unimodal samples (Gaussian
+/// and flat) with the size and principal variances of `sub`. Small groups in several
 /// dimensions split "well" by chance (12 points of one 3D blob reached
 /// 5.5σ), so a split must beat what one branch of that size gives.
 fn null_separation(sub: &Array2<f64>, sims: usize, seed: u64) -> f64 {
@@ -298,10 +307,18 @@ fn null_separation(sub: &Array2<f64>, sims: usize, seed: u64) -> f64 {
     let dims = d.min(n - 1).max(1);
     let Ok(p) = Projection::fit(sub.view(), dims) else { return f64::INFINITY };
     let sd: Vec<f64> = p.variance.iter().map(|v| v.max(0.0).sqrt()).collect();
-    let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ (n as u64) << 32);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ ((n as u64) << 32));
+    use rand::Rng;
     let mut worst: f64 = 0.0;
-    for _ in 0..sims {
-        let z = Array2::from_shape_fn((n, dims), |(_, k)| sd[k] * normal(&mut rng));
+    for i in 0..sims {
+        // Half the groups Gaussian, half flat (uniform with the same
+        // variance): a box is the most easily split unimodal shape, and
+        // run-to-run scatter need not be Gaussian (a flat spread of 12
+        // runs split at 6.7σ where 39 Gaussian groups stayed below 6.4σ).
+        let flat = i % 2 == 1;
+        let z = Array2::from_shape_fn((n, dims), |(_, k)| {
+            sd[k] * if flat { 3f64.sqrt() * rng.random_range(-1.0..1.0) } else { normal(&mut rng) }
+        });
         if let Some((_, s)) = split_separation(&z) {
             worst = worst.max(if s.is_finite() { s } else { 0.0 });
         }

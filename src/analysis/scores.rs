@@ -13,6 +13,18 @@
 //! [`super::branches`]: before the branches part, no patch can tell them
 //! apart. Two branches give one score per patch; more give one per branch
 //! pair (one-vs-one) and one per branch against the rest.
+//!
+//! A few runs always carry chance associations: with 6 + 6 runs, the
+//! run-to-run noise (fold amplitude, phase, crush speed, bend) differs
+//! between the branches by chance by more than one standard deviation in
+//! some combination, and every patch that feels that noise then "predicts"
+//! the branch in cross-validation (measured on generated 12-run rails:
+//! 30–45 % of the patches the instability never touches reached 0.7–0.9).
+//! So each accuracy above `test_above` is tested against permutations of
+//! the branch labels over runs (the whole procedure, folds included, is
+//! repeated), and the pattern score keeps the accuracy only where it is
+//! significant (p < alpha); elsewhere it is 0.5, chance. Both numbers are
+//! reported. Fewer than four runs per branch cannot reach p < 0.05.
 
 use super::{AnalysisError, Embeddings};
 use linfa::traits::{Fit, Predict};
@@ -35,11 +47,22 @@ pub struct ScoreOptions {
     pub c: f64,
     /// Seed of the fold assignment.
     pub seed: u64,
+    /// Features: 0 = the patch's latents, else its PCA to this many
+    /// dimensions.
+    pub pca_dims: usize,
+    /// Label permutations (of runs) in the significance test.
+    pub permutations: usize,
+    /// Significance level: a patch whose accuracy `permutations` random
+    /// run labelings reach too often scores 0.5.
+    pub alpha: f64,
+    /// Accuracies below this are not tested (they are chance-like already)
+    /// and score 0.5.
+    pub test_above: f64,
 }
 
 impl Default for ScoreOptions {
     fn default() -> Self {
-        Self { window: 0.25, folds: 5, c: 1.0, seed: 1 }
+        Self { window: 0.25, folds: 5, c: 1.0, seed: 1, pca_dims: 0, permutations: 49, alpha: 0.05, test_above: 0.6 }
     }
 }
 
@@ -50,8 +73,17 @@ pub struct Comparison {
     pub positive: Vec<usize>,
     /// Branches on the negative side.
     pub negative: Vec<usize>,
-    /// Balanced accuracy per patch (0.5 chance, 1 perfect).
+    /// The pattern score per patch: its balanced accuracy where a
+    /// permutation test tells it from chance (p < alpha), else 0.5.
     pub scores: Vec<f64>,
+    /// Cross-validated balanced accuracy per patch (0.5 chance, 1 perfect;
+    /// below 0.5 happens for patches without information, an artefact of
+    /// leaving runs out).
+    pub accuracy: Vec<f64>,
+    /// Permutation p-value per patch (None: accuracy below `test_above`,
+    /// not tested). Permutations stop once significance is out of reach,
+    /// so p-values above alpha come from fewer permutations.
+    pub p_value: Vec<Option<f64>>,
 }
 
 /// All patch scores of one component.
@@ -148,6 +180,32 @@ pub fn cv_score(x: ArrayView2<f64>, y: &[bool], fold: &[usize], c: f64) -> Resul
     Ok(balanced_accuracy(y, &pred))
 }
 
+/// The features of patch `p` at the sample rows: its latents, or their
+/// projection on the patch's own principal axes fitted over all runs and
+/// timesteps (unsupervised, so no label leaks into the features).
+fn patch_features(emb: &Embeddings, p: usize, rows: &[(usize, usize)], pca_dims: usize) -> Result<Array2<f64>, AnalysisError> {
+    let mut x = Array2::zeros((rows.len(), emb.latent()));
+    for (i, &(r, s)) in rows.iter().enumerate() {
+        x.row_mut(i).iter_mut().zip(emb.patch(r, s, p)).for_each(|(d, &v)| *d = v as f64);
+    }
+    if pca_dims == 0 || pca_dims >= emb.latent() {
+        return Ok(x);
+    }
+    let all = emb.patch_rows(p);
+    let proj = super::Projection::fit(all.view(), pca_dims.min(all.nrows().saturating_sub(1)).max(1))?;
+    proj.project(x.view())
+}
+
+/// Cross-validated score of `x` (rows belong to runs `run_of`) for the
+/// binary run labels `label` (indexed by run), folds grouped by run and
+/// stratified by label.
+fn grouped_score(x: ArrayView2<f64>, run_of: &[usize], label: &[usize], folds: usize, c: f64, seed: u64) -> Result<f64, AnalysisError> {
+    let fold_of_run = grouped_folds(label, folds, seed);
+    let y: Vec<bool> = run_of.iter().map(|&r| label[r] == 1).collect();
+    let f: Vec<usize> = run_of.iter().map(|&r| fold_of_run[r]).collect();
+    cv_score(x, &y, &f, c)
+}
+
 /// Per-patch scores for the branch labels of the runs (`branch_of_run`,
 /// e.g. from [`super::find_branches`]).
 pub fn patch_scores(emb: &Embeddings, branch_of_run: &[usize], opts: &ScoreOptions) -> Result<PatchScores, AnalysisError> {
@@ -166,7 +224,6 @@ pub fn patch_scores(emb: &Embeddings, branch_of_run: &[usize], opts: &ScoreOptio
         return Err(AnalysisError::TooFew { what: "runs in every branch for cross-validation", need: 2, got: smallest });
     }
     let folds = opts.folds.clamp(2, smallest);
-    let fold_of_run = grouped_folds(branch_of_run, folds, opts.seed);
     // Sample rows: (run, step) over late windows.
     let rows: Vec<(usize, usize)> =
         (0..runs).flat_map(|r| emb.late_window(r, opts.window).map(move |s| (r, s))).collect();
@@ -177,17 +234,15 @@ pub fn patch_scores(emb: &Embeddings, branch_of_run: &[usize], opts: &ScoreOptio
         }
         c
     };
-    let latent = emb.latent();
-    let per_patch: Vec<Result<Vec<f64>, AnalysisError>> = (0..emb.patches())
+    let pca_dims = opts.pca_dims;
+    let per_patch: Vec<Result<Vec<(f64, Option<f64>)>, AnalysisError>> = (0..emb.patches())
         .into_par_iter()
         .map(|p| {
-            let mut x = Array2::zeros((rows.len(), latent));
-            for (i, &(r, s)) in rows.iter().enumerate() {
-                x.row_mut(i).iter_mut().zip(emb.patch(r, s, p)).for_each(|(d, &v)| *d = v as f64);
-            }
+            let x = patch_features(emb, p, &rows, pca_dims)?;
             comparisons
                 .iter()
-                .map(|(pos, neg)| {
+                .enumerate()
+                .map(|(ci, (pos, neg))| {
                     let keep: Vec<usize> = (0..rows.len())
                         .filter(|&i| {
                             let b = branch_of_run[rows[i].0];
@@ -195,9 +250,42 @@ pub fn patch_scores(emb: &Embeddings, branch_of_run: &[usize], opts: &ScoreOptio
                         })
                         .collect();
                     let xs = x.select(Axis(0), &keep);
-                    let y: Vec<bool> = keep.iter().map(|&i| pos.contains(&branch_of_run[rows[i].0])).collect();
-                    let f: Vec<usize> = keep.iter().map(|&i| fold_of_run[rows[i].0]).collect();
-                    cv_score(xs.view(), &y, &f, opts.c)
+                    let run_of: Vec<usize> = keep.iter().map(|&i| rows[i].0).collect();
+                    let label: Vec<usize> = (0..runs).map(|r| pos.contains(&branch_of_run[r]) as usize).collect();
+                    let score = grouped_score(xs.view(), &run_of, &label, folds, opts.c, opts.seed)?;
+                    let p_value = if score >= opts.test_above && opts.permutations > 0 {
+                        // Runs (not timesteps) are permuted, keeping the
+                        // branch sizes: the null of "this patch says nothing
+                        // about the branch", with the same chance
+                        // associations a few runs always have.
+                        let involved: Vec<usize> = (0..runs)
+                            .filter(|&r| pos.contains(&branch_of_run[r]) || neg.contains(&branch_of_run[r]))
+                            .collect();
+                        let mut rng = rand::rngs::StdRng::seed_from_u64(opts.seed ^ ((p as u64) << 20) ^ ci as u64);
+                        let mut hits = 0usize;
+                        let mut done = 0usize;
+                        // Stop once the patch cannot be significant any more:
+                        // most patches without information stop after a few
+                        // permutations, so the p-value of those is an
+                        // estimate from the permutations done.
+                        let give_up = (opts.alpha * (1 + opts.permutations) as f64).ceil() as usize;
+                        for _ in 0..opts.permutations {
+                            if hits + 1 > give_up {
+                                break;
+                            }
+                            done += 1;
+                            let mut lab: Vec<usize> = involved.iter().map(|&r| label[r]).collect();
+                            lab.shuffle(&mut rng);
+                            let mut permuted = label.clone();
+                            involved.iter().zip(&lab).for_each(|(&r, &l)| permuted[r] = l);
+                            let null = grouped_score(xs.view(), &run_of, &permuted, folds, opts.c, opts.seed)?;
+                            hits += (null >= score) as usize;
+                        }
+                        Some((1 + hits) as f64 / (1 + done) as f64)
+                    } else {
+                        None
+                    };
+                    Ok((score, p_value))
                 })
                 .collect()
         })
@@ -209,8 +297,14 @@ pub fn patch_scores(emb: &Embeddings, branch_of_run: &[usize], opts: &ScoreOptio
     let mut pairs = Vec::new();
     let mut one_vs_rest = Vec::new();
     for (ci, (pos, neg)) in comparisons.into_iter().enumerate() {
-        let scores = table.iter().map(|t| t[ci]).collect();
-        let c = Comparison { positive: pos, negative: neg, scores };
+        let accuracy: Vec<f64> = table.iter().map(|t| t[ci].0).collect();
+        let p_value: Vec<Option<f64>> = table.iter().map(|t| t[ci].1).collect();
+        let scores = accuracy
+            .iter()
+            .zip(&p_value)
+            .map(|(&a, p)| if p.is_some_and(|p| p < opts.alpha) { a } else { 0.5 })
+            .collect();
+        let c = Comparison { positive: pos, negative: neg, scores, accuracy, p_value };
         if c.positive.len() + c.negative.len() == 2 {
             pairs.push(c);
         } else {
@@ -296,7 +390,9 @@ mod tests {
     fn three_branches_give_pairs_and_one_vs_rest() {
         let mut rng = rand::rngs::StdRng::seed_from_u64(2);
         let mut e = Embeddings::new(1, 2);
-        let branch: Vec<usize> = (0..9).map(|r| r % 3).collect();
+        // Five runs per branch: with 3 + 3 runs only 20 labelings exist, two
+        // of which separate perfectly, so no p-value could drop below 0.1.
+        let branch: Vec<usize> = (0..15).map(|r| r % 3).collect();
         for (r, &b) in branch.iter().enumerate() {
             let centre = [[0.0, 0.0], [4.0, 0.0], [0.0, 4.0]][b];
             let latents =
@@ -307,6 +403,6 @@ mod tests {
         assert_eq!((s.pairs.len(), s.one_vs_rest.len()), (3, 3));
         assert!(s.pairs.iter().all(|c| c.scores[0] == 1.0), "{:?}", s.pairs);
         assert_eq!(s.headline(), vec![1.0]);
-        assert!(patch_scores(&e, &[0; 9], &ScoreOptions::default()).is_err());
+        assert!(patch_scores(&e, &[0; 15], &ScoreOptions::default()).is_err());
     }
 }

@@ -620,5 +620,30 @@ fn demo(out: Option<PathBuf>, level: u32) -> Result<()> {
     let step_path = out.join("rail-fine-step.obj");
     io::write_mesh(&step_path, &step, None)?;
     remesh::transfer(&out.join("rail-remeshed"), &step_path, &out.join("rail-remeshed-step.obj"))?;
-    Ok(())
+    println!();
+    // What an engineer reads: a generated crash campaign (12 runs of a rail
+    // that dents outward or inward, and a crossmember that never branches)
+    // analysed end to end with the shipped model.
+    let campaign = out.join("campaign");
+    if campaign.exists() {
+        std::fs::remove_dir_all(&campaign).with_context(|| format!("clearing {}", campaign.display()))?;
+    }
+    let spec = example::crash::CampaignSpec { runs: 12, steps: 20, seed: 7, ..Default::default() };
+    let written = example::crash::Campaign::new(&spec)?.write(&campaign)?;
+    println!("generated a crash campaign: {} files in {}", written.files, campaign.display());
+    analyze::analyze(&analyze::AnalyzeArgs {
+        dir: campaign,
+        model: PathBuf::from(DEFAULT_MODEL),
+        components: Vec::new(),
+        out: out.join("analysis"),
+        base: None,
+        base_faces: 100,
+        frame: analyze::FrameArg::Auto,
+        window: 0.25,
+        periodic: false,
+        truth: None,
+        up: analyze::Up::Z,
+        batch: 16,
+        json: false,
+    })
 }

@@ -512,7 +512,10 @@ struct RunParams {
     fold_phase: f64,
     crush_speed: f64,
     dent_amplitude: f64,
-    onset: usize,
+    /// Time (in steps, fractional) at which the dent starts to grow. A
+    /// continuous onset: whole-step onsets made the late-window summaries
+    /// of one branch fall into sub-clusters by onset step.
+    onset: f64,
     /// Whole-rail bend at the last step, `(y, z)` at `x = L`.
     bend: [f64; 2],
     cross_sag: f64,
@@ -533,7 +536,7 @@ impl RunParams {
         let fold_phase = rng.random_range(-0.3..=0.3);
         let last = steps - 1;
         let nominal = (DENT_ONSET * steps as f64).round() as i64;
-        let onset = (nominal + rng.random_range(-1..=1)).clamp(0, last as i64 - 1) as usize;
+        let onset = (nominal as f64 + rng.random_range(-1.0..=1.0)).clamp(0.0, last as f64 - 1.0);
         let bend = [rng.random_range(-1.0..=1.0) * BEND_NOISE, rng.random_range(-1.0..=1.0) * BEND_NOISE];
         let cross_wave = rng.random_range(-1.0..=1.0) * 0.0008;
         let cross_sway = rng.random_range(-1.0..=1.0) * 0.001;
@@ -619,7 +622,7 @@ impl Campaign {
             .map(|(r, p)| {
                 let branch = BTreeMap::from([("rail".to_string(), p.branch), ("crossmember".to_string(), 0)]);
                 let onset =
-                    if spec.branches > 1 { BTreeMap::from([("rail".to_string(), p.onset)]) } else { BTreeMap::new() };
+                    if spec.branches > 1 { BTreeMap::from([("rail".to_string(), p.onset.floor() as usize)]) } else { BTreeMap::new() };
                 RunInfo { name: format!("run-{r:03}"), branch, onset }
             })
             .collect();
@@ -798,10 +801,11 @@ fn dent_region(rail: &Tube) -> Region {
 /// smooth growth to the full amplitude at the last step.
 fn dent_growth(params: &RunParams, step: usize, steps: usize) -> f64 {
     let last = steps - 1;
-    if step <= params.onset || last <= params.onset {
+    let (t, onset) = (step as f64, params.onset);
+    if t <= onset || last as f64 <= onset {
         return 0.0;
     }
-    params.dent_amplitude * smoothstep((step - params.onset) as f64 / (last - params.onset) as f64)
+    params.dent_amplitude * smoothstep((t - onset) / (last as f64 - onset))
 }
 
 /// The branch's displacement `(axial, across, up)` in the rail's frame, for
@@ -1040,7 +1044,7 @@ mod tests {
         assert!(r2[v][0] - r0[v][0] > 0.5 * DENT_AMPLITUDE, "axial bump {}", r2[v][0] - r0[v][0]);
         for p in [p0, p1, p2] {
             assert_eq!(rail_positions(tube, &p, 0, steps), c.components()[RAIL].rest.positions);
-            assert_eq!(dent_growth(&p, p.onset, steps), 0.0);
+            assert_eq!(dent_growth(&p, p.onset.floor() as usize, steps), 0.0);
             assert!((dent_growth(&p, last, steps) - p.dent_amplitude).abs() < 1e-15);
         }
         // Every run's own dent has the sign of its branch.
