@@ -40,7 +40,8 @@ fn analyze_recovers_the_branches_and_the_region_of_a_generated_campaign() {
     assert_eq!(cross["branches"], 1, "{}", cross["branch_search"]);
     assert!(cross["scores"].is_null());
 
-    for f in ["report.json", "embedding.png", "embedding.svg", "branches.png", "scores.vtk", "scores.ply", "scores.png"] {
+    for f in ["report.json", "embedding.png", "embedding.svg", "branches.png", "scores.vtk", "scores.ply", "scores.png"]
+    {
         let p = out.join("rail").join(f);
         assert!(p.is_file() && std::fs::metadata(&p).unwrap().len() > 0, "{} missing", p.display());
     }
@@ -54,12 +55,39 @@ fn analyze_names_a_bad_timestep_and_goes_on() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("campaign");
     let data_s = data.to_str().unwrap();
-    cosma(&["example", "crash", "--runs", "4", "--steps", "6", "--vertices", "1500", "--seed", "2", "--branches", "1", "--out", data_s]);
+    cosma(&[
+        "example",
+        "crash",
+        "--runs",
+        "4",
+        "--steps",
+        "6",
+        "--vertices",
+        "1500",
+        "--seed",
+        "2",
+        "--branches",
+        "1",
+        "--out",
+        data_s,
+    ]);
     let bad = data.join("run-001/rail/step-003.obj");
     std::fs::write(&bad, "v 0 0 0\nv 1 0 0\nf 1 2 7\n").unwrap();
     let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/gallop-r4.safetensors");
     let out = dir.path().join("analysis");
-    let run = cosma(&["analyze", data_s, "--model", model, "--component", "rail", "--base-faces", "60", "--out", out.to_str().unwrap(), "--json"]);
+    let run = cosma(&[
+        "analyze",
+        data_s,
+        "--model",
+        model,
+        "--component",
+        "rail",
+        "--base-faces",
+        "60",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
     let reports: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
     let skipped = reports[0]["skipped"].as_array().unwrap();
     assert!(skipped.iter().any(|s| s.as_str().unwrap().contains("step-003.obj")), "{skipped:?}");

@@ -234,8 +234,8 @@ pub fn cluster(x: ArrayView2<f64>, explained: f64, opts: &BranchOptions) -> Resu
     let mut distance = vec![0.0; n];
     let mut nearest_other = vec![f64::INFINITY; n];
     for i in 0..n {
-        for b in 0..count {
-            let d = x.row(i).iter().zip(centres.row(b)).map(|(p, q)| (p - q) * (p - q)).sum::<f64>().sqrt() / radius[b];
+        for (b, r) in radius.iter().enumerate() {
+            let d = x.row(i).iter().zip(centres.row(b)).map(|(p, q)| (p - q) * (p - q)).sum::<f64>().sqrt() / r;
             if b == labels[i] {
                 distance[i] = d;
             } else {
@@ -285,12 +285,8 @@ fn normal(rng: &mut impl rand::Rng) -> f64 {
 
 /// Separation of the k-means split of `sub` in two (None if degenerate).
 fn split_separation(sub: &Array2<f64>) -> Option<(Vec<usize>, f64)> {
-    let model = KMeans::params(2)
-        .n_runs(8)
-        .tolerance(1e-9)
-        .max_n_iterations(300)
-        .fit(&DatasetBase::from(sub.clone()))
-        .ok()?;
+    let model =
+        KMeans::params(2).n_runs(8).tolerance(1e-9).max_n_iterations(300).fit(&DatasetBase::from(sub.clone())).ok()?;
     let labels: Vec<usize> = Predict::<_, Array1<usize>>::predict(&model, sub).to_vec();
     if labels.iter().all(|&l| l == labels[0]) {
         return None;
@@ -454,9 +450,9 @@ pub fn adjusted_rand_index(a: &[usize], b: &[usize]) -> f64 {
 
 #[cfg(test)]
 mod tests {
+    use super::normal;
     use super::*;
     use rand::{Rng, SeedableRng};
-    use super::normal;
 
     fn blobs(centres: &[[f64; 3]], per: usize, sigma: f64, seed: u64) -> (Array2<f64>, Vec<usize>) {
         let mut rng = rand::rngs::StdRng::seed_from_u64(seed);

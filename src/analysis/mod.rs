@@ -5,11 +5,11 @@
 //! Everything here except [`plot`] and [`render`] (which write files) is
 //! pure: numbers in, numbers out.
 
-pub mod plot;
-pub mod render;
 pub mod branches;
 pub mod embed;
 pub mod pca;
+pub mod plot;
+pub mod render;
 pub mod scores;
 pub mod trajectory;
 

@@ -23,8 +23,12 @@
 //! So each accuracy above `test_above` is tested against permutations of
 //! the branch labels over runs (the whole procedure, folds included, is
 //! repeated), and the pattern score keeps the accuracy only where it is
-//! significant (p < alpha); elsewhere it is 0.5, chance. Both numbers are
-//! reported. Fewer than four runs per branch cannot reach p < 0.05.
+//! significant (p ≤ alpha, default 0.01 with 99 permutations: at 0.05,
+//! 3 of 18 generated campaigns still had more than 10 % of the untouched
+//! patches above 0.7, because patches feeling the same noise pass or fail
+//! together); elsewhere it is 0.5, chance. Both numbers are reported. With
+//! 3 + 3 runs only 10 distinct splits exist, so no patch can be
+//! significant; 6 + 6 runs have 462.
 
 use super::{AnalysisError, Embeddings};
 use linfa::traits::{Fit, Predict};
@@ -52,8 +56,9 @@ pub struct ScoreOptions {
     pub pca_dims: usize,
     /// Label permutations (of runs) in the significance test.
     pub permutations: usize,
-    /// Significance level: a patch whose accuracy `permutations` random
-    /// run labelings reach too often scores 0.5.
+    /// Significance level: a patch scores its accuracy only if the
+    /// permutation p-value is at most this (with 99 permutations, 0.01
+    /// means no random labeling of the runs reached it).
     pub alpha: f64,
     /// Accuracies below this are not tested (they are chance-like already)
     /// and score 0.5.
@@ -62,7 +67,7 @@ pub struct ScoreOptions {
 
 impl Default for ScoreOptions {
     fn default() -> Self {
-        Self { window: 0.25, folds: 5, c: 1.0, seed: 1, pca_dims: 0, permutations: 49, alpha: 0.05, test_above: 0.6 }
+        Self { window: 0.25, folds: 5, c: 1.0, seed: 1, pca_dims: 0, permutations: 99, alpha: 0.01, test_above: 0.6 }
     }
 }
 
@@ -183,7 +188,12 @@ pub fn cv_score(x: ArrayView2<f64>, y: &[bool], fold: &[usize], c: f64) -> Resul
 /// The features of patch `p` at the sample rows: its latents, or their
 /// projection on the patch's own principal axes fitted over all runs and
 /// timesteps (unsupervised, so no label leaks into the features).
-fn patch_features(emb: &Embeddings, p: usize, rows: &[(usize, usize)], pca_dims: usize) -> Result<Array2<f64>, AnalysisError> {
+fn patch_features(
+    emb: &Embeddings,
+    p: usize,
+    rows: &[(usize, usize)],
+    pca_dims: usize,
+) -> Result<Array2<f64>, AnalysisError> {
     let mut x = Array2::zeros((rows.len(), emb.latent()));
     for (i, &(r, s)) in rows.iter().enumerate() {
         x.row_mut(i).iter_mut().zip(emb.patch(r, s, p)).for_each(|(d, &v)| *d = v as f64);
@@ -199,7 +209,14 @@ fn patch_features(emb: &Embeddings, p: usize, rows: &[(usize, usize)], pca_dims:
 /// Cross-validated score of `x` (rows belong to runs `run_of`) for the
 /// binary run labels `label` (indexed by run), folds grouped by run and
 /// stratified by label.
-fn grouped_score(x: ArrayView2<f64>, run_of: &[usize], label: &[usize], folds: usize, c: f64, seed: u64) -> Result<f64, AnalysisError> {
+fn grouped_score(
+    x: ArrayView2<f64>,
+    run_of: &[usize],
+    label: &[usize],
+    folds: usize,
+    c: f64,
+    seed: u64,
+) -> Result<f64, AnalysisError> {
     let fold_of_run = grouped_folds(label, folds, seed);
     let y: Vec<bool> = run_of.iter().map(|&r| label[r] == 1).collect();
     let f: Vec<usize> = run_of.iter().map(|&r| fold_of_run[r]).collect();
@@ -208,7 +225,11 @@ fn grouped_score(x: ArrayView2<f64>, run_of: &[usize], label: &[usize], folds: u
 
 /// Per-patch scores for the branch labels of the runs (`branch_of_run`,
 /// e.g. from [`super::find_branches`]).
-pub fn patch_scores(emb: &Embeddings, branch_of_run: &[usize], opts: &ScoreOptions) -> Result<PatchScores, AnalysisError> {
+pub fn patch_scores(
+    emb: &Embeddings,
+    branch_of_run: &[usize],
+    opts: &ScoreOptions,
+) -> Result<PatchScores, AnalysisError> {
     let runs = emb.runs().len();
     if branch_of_run.len() != runs {
         return Err(AnalysisError::Shape { what: "branch labels".into(), expected: runs, got: branch_of_run.len() });
@@ -221,7 +242,11 @@ pub fn patch_scores(emb: &Embeddings, branch_of_run: &[usize], opts: &ScoreOptio
     branch_of_run.iter().for_each(|&b| sizes[b] += 1);
     let smallest = *sizes.iter().min().expect("k >= 2");
     if smallest < 2 {
-        return Err(AnalysisError::TooFew { what: "runs in every branch for cross-validation", need: 2, got: smallest });
+        return Err(AnalysisError::TooFew {
+            what: "runs in every branch for cross-validation",
+            need: 2,
+            got: smallest,
+        });
     }
     let folds = opts.folds.clamp(2, smallest);
     // Sample rows: (run, step) over late windows.
@@ -235,7 +260,8 @@ pub fn patch_scores(emb: &Embeddings, branch_of_run: &[usize], opts: &ScoreOptio
         c
     };
     let pca_dims = opts.pca_dims;
-    let per_patch: Vec<Result<Vec<(f64, Option<f64>)>, AnalysisError>> = (0..emb.patches())
+    type PatchResult = Result<Vec<(f64, Option<f64>)>, AnalysisError>;
+    let per_patch: Vec<PatchResult> = (0..emb.patches())
         .into_par_iter()
         .map(|p| {
             let x = patch_features(emb, p, &rows, pca_dims)?;
@@ -274,8 +300,19 @@ pub fn patch_scores(emb: &Embeddings, branch_of_run: &[usize], opts: &ScoreOptio
                                 break;
                             }
                             done += 1;
-                            let mut lab: Vec<usize> = involved.iter().map(|&r| label[r]).collect();
-                            lab.shuffle(&mut rng);
+                            let observed: Vec<usize> = involved.iter().map(|&r| label[r]).collect();
+                            let mut lab = observed.clone();
+                            // The observed split is the "+1" of the p-value;
+                            // drawing it (or, with equal halves, its mirror,
+                            // the same split) again would count it twice:
+                            // with 6 + 6 runs one draw in 462 does.
+                            for _ in 0..1000 {
+                                lab.shuffle(&mut rng);
+                                let mirror = lab.iter().zip(&observed).all(|(a, b)| a != b);
+                                if lab != observed && !mirror {
+                                    break;
+                                }
+                            }
                             let mut permuted = label.clone();
                             involved.iter().zip(&lab).for_each(|(&r, &l)| permuted[r] = l);
                             let null = grouped_score(xs.view(), &run_of, &permuted, folds, opts.c, opts.seed)?;
@@ -302,7 +339,7 @@ pub fn patch_scores(emb: &Embeddings, branch_of_run: &[usize], opts: &ScoreOptio
         let scores = accuracy
             .iter()
             .zip(&p_value)
-            .map(|(&a, p)| if p.is_some_and(|p| p < opts.alpha) { a } else { 0.5 })
+            .map(|(&a, p)| if p.is_some_and(|p| p <= opts.alpha) { a } else { 0.5 })
             .collect();
         let c = Comparison { positive: pos, negative: neg, scores, accuracy, p_value };
         if c.positive.len() + c.negative.len() == 2 {
@@ -390,13 +427,14 @@ mod tests {
     fn three_branches_give_pairs_and_one_vs_rest() {
         let mut rng = rand::rngs::StdRng::seed_from_u64(2);
         let mut e = Embeddings::new(1, 2);
-        // Five runs per branch: with 3 + 3 runs only 20 labelings exist, two
-        // of which separate perfectly, so no p-value could drop below 0.1.
+        // Five runs per branch: 3 + 3 runs have only 10 distinct splits, so
+        // no p-value could reach 0.01.
         let branch: Vec<usize> = (0..15).map(|r| r % 3).collect();
         for (r, &b) in branch.iter().enumerate() {
             let centre = [[0.0, 0.0], [4.0, 0.0], [0.0, 4.0]][b];
-            let latents =
-                (0..3).flat_map(|_| [centre[0] + rng.random_range(-0.5..0.5), centre[1] + rng.random_range(-0.5..0.5)]).collect();
+            let latents = (0..3)
+                .flat_map(|_| [centre[0] + rng.random_range(-0.5..0.5), centre[1] + rng.random_range(-0.5..0.5)])
+                .collect();
             e.push(RunEmbedding { name: format!("r{r}"), steps: (0..3).collect(), latents }).unwrap();
         }
         let s = patch_scores(&e, &branch, &ScoreOptions { window: 1.0, ..Default::default() }).unwrap();

@@ -76,7 +76,9 @@ pub fn resample(points: &[[f64; 2]], closed: bool, samples: usize) -> Vec<[f64; 
 pub fn chamfer(a: &[[f64; 2]], b: &[[f64; 2]]) -> f64 {
     let one_way = |a: &[[f64; 2]], b: &[[f64; 2]]| {
         a.iter()
-            .map(|p| b.iter().map(|q| (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).fold(f64::INFINITY, f64::min).sqrt())
+            .map(|p| {
+                b.iter().map(|q| (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).fold(f64::INFINITY, f64::min).sqrt()
+            })
             .sum::<f64>()
             / a.len().max(1) as f64
     };
@@ -120,11 +122,12 @@ mod tests {
     use std::f64::consts::TAU;
 
     fn circle(n: usize, phase: f64, r: [f64; 2]) -> Vec<[f64; 2]> {
-        (0..n).map(|i| {
-            let t = TAU * i as f64 / n as f64 + phase;
-            [r[0] * t.cos(), r[1] * t.sin()]
-        })
-        .collect()
+        (0..n)
+            .map(|i| {
+                let t = TAU * i as f64 / n as f64 + phase;
+                [r[0] * t.cos(), r[1] * t.sin()]
+            })
+            .collect()
     }
 
     #[test]
@@ -133,7 +136,8 @@ mod tests {
         let r = resample(&sq, true, 8);
         assert_eq!(r.len(), 8);
         for (i, p) in r.iter().enumerate() {
-            let expect = [[0.0, 0.0], [0.5, 0.0], [1.0, 0.0], [1.0, 0.5], [1.0, 1.0], [0.5, 1.0], [0.0, 1.0], [0.0, 0.5]][i];
+            let expect =
+                [[0.0, 0.0], [0.5, 0.0], [1.0, 0.0], [1.0, 0.5], [1.0, 1.0], [0.5, 1.0], [0.0, 1.0], [0.0, 0.5]][i];
             assert!((p[0] - expect[0]).abs() < 1e-12 && (p[1] - expect[1]).abs() < 1e-12, "{i}: {p:?}");
         }
         let open = resample(&sq, false, 4);

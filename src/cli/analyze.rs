@@ -5,8 +5,8 @@
 use crate::analysis::plot::{write_embedding, EmbeddingPlot, Trajectory};
 use crate::analysis::render::{write_mesh_picture, MeshPicture, View};
 use crate::analysis::{
-    adjusted_rand_index, find_branches, patch_scores, patch_vs_shape, BranchOptions, Branches, Embeddings,
-    PatchScores, RunEmbedding, ScoreOptions, TrajectoryOptions,
+    adjusted_rand_index, find_branches, patch_scores, patch_vs_shape, BranchOptions, Branches, Embeddings, PatchScores,
+    RunEmbedding, ScoreOptions, TrajectoryOptions,
 };
 use crate::campaign::{scan, StepFile};
 use crate::component::{Component, Frame};
@@ -193,7 +193,11 @@ pub fn analyze(args: &AnalyzeArgs) -> Result<()> {
     let truth_path = args.truth.clone().or_else(|| Some(args.dir.join(TRUTH_FILE)).filter(|p| p.exists()));
     let truth = truth_path.as_ref().map(Truth::load).transpose()?;
     if !args.json && !layout.skipped.is_empty() {
-        eprintln!("note: {} files in the layout are not timesteps (e.g. {})", layout.skipped.len(), layout.skipped[0].display());
+        eprintln!(
+            "note: {} files in the layout are not timesteps (e.g. {})",
+            layout.skipped.len(),
+            layout.skipped[0].display()
+        );
     }
     let mut reports = Vec::new();
     for name in &names {
@@ -208,7 +212,12 @@ pub fn analyze(args: &AnalyzeArgs) -> Result<()> {
     if args.json {
         println!("{}", serde_json::to_string_pretty(&reports)?);
     } else {
-        println!("analysed {} component(s) in {:.1} s; results in {}", reports.len(), t0.elapsed().as_secs_f64(), args.out.display());
+        println!(
+            "analysed {} component(s) in {:.1} s; results in {}",
+            reports.len(),
+            t0.elapsed().as_secs_f64(),
+            args.out.display()
+        );
     }
     Ok(())
 }
@@ -471,7 +480,8 @@ fn analyze_component(
         timing,
     };
     let path = dir.join("report.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&report)?).with_context(|| format!("writing {}", path.display()))?;
+    std::fs::write(&path, serde_json::to_string_pretty(&report)?)
+        .with_context(|| format!("writing {}", path.display()))?;
     Ok(report)
 }
 
@@ -515,7 +525,8 @@ fn check_truth(
     let comp = truth.components.iter().find(|c| c.name == name)?;
     let by_name: BTreeMap<&str, usize> =
         truth.runs.iter().filter_map(|r| r.branch.get(name).map(|&b| (r.name.as_str(), b))).collect();
-    let expected: Vec<usize> = emb.runs().iter().map(|r| by_name.get(r.name.as_str()).copied()).collect::<Option<_>>()?;
+    let expected: Vec<usize> =
+        emb.runs().iter().map(|r| by_name.get(r.name.as_str()).copied()).collect::<Option<_>>()?;
     let ari = adjusted_rand_index(&branches.labels, &expected);
     let (mut region_patches, mut far, mut far_low) = (Vec::new(), 0, 0);
     let mut region_min: Option<f64> = None;
@@ -524,8 +535,12 @@ fn check_truth(
             // A patch is in the region if any of its rest vertices is (on a
             // flat wall, up to rounding), and far from it if all its
             // vertices are beyond the dent's reach.
-            let d: Vec<f64> =
-                component.semireg.grid(p).iter().map(|&v| region.distance(component.rest.positions[v as usize])).collect();
+            let d: Vec<f64> = component
+                .semireg
+                .grid(p)
+                .iter()
+                .map(|&v| region.distance(component.rest.positions[v as usize]))
+                .collect();
             let (near, nearest) = (d.iter().copied().fold(f64::INFINITY, f64::min), 1e-6 * region.influence);
             let s = headline.map_or(f64::NAN, |h| h[p]);
             if near <= nearest {
@@ -553,8 +568,11 @@ fn print_report(r: &ComponentReport) {
     if let Some(m) = &r.remesh {
         println!(
             "   remeshed once: {} base faces, P2S sr->input {:.2e}, input->sr {:.2e}, {} folded faces, {:.2} s",
-            m["base_faces"], m["p2s_semireg_to_input"].as_f64().unwrap_or(f64::NAN),
-            m["p2s_input_to_semireg"].as_f64().unwrap_or(f64::NAN), m["flipped_faces"], r.timing.remesh_s
+            m["base_faces"],
+            m["p2s_semireg_to_input"].as_f64().unwrap_or(f64::NAN),
+            m["p2s_input_to_semireg"].as_f64().unwrap_or(f64::NAN),
+            m["flipped_faces"],
+            r.timing.remesh_s
         );
     }
     for s in &r.skipped {
@@ -570,7 +588,14 @@ fn print_report(r: &ComponentReport) {
         .candidates
         .iter()
         .map(|c| {
-            format!("{} runs -> {}+{}: {:.1} sigma{}", c.runs, c.runs - c.smallest, c.smallest, c.separation, if c.accepted { " split" } else { "" })
+            format!(
+                "{} runs -> {}+{}: {:.1} sigma{}",
+                c.runs,
+                c.runs - c.smallest,
+                c.smallest,
+                c.separation,
+                if c.accepted { " split" } else { "" }
+            )
         })
         .collect();
     println!(
@@ -600,7 +625,11 @@ fn print_report(r: &ComponentReport) {
         let mut idx: Vec<usize> = (0..d.len()).collect();
         idx.sort_by(|&a, &b| d[a].total_cmp(&d[b]));
         let fmt = |v: &[usize]| v.iter().map(|&p| format!("{p} ({:.3})", d[p])).collect::<Vec<_>>().join(", ");
-        println!("   patch-vs-shape: closest {}; farthest {}", fmt(&idx[..5.min(idx.len())]), fmt(&idx[idx.len().saturating_sub(5)..]));
+        println!(
+            "   patch-vs-shape: closest {}; farthest {}",
+            fmt(&idx[..5.min(idx.len())]),
+            fmt(&idx[idx.len().saturating_sub(5)..])
+        );
     }
     if let Some(t) = &r.truth {
         println!(
@@ -633,23 +662,28 @@ pub fn interpolate(a: &Path, b: &Path, base: &Path, model: &Path, t: f64, out: &
     let mut codec = MeshCodec::new(&net, &c.semireg)?;
     let (mut scratch, mut pa, mut pb) = (Vec::new(), Vec::new(), Vec::new());
     c.network_positions(&ma, &mut scratch, &mut pa)?;
-    c.network_positions(&mb, &mut scratch, &mut pb).with_context(|| format!("{} against {}", b.display(), a.display()))?;
+    c.network_positions(&mb, &mut scratch, &mut pb)
+        .with_context(|| format!("{} against {}", b.display(), a.display()))?;
     let enc = codec.encode_batch(&[&pa, &pb])?;
-    let mix = |x: &[f32], y: &[f32]| x.iter().zip(y).map(|(p, q)| ((1.0 - t) * *p as f64 + t * *q as f64) as f32).collect();
+    let mix =
+        |x: &[f32], y: &[f32]| x.iter().zip(y).map(|(p, q)| ((1.0 - t) * *p as f64 + t * *q as f64) as f32).collect();
     let blend = crate::model::codec::Encoding {
         latents: mix(&enc[0].latents, &enc[1].latents),
         means: mix(&enc[0].means, &enc[1].means),
         latent: enc[0].latent,
     };
     let pos = codec.decode(&blend)?;
-    let mesh = TriMesh { positions: pos.chunks_exact(3).map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]).collect(), faces: ma.faces.clone() };
+    let mesh = TriMesh {
+        positions: pos.chunks_exact(3).map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]).collect(),
+        faces: ma.faces.clone(),
+    };
     io::write_mesh(out, &mesh, None)?;
     // How far the blend is from the plain average of the two inputs tells
     // whether the latent space interpolates shapes or just positions.
     let lin: Vec<f64> = pa.iter().zip(&pb).map(|(p, q)| (1.0 - t) * *p as f64 + t * *q as f64).collect();
     let mse = pos.iter().zip(&lin).map(|(p, q)| (*p as f64 - q).powi(2)).sum::<f64>() / pos.len() as f64;
     println!(
-        "{}: decoded blend t = {t} of {} and {} ({} patches); mean squared difference to the linear vertex blend {:.3e}",
+        "{}: decoded blend t = {t} of {} and {} ({} patches); mean squared difference (per coordinate) to the linear vertex blend {:.3e}",
         out.display(),
         a.display(),
         b.display(),
