@@ -4,7 +4,9 @@
 //! semi-regular), and the frame the network sees them in.
 
 use crate::mesh::TriMesh;
-use crate::semireg::{ingest, remesh, RemeshError, RemeshOptions, Remeshed, SemiRegError, SemiRegular, TransferError, TransferMap};
+use crate::semireg::{
+    ingest, remesh, RemeshError, RemeshOptions, Remeshed, SemiRegError, SemiRegular, TransferError, TransferMap,
+};
 
 /// Why a component cannot be prepared or a timestep mapped.
 #[derive(Debug, thiserror::Error)]
@@ -97,7 +99,12 @@ impl Component {
     }
 
     /// Takes semi-regular timesteps over `base` as they are.
-    pub fn semi_regular(reference: &TriMesh, base: &TriMesh, level: Option<u32>, frame: Frame) -> Result<Self, ComponentError> {
+    pub fn semi_regular(
+        reference: &TriMesh,
+        base: &TriMesh,
+        level: Option<u32>,
+        frame: Frame,
+    ) -> Result<Self, ComponentError> {
         let semireg = ingest(reference, base, level)?;
         Ok(Component { semireg, rest: reference.clone(), base: base.clone(), map: None, frame })
     }
@@ -127,8 +134,13 @@ impl Component {
                     });
                 }
                 if step.faces != self.rest.faces {
-                    let got = step.faces.iter().zip(&self.rest.faces).position(|(a, b)| a != b).unwrap_or(step.faces.len());
-                    return Err(ComponentError::Connectivity { what: "face list (first difference at face index)", got, expected: self.rest.faces.len() });
+                    let got =
+                        step.faces.iter().zip(&self.rest.faces).position(|(a, b)| a != b).unwrap_or(step.faces.len());
+                    return Err(ComponentError::Connectivity {
+                        what: "face list (first difference at face index)",
+                        got,
+                        expected: self.rest.faces.len(),
+                    });
                 }
                 out.clear();
                 out.extend_from_slice(&step.positions);
@@ -139,7 +151,12 @@ impl Component {
 
     /// Positions of one timestep as the network reads them: semi-regular,
     /// in the network frame, `vertices x 3` as f32.
-    pub fn network_positions(&self, step: &TriMesh, scratch: &mut Vec<[f64; 3]>, out: &mut Vec<f32>) -> Result<(), ComponentError> {
+    pub fn network_positions(
+        &self,
+        step: &TriMesh,
+        scratch: &mut Vec<[f64; 3]>,
+        out: &mut Vec<f32>,
+    ) -> Result<(), ComponentError> {
         self.semireg_positions(step, scratch)?;
         out.clear();
         out.extend(scratch.iter().flat_map(|&p| self.frame.apply(p)).map(|v| v as f32));

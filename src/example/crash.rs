@@ -621,8 +621,11 @@ impl Campaign {
             .enumerate()
             .map(|(r, p)| {
                 let branch = BTreeMap::from([("rail".to_string(), p.branch), ("crossmember".to_string(), 0)]);
-                let onset =
-                    if spec.branches > 1 { BTreeMap::from([("rail".to_string(), p.onset.floor() as usize)]) } else { BTreeMap::new() };
+                let onset = if spec.branches > 1 {
+                    BTreeMap::from([("rail".to_string(), p.onset.floor() as usize)])
+                } else {
+                    BTreeMap::new()
+                };
                 RunInfo { name: format!("run-{r:03}"), branch, onset }
             })
             .collect();
