@@ -63,6 +63,15 @@ impl Embeddings {
         Ok(())
     }
 
+    /// The same table with only the runs `keep` (in that order).
+    pub fn subset(&self, keep: &[usize]) -> Embeddings {
+        Embeddings {
+            patches: self.patches,
+            latent: self.latent,
+            runs: keep.iter().map(|&r| self.runs[r].clone()).collect(),
+        }
+    }
+
     /// Patches per timestep.
     pub fn patches(&self) -> usize {
         self.patches

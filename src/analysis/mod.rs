@@ -7,6 +7,7 @@
 
 pub mod branches;
 pub mod embed;
+pub mod novelty;
 pub mod pca;
 pub mod plot;
 pub mod render;
@@ -15,6 +16,7 @@ pub mod trajectory;
 
 pub use branches::{adjusted_rand_index, find_branches, BranchOptions, Branches};
 pub use embed::{Embeddings, RunEmbedding};
+pub use novelty::{novelty, Novelty};
 pub use pca::Projection;
 pub use scores::{patch_scores, PatchScores, ScoreOptions};
 pub use trajectory::{patch_vs_shape, TrajectoryOptions};
