@@ -8,6 +8,7 @@
 //! - [`analysis`]: PCA, deformation branches, per-patch pattern scores and
 //!   their pictures.
 //! - [`campaign`]: solver output on disk (runs, components, steps).
+//! - [`config`]: the daemon's configuration file, its defaults and validation.
 //! - [`component`]: one component prepared for encoding (remesh once, frame).
 //! - [`mesh`]: triangle meshes, their adjacency, OBJ / PLY / VTK files.
 //! - [`model`]: the spectral CoSMA network (candle), losses and training.
@@ -26,6 +27,7 @@ pub mod bench;
 pub mod campaign;
 pub mod cli;
 pub mod component;
+pub mod config;
 pub mod example;
 pub mod gallop;
 pub mod mesh;

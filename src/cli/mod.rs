@@ -16,6 +16,7 @@ mod analyze;
 mod example_cmd;
 mod network;
 mod remesh;
+mod validate;
 pub use network::{DataArgs, Schedule, TrainArgs};
 
 /// cosma: spectral CoSMA analysis of deforming semi-regular surface meshes.
@@ -184,6 +185,16 @@ pub enum Command {
         /// Which example.
         #[command(subcommand)]
         what: example_cmd::ExampleCommand,
+    },
+    /// Check a daemon configuration file (see config/default.toml): prints
+    /// `CONFIG: ok`, warnings and a summary of the effective settings, or
+    /// every problem, each naming its key.
+    Validate {
+        /// Configuration file (TOML).
+        config: PathBuf,
+        /// Print the effective configuration (defaults filled in) as JSON.
+        #[arg(long)]
+        json: bool,
     },
     /// Generate example meshes (an icosahedron and an open rail), refine them,
     /// read them back and show their semi-regular structure and patches.
@@ -373,6 +384,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Transfer { dir, step, out } => remesh::transfer(&dir, &step, &out),
         Command::Analyze(args) => analyze::analyze(&args),
         Command::Interpolate { a, b, base, model, t, out } => analyze::interpolate(&a, &b, &base, &model, t, &out),
+        Command::Validate { config, json } => validate::run(&config, json),
     }
 }
 

@@ -1,0 +1,75 @@
+//! `cosma validate CONFIG [--json]`: checks a daemon configuration file and
+//! says what the daemon would do with it, without starting anything.
+
+use crate::config::{Completion, Config, Finished, TOKEN_ENV};
+use anyhow::Result;
+use std::path::Path;
+
+/// Loads and validates `path`; prints `PATH: ok`, the warnings and a summary
+/// (or, with `json`, the effective configuration as JSON, warnings on
+/// stderr). An invalid file is an error listing every problem.
+pub fn run(path: &Path, json: bool) -> Result<()> {
+    let config = Config::load(path)?;
+    if json {
+        let mut raw = config.to_raw();
+        // The JSON is for looking at and for scripts, which may log it:
+        // a secret does not belong there.
+        if raw.http.token.is_some() {
+            raw.http.token = Some("<redacted>".into());
+        }
+        for w in &config.warnings {
+            eprintln!("warning: {w}");
+        }
+        println!("{}", serde_json::to_string_pretty(&raw)?);
+        return Ok(());
+    }
+    println!("{}: ok", path.display());
+    for w in &config.warnings {
+        println!("warning: {w}");
+    }
+    println!("{}", summary(&config));
+    Ok(())
+}
+
+/// One paragraph: what is watched, when files and runs are done, the model,
+/// the store, the address and the webhooks.
+fn summary(c: &Config) -> String {
+    let roots: Vec<String> = c.watch.roots.iter().map(|r| r.display().to_string()).collect();
+    let complete = match c.watch.complete {
+        Completion::Rename => "complete once renamed into place, temporary names skipped".to_string(),
+        Completion::Settle { settle } => {
+            format!("complete once unchanged for {} ms", settle.as_millis())
+        }
+    };
+    let scan = if c.watch.scan_on_start { "existing files are processed at start-up" } else { "only new files count" };
+    let finished = match &c.runs.finished {
+        Finished::Marker(m) => format!("a run is finished when <root>/<run>/{m} appears"),
+        Finished::Timeout(t) => format!("a run is finished after {} s without a new step", t.as_secs()),
+    };
+    let token = if std::env::var(TOKEN_ENV).is_ok_and(|t| !t.is_empty()) {
+        format!("token from {TOKEN_ENV}")
+    } else if c.http.token.is_some() {
+        "token from the file".to_string()
+    } else {
+        "no token".to_string()
+    };
+    let hooks = match c.webhooks.len() {
+        0 => "no webhooks".to_string(),
+        1 => "1 webhook".to_string(),
+        n => format!("{n} webhooks"),
+    };
+    format!(
+        "Watches {} for {} ({complete}; {scan}); {finished}. Encodes with {} ({} threads, batches of {}, {} \
+         workers), remeshing at level {} with {} base faces. Keeps results in {}. Serves HTTP on {} ({token}); {hooks}.",
+        roots.join(", "),
+        c.watch.layout.pattern,
+        c.model.path.display(),
+        c.model.threads,
+        c.model.batch,
+        c.pipeline.workers,
+        c.remesh.level,
+        c.remesh.base_faces,
+        c.store.path.display(),
+        c.http.address,
+    )
+}
