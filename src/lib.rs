@@ -12,6 +12,7 @@
 //! - [`component`]: one component prepared for encoding (remesh once, frame).
 //! - [`mesh`]: triangle meshes, their adjacency, OBJ / PLY / VTK files.
 //! - [`model`]: the spectral CoSMA network (candle), losses and training.
+//! - [`store`]: the daemon's sled store (components, runs, latents, alerts).
 //! - [`semireg`]: semi-regular meshes (subdivision, ingest, patch grids) and
 //!   the padded patches the network reads.
 //! - [`example`]: meshes cosma generates itself (demo, tests, benchmarks).
@@ -33,3 +34,4 @@ pub mod gallop;
 pub mod mesh;
 pub mod model;
 pub mod semireg;
+pub mod store;

@@ -1,0 +1,474 @@
+//! The daemon's store (sled): components (base mesh, template, transfer
+//! map, frame), runs, the latents of every ingested timestep, analysis
+//! results and alerts. Survives restarts and `kill -9`: a timestep counts
+//! as ingested only once its record is in the store and flushed, and the
+//! watcher asks the store before it reports a file, so every timestep is
+//! encoded once, also across crashes.
+//!
+//! Every value starts with a schema version (a byte for the binary step
+//! records, a `"v"` field for JSON records), so a record written by another
+//! version of cosma is detected, not misread.
+
+use crate::component::Frame;
+use crate::mesh::TriMesh;
+use serde::{de::DeserializeOwned, Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Schema version of every record this build writes.
+pub const SCHEMA: u32 = 1;
+
+/// Why the store failed.
+#[derive(Debug, thiserror::Error)]
+#[allow(missing_docs)] // variant fields are named in the messages
+pub enum StoreError {
+    /// sled failed (I/O, corruption, the file lock held by another process).
+    #[error("store {}: {source}", path.display())]
+    Sled { path: PathBuf, source: sled::Error },
+    /// A record has another schema version than this build understands.
+    #[error("store record {tree}/{key}: schema version {found}, this cosma reads {expected}")]
+    Version { tree: &'static str, key: String, found: u32, expected: u32 },
+    /// A record's bytes do not decode.
+    #[error("store record {tree}/{key}: {msg}")]
+    Corrupt { tree: &'static str, key: String, msg: String },
+}
+
+/// A component as stored: everything needed to encode its timesteps
+/// without remeshing again.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ComponentRecord {
+    /// Component name (its directory name in the layout).
+    pub name: String,
+    /// The file its reference timestep came from.
+    pub reference: PathBuf,
+    /// Refinement level.
+    pub level: u32,
+    /// Base mesh positions and faces (original frame).
+    pub base_positions: Vec<[f64; 3]>,
+    /// Base mesh faces.
+    pub base_faces: Vec<[u32; 3]>,
+    /// Semi-regular template (the reference remeshed), positions.
+    pub rest_positions: Vec<[f64; 3]>,
+    /// Semi-regular template faces.
+    pub rest_faces: Vec<[u32; 3]>,
+    /// The transfer map (`TransferMap::to_bytes`), None for semi-regular input.
+    pub map: Option<Vec<u8>>,
+    /// Into the network's frame.
+    pub frame: Frame,
+    /// Seconds since the epoch when it was stored.
+    pub created: u64,
+}
+
+impl ComponentRecord {
+    /// The base mesh.
+    pub fn base(&self) -> TriMesh {
+        TriMesh { positions: self.base_positions.clone(), faces: self.base_faces.clone() }
+    }
+
+    /// The semi-regular template.
+    pub fn rest(&self) -> TriMesh {
+        TriMesh { positions: self.rest_positions.clone(), faces: self.rest_faces.clone() }
+    }
+}
+
+/// What is known about a run of one component.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunRecord {
+    /// Run name.
+    pub name: String,
+    /// Whether the run is finished (marker or timeout).
+    pub finished: bool,
+    /// Branch after the last analysis, if any.
+    pub branch: Option<usize>,
+    /// Distance to that branch's centre in branch radii.
+    pub distance: Option<f64>,
+}
+
+/// One ingested timestep: its latents and where they came from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepRecord {
+    /// `patches x latent`.
+    pub latents: Vec<f32>,
+    /// File size when it was read.
+    pub size: u64,
+    /// Modification time (ns since the epoch) when it was read.
+    pub mtime_ns: i64,
+    /// The file it was read from.
+    pub source: PathBuf,
+}
+
+/// An alert: a finished run that falls in no existing branch.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Alert {
+    /// Assigned by the store.
+    pub id: u64,
+    /// Seconds since the epoch.
+    pub time: u64,
+    /// Component.
+    pub component: String,
+    /// Run.
+    pub run: String,
+    /// First and last step of the window where it departs.
+    pub window: [u64; 2],
+    /// Distance to the nearest branch in branch radii.
+    pub distance: f64,
+    /// Patches where it differs most: (patch id, centroid, how much).
+    pub patches: Vec<(usize, [f64; 3], f64)>,
+    /// One line for a human.
+    pub message: String,
+}
+
+/// The store: one sled database with a tree per kind of record.
+pub struct Store {
+    path: PathBuf,
+    db: sled::Db,
+    components: sled::Tree,
+    runs: sled::Tree,
+    steps: sled::Tree,
+    analysis: sled::Tree,
+    alerts: sled::Tree,
+}
+
+/// `{"v": SCHEMA, "record": ...}`: the JSON records' envelope.
+#[derive(Serialize, Deserialize)]
+struct Envelope<T> {
+    v: u32,
+    record: T,
+}
+
+fn key2(a: &str, b: &str) -> Vec<u8> {
+    let mut k = Vec::with_capacity(a.len() + b.len() + 1);
+    k.extend_from_slice(a.as_bytes());
+    k.push(0);
+    k.extend_from_slice(b.as_bytes());
+    k
+}
+
+/// `component \0 run \0 step (big-endian)`: steps of a run sort by number.
+fn step_key(component: &str, run: &str, step: u64) -> Vec<u8> {
+    let mut k = key2(component, run);
+    k.push(0);
+    k.extend_from_slice(&step.to_be_bytes());
+    k
+}
+
+fn show(key: &[u8]) -> String {
+    String::from_utf8_lossy(key).replace('\0', "/")
+}
+
+impl Store {
+    /// Opens (or creates) the store at `path`.
+    pub fn open(path: impl AsRef<Path>) -> Result<Self, StoreError> {
+        let path = path.as_ref().to_path_buf();
+        let err = |source| StoreError::Sled { path: path.clone(), source };
+        let db = sled::open(&path).map_err(err)?;
+        let tree = |name: &str| db.open_tree(name).map_err(err);
+        Ok(Store {
+            components: tree("components")?,
+            runs: tree("runs")?,
+            steps: tree("steps")?,
+            analysis: tree("analysis")?,
+            alerts: tree("alerts")?,
+            db,
+            path,
+        })
+    }
+
+    fn sled<T>(&self, r: Result<T, sled::Error>) -> Result<T, StoreError> {
+        r.map_err(|source| StoreError::Sled { path: self.path.clone(), source })
+    }
+
+    fn put_json<T: Serialize>(&self, tree: &sled::Tree, key: &[u8], record: &T) -> Result<(), StoreError> {
+        let bytes = serde_json::to_vec(&Envelope { v: SCHEMA, record }).expect("records serialise");
+        self.sled(tree.insert(key, bytes))?;
+        Ok(())
+    }
+
+    fn get_json<T: DeserializeOwned>(
+        &self,
+        name: &'static str,
+        tree: &sled::Tree,
+        key: &[u8],
+    ) -> Result<Option<T>, StoreError> {
+        match self.sled(tree.get(key))? {
+            None => Ok(None),
+            Some(bytes) => decode_json(name, key, &bytes).map(Some),
+        }
+    }
+
+    /// Stores a component (replacing an older record of the same name).
+    pub fn put_component(&self, rec: &ComponentRecord) -> Result<(), StoreError> {
+        self.put_json(&self.components, rec.name.as_bytes(), rec)
+    }
+
+    /// The stored component of that name.
+    pub fn component(&self, name: &str) -> Result<Option<ComponentRecord>, StoreError> {
+        self.get_json("components", &self.components, name.as_bytes())
+    }
+
+    /// Names of all stored components, sorted.
+    pub fn component_names(&self) -> Result<Vec<String>, StoreError> {
+        self.components.iter().keys().map(|k| self.sled(k).map(|k| String::from_utf8_lossy(&k).into_owned())).collect()
+    }
+
+    /// Stores what is known about a run.
+    pub fn put_run(&self, component: &str, rec: &RunRecord) -> Result<(), StoreError> {
+        self.put_json(&self.runs, &key2(component, &rec.name), rec)
+    }
+
+    /// One run's record.
+    pub fn run(&self, component: &str, run: &str) -> Result<Option<RunRecord>, StoreError> {
+        self.get_json("runs", &self.runs, &key2(component, run))
+    }
+
+    /// All runs of a component, by name.
+    pub fn runs(&self, component: &str) -> Result<Vec<RunRecord>, StoreError> {
+        let mut prefix = component.as_bytes().to_vec();
+        prefix.push(0);
+        self.runs
+            .scan_prefix(&prefix)
+            .map(|kv| {
+                let (k, v) = self.sled(kv)?;
+                decode_json("runs", &k, &v)
+            })
+            .collect()
+    }
+
+    /// Stores a timestep's latents if that step is not stored yet. Returns
+    /// false (and changes nothing) when it already is: ingest is
+    /// exactly-once even if a file is reported twice.
+    pub fn put_step(&self, component: &str, run: &str, step: u64, rec: &StepRecord) -> Result<bool, StoreError> {
+        let key = step_key(component, run, step);
+        let res = self.sled(self.steps.compare_and_swap(&key, None::<&[u8]>, Some(encode_step(rec))))?;
+        Ok(res.is_ok())
+    }
+
+    /// Whether that step is stored.
+    pub fn has_step(&self, component: &str, run: &str, step: u64) -> Result<bool, StoreError> {
+        self.sled(self.steps.contains_key(step_key(component, run, step)))
+    }
+
+    /// All stored steps of a run, ascending.
+    pub fn steps(&self, component: &str, run: &str) -> Result<Vec<(u64, StepRecord)>, StoreError> {
+        let mut prefix = key2(component, run);
+        prefix.push(0);
+        self.steps
+            .scan_prefix(&prefix)
+            .map(|kv| {
+                let (k, v) = self.sled(kv)?;
+                let tail: [u8; 8] = k[k.len() - 8..].try_into().map_err(|_| StoreError::Corrupt {
+                    tree: "steps",
+                    key: show(&k),
+                    msg: "key too short".into(),
+                })?;
+                Ok((u64::from_be_bytes(tail), decode_step(&k, &v)?))
+            })
+            .collect()
+    }
+
+    /// Number of stored steps over all components and runs.
+    pub fn num_steps(&self) -> usize {
+        self.steps.len()
+    }
+
+    /// Stores a component's latest analysis (any JSON).
+    pub fn put_analysis(&self, component: &str, analysis: &serde_json::Value) -> Result<(), StoreError> {
+        self.put_json(&self.analysis, component.as_bytes(), analysis)
+    }
+
+    /// A component's latest analysis.
+    pub fn analysis(&self, component: &str) -> Result<Option<serde_json::Value>, StoreError> {
+        self.get_json("analysis", &self.analysis, component.as_bytes())
+    }
+
+    /// Stores an alert, assigning its id (ascending).
+    pub fn push_alert(&self, alert: &Alert) -> Result<Alert, StoreError> {
+        let id = self.sled(self.db.generate_id())?;
+        let alert = Alert { id, ..alert.clone() };
+        self.put_json(&self.alerts, &id.to_be_bytes(), &alert)?;
+        Ok(alert)
+    }
+
+    /// All alerts, oldest first.
+    pub fn alerts(&self) -> Result<Vec<Alert>, StoreError> {
+        self.alerts
+            .iter()
+            .map(|kv| {
+                let (k, v) = self.sled(kv)?;
+                decode_json("alerts", &k, &v)
+            })
+            .collect()
+    }
+
+    /// Writes everything to disk. The pipeline calls it after each batch
+    /// of steps: only then does a step count as ingested across a crash.
+    pub fn flush(&self) -> Result<(), StoreError> {
+        self.sled(self.db.flush())?;
+        Ok(())
+    }
+}
+
+fn decode_json<T: DeserializeOwned>(tree: &'static str, key: &[u8], bytes: &[u8]) -> Result<T, StoreError> {
+    #[derive(Deserialize)]
+    struct Version {
+        v: u32,
+    }
+    let corrupt = |e: serde_json::Error| StoreError::Corrupt { tree, key: show(key), msg: e.to_string() };
+    let v: Version = serde_json::from_slice(bytes).map_err(corrupt)?;
+    if v.v != SCHEMA {
+        return Err(StoreError::Version { tree, key: show(key), found: v.v, expected: SCHEMA });
+    }
+    let e: Envelope<T> = serde_json::from_slice(bytes).map_err(corrupt)?;
+    Ok(e.record)
+}
+
+/// Binary step record: `[version u8][latents u32][f32 LE ...][size u64]
+/// [mtime i64][path u32][path bytes]` — latents are most of the store, so
+/// they are not written as JSON text.
+fn encode_step(rec: &StepRecord) -> Vec<u8> {
+    let path = rec.source.to_string_lossy();
+    let mut out = Vec::with_capacity(1 + 4 + 4 * rec.latents.len() + 8 + 8 + 4 + path.len());
+    out.push(SCHEMA as u8);
+    out.extend_from_slice(&(rec.latents.len() as u32).to_le_bytes());
+    for v in &rec.latents {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    out.extend_from_slice(&rec.size.to_le_bytes());
+    out.extend_from_slice(&rec.mtime_ns.to_le_bytes());
+    out.extend_from_slice(&(path.len() as u32).to_le_bytes());
+    out.extend_from_slice(path.as_bytes());
+    out
+}
+
+fn decode_step(key: &[u8], b: &[u8]) -> Result<StepRecord, StoreError> {
+    let corrupt = |msg: &str| StoreError::Corrupt { tree: "steps", key: show(key), msg: msg.to_string() };
+    let (&version, mut rest) = b.split_first().ok_or_else(|| corrupt("empty record"))?;
+    if version as u32 != SCHEMA {
+        return Err(StoreError::Version { tree: "steps", key: show(key), found: version as u32, expected: SCHEMA });
+    }
+    let mut take = |n: usize| -> Result<&[u8], StoreError> {
+        if rest.len() < n {
+            return Err(corrupt("record too short"));
+        }
+        let (head, tail) = rest.split_at(n);
+        rest = tail;
+        Ok(head)
+    };
+    let n = u32::from_le_bytes(take(4)?.try_into().expect("4 bytes")) as usize;
+    let latents = take(4 * n)?.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect();
+    let size = u64::from_le_bytes(take(8)?.try_into().expect("8 bytes"));
+    let mtime_ns = i64::from_le_bytes(take(8)?.try_into().expect("8 bytes"));
+    let len = u32::from_le_bytes(take(4)?.try_into().expect("4 bytes")) as usize;
+    let source = PathBuf::from(String::from_utf8_lossy(take(len)?).into_owned());
+    Ok(StepRecord { latents, size, mtime_ns, source })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn step(v: f32) -> StepRecord {
+        StepRecord {
+            latents: vec![v, -v, 0.5],
+            size: 120,
+            mtime_ns: -7,
+            source: PathBuf::from("/r/run-1/rail/step-002.obj"),
+        }
+    }
+
+    fn component() -> ComponentRecord {
+        ComponentRecord {
+            name: "rail".into(),
+            reference: PathBuf::from("/r/run-0/rail/step-000.obj"),
+            level: 1,
+            base_positions: vec![[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
+            base_faces: vec![[0, 1, 2]],
+            rest_positions: vec![[0.0; 3]; 6],
+            rest_faces: vec![[0, 3, 5], [3, 1, 4], [5, 4, 2], [3, 4, 5]],
+            map: Some(vec![1, 2, 3]),
+            frame: Frame { centre: [0.5, 0.5, 0.0], scale: 2.0 },
+            created: 1,
+        }
+    }
+
+    #[test]
+    fn records_round_trip_and_survive_reopening() {
+        let dir = tempfile::tempdir().unwrap();
+        {
+            let s = Store::open(dir.path()).unwrap();
+            s.put_component(&component()).unwrap();
+            s.put_run("rail", &RunRecord { name: "run-1".into(), finished: false, branch: None, distance: None })
+                .unwrap();
+            assert!(s.put_step("rail", "run-1", 2, &step(1.0)).unwrap());
+            assert!(s.put_step("rail", "run-1", 10, &step(2.0)).unwrap());
+            assert!(s.put_step("rail", "run-10", 0, &step(3.0)).unwrap());
+            s.put_analysis("rail", &serde_json::json!({"branches": 2})).unwrap();
+            s.flush().unwrap();
+        }
+        let s = Store::open(dir.path()).unwrap();
+        assert_eq!(s.component("rail").unwrap().unwrap(), component());
+        assert_eq!(s.component_names().unwrap(), vec!["rail"]);
+        assert!(s.component("beam").unwrap().is_none());
+        assert_eq!(s.runs("rail").unwrap().len(), 1);
+        // Steps of one run only (not run-10), in numeric order.
+        let steps = s.steps("rail", "run-1").unwrap();
+        assert_eq!(steps.iter().map(|(k, _)| *k).collect::<Vec<_>>(), vec![2, 10]);
+        assert_eq!(steps[0].1, step(1.0));
+        assert_eq!(s.num_steps(), 3);
+        assert_eq!(s.analysis("rail").unwrap().unwrap()["branches"], 2);
+    }
+
+    #[test]
+    fn a_step_is_stored_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = Store::open(dir.path()).unwrap();
+        assert!(!s.has_step("rail", "r", 4).unwrap());
+        assert!(s.put_step("rail", "r", 4, &step(1.0)).unwrap());
+        assert!(!s.put_step("rail", "r", 4, &step(9.0)).unwrap());
+        assert!(s.has_step("rail", "r", 4).unwrap());
+        assert_eq!(s.steps("rail", "r").unwrap()[0].1, step(1.0));
+    }
+
+    #[test]
+    fn alerts_get_ascending_ids() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = Store::open(dir.path()).unwrap();
+        let a = Alert {
+            id: 0,
+            time: 5,
+            component: "rail".into(),
+            run: "run-7".into(),
+            window: [8, 19],
+            distance: 4.2,
+            patches: vec![(3, [0.1, 0.2, 0.3], 2.5)],
+            message: "new branch".into(),
+        };
+        let (x, y) = (s.push_alert(&a).unwrap(), s.push_alert(&a).unwrap());
+        assert!(y.id > x.id);
+        assert_eq!(s.alerts().unwrap(), vec![x, y]);
+    }
+
+    #[test]
+    fn other_schema_versions_are_detected_not_misread() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = Store::open(dir.path()).unwrap();
+        s.components.insert("old", br#"{"v": 0, "record": {}}"#.to_vec()).unwrap();
+        let err = s.component("old").unwrap_err().to_string();
+        assert!(err.contains("components/old") && err.contains("schema version 0"), "{err}");
+        let mut bytes = encode_step(&step(1.0));
+        bytes[0] = 9;
+        s.steps.insert(step_key("rail", "r", 1), bytes.clone()).unwrap();
+        assert!(matches!(s.steps("rail", "r"), Err(StoreError::Version { found: 9, .. })));
+        bytes[0] = SCHEMA as u8;
+        bytes.truncate(10);
+        s.steps.insert(step_key("rail", "r", 1), bytes).unwrap();
+        assert!(s.steps("rail", "r").unwrap_err().to_string().contains("too short"));
+    }
+
+    #[test]
+    fn a_second_open_of_the_same_store_is_an_error_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let _s = Store::open(dir.path()).unwrap();
+        let err = Store::open(dir.path()).err().expect("locked").to_string();
+        assert!(err.contains(&dir.path().display().to_string()), "{err}");
+    }
+}
