@@ -10,6 +10,8 @@
 //! - [`campaign`]: solver output on disk (runs, components, steps).
 //! - [`config`]: the daemon's configuration file, its defaults and validation.
 //! - [`component`]: one component prepared for encoding (remesh once, frame).
+//! - [`daemon`]: the long-running service: watching solver output, ingest,
+//!   store and HTTP API.
 //! - [`mesh`]: triangle meshes, their adjacency, OBJ / PLY / VTK files.
 //! - [`model`]: the spectral CoSMA network (candle), losses and training.
 //! - [`store`]: the daemon's sled store (components, runs, latents, alerts).
@@ -29,6 +31,7 @@ pub mod campaign;
 pub mod cli;
 pub mod component;
 pub mod config;
+pub mod daemon;
 pub mod example;
 pub mod gallop;
 pub mod mesh;
