@@ -1,9 +1,10 @@
 //! Does a run open a new deformation branch? The run is compared with the
-//! branches of all *other* runs: its late-window summary is projected into
-//! their branch space and measured in branch radii from the nearest branch
-//! centre. Beyond `threshold` radii it falls in no existing branch, and the
-//! report says from which step it departs and on which patches it differs
-//! most — what the daemon's alert shows an engineer.
+//! branches of all *other* runs: patch by patch, its late-window summary is
+//! measured against each branch's mean in that branch's spread, and the RMS
+//! over patches is its distance (about 1 for a run like the others). Beyond
+//! `threshold` it falls in no existing branch, and the report says from
+//! which step it departs and on which patches it differs most — what the
+//! daemon's alert shows an engineer.
 
 use super::branches::{find_branches, run_summaries, BranchOptions};
 use super::{AnalysisError, Embeddings};
@@ -14,8 +15,9 @@ use serde::Serialize;
 pub struct Novelty {
     /// The run (index into the embeddings).
     pub run: usize,
-    /// Distance of its late-window summary to the nearest branch centre,
-    /// in that branch's radii.
+    /// Distance of its late-window summary to the nearest branch: the RMS
+    /// over patches of each patch's distance in that branch's spread of it
+    /// (about 1 for a run like the others).
     pub distance: f64,
     /// The nearest branch (numbered among the other runs' branches).
     pub nearest: usize,
@@ -47,73 +49,78 @@ pub fn novelty(
     }
     let rest = emb.subset(&others);
     let branches = find_branches(&rest, opts)?;
-    let Some(projection) = &branches.projection else { return Ok(None) };
     let me = emb.subset(&[r]);
-    let summary = projection.project(run_summaries(&me, opts.window).view())?;
-    let (mut nearest, mut distance) = (0, f64::INFINITY);
+    let (others_x, mine) = (run_summaries(&rest, opts.window), run_summaries(&me, opts.window));
+    let (patches, lat) = (emb.patches(), emb.latent());
+    let to_f32 = |row: ndarray::ArrayView1<f64>| row.iter().map(|&v| v as f32).collect::<Vec<f32>>();
+    let mine: Vec<f32> = to_f32(mine.row(0));
+    let (mut nearest, mut distance, mut per_patch) = (0, f64::INFINITY, Vec::new());
+    let mut members_of = Vec::new();
     for b in 0..branches.count {
-        let d = summary.row(0).iter().zip(branches.centres.row(b)).map(|(p, q)| (p - q).powi(2)).sum::<f64>().sqrt()
-            / branches.radius[b];
+        let members: Vec<usize> = (0..rest.runs().len()).filter(|&i| branches.labels[i] == b).collect();
+        let rows: Vec<Vec<f32>> = members.iter().map(|&m| to_f32(others_x.row(m))).collect();
+        let views: Vec<&[f32]> = rows.iter().map(Vec::as_slice).collect();
+        let (d, z) = standardised(&views, &mine, patches, lat);
         if d < distance {
-            (nearest, distance) = (b, d);
+            (nearest, distance, per_patch) = (b, d, z);
         }
+        members_of.push(members);
     }
     if distance <= threshold {
         return Ok(None);
     }
-    let members: Vec<usize> = (0..rest.runs().len()).filter(|&i| branches.labels[i] == nearest).collect();
+    let members = members_of.swap_remove(nearest);
 
-    // Departure: per step index, the run's distance from the members' mean
-    // at that index, in the members' spread there (steps aligned by index).
-    let w = emb.width();
+    // Departure: per step index, the same measure against the members'
+    // steps of that index (steps aligned by index).
     let steps = emb.runs()[r].steps.len();
-    let mut away = Vec::with_capacity(steps);
-    for s in 0..steps {
-        let at: Vec<&[f32]> =
-            members.iter().filter(|&&m| s < rest.runs()[m].steps.len()).map(|&m| rest.shape(m, s)).collect();
-        if at.is_empty() {
-            away.push(f64::INFINITY);
-            continue;
-        }
-        let k = at.len() as f64;
-        let mean: Vec<f64> = (0..w).map(|j| at.iter().map(|x| x[j] as f64).sum::<f64>() / k).collect();
-        let d2 = |x: &[f32]| x.iter().zip(&mean).map(|(a, b)| (*a as f64 - b).powi(2)).sum::<f64>();
-        let spread = (at.iter().map(|x| d2(x)).sum::<f64>() / k).sqrt();
-        let mine = d2(emb.shape(r, s)).sqrt();
-        // A floor keeps identical early steps (spread 0) from dividing by 0.
-        away.push(mine / spread.max(1e-9 * (1.0 + mine)));
-    }
+    let away: Vec<f64> = (0..steps)
+        .map(|s| {
+            let at: Vec<&[f32]> =
+                members.iter().filter(|&&m| s < rest.runs()[m].steps.len()).map(|&m| rest.shape(m, s)).collect();
+            if at.len() < 2 {
+                return f64::INFINITY;
+            }
+            standardised(&at, emb.shape(r, s), patches, lat).0
+        })
+        .collect();
     let last = steps.saturating_sub(1);
     let mut first = last;
     while first > 0 && away[first - 1] > threshold {
         first -= 1;
     }
-
-    // Patches: the run's late-window mean latent against the members'.
-    let lat = emb.latent();
-    let mut scored: Vec<(usize, f64)> = (0..emb.patches())
-        .map(|p| {
-            let mean_of = |e: &Embeddings, run: usize| -> Vec<f64> {
-                let win = e.late_window(run, opts.window);
-                let k = win.len() as f64;
-                let mut m = vec![0.0; lat];
-                for s in win {
-                    m.iter_mut().zip(e.patch(run, s, p)).for_each(|(a, &v)| *a += v as f64 / k);
-                }
-                m
-            };
-            let ms: Vec<Vec<f64>> = members.iter().map(|&m| mean_of(&rest, m)).collect();
-            let k = ms.len() as f64;
-            let centre: Vec<f64> = (0..lat).map(|j| ms.iter().map(|v| v[j]).sum::<f64>() / k).collect();
-            let d = |v: &[f64]| v.iter().zip(&centre).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt();
-            let spread = (ms.iter().map(|v| d(v).powi(2)).sum::<f64>() / k).sqrt();
-            let mine = d(&mean_of(&me, 0));
-            (p, mine / spread.max(1e-9 * (1.0 + mine)))
-        })
-        .collect();
+    let mut scored: Vec<(usize, f64)> = per_patch.into_iter().enumerate().collect();
     scored.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
     scored.truncate(top_patches);
     Ok(Some(Novelty { run: r, distance, nearest, window: [first, last], patches: scored }))
+}
+
+/// How far `x` (a shape embedding) is from the `members`, patch by patch:
+/// each patch's distance from the members' mean of that patch, in the
+/// members' RMS spread of that patch, and the RMS of those over patches.
+///
+/// Standardising by patch matters: a new branch is a few patches far
+/// outside their usual spread, which a plain distance over the whole
+/// embedding dilutes among the many patches that vary from run to run
+/// anyway. Spreads are floored at a tenth of the median patch spread, so
+/// patches that never move (spread ~0) cannot turn rounding into an alarm.
+fn standardised(members: &[&[f32]], x: &[f32], patches: usize, lat: usize) -> (f64, Vec<f64>) {
+    let k = members.len().max(1) as f64;
+    let mut dist = Vec::with_capacity(patches);
+    let mut spread = Vec::with_capacity(patches);
+    for p in 0..patches {
+        let range = p * lat..(p + 1) * lat;
+        let centre: Vec<f64> = range.clone().map(|j| members.iter().map(|m| m[j] as f64).sum::<f64>() / k).collect();
+        let d2 = |v: &[f32]| v[range.clone()].iter().zip(&centre).map(|(a, c)| (*a as f64 - c).powi(2)).sum::<f64>();
+        spread.push((members.iter().map(|m| d2(m)).sum::<f64>() / k).sqrt());
+        dist.push(d2(x).sqrt());
+    }
+    let mut sorted = spread.clone();
+    sorted.sort_by(f64::total_cmp);
+    let floor = (0.1 * sorted.get(sorted.len() / 2).copied().unwrap_or(0.0)).max(1e-12);
+    let z: Vec<f64> = dist.iter().zip(&spread).map(|(d, s)| d / s.max(floor)).collect();
+    let rms = (z.iter().map(|v| v * v).sum::<f64>() / z.len().max(1) as f64).sqrt();
+    (rms, z)
 }
 
 #[cfg(test)]

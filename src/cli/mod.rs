@@ -16,6 +16,7 @@ mod analyze;
 mod example_cmd;
 mod network;
 mod remesh;
+mod serve;
 mod validate;
 pub use network::{DataArgs, Schedule, TrainArgs};
 
@@ -88,6 +89,14 @@ pub enum Command {
         /// Output mesh.
         #[arg(long, short)]
         out: PathBuf,
+    },
+    /// Run the daemon: watch the configured roots, remesh each component
+    /// once, encode and store every new timestep, update branches and
+    /// scores as runs finish and raise alerts, until SIGINT or SIGTERM.
+    Serve {
+        /// Configuration file.
+        #[arg(long, default_value = "config/default.toml")]
+        config: PathBuf,
     },
     /// Time the hot paths and print the figures.
     Bench {
@@ -383,6 +392,7 @@ pub fn run(cli: Cli) -> Result<()> {
         }
         Command::Transfer { dir, step, out } => remesh::transfer(&dir, &step, &out),
         Command::Analyze(args) => analyze::analyze(&args),
+        Command::Serve { config } => serve::run(&config),
         Command::Interpolate { a, b, base, model, t, out } => analyze::interpolate(&a, &b, &base, &model, t, &out),
         Command::Validate { config, json } => validate::run(&config, json),
     }

@@ -2,5 +2,9 @@
 //! encodes each timestep, the store, and the HTTP API.
 //!
 //! - [`watch`]: finds every complete timestep file exactly once.
+//! - [`pipeline`]: parse, remesh once, transfer, encode in batches, store.
+//! - [`service`]: watcher + pipeline + analysis as runs finish, one shutdown.
 
+pub mod pipeline;
+pub mod service;
 pub mod watch;

@@ -614,8 +614,21 @@ impl Campaign {
         // Round-robin labels, shuffled: balanced to within one run per branch.
         let mut labels: Vec<usize> = (0..spec.runs).map(|r| r % spec.branches).collect();
         labels.shuffle(&mut StdRng::seed_from_u64(derive_seed(spec.seed, 3, 0)));
-        let params: Vec<RunParams> =
-            labels.iter().enumerate().map(|(r, &b)| RunParams::draw(spec.seed, r, spec.steps, b)).collect();
+        // One branch means no instability at all (not every run denting the
+        // same way); the noise is drawn all the same, so a campaign with
+        // and one without the instability differ only by the dent.
+        let params: Vec<RunParams> = labels
+            .iter()
+            .enumerate()
+            .map(|(r, &b)| {
+                let p = RunParams::draw(spec.seed, r, spec.steps, b);
+                if spec.branches == 1 {
+                    RunParams { dent_amplitude: 0.0, ..p }
+                } else {
+                    p
+                }
+            })
+            .collect();
         let runs = params
             .iter()
             .enumerate()
@@ -1018,9 +1031,25 @@ mod tests {
         let one = Campaign::new(&CampaignSpec { branches: 1, ..small() }).unwrap();
         assert!(one.runs().iter().all(|r| r.branch["rail"] == 0 && r.onset.is_empty()));
         assert!(one.components()[RAIL].region.is_none());
-        let p = one.params[0];
-        let moved_by_dent = one.tubes[RAIL].material.iter().any(|&m| dent_displacement(p.branch, 0.0, m) != [0.0; 3]);
-        assert!(!moved_by_dent);
+        // No dent in any run: the same seed with two branches differs from
+        // it only inside the region's reach (regression: with one branch
+        // every run used to dent outward).
+        let two = Campaign::new(&CampaignSpec { branches: 2, ..small() }).unwrap();
+        let region = two.components()[RAIL].region.clone().unwrap();
+        let last = small().steps - 1;
+        for r in 0..one.runs().len() {
+            assert_eq!(dent_growth(&one.params[r], last, small().steps), 0.0);
+            let (a, b) = (one.positions(r, RAIL, last), two.positions(r, RAIL, last));
+            let rest = &one.components()[RAIL].rest.positions;
+            let mut differs = false;
+            for v in 0..a.len() {
+                if a[v] != b[v] {
+                    differs = true;
+                    assert!(region.distance(rest[v]) <= region.influence, "vertex {v} moved outside the region");
+                }
+            }
+            assert!(differs, "run {r}: the two-branch campaign has no dent");
+        }
     }
 
     /// The rail vertex nearest to the centre of the region.

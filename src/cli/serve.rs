@@ -1,0 +1,50 @@
+//! `cosma serve`: runs the daemon until SIGINT or SIGTERM.
+
+use crate::config::Config;
+use crate::daemon::service::{serve, Counters};
+use anyhow::{Context, Result};
+use std::path::Path;
+use std::sync::Arc;
+
+/// `cosma serve --config FILE`.
+pub fn run(config: &Path) -> Result<()> {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+    let cfg = Config::load(config)?;
+    for w in &cfg.warnings {
+        tracing::warn!("{}: {w}", config.display());
+    }
+    let (stop_tx, stop_rx) = crossbeam::channel::bounded::<()>(1);
+    // Signals are waited for on a small runtime of their own: the service
+    // itself is threads. The first signal asks for a clean stop (finish the
+    // timesteps in flight); a second one quits at once.
+    std::thread::spawn(move || {
+        let Ok(rt) = tokio::runtime::Builder::new_current_thread().enable_all().build() else { return };
+        rt.block_on(async {
+            let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                _ = async { match term.as_mut() { Some(t) => { t.recv().await; } None => std::future::pending().await } } => {}
+            }
+        });
+        let _ = stop_tx.send(());
+        rt.block_on(async {
+            let _ = tokio::signal::ctrl_c().await;
+        });
+        eprintln!("cosma: second signal, quitting without finishing");
+        std::process::exit(130);
+    });
+    tracing::info!(
+        "watching {} for {}; store {}",
+        cfg.watch.roots.iter().map(|r| r.display().to_string()).collect::<Vec<_>>().join(", "),
+        cfg.watch.layout.pattern,
+        cfg.store.path.display()
+    );
+    let summary = serve(&cfg, stop_rx, Arc::new(Counters::default()), |_| {}).context("serving")?;
+    println!(
+        "cosma serve stopped: {} timesteps stored, {} failed, {} duplicates skipped, {} runs finished, {} alerts",
+        summary.ingested, summary.failed, summary.duplicates, summary.runs_finished, summary.alerts
+    );
+    Ok(())
+}

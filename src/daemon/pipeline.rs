@@ -1,0 +1,466 @@
+//! The ingest pipeline: watcher events → parse (worker threads) →
+//! component (remeshed once, stored, reused by every run) → transfer and
+//! encode in batches → store.
+//!
+//! Stages are threads joined by **bounded** crossbeam channels. A full
+//! channel blocks the stage that sends into it, so a slow encoder slows the
+//! parsers, which stop taking events from the watcher, whose own send then
+//! blocks: backpressure reaches the file system instead of memory growing.
+//! CPU work (parsing, remeshing, encoding) never runs on the async reactor
+//! that serves HTTP.
+//!
+//! Shutdown: when the watcher is stopped its sender is dropped; the
+//! dispatcher sees the channel disconnect and drops the parse queue, the
+//! parsers finish the files they hold and exit, and the encoder drains what
+//! is left, encodes and stores the partial batches, flushes the store and
+//! exits. Nothing in flight is lost: a file is either stored (and flushed)
+//! or it was never reported as ingested, and the next start finds it again
+//! (the watcher skips steps the store already holds, so none is doubled).
+
+use super::watch::{StepEvent, WatchEvent};
+use crate::component::Component;
+use crate::mesh::{io, TriMesh};
+use crate::model::codec::MeshCodec;
+use crate::model::train::load_model;
+use crate::semireg::{ingest, RemeshOptions, TransferMap};
+use crate::store::{ComponentRecord, RunRecord, StepRecord, Store};
+use crossbeam::channel::{bounded, Receiver, RecvTimeoutError, Sender};
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// How the pipeline runs.
+#[derive(Debug, Clone)]
+pub struct PipelineOptions {
+    /// Model file (safetensors + sidecar).
+    pub model: PathBuf,
+    /// Threads of the network's dense products.
+    pub threads: usize,
+    /// How a new component is remeshed (level is taken from the model).
+    pub remesh: RemeshOptions,
+    /// Timesteps per encode batch.
+    pub batch: usize,
+    /// Parse worker threads.
+    pub workers: usize,
+    /// Capacity of each channel between stages.
+    pub queue_depth: usize,
+}
+
+/// What the pipeline did, for logs, metrics and tests.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Report {
+    /// A component was prepared: remeshed now, or loaded from the store.
+    ComponentReady {
+        /// Component name.
+        component: String,
+        /// Patches of its semi-regular structure.
+        patches: usize,
+        /// True if it was remeshed now (first sight), false if loaded.
+        remeshed: bool,
+        /// Time it took.
+        seconds: f64,
+    },
+    /// A timestep was encoded and stored.
+    Ingested {
+        /// Component.
+        component: String,
+        /// Run.
+        run: String,
+        /// Step number.
+        step: u64,
+        /// Seconds from the file's arrival in the pipeline to its storage.
+        latency: f64,
+    },
+    /// A timestep was already in the store (reported twice); nothing done.
+    Duplicate {
+        /// The file.
+        path: PathBuf,
+    },
+    /// A timestep could not be ingested; the daemon goes on.
+    Failed {
+        /// The file.
+        path: PathBuf,
+        /// Why, for a human.
+        error: String,
+    },
+    /// Every reported step of a finished run is through the pipeline.
+    RunComplete {
+        /// Run.
+        run: String,
+        /// Components it had, with the steps stored for each.
+        components: Vec<(String, usize)>,
+    },
+    /// Something the watcher noticed.
+    Problem {
+        /// The path concerned.
+        path: PathBuf,
+        /// What is odd.
+        message: String,
+    },
+}
+
+/// Why the pipeline could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum PipelineError {
+    /// The model could not be loaded.
+    #[error("model {}: {msg}", path.display())]
+    Model {
+        /// The model file.
+        path: PathBuf,
+        /// What went wrong.
+        msg: String,
+    },
+}
+
+enum Parsed {
+    Mesh(StepEvent, TriMesh, Instant),
+    Failed(StepEvent, String),
+    Finished { run: String, expected: usize },
+    Problem(PathBuf, String),
+}
+
+/// The running pipeline's threads.
+pub struct Pipeline {
+    threads: Vec<JoinHandle<()>>,
+}
+
+impl Pipeline {
+    /// Loads the model and starts the stages. Returns once the model is
+    /// loaded (a bad model file is an error here, not a dead thread).
+    pub fn start(
+        store: Arc<Store>,
+        opts: PipelineOptions,
+        events: Receiver<WatchEvent>,
+        reports: Sender<Report>,
+    ) -> Result<Pipeline, PipelineError> {
+        let depth = opts.queue_depth.max(1);
+        let (parse_tx, parse_rx) = bounded::<StepEvent>(depth);
+        let (parsed_tx, parsed_rx) = bounded::<Parsed>(depth);
+        let mut threads = Vec::new();
+
+        // Dispatcher: counts each run's steps, so the encoder knows when a
+        // finished run is complete (parsers reorder files).
+        let tx = parsed_tx.clone();
+        threads.push(std::thread::spawn(move || {
+            let mut steps_of: HashMap<String, usize> = HashMap::new();
+            for ev in events {
+                let ok = match ev {
+                    WatchEvent::Step(s) => {
+                        *steps_of.entry(s.run.clone()).or_default() += 1;
+                        parse_tx.send(s).is_ok()
+                    }
+                    WatchEvent::RunFinished { run, .. } => {
+                        let expected = steps_of.get(&run).copied().unwrap_or(0);
+                        tx.send(Parsed::Finished { run, expected }).is_ok()
+                    }
+                    WatchEvent::Problem { path, message } => tx.send(Parsed::Problem(path, message)).is_ok(),
+                };
+                if !ok {
+                    break; // the encoder is gone: nothing left to feed
+                }
+            }
+        }));
+        for _ in 0..opts.workers.max(1) {
+            let (rx, tx) = (parse_rx.clone(), parsed_tx.clone());
+            threads.push(std::thread::spawn(move || {
+                for ev in rx {
+                    let t = Instant::now();
+                    let msg = match io::read_mesh(&ev.path) {
+                        Ok(mesh) => Parsed::Mesh(ev, mesh, t),
+                        Err(e) => Parsed::Failed(ev, e.to_string()),
+                    };
+                    if tx.send(msg).is_err() {
+                        break;
+                    }
+                }
+            }));
+        }
+        drop((parse_rx, parsed_tx));
+
+        let (ready_tx, ready_rx) = bounded::<Result<(), PipelineError>>(1);
+        threads.push(std::thread::spawn(move || {
+            let model = match load_model(&opts.model, opts.threads.max(1)) {
+                Ok((m, _, _)) => {
+                    let _ = ready_tx.send(Ok(()));
+                    m
+                }
+                Err(e) => {
+                    let _ = ready_tx.send(Err(PipelineError::Model { path: opts.model.clone(), msg: e.to_string() }));
+                    return;
+                }
+            };
+            Encoder::new(&model, &store, &opts, &reports).run(parsed_rx);
+        }));
+        match ready_rx.recv() {
+            Ok(Ok(())) => Ok(Pipeline { threads }),
+            Ok(Err(e)) => Err(e),
+            Err(_) => {
+                Err(PipelineError::Model { path: PathBuf::new(), msg: "the encoder thread died while loading".into() })
+            }
+        }
+    }
+
+    /// Waits until every stage has drained and exited (after the event
+    /// sender was dropped).
+    pub fn join(self) {
+        for t in self.threads {
+            let _ = t.join();
+        }
+    }
+}
+
+/// A component's state in the encoder: its structure, its codec and the
+/// batch being filled.
+struct Live<'m> {
+    component: Component,
+    codec: MeshCodec<'m>,
+    pending: Vec<(StepEvent, Vec<f32>, Instant)>,
+}
+
+struct Encoder<'a> {
+    model: &'a crate::model::Cosma,
+    store: &'a Store,
+    opts: &'a PipelineOptions,
+    reports: &'a Sender<Report>,
+    live: HashMap<String, Live<'a>>,
+    /// Steps through the pipeline (stored, duplicate or failed) per run.
+    done: HashMap<String, usize>,
+    /// Finished runs waiting for their last steps: run → expected count.
+    waiting: HashMap<String, usize>,
+    scratch: Vec<[f64; 3]>,
+}
+
+impl<'a> Encoder<'a> {
+    fn new(
+        model: &'a crate::model::Cosma,
+        store: &'a Store,
+        opts: &'a PipelineOptions,
+        reports: &'a Sender<Report>,
+    ) -> Self {
+        Encoder {
+            model,
+            store,
+            opts,
+            reports,
+            live: HashMap::new(),
+            done: HashMap::new(),
+            waiting: HashMap::new(),
+            scratch: Vec::new(),
+        }
+    }
+
+    fn report(&self, r: Report) {
+        // Nobody listening (tests that do not care) is fine.
+        let _ = self.reports.send(r);
+    }
+
+    fn run(mut self, rx: Receiver<Parsed>) {
+        loop {
+            match rx.recv_timeout(Duration::from_millis(50)) {
+                Ok(Parsed::Mesh(ev, mesh, t)) => self.accept(ev, mesh, t),
+                Ok(Parsed::Failed(ev, error)) => self.fail(ev, error),
+                Ok(Parsed::Finished { run, expected }) => {
+                    self.waiting.insert(run, expected);
+                    self.flush_all();
+                    self.check_finished();
+                }
+                Ok(Parsed::Problem(path, message)) => self.report(Report::Problem { path, message }),
+                // Idle: do not keep a half batch waiting for more files.
+                Err(RecvTimeoutError::Timeout) => {
+                    self.flush_all();
+                    self.check_finished();
+                }
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+        }
+        self.flush_all();
+        self.check_finished();
+        if let Err(e) = self.store.flush() {
+            self.report(Report::Problem { path: PathBuf::new(), message: format!("final flush: {e}") });
+        }
+    }
+
+    fn fail(&mut self, ev: StepEvent, error: String) {
+        *self.done.entry(ev.run.clone()).or_default() += 1;
+        self.report(Report::Failed { path: ev.path, error });
+    }
+
+    /// The component of `name`: live, else from the store, else remeshed
+    /// from this mesh (the first timestep seen of it is the reference).
+    fn prepare(&mut self, name: &str, mesh: &TriMesh, path: &std::path::Path) -> Result<(), String> {
+        if self.live.contains_key(name) {
+            return Ok(());
+        }
+        let t = Instant::now();
+        let level = self.model.config().level;
+        let (component, remeshed) = match self.store.component(name).map_err(|e| e.to_string())? {
+            Some(rec) => (from_record(&rec)?, false),
+            None => {
+                let opts = RemeshOptions { level, ..self.opts.remesh.clone() };
+                let (c, _) = Component::remesh(mesh, &opts).map_err(|e| format!("remeshing the reference: {e}"))?;
+                let rec = ComponentRecord {
+                    name: name.to_string(),
+                    reference: path.to_path_buf(),
+                    level,
+                    base_positions: c.base.positions.clone(),
+                    base_faces: c.base.faces.clone(),
+                    rest_positions: c.rest.positions.clone(),
+                    rest_faces: c.rest.faces.clone(),
+                    map: c.map.as_ref().map(TransferMap::to_bytes),
+                    frame: c.frame,
+                    created: std::time::SystemTime::now()
+                        .duration_since(std::time::UNIX_EPOCH)
+                        .map_or(0, |d| d.as_secs()),
+                };
+                self.store.put_component(&rec).map_err(|e| e.to_string())?;
+                self.store.flush().map_err(|e| e.to_string())?;
+                (c, true)
+            }
+        };
+        let codec = MeshCodec::new(self.model, &component.semireg).map_err(|e| e.to_string())?;
+        let patches = codec.num_patches();
+        self.live.insert(name.to_string(), Live { component, codec, pending: Vec::new() });
+        self.report(Report::ComponentReady {
+            component: name.to_string(),
+            patches,
+            remeshed,
+            seconds: t.elapsed().as_secs_f64(),
+        });
+        Ok(())
+    }
+
+    fn accept(&mut self, ev: StepEvent, mesh: TriMesh, t: Instant) {
+        if let Err(e) = self.prepare(&ev.component, &mesh, &ev.path) {
+            return self.fail(ev, e);
+        }
+        let live = self.live.get_mut(&ev.component).expect("prepared");
+        let mut positions = Vec::new();
+        match live.component.network_positions(&mesh, &mut self.scratch, &mut positions) {
+            Ok(()) => live.pending.push((ev.clone(), positions, t)),
+            // A run whose mesh has other connectivity than the reference:
+            // mapping it onto the template by closest-point projection is
+            // not built yet, so it is reported and left out.
+            Err(e) => return self.fail(ev, format!("does not fit the component's reference mesh: {e}")),
+        }
+        if live.pending.len() >= self.opts.batch.max(1) {
+            let name = ev.component.clone();
+            self.flush(&name);
+        }
+    }
+
+    fn flush_all(&mut self) {
+        let names: Vec<String> =
+            self.live.iter().filter(|(_, l)| !l.pending.is_empty()).map(|(n, _)| n.clone()).collect();
+        for n in names {
+            self.flush(&n);
+        }
+    }
+
+    /// Encodes and stores one component's pending batch, then flushes the
+    /// store: only a flushed step counts as ingested across a crash.
+    fn flush(&mut self, name: &str) {
+        let Some(live) = self.live.get_mut(name) else { return };
+        let batch = std::mem::take(&mut live.pending);
+        if batch.is_empty() {
+            return;
+        }
+        let views: Vec<&[f32]> = batch.iter().map(|(_, p, _)| p.as_slice()).collect();
+        let encoded = live.codec.encode_batch(&views);
+        let mut reports = Vec::with_capacity(batch.len());
+        match encoded {
+            Ok(encs) => {
+                for ((ev, _, t), enc) in batch.into_iter().zip(encs) {
+                    let rec = StepRecord {
+                        latents: enc.latents,
+                        size: ev.size,
+                        mtime_ns: ev.mtime.duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as i64),
+                        source: ev.path.clone(),
+                    };
+                    let r = match self.store.put_step(&ev.component, &ev.run, ev.step, &rec) {
+                        Ok(true) => Report::Ingested {
+                            component: ev.component.clone(),
+                            run: ev.run.clone(),
+                            step: ev.step,
+                            latency: t.elapsed().as_secs_f64(),
+                        },
+                        Ok(false) => Report::Duplicate { path: ev.path.clone() },
+                        Err(e) => Report::Failed { path: ev.path.clone(), error: e.to_string() },
+                    };
+                    if self.store.run(&ev.component, &ev.run).ok().flatten().is_none() {
+                        let run = RunRecord { name: ev.run.clone(), finished: false, branch: None, distance: None };
+                        let _ = self.store.put_run(&ev.component, &run);
+                    }
+                    *self.done.entry(ev.run.clone()).or_default() += 1;
+                    reports.push(r);
+                }
+            }
+            Err(e) => {
+                for (ev, _, _) in batch {
+                    *self.done.entry(ev.run.clone()).or_default() += 1;
+                    reports.push(Report::Failed { path: ev.path, error: format!("encoding: {e}") });
+                }
+            }
+        }
+        if let Err(e) = self.store.flush() {
+            reports.push(Report::Problem { path: PathBuf::new(), message: format!("store flush: {e}") });
+        }
+        for r in reports {
+            self.report(r);
+        }
+    }
+
+    /// Finished runs whose reported steps are all through: mark them
+    /// finished in the store and report them.
+    fn check_finished(&mut self) {
+        let ready: Vec<String> = self
+            .waiting
+            .iter()
+            .filter(|(run, &expected)| self.done.get(*run).copied().unwrap_or(0) >= expected)
+            .map(|(run, _)| run.clone())
+            .collect();
+        for run in ready {
+            self.waiting.remove(&run);
+            let mut components = Vec::new();
+            let names: Vec<String> = self.store.component_names().unwrap_or_default();
+            for c in names {
+                let steps = self.store.steps(&c, &run).map(|s| s.len()).unwrap_or(0);
+                if steps == 0 {
+                    continue;
+                }
+                let mut rec = self.store.run(&c, &run).ok().flatten().unwrap_or(RunRecord {
+                    name: run.clone(),
+                    finished: false,
+                    branch: None,
+                    distance: None,
+                });
+                if rec.finished {
+                    // Finished before (a restart sees its marker again):
+                    // analysed then, not again.
+                    continue;
+                }
+                rec.finished = true;
+                let _ = self.store.put_run(&c, &rec);
+                components.push((c, steps));
+            }
+            let _ = self.store.flush();
+            if !components.is_empty() {
+                self.report(Report::RunComplete { run, components });
+            }
+        }
+    }
+}
+
+/// Rebuilds a component from its stored record.
+pub fn from_record(rec: &ComponentRecord) -> Result<Component, String> {
+    let (rest, base) = (rec.rest(), rec.base());
+    let semireg = ingest(&rest, &base, Some(rec.level)).map_err(|e| format!("stored component {}: {e}", rec.name))?;
+    let map = rec
+        .map
+        .as_deref()
+        .map(TransferMap::from_bytes)
+        .transpose()
+        .map_err(|e| format!("stored transfer map of {}: {e}", rec.name))?;
+    Ok(Component { semireg, rest, base, map, frame: rec.frame })
+}

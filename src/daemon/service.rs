@@ -1,0 +1,254 @@
+//! `cosma serve`: the watcher, the pipeline and the analysis that runs as
+//! runs finish, wired together with one shutdown path.
+//!
+//! Threads, not tasks: everything here is file system and CPU work. The
+//! watcher feeds the pipeline through a bounded channel; the pipeline's
+//! reports go to one "desk" thread that logs them, counts them and, when a
+//! run is complete, updates that component's branches and scores and
+//! checks whether the run opens a new branch (an alert). Shutdown: the
+//! caller's `stop` channel fires (SIGINT/SIGTERM in the CLI), the watcher is
+//! stopped, the pipeline drains and flushes, the desk handles the last
+//! reports and the store is closed.
+
+use super::pipeline::{from_record, Pipeline, PipelineOptions, Report};
+use super::watch::{Completion, Finished, StepKey, WatchEvent, WatchOptions, Watcher};
+use crate::analysis::{find_branches, novelty, patch_scores, BranchOptions, Embeddings, RunEmbedding, ScoreOptions};
+use crate::config::{self, Config};
+use crate::semireg::RemeshOptions;
+use crate::store::{Alert, Store, StoreError};
+use crossbeam::channel::{bounded, Receiver};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+
+/// Why the service could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    /// The store could not be opened.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// The model could not be loaded.
+    #[error(transparent)]
+    Pipeline(#[from] super::pipeline::PipelineError),
+    /// Watching could not start.
+    #[error(transparent)]
+    Watch(#[from] super::watch::WatchError),
+}
+
+/// Counters of what the service did (the future `/metrics`).
+#[derive(Debug, Default)]
+pub struct Counters {
+    /// Timesteps stored.
+    pub ingested: AtomicU64,
+    /// Timesteps that failed (bad file, wrong connectivity, ...).
+    pub failed: AtomicU64,
+    /// Timesteps reported twice (not stored again).
+    pub duplicates: AtomicU64,
+    /// Runs completed.
+    pub runs_finished: AtomicU64,
+    /// Alerts raised.
+    pub alerts: AtomicU64,
+}
+
+/// What a service run did, returned at shutdown.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Summary {
+    /// Timesteps stored.
+    pub ingested: u64,
+    /// Timesteps that failed.
+    pub failed: u64,
+    /// Duplicates skipped.
+    pub duplicates: u64,
+    /// Runs completed.
+    pub runs_finished: u64,
+    /// Alerts raised.
+    pub alerts: u64,
+}
+
+fn watch_options(cfg: &Config) -> WatchOptions {
+    WatchOptions {
+        roots: cfg.watch.roots.clone(),
+        completion: match cfg.watch.complete {
+            config::Completion::Rename => Completion::Rename,
+            config::Completion::Settle { settle } => Completion::Settle(settle),
+        },
+        finished: match &cfg.runs.finished {
+            config::Finished::Marker(m) => Finished::Marker(m.clone()),
+            config::Finished::Timeout(t) => Finished::Timeout(*t),
+        },
+        debounce: cfg.watch.debounce,
+        scan_on_start: cfg.watch.scan_on_start,
+    }
+}
+
+/// Runs the service until `stop` fires (or its sender is dropped). Every
+/// report is also passed to `on_report` (tests and the CLI's progress).
+pub fn serve(
+    cfg: &Config,
+    stop: Receiver<()>,
+    counters: Arc<Counters>,
+    mut on_report: impl FnMut(&Report) + Send,
+) -> Result<Summary, ServeError> {
+    let store = Arc::new(Store::open(&cfg.store.path)?);
+    let depth = cfg.pipeline.queue_depth.max(1);
+    let (events_tx, events_rx) = bounded::<WatchEvent>(depth);
+    let (reports_tx, reports_rx) = bounded::<Report>(depth);
+    let opts = PipelineOptions {
+        model: cfg.model.path.clone(),
+        threads: cfg.model.threads,
+        remesh: RemeshOptions {
+            level: cfg.remesh.level,
+            base_faces: cfg.remesh.base_faces,
+            crease_angle_deg: Some(cfg.remesh.crease_angle_deg).filter(|a| *a < 180.0),
+            ..RemeshOptions::default()
+        },
+        batch: cfg.model.batch,
+        workers: cfg.pipeline.workers,
+        queue_depth: depth,
+    };
+    let pipeline = Pipeline::start(store.clone(), opts, events_rx, reports_tx)?;
+    // Exactly once across restarts: the watcher never reports a step the
+    // store already holds.
+    let seen_store = store.clone();
+    let seen = Arc::new(move |k: &StepKey| seen_store.has_step(&k.component, &k.run, k.step).unwrap_or(false));
+    let watcher = Watcher::start(watch_options(cfg), seen, events_tx)?;
+
+    let analysis = cfg.analysis.clone();
+    let desk_store = store.clone();
+    let desk_counters = counters.clone();
+    std::thread::scope(|scope| {
+        let desk = scope.spawn(move || {
+            for r in reports_rx {
+                desk_report(&r, &desk_counters);
+                if let Report::RunComplete { run, components } = &r {
+                    for (component, _) in components {
+                        match update(&desk_store, component, run, &analysis) {
+                            Ok(Some(alert)) => {
+                                desk_counters.alerts.fetch_add(1, Ordering::Relaxed);
+                                tracing::warn!(component = %alert.component, run = %alert.run, "{}", alert.message);
+                            }
+                            Ok(None) => {}
+                            Err(e) => tracing::warn!(component = %component, run = %run, "analysis failed: {e}"),
+                        }
+                    }
+                }
+                on_report(&r);
+            }
+        });
+        // Either a stop signal or the stop sender going away ends serving.
+        let _ = stop.recv();
+        tracing::info!("stopping: finishing the timesteps in flight");
+        watcher.stop();
+        pipeline.join();
+        let _ = desk.join();
+    });
+    let c = &counters;
+    Ok(Summary {
+        ingested: c.ingested.load(Ordering::Relaxed),
+        failed: c.failed.load(Ordering::Relaxed),
+        duplicates: c.duplicates.load(Ordering::Relaxed),
+        runs_finished: c.runs_finished.load(Ordering::Relaxed),
+        alerts: c.alerts.load(Ordering::Relaxed),
+    })
+}
+
+fn desk_report(r: &Report, c: &Counters) {
+    match r {
+        Report::ComponentReady { component, patches, remeshed, seconds } => {
+            let how = if *remeshed { "remeshed" } else { "loaded from the store" };
+            tracing::info!(%component, patches, "component {how} in {seconds:.2} s");
+        }
+        Report::Ingested { component, run, step, latency } => {
+            c.ingested.fetch_add(1, Ordering::Relaxed);
+            tracing::debug!(%component, %run, step, "stored in {:.1} ms", latency * 1e3);
+        }
+        Report::Duplicate { path } => {
+            c.duplicates.fetch_add(1, Ordering::Relaxed);
+            tracing::debug!(path = %path.display(), "already stored");
+        }
+        Report::Failed { path, error } => {
+            c.failed.fetch_add(1, Ordering::Relaxed);
+            tracing::warn!(path = %path.display(), "not ingested: {error}");
+        }
+        Report::RunComplete { run, components } => {
+            c.runs_finished.fetch_add(1, Ordering::Relaxed);
+            tracing::info!(%run, "run finished ({} components)", components.len());
+        }
+        Report::Problem { path, message } => tracing::warn!(path = %path.display(), "{message}"),
+    }
+}
+
+/// Updates a component's branches and scores after `run` finished, and
+/// raises an alert if `run` falls in no branch of the other finished runs.
+pub fn update(store: &Store, component: &str, run: &str, cfg: &config::Analysis) -> Result<Option<Alert>, String> {
+    let err = |e: StoreError| e.to_string();
+    let Some(rec) = store.component(component).map_err(err)? else { return Ok(None) };
+    let comp = from_record(&rec)?;
+    let patches = comp.semireg.num_patches();
+    let finished: Vec<String> =
+        store.runs(component).map_err(err)?.into_iter().filter(|r| r.finished).map(|r| r.name).collect();
+    if finished.len() < cfg.min_runs.max(2) {
+        return Ok(None);
+    }
+    let mut emb: Option<Embeddings> = None;
+    for name in &finished {
+        let steps = store.steps(component, name).map_err(err)?;
+        if steps.is_empty() {
+            continue;
+        }
+        let width = steps[0].1.latents.len();
+        let e = emb.get_or_insert_with(|| Embeddings::new(patches, width / patches.max(1)));
+        let latents = steps.iter().flat_map(|(_, s)| s.latents.iter().copied()).collect();
+        let ids = steps.iter().map(|(k, _)| *k as u32).collect();
+        e.push(RunEmbedding { name: name.clone(), steps: ids, latents }).map_err(|e| e.to_string())?;
+    }
+    let Some(emb) = emb else { return Ok(None) };
+    let bopts = BranchOptions { window: cfg.window, min_separation: cfg.min_separation, ..BranchOptions::default() };
+    let idx = emb.runs().iter().position(|r| r.name == run);
+    let mut alert = None;
+    if let Some(i) = idx {
+        if let Some(n) = novelty(&emb, i, cfg.alert_distance, 5, &bopts).map_err(|e| e.to_string())? {
+            let steps = &emb.runs()[i].steps;
+            let centroids = comp.patch_centroids();
+            let patches: Vec<(usize, [f64; 3], f64)> = n.patches.iter().map(|&(p, d)| (p, centroids[p], d)).collect();
+            let message = format!(
+                "run {run} of {component} falls in no existing branch: {:.1} branch radii from the nearest, departing from step {}; most different patches {}",
+                n.distance,
+                steps[n.window[0]],
+                patches.iter().map(|(p, _, _)| p.to_string()).collect::<Vec<_>>().join(", ")
+            );
+            let a = Alert {
+                id: 0,
+                time: std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs()),
+                component: component.to_string(),
+                run: run.to_string(),
+                window: [steps[n.window[0]] as u64, steps[n.window[1]] as u64],
+                distance: n.distance,
+                patches,
+                message,
+            };
+            alert = Some(store.push_alert(&a).map_err(err)?);
+        }
+    }
+    let branches = find_branches(&emb, &bopts).map_err(|e| e.to_string())?;
+    let scores = if branches.count >= 2 {
+        patch_scores(&emb, &branches.labels, &ScoreOptions { window: cfg.window, ..ScoreOptions::default() }).ok()
+    } else {
+        None
+    };
+    for (i, r) in emb.runs().iter().enumerate() {
+        if let Some(mut rr) = store.run(component, &r.name).map_err(err)? {
+            rr.branch = Some(branches.labels[i]);
+            rr.distance = Some(branches.distance[i]);
+            store.put_run(component, &rr).map_err(err)?;
+        }
+    }
+    let value = serde_json::json!({
+        "runs": emb.runs().iter().map(|r| r.name.clone()).collect::<Vec<_>>(),
+        "branches": branches,
+        "scores": scores,
+        "headline": scores.as_ref().map(|s| s.headline()),
+    });
+    store.put_analysis(component, &value).map_err(err)?;
+    store.flush().map_err(err)?;
+    Ok(alert)
+}
