@@ -5,6 +5,7 @@
 //!
 //! # Layout
 //!
+//! - [`api`]: the daemon's HTTP API (components, scores, embedding, VTK, alerts, metrics).
 //! - [`analysis`]: PCA, deformation branches, per-patch pattern scores and
 //!   their pictures.
 //! - [`campaign`]: solver output on disk (runs, components, steps).
@@ -26,6 +27,7 @@
 #![warn(missing_docs)]
 
 pub mod analysis;
+pub mod api;
 pub mod bench;
 pub mod campaign;
 pub mod cli;

@@ -1,0 +1,603 @@
+//! The daemon's HTTP API: what the store holds (components, runs, branch
+//! analysis, per-patch scores, the shape embedding, alerts), Prometheus
+//! metrics, a VTK file of the scores for ParaView and a live stream of new
+//! alerts (server-sent events).
+//!
+//! Every endpoint except `/health` asks for `Authorization: Bearer <token>`
+//! when a token is configured. Errors are JSON `{"error": "..."}` with a
+//! status that says what went wrong: 401 (token), 404 (unknown component),
+//! 409 (the component exists but has no analysis / too few timesteps yet),
+//! 500 (the store failed).
+//!
+//! Every response carries `Connection: close`: one request per connection.
+//! The alert stream is served by [`serve`] itself on the raw connection
+//! (see [`serve`] for why), and it can only see the first request of a
+//! connection; closing after each answer keeps that true for clients that
+//! pool connections (browsers' `EventSource`). The API is low-traffic, so
+//! the cost of a new connection per request does not matter.
+
+use crate::analysis::{Embeddings, RunEmbedding};
+use crate::daemon::pipeline::from_record;
+use crate::daemon::service::Counters;
+use crate::mesh::io::write_vtk;
+use crate::mesh::{Scalars, TriMesh};
+use crate::store::{Alert, ComponentRecord, Store, StoreError};
+use axum::extract::{Path, Request, State};
+use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
+use axum::middleware::{self, Next};
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use axum::{Json, Router};
+use serde_json::{json, Value};
+use std::future::Future;
+use std::net::SocketAddr;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::{broadcast, mpsc, watch};
+
+/// What the handlers share.
+#[derive(Clone)]
+pub struct ApiState {
+    /// The daemon's store.
+    pub store: Arc<Store>,
+    /// The service's counters (for `/metrics`).
+    pub counters: Arc<Counters>,
+    /// Bearer token every endpoint but `/health` asks for; none: open.
+    pub token: Option<String>,
+    /// New alerts, as the service raises them (for `/alerts/stream`).
+    pub alerts: broadcast::Sender<Alert>,
+}
+
+/// An error answer: a status and `{"error": message}`.
+#[derive(Debug)]
+struct ApiError {
+    status: StatusCode,
+    message: String,
+}
+
+impl ApiError {
+    fn new(status: StatusCode, message: impl Into<String>) -> Self {
+        Self { status, message: message.into() }
+    }
+
+    fn internal(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::INTERNAL_SERVER_ERROR, message)
+    }
+
+    fn unknown(component: &str) -> Self {
+        Self::new(StatusCode::NOT_FOUND, format!("unknown component {component:?}"))
+    }
+
+    /// 409, not 404: the component exists, its analysis just has not run
+    /// (fewer than `min_runs` finished runs) or found no scores yet.
+    fn not_yet(message: impl Into<String>) -> Self {
+        Self::new(StatusCode::CONFLICT, message)
+    }
+}
+
+impl From<StoreError> for ApiError {
+    fn from(e: StoreError) -> Self {
+        tracing::warn!("API: {e}");
+        Self::internal(e.to_string())
+    }
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        (self.status, Json(json!({ "error": self.message }))).into_response()
+    }
+}
+
+type ApiResult<T> = Result<T, ApiError>;
+
+/// The API's routes on `state`. [`serve`] adds `/alerts/stream`; the route
+/// here only answers 503 for a stream request that was not the first on
+/// its connection (which `Connection: close` prevents).
+pub fn router(state: ApiState) -> Router {
+    let protected = Router::new()
+        .route("/metrics", get(metrics))
+        .route("/components", get(components))
+        .route("/components/{component}", get(component))
+        .route("/components/{component}/runs", get(runs))
+        .route("/components/{component}/scores", get(scores))
+        .route("/components/{component}/scores.vtk", get(scores_vtk))
+        .route("/components/{component}/embedding", get(embedding))
+        .route("/alerts", get(alerts))
+        .route("/alerts/stream", get(stream_elsewhere))
+        .route_layer(middleware::from_fn_with_state(state.clone(), auth));
+    Router::new()
+        .route("/health", get(health))
+        .merge(protected)
+        .fallback(|| async { ApiError::new(StatusCode::NOT_FOUND, "no such endpoint") })
+        .layer(middleware::from_fn(close_connection))
+        .with_state(state)
+}
+
+/// Serves the API on `listener` until `shutdown` resolves, then stops
+/// accepting, ends the alert streams and waits for the requests in flight
+/// (graceful).
+///
+/// `/alerts/stream` is answered here, on the raw connection, not through
+/// axum's `Sse`: `Sse` takes a `futures::Stream`, and that trait is not
+/// reachable from this crate's dependencies (no `futures-core` or
+/// `tokio-stream`). So every new connection's request line is peeked: an
+/// alert stream request is served here, everything else is handed to axum
+/// unchanged.
+pub async fn serve(
+    listener: TcpListener,
+    state: ApiState,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    let local = listener.local_addr()?;
+    let app = router(state.clone());
+    let (to_axum, from_acceptor) = mpsc::channel(64);
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let acceptor = tokio::spawn(accept_loop(listener, to_axum, state, stop_rx));
+    let signal = async move {
+        shutdown.await;
+        let _ = stop_tx.send(true);
+    };
+    let served = axum::serve(Handoff { rx: from_acceptor, local }, app).with_graceful_shutdown(signal).await;
+    if let Err(e) = acceptor.await {
+        tracing::warn!("API acceptor: {e}");
+    }
+    served
+}
+
+/// The connections [`accept_loop`] passes on, as an axum listener.
+struct Handoff {
+    rx: mpsc::Receiver<(TcpStream, SocketAddr)>,
+    local: SocketAddr,
+}
+
+impl axum::serve::Listener for Handoff {
+    type Io = TcpStream;
+    type Addr = SocketAddr;
+
+    async fn accept(&mut self) -> (TcpStream, SocketAddr) {
+        match self.rx.recv().await {
+            Some(c) => c,
+            // The acceptor only ends at shutdown, when axum stops asking.
+            None => std::future::pending().await,
+        }
+    }
+
+    fn local_addr(&self) -> std::io::Result<SocketAddr> {
+        Ok(self.local)
+    }
+}
+
+/// Accepts connections until `stop`, sorting each into an alert stream or
+/// axum; at `stop`, waits (a little) for the streams to end.
+async fn accept_loop(
+    listener: TcpListener,
+    to_axum: mpsc::Sender<(TcpStream, SocketAddr)>,
+    state: ApiState,
+    mut stop: watch::Receiver<bool>,
+) {
+    let mut tasks = tokio::task::JoinSet::new();
+    // For the streams; `stop` itself is borrowed by the `select!` below.
+    let streams_stop = stop.clone();
+    loop {
+        tokio::select! {
+            _ = stopped(&mut stop) => break,
+            accepted = listener.accept() => match accepted {
+                Ok((stream, addr)) => {
+                    let (to_axum, state, stop) = (to_axum.clone(), state.clone(), streams_stop.clone());
+                    tasks.spawn(async move {
+                        if is_alert_stream(&stream).await {
+                            alert_stream(stream, state, stop).await;
+                        } else {
+                            let _ = to_axum.send((stream, addr)).await;
+                        }
+                    });
+                }
+                Err(e) => {
+                    // Out of file descriptors and the like: back off rather
+                    // than spin (as axum's own listener does).
+                    tracing::warn!("API accept: {e}");
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+            },
+            Some(_) = tasks.join_next(), if !tasks.is_empty() => {}
+        }
+    }
+    // Streams see `stop` and end at once; a connection still being peeked
+    // is cut after a grace period.
+    let drained = tokio::time::timeout(Duration::from_secs(2), async { while tasks.join_next().await.is_some() {} });
+    if drained.await.is_err() {
+        tasks.abort_all();
+    }
+}
+
+/// Resolves once `stop` is true (or its sender is gone). The guard
+/// `wait_for` returns is dropped here: it is not `Send`.
+async fn stopped(stop: &mut watch::Receiver<bool>) {
+    let _ = stop.wait_for(|s| *s).await;
+}
+
+/// Whether the first request on `stream` is `GET /alerts/stream`. Peeks
+/// (the bytes stay for whoever serves the request); a client that sends
+/// nothing for 10 s goes to axum, which has its own rules for them.
+async fn is_alert_stream(stream: &TcpStream) -> bool {
+    const TARGET: &[u8] = b"GET /alerts/stream";
+    let mut buf = [0u8; 32];
+    let peek = async {
+        loop {
+            let n = stream.peek(&mut buf).await.unwrap_or(0);
+            if n == 0 || n > TARGET.len() || !TARGET.starts_with(&buf[..n]) {
+                return n;
+            }
+            // A prefix of the target so far: the rest of the line is on its
+            // way (peek returns at once while there is data, so wait).
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+    };
+    match tokio::time::timeout(Duration::from_secs(10), peek).await {
+        Ok(n) => n > TARGET.len() && buf.starts_with(TARGET) && matches!(buf[TARGET.len()], b' ' | b'?'),
+        Err(_) => false,
+    }
+}
+
+/// Serves `GET /alerts/stream` on its connection: reads the request head,
+/// checks the token, then writes `text/event-stream`: a `: connected`
+/// comment, one `event: alert` (JSON data, the alert id as SSE id) per
+/// alert sent on the broadcast channel, and a keep-alive comment every 15 s,
+/// until the client goes, the channel closes or the server shuts down.
+async fn alert_stream(mut stream: TcpStream, state: ApiState, mut stop: watch::Receiver<bool>) {
+    let Some(head) = read_head(&mut stream).await else { return };
+    if let Some(token) = &state.token {
+        let bearer = head.lines().skip(1).find_map(|line| {
+            let (name, value) = line.split_once(':')?;
+            name.trim().eq_ignore_ascii_case("authorization").then(|| value.trim().to_string())
+        });
+        if !bearer_matches(bearer.as_deref(), token) {
+            let body = json!({ "error": "missing or wrong bearer token" }).to_string();
+            let answer = format!(
+                "HTTP/1.1 401 Unauthorized\r\nContent-Type: application/json\r\nWWW-Authenticate: Bearer\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+                body.len()
+            );
+            let _ = stream.write_all(answer.as_bytes()).await;
+            let _ = stream.shutdown().await;
+            return;
+        }
+    }
+    // Subscribe before the client sees the headers: an alert sent after
+    // that is never missed.
+    let mut alerts = state.alerts.subscribe();
+    let start = "HTTP/1.1 200 OK\r\nContent-Type: text/event-stream\r\nCache-Control: no-cache\r\nConnection: close\r\n\r\n: connected\n\n";
+    if stream.write_all(start.as_bytes()).await.is_err() {
+        return;
+    }
+    let (mut read, mut write) = stream.split();
+    let mut keep_alive = tokio::time::interval(Duration::from_secs(15));
+    keep_alive.tick().await; // the first tick is immediate
+    let mut sink = [0u8; 256];
+    loop {
+        let chunk = tokio::select! {
+            _ = stopped(&mut stop) => break,
+            // The client sends nothing more; EOF or an error means it left.
+            n = read.read(&mut sink) => match n {
+                Ok(0) | Err(_) => break,
+                Ok(_) => continue,
+            },
+            _ = keep_alive.tick() => ": keep-alive\n\n".to_string(),
+            a = alerts.recv() => match a {
+                Ok(alert) => match serde_json::to_string(&alert) {
+                    // One line of JSON: SSE data may not contain newlines.
+                    Ok(data) => format!("event: alert\nid: {}\ndata: {data}\n\n", alert.id),
+                    Err(e) => format!(": alert {} not serialisable: {e}\n\n", alert.id),
+                },
+                // A slow client: say how many it missed (they are in /alerts).
+                Err(broadcast::error::RecvError::Lagged(n)) => format!("event: lagged\ndata: {{\"missed\":{n}}}\n\n"),
+                Err(broadcast::error::RecvError::Closed) => break,
+            },
+        };
+        if write.write_all(chunk.as_bytes()).await.is_err() {
+            break;
+        }
+    }
+    let _ = write.shutdown().await;
+}
+
+/// Reads a request head (up to the blank line, at most 16 KiB, 10 s).
+async fn read_head(stream: &mut TcpStream) -> Option<String> {
+    let mut buf = Vec::with_capacity(1024);
+    let read = async {
+        let mut chunk = [0u8; 1024];
+        while !buf.windows(4).any(|w| w == b"\r\n\r\n") {
+            if buf.len() > 16 * 1024 {
+                return false;
+            }
+            match stream.read(&mut chunk).await {
+                Ok(0) | Err(_) => return false,
+                Ok(n) => buf.extend_from_slice(&chunk[..n]),
+            }
+        }
+        true
+    };
+    match tokio::time::timeout(Duration::from_secs(10), read).await {
+        Ok(true) => Some(String::from_utf8_lossy(&buf).into_owned()),
+        _ => None,
+    }
+}
+
+/// Whether an `Authorization` value is `Bearer <token>`. Compares without
+/// stopping at the first difference, so timing tells nothing about the
+/// token.
+fn bearer_matches(value: Option<&str>, token: &str) -> bool {
+    let Some(given) = value.and_then(|v| v.strip_prefix("Bearer ")).map(str::trim) else { return false };
+    given.len() == token.len() && given.bytes().zip(token.bytes()).fold(0u8, |acc, (a, b)| acc | (a ^ b)) == 0
+}
+
+/// 401 unless the request bears the token (when there is one).
+async fn auth(State(state): State<ApiState>, headers: HeaderMap, request: Request, next: Next) -> Response {
+    if let Some(token) = &state.token {
+        let value = headers.get(header::AUTHORIZATION).and_then(|v| v.to_str().ok());
+        if !bearer_matches(value, token) {
+            let mut r = ApiError::new(StatusCode::UNAUTHORIZED, "missing or wrong bearer token").into_response();
+            r.headers_mut().insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+            return r;
+        }
+    }
+    next.run(request).await
+}
+
+/// `Connection: close` on every answer (see the module doc).
+async fn close_connection(request: Request, next: Next) -> Response {
+    let mut r = next.run(request).await;
+    r.headers_mut().insert(header::CONNECTION, HeaderValue::from_static("close"));
+    r
+}
+
+/// Runs store work that can take a while (scans of every step, remeshing
+/// structures, PCA) on the blocking pool, so it does not hold up the
+/// runtime's worker threads and with them every other request.
+async fn blocking<T: Send + 'static>(f: impl FnOnce() -> ApiResult<T> + Send + 'static) -> ApiResult<T> {
+    tokio::task::spawn_blocking(f).await.map_err(|e| ApiError::internal(format!("API task failed: {e}")))?
+}
+
+/// A component's record, or 404 naming it. A plain sled get, fine inline.
+fn record(store: &Store, name: &str) -> ApiResult<ComponentRecord> {
+    store.component(name)?.ok_or_else(|| ApiError::unknown(name))
+}
+
+/// `GET /health`: `{"status":"ok","steps":N}`, no token needed.
+async fn health(State(state): State<ApiState>) -> Json<Value> {
+    Json(json!({ "status": "ok", "steps": state.store.num_steps() }))
+}
+
+/// `GET /metrics`: the counters in the Prometheus text format.
+async fn metrics(State(state): State<ApiState>) -> Response {
+    let c = &state.counters;
+    let mut out = String::new();
+    let mut metric = |name: &str, kind: &str, help: &str, value: u64| {
+        out.push_str(&format!("# HELP {name} {help}\n# TYPE {name} {kind}\n{name} {value}\n"));
+    };
+    let load = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
+    metric("cosma_timesteps_ingested_total", "counter", "Timesteps encoded and stored.", load(&c.ingested));
+    metric(
+        "cosma_timesteps_failed_total",
+        "counter",
+        "Timesteps that failed (bad file, wrong connectivity, ...).",
+        load(&c.failed),
+    );
+    metric(
+        "cosma_timesteps_duplicate_total",
+        "counter",
+        "Timesteps reported again and not stored twice.",
+        load(&c.duplicates),
+    );
+    metric("cosma_runs_finished_total", "counter", "Runs completed.", load(&c.runs_finished));
+    metric("cosma_alerts_total", "counter", "Alerts raised (runs in no existing branch).", load(&c.alerts));
+    metric("cosma_store_timesteps", "gauge", "Timesteps in the store.", state.store.num_steps() as u64);
+    // To come here: `cosma_encode_seconds` (histogram of the per-timestep
+    // encode latency the pipeline reports) and gauges of the watcher and
+    // pipeline queue depths, once `Counters` carries them.
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], out).into_response()
+}
+
+/// The summary of one component that `/components` lists.
+fn summary(store: &Store, rec: &ComponentRecord) -> ApiResult<Value> {
+    let runs = store.runs(&rec.name)?;
+    let analysis = store.analysis(&rec.name)?;
+    let branches = analysis.as_ref().and_then(|a| a.get("branches")).and_then(|b| b.get("count")).cloned();
+    Ok(json!({
+        "name": rec.name,
+        "level": rec.level,
+        // One patch per base face.
+        "patches": rec.base_faces.len(),
+        "runs": runs.len(),
+        "finished_runs": runs.iter().filter(|r| r.finished).count(),
+        "branches": branches,
+    }))
+}
+
+/// `GET /components`.
+async fn components(State(state): State<ApiState>) -> ApiResult<Json<Value>> {
+    let store = &state.store;
+    let mut out = Vec::new();
+    for name in store.component_names()? {
+        // A component removed between the listing and the get is skipped.
+        if let Some(rec) = store.component(&name)? {
+            out.push(summary(store, &rec)?);
+        }
+    }
+    Ok(Json(Value::Array(out)))
+}
+
+/// `GET /components/{c}`: the summary plus the reference and mesh sizes.
+async fn component(State(state): State<ApiState>, Path(name): Path<String>) -> ApiResult<Json<Value>> {
+    let rec = record(&state.store, &name)?;
+    let mut v = summary(&state.store, &rec)?;
+    v["reference"] = json!(rec.reference);
+    v["vertices"] = json!(rec.rest_positions.len());
+    v["faces"] = json!(rec.rest_faces.len());
+    v["base_vertices"] = json!(rec.base_positions.len());
+    v["base_faces"] = json!(rec.base_faces.len());
+    v["frame"] = json!(rec.frame);
+    v["created"] = json!(rec.created);
+    Ok(Json(v))
+}
+
+/// `GET /components/{c}/runs`: run records with their step counts (and
+/// first / last step). Counting decodes every step record, so blocking.
+async fn runs(State(state): State<ApiState>, Path(name): Path<String>) -> ApiResult<Json<Value>> {
+    blocking(move || {
+        let store = &state.store;
+        record(store, &name)?;
+        let mut out = Vec::new();
+        for r in store.runs(&name)? {
+            let steps = store.steps(&name, &r.name)?;
+            out.push(json!({
+                "name": r.name,
+                "finished": r.finished,
+                "branch": r.branch,
+                "distance": r.distance,
+                "steps": steps.len(),
+                "first_step": steps.first().map(|(k, _)| k),
+                "last_step": steps.last().map(|(k, _)| k),
+            }));
+        }
+        Ok(Json(Value::Array(out)))
+    })
+    .await
+}
+
+/// The stored headline score per patch (NaN where the analysis wrote
+/// null), or 409 when the analysis has none.
+fn headline(store: &Store, name: &str) -> ApiResult<(Vec<f64>, Value)> {
+    let analysis = store.analysis(name)?.ok_or_else(|| {
+        ApiError::not_yet(format!(
+            "no scores yet for component {name:?}: it has not been analysed (too few finished runs)"
+        ))
+    })?;
+    let values = match analysis.get("headline") {
+        Some(Value::Array(a)) => a.iter().map(|v| v.as_f64().unwrap_or(f64::NAN)).collect(),
+        _ => {
+            return Err(ApiError::not_yet(format!(
+                "no scores yet for component {name:?}: the analysis found fewer than two branches"
+            )))
+        }
+    };
+    Ok((values, analysis.get("scores").cloned().unwrap_or(Value::Null)))
+}
+
+/// `GET /components/{c}/scores`: per patch its centroid and headline
+/// score, plus the raw per-branch-pair scores. Rebuilding the patch
+/// structure (for the centroids) is real work, so blocking.
+async fn scores(State(state): State<ApiState>, Path(name): Path<String>) -> ApiResult<Json<Value>> {
+    blocking(move || {
+        let rec = record(&state.store, &name)?;
+        let (values, raw) = headline(&state.store, &name)?;
+        let centroids = from_record(&rec).map_err(ApiError::internal)?.patch_centroids();
+        if values.len() != centroids.len() {
+            return Err(ApiError::internal(format!(
+                "component {name:?}: {} headline scores for {} patches",
+                values.len(),
+                centroids.len()
+            )));
+        }
+        let patches: Vec<Value> = values
+            .iter()
+            .zip(&centroids)
+            .enumerate()
+            .map(|(p, (s, c))| json!({ "patch": p, "centroid": c, "score": s.is_finite().then_some(*s) }))
+            .collect();
+        Ok(Json(json!({ "component": name, "patches": patches, "scores": raw })))
+    })
+    .await
+}
+
+/// `GET /components/{c}/scores.vtk`: the template with the headline score
+/// of each face's patch as `CELL_DATA`, legacy VTK text for ParaView.
+async fn scores_vtk(State(state): State<ApiState>, Path(name): Path<String>) -> ApiResult<Response> {
+    blocking(move || {
+        let rec = record(&state.store, &name)?;
+        let (values, _) = headline(&state.store, &name)?;
+        let component = from_record(&rec).map_err(ApiError::internal)?;
+        // The semi-regular face order, which `face_patches` follows.
+        let mesh = TriMesh { positions: component.rest.positions.clone(), faces: component.semireg.faces() };
+        let per_face: Vec<f64> =
+            component.face_patches().iter().map(|&p| values.get(p).copied().unwrap_or(f64::NAN)).collect();
+        let mut out = Vec::new();
+        write_vtk(&mesh, Some(&Scalars::per_face("score", per_face)), &mut out)
+            .map_err(|e| ApiError::internal(format!("VTK of component {name:?}: {e}")))?;
+        let disposition = format!("attachment; filename=\"{}-scores.vtk\"", name.replace(['"', '\\', '\r', '\n'], "_"));
+        let mut r = ([(header::CONTENT_TYPE, "text/plain; charset=utf-8")], out).into_response();
+        if let Ok(v) = HeaderValue::from_str(&disposition) {
+            r.headers_mut().insert(header::CONTENT_DISPOSITION, v);
+        }
+        Ok(r)
+    })
+    .await
+}
+
+/// `GET /components/{c}/embedding`: the 2D shape PCA over every step of
+/// every run, computed now (not stored). Reads every step and fits a PCA,
+/// so blocking.
+async fn embedding(State(state): State<ApiState>, Path(name): Path<String>) -> ApiResult<Json<Value>> {
+    blocking(move || {
+        let store = &state.store;
+        let rec = record(store, &name)?;
+        let patches = rec.base_faces.len().max(1);
+        let mut emb: Option<Embeddings> = None;
+        let mut branches = Vec::new();
+        for r in store.runs(&name)? {
+            let steps = store.steps(&name, &r.name)?;
+            let Some((_, first)) = steps.first() else { continue };
+            let width = first.latents.len();
+            let e = emb.get_or_insert_with(|| Embeddings::new(patches, width / patches));
+            let latents = steps.iter().flat_map(|(_, s)| s.latents.iter().copied()).collect();
+            let ids = steps.iter().map(|(k, _)| *k as u32).collect();
+            e.push(RunEmbedding { name: r.name.clone(), steps: ids, latents })
+                .map_err(|e| ApiError::internal(format!("component {name:?}: {e}")))?;
+            branches.push(r.branch);
+        }
+        let Some(emb) = emb else {
+            return Err(ApiError::not_yet(format!("component {name:?} has no timesteps yet")));
+        };
+        let pca =
+            emb.shape_pca().map_err(|e| ApiError::not_yet(format!("no embedding yet for component {name:?}: {e}")))?;
+        let runs: Vec<Value> = emb
+            .runs()
+            .iter()
+            .zip(&pca.points)
+            .zip(&branches)
+            .map(|((r, points), branch)| json!({ "run": r.name, "branch": branch, "steps": r.steps, "points": points }))
+            .collect();
+        Ok(Json(json!({ "component": name, "explained": pca.projection.explained_ratio(), "runs": runs })))
+    })
+    .await
+}
+
+/// `GET /alerts`: every alert, oldest first.
+async fn alerts(State(state): State<ApiState>) -> ApiResult<Json<Vec<Alert>>> {
+    Ok(Json(state.store.alerts()?))
+}
+
+/// `GET /alerts/stream` reaching axum: only when it was not the first
+/// request on its connection, or through [`router`] without [`serve`].
+async fn stream_elsewhere() -> ApiError {
+    ApiError::new(
+        StatusCode::SERVICE_UNAVAILABLE,
+        "the alert stream is served by cosma::api::serve as the first request of a connection",
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bearer_tokens_must_match_exactly() {
+        assert!(bearer_matches(Some("Bearer s3cret"), "s3cret"));
+        assert!(!bearer_matches(Some("Bearer s3cre"), "s3cret"));
+        assert!(!bearer_matches(Some("Bearer s3cret!"), "s3cret"));
+        assert!(!bearer_matches(Some("s3cret"), "s3cret"));
+        assert!(!bearer_matches(None, "s3cret"));
+    }
+}

@@ -1,0 +1,300 @@
+//! The HTTP API over a real socket: a store with one small component (a
+//! subdivided icosahedron, 20 patches), two runs of random latents, an
+//! analysis and an alert; raw HTTP/1.1 requests check the token, the JSON
+//! endpoints, the metrics, the VTK file, the alert stream and the graceful
+//! shutdown.
+
+use cosma::api::{serve, ApiState};
+use cosma::component::Frame;
+use cosma::daemon::service::Counters;
+use cosma::store::{Alert, ComponentRecord, RunRecord, StepRecord, Store};
+use rand::{rngs::StdRng, Rng, SeedableRng};
+use serde_json::{json, Value};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::TcpStream;
+
+const TOKEN: &str = "s3cret";
+const PATCHES: usize = 20;
+const LATENT: usize = 10;
+const COMPONENT: &str = "rail";
+
+fn alert(id: u64, run: &str) -> Alert {
+    Alert {
+        id,
+        time: 5,
+        component: COMPONENT.into(),
+        run: run.into(),
+        window: [2, 4],
+        distance: 4.2,
+        patches: vec![(3, [0.1, 0.2, 0.3], 2.5)],
+        message: format!("run {run} falls in no existing branch"),
+    }
+}
+
+/// The store the tests read: one component, runs `run-a` (4 steps) and
+/// `run-b` (5 steps), an analysis with 20 headline scores, one alert.
+fn fill(store: &Store) {
+    let base = cosma::example::icosahedron();
+    let (_, rest) = cosma::semireg::subdivide(&base, 1).unwrap();
+    store
+        .put_component(&ComponentRecord {
+            name: COMPONENT.into(),
+            reference: PathBuf::from("/r/run-a/rail/step-000.obj"),
+            level: 1,
+            base_positions: base.positions.clone(),
+            base_faces: base.faces.clone(),
+            rest_positions: rest.positions.clone(),
+            rest_faces: rest.faces.clone(),
+            map: None,
+            frame: Frame::IDENTITY,
+            created: 1,
+        })
+        .unwrap();
+    let mut rng = StdRng::seed_from_u64(7);
+    for (run, steps, branch) in [("run-a", 4u64, 0), ("run-b", 5, 1)] {
+        store
+            .put_run(
+                COMPONENT,
+                &RunRecord { name: run.into(), finished: true, branch: Some(branch), distance: Some(0.5) },
+            )
+            .unwrap();
+        for k in 0..steps {
+            let latents = (0..PATCHES * LATENT).map(|_| rng.random::<f32>() - 0.5).collect();
+            let rec = StepRecord {
+                latents,
+                size: 100,
+                mtime_ns: 0,
+                source: PathBuf::from(format!("/r/{run}/rail/step-{k:03}.obj")),
+            };
+            assert!(store.put_step(COMPONENT, run, 2 * k, &rec).unwrap());
+        }
+    }
+    let headline: Vec<f64> = (0..PATCHES).map(|p| p as f64 / PATCHES as f64).collect();
+    store
+        .put_analysis(
+            COMPONENT,
+            &json!({
+                "runs": ["run-a", "run-b"],
+                "branches": {"count": 2, "labels": [0, 1], "distance": [0.5, 0.5]},
+                "scores": {"pairs": [{"positive": [0], "negative": [1], "scores": headline}], "one_vs_rest": [], "folds": 2, "samples": 9},
+                "headline": headline,
+            }),
+        )
+        .unwrap();
+    store.push_alert(&alert(0, "run-b")).unwrap();
+    store.flush().unwrap();
+}
+
+/// One request, `Connection: close`, read to EOF: (status, head, body).
+async fn request(addr: SocketAddr, path: &str, token: Option<&str>) -> (u16, String, String) {
+    let mut s = TcpStream::connect(addr).await.unwrap();
+    let auth = token.map_or(String::new(), |t| format!("Authorization: Bearer {t}\r\n"));
+    s.write_all(format!("GET {path} HTTP/1.1\r\nHost: test\r\n{auth}Connection: close\r\n\r\n").as_bytes())
+        .await
+        .unwrap();
+    let mut raw = Vec::new();
+    tokio::time::timeout(Duration::from_secs(5), s.read_to_end(&mut raw)).await.expect("answer in time").unwrap();
+    let text = String::from_utf8_lossy(&raw).into_owned();
+    let (head, body) = text.split_once("\r\n\r\n").expect("a head");
+    let status = head.split(' ').nth(1).and_then(|s| s.parse().ok()).expect("a status");
+    // Bodies of unknown length come chunked; undo that for the JSON.
+    let body =
+        if head.to_ascii_lowercase().contains("transfer-encoding: chunked") { dechunk(body) } else { body.to_string() };
+    (status, head.to_string(), body)
+}
+
+fn dechunk(mut body: &str) -> String {
+    let mut out = String::new();
+    while let Some((size, rest)) = body.split_once("\r\n") {
+        let n = usize::from_str_radix(size.trim(), 16).unwrap();
+        if n == 0 {
+            break;
+        }
+        out.push_str(&rest[..n]);
+        body = &rest[n + 2..];
+    }
+    out
+}
+
+async fn get_json(addr: SocketAddr, path: &str) -> (u16, Value) {
+    let (status, _, body) = request(addr, path, Some(TOKEN)).await;
+    (status, serde_json::from_str(&body).unwrap_or_else(|e| panic!("{path}: {e}: {body}")))
+}
+
+/// Reads from `s` until `needle` has appeared; returns everything read.
+async fn read_until(s: &mut TcpStream, seen: &mut String, needle: &str) {
+    let mut buf = [0u8; 1024];
+    tokio::time::timeout(Duration::from_secs(5), async {
+        while !seen.contains(needle) {
+            let n = s.read(&mut buf).await.unwrap();
+            assert!(n > 0, "stream closed before {needle:?}: {seen}");
+            seen.push_str(&String::from_utf8_lossy(&buf[..n]));
+        }
+    })
+    .await
+    .unwrap_or_else(|_| panic!("no {needle:?} in time: {seen}"));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn api_serves_the_store_with_a_token_and_streams_alerts() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = Arc::new(Store::open(dir.path()).unwrap());
+    fill(&store);
+    let counters = Arc::new(Counters::default());
+    counters.ingested.store(9, Ordering::Relaxed);
+    counters.alerts.store(1, Ordering::Relaxed);
+    let (alerts, _) = tokio::sync::broadcast::channel(16);
+    let state = ApiState { store, counters, token: Some(TOKEN.into()), alerts: alerts.clone() };
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(serve(listener, state, async {
+        let _ = stopped.await;
+    }));
+
+    // Health needs no token.
+    let (status, _, body) = request(addr, "/health", None).await;
+    assert_eq!(status, 200, "{body}");
+    let health: Value = serde_json::from_str(&body).unwrap();
+    assert_eq!(health["status"], "ok");
+    assert_eq!(health["steps"], 9);
+
+    // Everything else does.
+    for token in [None, Some("wrong")] {
+        let (status, _, body) = request(addr, "/components", token).await;
+        assert_eq!(status, 401, "{body}");
+        assert!(serde_json::from_str::<Value>(&body).unwrap()["error"].is_string());
+    }
+    let (status, list) = get_json(addr, "/components").await;
+    assert_eq!(status, 200);
+    assert_eq!(list.as_array().unwrap().len(), 1);
+    assert_eq!(list[0]["name"], COMPONENT);
+    assert_eq!(list[0]["patches"], PATCHES);
+    assert_eq!(list[0]["runs"], 2);
+    assert_eq!(list[0]["finished_runs"], 2);
+    assert_eq!(list[0]["branches"], 2);
+
+    let (status, one) = get_json(addr, "/components/rail").await;
+    assert_eq!(status, 200);
+    assert_eq!(one["faces"], 80);
+    assert_eq!(one["vertices"], 42);
+    assert_eq!(one["reference"], "/r/run-a/rail/step-000.obj");
+
+    let (status, err) = get_json(addr, "/components/beam").await;
+    assert_eq!(status, 404);
+    assert!(err["error"].as_str().unwrap().contains("beam"), "{err}");
+    let (status, err) = get_json(addr, "/components/beam/scores").await;
+    assert_eq!(status, 404, "{err}");
+
+    let (status, runs) = get_json(addr, "/components/rail/runs").await;
+    assert_eq!(status, 200);
+    let counts: Vec<_> = runs.as_array().unwrap().iter().map(|r| (r["name"].clone(), r["steps"].clone())).collect();
+    assert_eq!(counts, vec![(json!("run-a"), json!(4)), (json!("run-b"), json!(5))]);
+
+    let (status, _, metrics) = request(addr, "/metrics", Some(TOKEN)).await;
+    assert_eq!(status, 200);
+    for line in [
+        "cosma_timesteps_ingested_total 9",
+        "cosma_timesteps_failed_total 0",
+        "cosma_timesteps_duplicate_total 0",
+        "cosma_runs_finished_total 0",
+        "cosma_alerts_total 1",
+        "cosma_store_timesteps 9",
+        "# TYPE cosma_store_timesteps gauge",
+        "# TYPE cosma_alerts_total counter",
+        "# HELP cosma_timesteps_ingested_total ",
+    ] {
+        assert!(metrics.lines().any(|l| l.starts_with(line)), "no {line:?} in\n{metrics}");
+    }
+
+    let (status, scores) = get_json(addr, "/components/rail/scores").await;
+    assert_eq!(status, 200, "{scores}");
+    let patches = scores["patches"].as_array().unwrap();
+    assert_eq!(patches.len(), PATCHES);
+    assert_eq!(patches[4]["patch"], 4);
+    assert_eq!(patches[4]["score"], 0.2);
+    assert_eq!(patches[4]["centroid"].as_array().unwrap().len(), 3);
+    assert_eq!(scores["scores"]["folds"], 2);
+
+    let (status, head, vtk) = request(addr, "/components/rail/scores.vtk", Some(TOKEN)).await;
+    assert_eq!(status, 200, "{vtk}");
+    assert!(head.to_ascii_lowercase().contains("content-type: text/plain"), "{head}");
+    assert!(vtk.starts_with("# vtk DataFile"), "{vtk}");
+    assert!(vtk.contains("CELL_DATA 80"), "{vtk}");
+
+    let (status, emb) = get_json(addr, "/components/rail/embedding").await;
+    assert_eq!(status, 200, "{emb}");
+    let runs = emb["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 2);
+    assert_eq!(runs[0]["run"], "run-a");
+    assert_eq!(runs[0]["steps"], json!([0, 2, 4, 6]));
+    assert_eq!(runs[1]["branch"], 1);
+    assert_eq!(runs[1]["points"].as_array().unwrap().len(), 5);
+    assert_eq!(runs[1]["points"][0].as_array().unwrap().len(), 2);
+    assert_eq!(emb["explained"].as_array().unwrap().len(), 2);
+
+    let (status, list) = get_json(addr, "/alerts").await;
+    assert_eq!(status, 200);
+    assert_eq!(list.as_array().unwrap().len(), 1);
+    assert_eq!(list[0]["run"], "run-b");
+
+    // The stream: refused without the token, then an alert sent after
+    // connecting arrives as an `alert` event.
+    let (status, _, _) = request(addr, "/alerts/stream", None).await;
+    assert_eq!(status, 401);
+    let mut s = TcpStream::connect(addr).await.unwrap();
+    s.write_all(format!("GET /alerts/stream HTTP/1.1\r\nHost: test\r\nAuthorization: Bearer {TOKEN}\r\nAccept: text/event-stream\r\n\r\n").as_bytes())
+        .await
+        .unwrap();
+    let mut seen = String::new();
+    read_until(&mut s, &mut seen, ": connected").await;
+    assert!(seen.starts_with("HTTP/1.1 200"), "{seen}");
+    assert!(seen.contains("text/event-stream"), "{seen}");
+    alerts.send(alert(41, "run-c")).unwrap();
+    read_until(&mut s, &mut seen, "\n\n").await;
+    read_until(&mut s, &mut seen, "event: alert").await;
+    read_until(&mut s, &mut seen, "}\n\n").await;
+    let data = seen.lines().find_map(|l| l.strip_prefix("data: ")).expect("a data line");
+    let got: Alert = serde_json::from_str(data).unwrap();
+    assert_eq!(got, alert(41, "run-c"));
+
+    // Graceful shutdown ends the stream too, and `serve` returns.
+    stop.send(()).unwrap();
+    let mut rest = Vec::new();
+    tokio::time::timeout(Duration::from_secs(5), s.read_to_end(&mut rest)).await.expect("stream ends").unwrap();
+    tokio::time::timeout(Duration::from_secs(5), server).await.expect("serve returns").unwrap().unwrap();
+}
+
+#[tokio::test]
+async fn without_a_token_everything_is_open_and_missing_scores_are_409() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = Arc::new(Store::open(dir.path()).unwrap());
+    fill(&store);
+    store
+        .put_analysis(COMPONENT, &json!({"runs": [], "branches": {"count": 1}, "scores": null, "headline": null}))
+        .unwrap();
+    let (alerts, _) = tokio::sync::broadcast::channel(4);
+    let state = ApiState { store, counters: Arc::new(Counters::default()), token: None, alerts };
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(serve(listener, state, async {
+        let _ = stopped.await;
+    }));
+    let (status, _, _) = request(addr, "/components", None).await;
+    assert_eq!(status, 200);
+    for path in ["/components/rail/scores", "/components/rail/scores.vtk"] {
+        let (status, _, body) = request(addr, path, None).await;
+        assert_eq!(status, 409, "{path}: {body}");
+        assert!(body.contains("no scores yet"), "{body}");
+    }
+    let (status, _, _) = request(addr, "/nowhere", None).await;
+    assert_eq!(status, 404);
+    stop.send(()).unwrap();
+    tokio::time::timeout(Duration::from_secs(5), server).await.expect("serve returns").unwrap().unwrap();
+}
