@@ -35,6 +35,8 @@ base_faces = 40
 min_runs = 4
 [store]
 path = "{}"
+[http]
+address = "127.0.0.1:0"
 "#,
         root.display(),
         store.display()
@@ -61,6 +63,18 @@ fn wait_for(reports: &Mutex<Vec<Report>>, what: &str, deadline: Duration, done: 
         assert!(t.elapsed() < deadline, "timed out waiting for {what}: {:#?}", reports.lock().unwrap());
         std::thread::sleep(Duration::from_millis(100));
     }
+}
+
+/// A plain HTTP/1.1 GET: (status line, body).
+fn get(address: std::net::SocketAddr, path: &str) -> (String, String) {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(address).unwrap();
+    write!(s, "GET {path} HTTP/1.1\r\nHost: cosma\r\nConnection: close\r\n\r\n").unwrap();
+    let mut text = String::new();
+    s.read_to_string(&mut text).unwrap();
+    let status = text.lines().next().unwrap_or_default().to_string();
+    let body = text.split_once("\r\n\r\n").map(|(_, b)| b.to_string()).unwrap_or_default();
+    (status, body)
 }
 
 #[test]
@@ -93,6 +107,20 @@ fn daemon_ingests_every_step_once_and_alerts_on_a_new_branch() {
     wait_for(&reports, "five runs", Duration::from_secs(120), finished(5));
     write_run(&root, "run-z", &dented, 5);
     wait_for(&reports, "six runs", Duration::from_secs(120), finished(6));
+    // The API answers while the daemon runs.
+    let address = reports
+        .lock()
+        .unwrap()
+        .iter()
+        .find_map(|r| if let Report::Listening { address } = r { Some(*address) } else { None })
+        .expect("the API reported its address");
+    let (status, body) = get(address, "/alerts");
+    assert!(status.contains("200"), "{status}");
+    assert!(body.contains("run-z"), "{body}");
+    let (status, body) = get(address, "/components/rail/runs");
+    assert!(status.contains("200") && body.contains("run-e"), "{status} {body}");
+    let (_, metrics) = get(address, "/metrics");
+    assert!(metrics.contains(&format!("cosma_timesteps_ingested_total {}", 6 * STEPS)), "{metrics}");
     stop_tx.send(()).unwrap();
     let summary = service.join().unwrap();
     assert_eq!(summary.ingested, 6 * STEPS as u64, "{summary:?}");

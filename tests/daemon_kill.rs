@@ -59,7 +59,7 @@ fn a_killed_daemon_loses_and_doubles_nothing() {
     std::fs::write(
         &config,
         format!(
-            "[watch]\nroots = [\"{}\"]\ndebounce_ms = 100\n[model]\npath = \"{model}\"\nbatch = 2\n[remesh]\nbase_faces = 40\n[store]\npath = \"{}\"\n",
+            "[watch]\nroots = [\"{}\"]\ndebounce_ms = 100\n[model]\npath = \"{model}\"\nbatch = 2\n[remesh]\nbase_faces = 40\n[store]\npath = \"{}\"\n[http]\naddress = \"127.0.0.1:0\"\n",
             root.display(),
             store.display()
         ),

@@ -92,6 +92,13 @@ pub enum Report {
         /// Components it had, with the steps stored for each.
         components: Vec<(String, usize)>,
     },
+    /// The service's HTTP API is listening (reported by the service, not
+    /// the pipeline, before anything else).
+    Listening {
+        /// The bound address (the configured one, with the port chosen if
+        /// it was 0).
+        address: std::net::SocketAddr,
+    },
     /// Something the watcher noticed.
     Problem {
         /// The path concerned.

@@ -32,6 +32,14 @@ pub enum ServeError {
     /// Watching could not start.
     #[error(transparent)]
     Watch(#[from] super::watch::WatchError),
+    /// The HTTP address could not be bound.
+    #[error("http.address {address}: {source}")]
+    Http {
+        /// The configured address.
+        address: std::net::SocketAddr,
+        /// What the operating system said.
+        source: std::io::Error,
+    },
 }
 
 /// Counters of what the service did (the future `/metrics`).
@@ -112,6 +120,32 @@ pub fn serve(
     let seen = Arc::new(move |k: &StepKey| seen_store.has_step(&k.component, &k.run, k.step).unwrap_or(false));
     let watcher = Watcher::start(watch_options(cfg), seen, events_tx)?;
 
+    // The HTTP API on a small runtime of its own: the rest is threads.
+    let http = std::net::TcpListener::bind(cfg.http.address)
+        .and_then(|l| l.set_nonblocking(true).map(|()| l))
+        .map_err(|source| ServeError::Http { address: cfg.http.address, source })?;
+    let address = http.local_addr().map_err(|source| ServeError::Http { address: cfg.http.address, source })?;
+    let (alerts_tx, _) = tokio::sync::broadcast::channel::<Alert>(64);
+    let state = crate::api::ApiState {
+        store: store.clone(),
+        counters: counters.clone(),
+        token: cfg.http.effective_token(),
+        alerts: alerts_tx.clone(),
+    };
+    let (api_stop, api_stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let api = std::thread::spawn(move || -> std::io::Result<()> {
+        let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
+        rt.block_on(async move {
+            let listener = tokio::net::TcpListener::from_std(http)?;
+            crate::api::serve(listener, state, async move {
+                let _ = api_stop_rx.await;
+            })
+            .await
+        })
+    });
+    tracing::info!("HTTP API on http://{address}");
+    on_report(&Report::Listening { address });
+
     let analysis = cfg.analysis.clone();
     let desk_store = store.clone();
     let desk_counters = counters.clone();
@@ -125,6 +159,8 @@ pub fn serve(
                             Ok(Some(alert)) => {
                                 desk_counters.alerts.fetch_add(1, Ordering::Relaxed);
                                 tracing::warn!(component = %alert.component, run = %alert.run, "{}", alert.message);
+                                // No subscriber on /alerts/stream is fine.
+                                let _ = alerts_tx.send(alert);
                             }
                             Ok(None) => {}
                             Err(e) => tracing::warn!(component = %component, run = %run, "analysis failed: {e}"),
@@ -141,6 +177,13 @@ pub fn serve(
         pipeline.join();
         let _ = desk.join();
     });
+    // Last, so queries work until the data is final.
+    let _ = api_stop.send(());
+    match api.join() {
+        Ok(Err(e)) => tracing::warn!("HTTP API: {e}"),
+        Err(_) => tracing::warn!("the HTTP API thread panicked"),
+        Ok(Ok(())) => {}
+    }
     let c = &counters;
     Ok(Summary {
         ingested: c.ingested.load(Ordering::Relaxed),
@@ -174,6 +217,7 @@ fn desk_report(r: &Report, c: &Counters) {
             tracing::info!(%run, "run finished ({} components)", components.len());
         }
         Report::Problem { path, message } => tracing::warn!(path = %path.display(), "{message}"),
+        Report::Listening { .. } => {}
     }
 }
 
