@@ -375,13 +375,7 @@ fn analyze_component(
     let ratio = shape.projection.explained_ratio();
     let title = format!("{name}: shape embeddings, {} runs, {} branch(es)", emb.runs().len(), branches.count);
     let (xl, yl) = (format!("PC 1 ({:.0} %)", 100.0 * ratio[0]), format!("PC 2 ({:.0} %)", 100.0 * ratio[1]));
-    let (png, svg) = (dir.join("embedding.png"), dir.join("embedding.svg"));
-    write_embedding(
-        &EmbeddingPlot { title: &title, x_label: &xl, y_label: &yl, trajectories: &trajectories, highlight: None },
-        Some(&png),
-        Some(&svg),
-    )?;
-    files.extend([png, svg]);
+    files.extend(embedding_files(&dir, "embedding", &title, [&xl, &yl], &trajectories)?);
     if let (Some(p), true) = (&branches.projection, branches.projection.as_ref().is_some_and(|p| p.dims() >= 2)) {
         // Every timestep in the space the branches were found in: runs
         // start together and part where the instability sets in.
@@ -398,13 +392,7 @@ fn analyze_component(
         let r = p.explained_ratio();
         let title = format!("{name}: timesteps in the branch space (PCA of late-window run means)");
         let (xl, yl) = (format!("B 1 ({:.0} %)", 100.0 * r[0]), format!("B 2 ({:.0} %)", 100.0 * r[1]));
-        let (png, svg) = (dir.join("branches.png"), dir.join("branches.svg"));
-        write_embedding(
-            &EmbeddingPlot { title: &title, x_label: &xl, y_label: &yl, trajectories: &split, highlight: None },
-            Some(&png),
-            Some(&svg),
-        )?;
-        files.extend([png, svg]);
+        files.extend(embedding_files(&dir, "branches", &title, [&xl, &yl], &split)?);
     }
     let rest = TriMesh { positions: component.rest.positions.clone(), faces: component.semireg.faces() };
     let face_patch = component.face_patches();
@@ -483,6 +471,20 @@ fn analyze_component(
     std::fs::write(&path, serde_json::to_string_pretty(&report)?)
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(report)
+}
+
+/// Writes `DIR/STEM.png` and `DIR/STEM.svg` of an embedding picture.
+fn embedding_files(
+    dir: &Path,
+    stem: &str,
+    title: &str,
+    labels: [&str; 2],
+    runs: &[Trajectory],
+) -> Result<[PathBuf; 2]> {
+    let (png, svg) = (dir.join(format!("{stem}.png")), dir.join(format!("{stem}.svg")));
+    let plot = EmbeddingPlot { title, x_label: labels[0], y_label: labels[1], trajectories: runs, highlight: None };
+    write_embedding(&plot, Some(&png), Some(&svg))?;
+    Ok([png, svg])
 }
 
 /// Two views from opposite sides, looking along the shortest extent of
