@@ -81,6 +81,11 @@ pub struct RunRecord {
     pub branch: Option<usize>,
     /// Distance to that branch's centre in branch radii.
     pub distance: Option<f64>,
+    /// Order in which runs finished (ascending; None while running).
+    /// Whether a run opens a new branch is judged against the runs that
+    /// finished before it.
+    #[serde(default)]
+    pub finished_seq: Option<u64>,
 }
 
 /// One ingested timestep: its latents and where they came from.
@@ -280,6 +285,12 @@ impl Store {
         self.get_json("analysis", &self.analysis, component.as_bytes())
     }
 
+    /// A new number, larger than every one handed out before (also across
+    /// restarts).
+    pub fn next_id(&self) -> Result<u64, StoreError> {
+        self.sled(self.db.generate_id())
+    }
+
     /// Stores an alert, assigning its id (ascending).
     pub fn push_alert(&self, alert: &Alert) -> Result<Alert, StoreError> {
         let id = self.sled(self.db.generate_id())?;
@@ -396,8 +407,11 @@ mod tests {
         {
             let s = Store::open(dir.path()).unwrap();
             s.put_component(&component()).unwrap();
-            s.put_run("rail", &RunRecord { name: "run-1".into(), finished: false, branch: None, distance: None })
-                .unwrap();
+            s.put_run(
+                "rail",
+                &RunRecord { name: "run-1".into(), finished: false, branch: None, distance: None, finished_seq: None },
+            )
+            .unwrap();
             assert!(s.put_step("rail", "run-1", 2, &step(1.0)).unwrap());
             assert!(s.put_step("rail", "run-1", 10, &step(2.0)).unwrap());
             assert!(s.put_step("rail", "run-10", 0, &step(3.0)).unwrap());

@@ -60,7 +60,13 @@ fn fill(store: &Store) {
         store
             .put_run(
                 COMPONENT,
-                &RunRecord { name: run.into(), finished: true, branch: Some(branch), distance: Some(0.5) },
+                &RunRecord {
+                    name: run.into(),
+                    finished: true,
+                    branch: Some(branch),
+                    distance: Some(0.5),
+                    finished_seq: None,
+                },
             )
             .unwrap();
         for k in 0..steps {

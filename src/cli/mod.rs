@@ -13,6 +13,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 mod analyze;
+mod demo;
 mod example_cmd;
 mod network;
 mod remesh;
@@ -205,15 +206,24 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Generate example meshes (an icosahedron and an open rail), refine them,
-    /// read them back and show their semi-regular structure and patches.
+    /// The daemon on a temporary directory, fed by a simulated solver
+    /// writing a generated crash campaign step by step; after a few runs a
+    /// new branch appears and the alert fires.
     Demo {
         /// Output directory (default: cosma-demo in the system temp dir).
         #[arg(long)]
         out: Option<PathBuf>,
-        /// Refinement level.
+        /// Refinement level of the basic demos.
         #[arg(long, default_value_t = 4)]
         level: u32,
+        /// Stop when the simulated campaign is through (else the API stays
+        /// up until Ctrl-C).
+        #[arg(long)]
+        once: bool,
+        /// First run the basic demos (example meshes refined and encoded,
+        /// a fine rail remeshed, a generated campaign analysed).
+        #[arg(long)]
+        basics: bool,
     },
 }
 
@@ -374,7 +384,13 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Bench { what: BenchCommand::Encode { model, data, iterations, threads } } => {
             network::bench_encode(&model, &data, iterations, threads)
         }
-        Command::Demo { out, level } => demo(out, level),
+        Command::Demo { out, level, once, basics } => {
+            let dir = out.clone().unwrap_or_else(|| std::env::temp_dir().join("cosma-demo"));
+            if basics {
+                demo(out, level)?;
+            }
+            demo::run(&dir, once)
+        }
         Command::Example { what } => example_cmd::run(what),
         Command::Train { data, train, out, resume } => {
             network::check_resume(resume.as_deref(), &out)?;

@@ -99,6 +99,9 @@ pub enum Report {
         /// it was 0).
         address: std::net::SocketAddr,
     },
+    /// A finished run falls in no existing branch (reported by the service
+    /// after the run's analysis).
+    Alert(crate::store::Alert),
     /// Something the watcher noticed.
     Problem {
         /// The path concerned.
@@ -396,7 +399,13 @@ impl<'a> Encoder<'a> {
                         Err(e) => Report::Failed { path: ev.path.clone(), error: e.to_string() },
                     };
                     if self.store.run(&ev.component, &ev.run).ok().flatten().is_none() {
-                        let run = RunRecord { name: ev.run.clone(), finished: false, branch: None, distance: None };
+                        let run = RunRecord {
+                            name: ev.run.clone(),
+                            finished: false,
+                            branch: None,
+                            distance: None,
+                            finished_seq: None,
+                        };
                         let _ = self.store.put_run(&ev.component, &run);
                     }
                     *self.done.entry(ev.run.clone()).or_default() += 1;
@@ -441,6 +450,7 @@ impl<'a> Encoder<'a> {
                     finished: false,
                     branch: None,
                     distance: None,
+                    finished_seq: None,
                 });
                 if rec.finished {
                     // Finished before (a restart sees its marker again):
@@ -448,6 +458,7 @@ impl<'a> Encoder<'a> {
                     continue;
                 }
                 rec.finished = true;
+                rec.finished_seq = self.store.next_id().ok();
                 let _ = self.store.put_run(&c, &rec);
                 components.push((c, steps));
             }

@@ -160,13 +160,16 @@ pub fn serve(
                                 desk_counters.alerts.fetch_add(1, Ordering::Relaxed);
                                 tracing::warn!(component = %alert.component, run = %alert.run, "{}", alert.message);
                                 // No subscriber on /alerts/stream is fine.
-                                let _ = alerts_tx.send(alert);
+                                let _ = alerts_tx.send(alert.clone());
+                                on_report(&Report::Alert(alert));
                             }
                             Ok(None) => {}
                             Err(e) => tracing::warn!(component = %component, run = %run, "analysis failed: {e}"),
                         }
                     }
                 }
+                // After the analysis, so whoever sees a run complete also
+                // sees its alert and its updated branches.
                 on_report(&r);
             }
         });
@@ -217,7 +220,7 @@ fn desk_report(r: &Report, c: &Counters) {
             tracing::info!(%run, "run finished ({} components)", components.len());
         }
         Report::Problem { path, message } => tracing::warn!(path = %path.display(), "{message}"),
-        Report::Listening { .. } => {}
+        Report::Listening { .. } | Report::Alert(_) => {}
     }
 }
 
@@ -228,8 +231,11 @@ pub fn update(store: &Store, component: &str, run: &str, cfg: &config::Analysis)
     let Some(rec) = store.component(component).map_err(err)? else { return Ok(None) };
     let comp = from_record(&rec)?;
     let patches = comp.semireg.num_patches();
-    let finished: Vec<String> =
-        store.runs(component).map_err(err)?.into_iter().filter(|r| r.finished).map(|r| r.name).collect();
+    let mut done: Vec<crate::store::RunRecord> =
+        store.runs(component).map_err(err)?.into_iter().filter(|r| r.finished).collect();
+    // In the order they finished, so "before this run" is a prefix.
+    done.sort_by_key(|r| (r.finished_seq.unwrap_or(0), r.name.clone()));
+    let finished: Vec<String> = done.iter().map(|r| r.name.clone()).collect();
     if finished.len() < cfg.min_runs.max(2) {
         return Ok(None);
     }
@@ -249,8 +255,11 @@ pub fn update(store: &Store, component: &str, run: &str, cfg: &config::Analysis)
     let bopts = BranchOptions { window: cfg.window, min_separation: cfg.min_separation, ..BranchOptions::default() };
     let idx = emb.runs().iter().position(|r| r.name == run);
     let mut alert = None;
-    if let Some(i) = idx {
-        if let Some(n) = novelty(&emb, i, cfg.alert_distance, 5, &bopts).map_err(|e| e.to_string())? {
+    // Judged against the runs that finished before it: two runs of a new
+    // branch finishing together must not hide each other.
+    let earlier = idx.map(|i| emb.subset(&(0..=i).collect::<Vec<_>>()));
+    if let (Some(i), Some(earlier)) = (idx, earlier.filter(|e| e.runs().len() >= cfg.min_runs.max(3))) {
+        if let Some(n) = novelty(&earlier, i, cfg.alert_distance, 5, &bopts).map_err(|e| e.to_string())? {
             let steps = &emb.runs()[i].steps;
             let centroids = comp.patch_centroids();
             let patches: Vec<(usize, [f64; 3], f64)> = n.patches.iter().map(|&(p, d)| (p, centroids[p], d)).collect();

@@ -1,0 +1,176 @@
+//! `cosma demo`: the daemon on a temporary directory, fed by a simulated
+//! solver that writes a generated crash campaign step by step (partial
+//! writes under temporary names, renames, run markers). The first runs
+//! crush without an instability; then runs start to dent, which opens a new
+//! deformation branch and fires the alert.
+
+use crate::config::Config;
+use crate::daemon::pipeline::Report;
+use crate::daemon::service::{serve, Counters};
+use crate::example::crash::{Campaign, CampaignSpec};
+use crate::mesh::io;
+use crate::store::Store;
+use anyhow::{Context, Result};
+use std::io::Write;
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Runs without the instability, then runs that dent.
+const PLAIN: usize = 5;
+const DENTED: usize = 4;
+const STEPS: usize = 12;
+
+/// Writes one run the way a solver does: each step in two halves under a
+/// hidden name (a reader that trusted the name would see half a file),
+/// renamed into place, then the run's `DONE` marker.
+fn solve(root: &Path, name: &str, campaign: &Campaign, run: usize) -> Result<()> {
+    let dir = root.join(name).join("rail");
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    for step in 0..STEPS {
+        let mut bytes = Vec::new();
+        io::write_obj(&campaign.mesh(run, 0, step), &mut bytes)?;
+        let tmp = dir.join(format!(".step-{step:03}.obj"));
+        let mut f = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+        let half = bytes.len() / 2;
+        f.write_all(&bytes[..half])?;
+        f.flush()?;
+        std::thread::sleep(Duration::from_millis(20));
+        f.write_all(&bytes[half..])?;
+        drop(f);
+        std::fs::rename(&tmp, dir.join(format!("step-{step:03}.obj")))?;
+    }
+    std::fs::write(root.join(name).join("DONE"), b"")?;
+    Ok(())
+}
+
+/// `cosma demo`: see the module doc. With `once` it stops when the
+/// campaign is through; without, the API stays up until Ctrl-C.
+pub fn run(out: &Path, once: bool) -> Result<()> {
+    let dir = out.join("daemon");
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).with_context(|| format!("clearing {}", dir.display()))?;
+    }
+    let (root, store_path) = (dir.join("runs"), dir.join("store"));
+    std::fs::create_dir_all(&root).with_context(|| format!("creating {}", root.display()))?;
+    let model = Path::new(super::DEFAULT_MODEL);
+    let toml = format!(
+        "[watch]\nroots = [{root:?}]\ndebounce_ms = 200\n[model]\npath = {model:?}\n[analysis]\nmin_runs = 4\n\
+         [store]\npath = {store:?}\n[http]\naddress = \"127.0.0.1:{port}\"\n",
+        root = root.display().to_string(),
+        model = model.display().to_string(),
+        store = store_path.display().to_string(),
+        port = if once { 0 } else { 8080 },
+    );
+    let cfg = Config::from_toml_str(&toml, "demo config")?;
+    let spec = |branches| CampaignSpec { runs: 4 * (PLAIN + DENTED), steps: STEPS, seed: 7, branches, vertices: 5000 };
+    // The same seed: the same mesh and run-to-run noise, with and without
+    // the dent.
+    let (plain, dented) = (Campaign::new(&spec(1))?, Campaign::new(&spec(2))?);
+
+    let (stop_tx, stop_rx) = crossbeam::channel::bounded::<()>(1);
+    let (done_tx, done_rx) = crossbeam::channel::bounded::<()>(1);
+    let service_cfg = cfg.clone();
+    let service = std::thread::spawn(move || {
+        let mut finished = 0;
+        serve(&service_cfg, stop_rx, Arc::new(Counters::default()), move |r| match r {
+            Report::Listening { address } => println!("daemon: API on http://{address} (try /components, /alerts)"),
+            Report::ComponentReady { component, patches, remeshed: true, seconds } => {
+                println!("daemon: component {component} remeshed once: {patches} patches in {seconds:.2} s")
+            }
+            Report::RunComplete { run, components } => {
+                finished += 1;
+                let steps: usize = components.iter().map(|(_, n)| n).sum();
+                println!("daemon: run {run} finished, {steps} timesteps stored; branches and scores updated");
+                if finished == PLAIN + DENTED {
+                    let _ = done_tx.send(());
+                }
+            }
+            Report::Alert(a) => println!("daemon: ALERT {}", a.message),
+            Report::Failed { path, error } => println!("daemon: could not ingest {}: {error}", path.display()),
+            _ => {}
+        })
+    });
+    println!(
+        "solver: writing {PLAIN} runs that crush without an instability, then {DENTED} that dent, into {}",
+        root.display()
+    );
+    // The dented runs all dent outward (branch 0 of the two-branch
+    // campaign): one new branch, not two half-branches.
+    let outward: Vec<usize> =
+        (PLAIN..dented.runs().len()).filter(|&r| dented.runs()[r].branch["rail"] == 0).take(DENTED).collect();
+    let order: Vec<(&Campaign, usize, &str)> = (0..PLAIN)
+        .map(|r| (&plain, r, "crush"))
+        .chain(outward.iter().map(|&r| (&dented, r, "crush and dent outward")))
+        .collect();
+    for (k, (campaign, r, what)) in order.into_iter().enumerate() {
+        let name = format!("run-{k:03}");
+        println!("solver: {name} ({what}), {STEPS} steps");
+        solve(&root, &name, campaign, r)?;
+    }
+    let _ = done_rx.recv_timeout(Duration::from_secs(600));
+    if !once {
+        println!("demo: the campaign is through; the API stays up until Ctrl-C");
+        let (tx, rx) = crossbeam::channel::bounded::<()>(1);
+        let _ = ctrlc_wait(tx);
+        let _ = rx.recv();
+    }
+    let _ = stop_tx.send(());
+    let summary = service.join().map_err(|_| anyhow::anyhow!("the daemon thread panicked"))??;
+    println!(
+        "daemon: stopped: {} timesteps stored, {} failed, {} duplicates, {} runs finished, {} alert(s)",
+        summary.ingested, summary.failed, summary.duplicates, summary.runs_finished, summary.alerts
+    );
+
+    // What the engineer reads, from the store the daemon left.
+    let store = Store::open(&store_path)?;
+    for run in store.runs("rail")? {
+        println!("  {}: branch {}", run.name, run.branch.map_or("-".into(), |b| b.to_string()));
+    }
+    if let Some(a) = store.analysis("rail")? {
+        if let Some(h) = a["headline"].as_array() {
+            let mut top: Vec<(usize, f64)> =
+                h.iter().enumerate().filter_map(|(p, v)| v.as_f64().map(|v| (p, v))).collect();
+            top.sort_by(|a, b| b.1.total_cmp(&a.1));
+            let rec = store.component("rail")?.context("the component is stored")?;
+            let centroids = crate::daemon::pipeline::from_record(&rec).map_err(anyhow::Error::msg)?.patch_centroids();
+            println!("  top-scoring patches (pattern score, centroid):");
+            for (p, v) in top.iter().take(5) {
+                let c = centroids[*p];
+                println!("    patch {p:3}  {v:.3}  ({:.3}, {:.3}, {:.3})", c[0], c[1], c[2]);
+            }
+        }
+    }
+    for a in store.alerts()? {
+        println!("  alert {}: {}", a.id, a.message);
+    }
+    drop(store);
+    // The pictures, by the same methods over the same files.
+    super::analyze::analyze(&super::analyze::AnalyzeArgs {
+        dir: root,
+        model: model.to_path_buf(),
+        components: vec!["rail".into()],
+        out: dir.join("analysis"),
+        base: None,
+        base_faces: cfg.remesh.base_faces,
+        frame: super::analyze::FrameArg::Auto,
+        window: cfg.analysis.window,
+        periodic: false,
+        truth: None,
+        up: super::analyze::Up::Z,
+        batch: cfg.model.batch,
+        json: false,
+    })
+}
+
+/// Sends on `tx` at the first Ctrl-C.
+fn ctrlc_wait(tx: crossbeam::channel::Sender<()>) -> std::io::Result<()> {
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build()?;
+    std::thread::spawn(move || {
+        rt.block_on(async {
+            let _ = tokio::signal::ctrl_c().await;
+        });
+        let _ = tx.send(());
+    });
+    Ok(())
+}
