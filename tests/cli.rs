@@ -17,7 +17,7 @@ fn ok(args: &[&str]) -> String {
 }
 
 fn demo(dir: &Path) {
-    let text = ok(&["demo", "--out", dir.to_str().unwrap(), "--level", "2"]);
+    let text = ok(&["demo", "--basics", "--out", dir.to_str().unwrap(), "--level", "2"]);
     assert!(text.contains("level 2, 20 patches"), "{text}");
     assert!(text.contains("level 2, 128 patches"), "{text}");
 }
@@ -140,7 +140,7 @@ fn p2s_of_a_mesh_to_itself_is_zero_and_to_a_coarser_one_is_not() {
 fn encode_prints_one_latent_per_patch_with_the_shipped_model() {
     let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/gallop-r4.safetensors");
     let dir = tempfile::tempdir().unwrap();
-    let text = ok(&["demo", "--out", dir.path().to_str().unwrap(), "--level", "4"]);
+    let text = ok(&["demo", "--basics", "--out", dir.path().to_str().unwrap(), "--level", "4"]);
     assert!(text.contains("level 4, 20 patches"));
     let mesh = dir.path().join("icosahedron-level4.obj");
     let base = dir.path().join("icosahedron-base.obj");
@@ -230,4 +230,14 @@ fn remesh_writes_the_map_and_transfer_applies_it() {
     assert!(!res.status.success());
     let err = String::from_utf8_lossy(&res.stderr);
     assert!(err.contains("other.obj") && err.contains("3 vertices") && err.contains("built for 624"), "{err}");
+}
+
+#[test]
+fn demo_once_runs_the_daemon_on_a_simulated_campaign_and_alerts() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = ok(&["demo", "--once", "--out", dir.path().to_str().unwrap()]);
+    assert!(text.contains("component rail remeshed once"), "{text}");
+    assert!(text.contains("ALERT run run-005"), "{text}");
+    assert!(text.contains("9 runs finished, 1 alert(s)") && text.contains("0 failed, 0 duplicates"), "{text}");
+    assert!(dir.path().join("daemon/analysis/rail/embedding.png").is_file());
 }

@@ -220,8 +220,8 @@ pub enum Command {
         /// up until Ctrl-C).
         #[arg(long)]
         once: bool,
-        /// First run the basic demos (example meshes refined and encoded,
-        /// a fine rail remeshed, a generated campaign analysed).
+        /// Instead, the basic demos: example meshes refined and encoded, a
+        /// fine rail remeshed, a generated campaign analysed.
         #[arg(long)]
         basics: bool,
     },
@@ -387,9 +387,10 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Demo { out, level, once, basics } => {
             let dir = out.clone().unwrap_or_else(|| std::env::temp_dir().join("cosma-demo"));
             if basics {
-                demo(out, level)?;
+                demo(out, level)
+            } else {
+                demo::run(&dir, once)
             }
-            demo::run(&dir, once)
         }
         Command::Example { what } => example_cmd::run(what),
         Command::Train { data, train, out, resume } => {
