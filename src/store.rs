@@ -270,6 +270,18 @@ impl Store {
             .collect()
     }
 
+    /// Number of stored steps of one run (keys only, no record decoded).
+    pub fn count_steps(&self, component: &str, run: &str) -> Result<usize, StoreError> {
+        let mut prefix = key2(component, run);
+        prefix.push(0);
+        let mut n = 0;
+        for k in self.steps.scan_prefix(&prefix).keys() {
+            self.sled(k)?;
+            n += 1;
+        }
+        Ok(n)
+    }
+
     /// Number of stored steps over all components and runs.
     pub fn num_steps(&self) -> usize {
         self.steps.len()
@@ -428,6 +440,7 @@ mod tests {
         assert_eq!(steps.iter().map(|(k, _)| *k).collect::<Vec<_>>(), vec![2, 10]);
         assert_eq!(steps[0].1, step(1.0));
         assert_eq!(s.num_steps(), 3);
+        assert_eq!((s.count_steps("rail", "run-1").unwrap(), s.count_steps("rail", "run-").unwrap()), (2, 0));
         assert_eq!(s.analysis("rail").unwrap().unwrap()["branches"], 2);
     }
 

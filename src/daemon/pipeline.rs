@@ -441,7 +441,7 @@ impl<'a> Encoder<'a> {
             let mut components = Vec::new();
             let names: Vec<String> = self.store.component_names().unwrap_or_default();
             for c in names {
-                let steps = self.store.steps(&c, &run).map(|s| s.len()).unwrap_or(0);
+                let steps = self.store.count_steps(&c, &run).unwrap_or(0);
                 if steps == 0 {
                     continue;
                 }
