@@ -47,9 +47,7 @@ impl Frame {
     /// [-1, 1]. One scale for all axes: per-axis scaling would distort a
     /// long thin part (a rail 10x longer than wide) beyond recognition.
     pub fn unit_box(mesh: &TriMesh) -> Frame {
-        let (lo, hi) = mesh.positions.iter().fold(([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]), |(lo, hi), p| {
-            (std::array::from_fn(|k| lo[k].min(p[k])), std::array::from_fn(|k| hi[k].max(p[k])))
-        });
+        let Some((lo, hi)) = mesh.bounding_box() else { return Self::IDENTITY };
         let half = (0..3).map(|k| (hi[k] - lo[k]) / 2.0).fold(0.0, f64::max);
         if !half.is_finite() || half <= 0.0 {
             return Self::IDENTITY;

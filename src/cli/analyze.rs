@@ -397,7 +397,8 @@ fn analyze_component(
     let rest = TriMesh { positions: component.rest.positions.clone(), faces: component.semireg.faces() };
     let face_patch = component.face_patches();
     let outline = patch_outline(&rest.faces, &face_patch);
-    let shown: Vec<[f64; 3]> = rest.positions.iter().map(|&p| args.up.to_z(p)).collect();
+    // Only the positions are turned; the faces stay `rest.faces`.
+    let shown = TriMesh { positions: rest.positions.iter().map(|&p| args.up.to_z(p)).collect(), faces: Vec::new() };
     let views = views_for(&shown);
     let mut mesh_files = |stem: &str, label: &str, per_patch: &[f64], title: String| -> Result<()> {
         let values: Vec<f64> = face_patch.iter().map(|&p| per_patch[p]).collect();
@@ -412,7 +413,7 @@ fn analyze_component(
             &MeshPicture {
                 title: &title,
                 value_label: label,
-                positions: &shown,
+                positions: &shown.positions,
                 faces: &rest.faces,
                 face_values: &values,
                 range: None,
@@ -489,10 +490,8 @@ fn embedding_files(
 
 /// Two views from opposite sides, looking along the shortest extent of
 /// the part's bounding box so long parts fill the picture.
-fn views_for(positions: &[[f64; 3]]) -> Vec<View> {
-    let (lo, hi) = positions.iter().fold(([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]), |(lo, hi), p| {
-        (std::array::from_fn(|k| lo[k].min(p[k])), std::array::from_fn(|k| hi[k].max(p[k])))
-    });
+fn views_for(mesh: &TriMesh) -> Vec<View> {
+    let (lo, hi) = mesh.bounding_box().unwrap_or(([0.0; 3], [0.0; 3]));
     let ext: [f64; 3] = std::array::from_fn(|k| hi[k] - lo[k]);
     // Looking along y (azimuth 90) for parts long in x, along x otherwise;
     // tilted so both the side and the top are seen.
