@@ -239,6 +239,9 @@ struct Encoder<'a> {
     done: HashMap<String, usize>,
     /// Finished runs waiting for their last steps: run → expected count.
     waiting: HashMap<String, usize>,
+    /// (component, run) pairs known to have a run record, so the store is
+    /// asked once per run, not once per step.
+    known_runs: std::collections::HashSet<(String, String)>,
     scratch: Vec<[f64; 3]>,
 }
 
@@ -257,6 +260,7 @@ impl<'a> Encoder<'a> {
             live: HashMap::new(),
             done: HashMap::new(),
             waiting: HashMap::new(),
+            known_runs: Default::default(),
             scratch: Vec::new(),
         }
     }
@@ -398,7 +402,8 @@ impl<'a> Encoder<'a> {
                         Ok(false) => Report::Duplicate { path: ev.path.clone() },
                         Err(e) => Report::Failed { path: ev.path.clone(), error: e.to_string() },
                     };
-                    if self.store.run(&ev.component, &ev.run).ok().flatten().is_none() {
+                    let first_of_run = self.known_runs.insert((ev.component.clone(), ev.run.clone()));
+                    if first_of_run && self.store.run(&ev.component, &ev.run).ok().flatten().is_none() {
                         let run = RunRecord {
                             name: ev.run.clone(),
                             finished: false,
