@@ -4,7 +4,9 @@
 //! - [`watch`]: finds every complete timestep file exactly once.
 //! - [`pipeline`]: parse, remesh once, transfer, encode in batches, store.
 //! - [`service`]: watcher + pipeline + analysis as runs finish, one shutdown.
+//! - [`webhook`]: alerts POSTed to the configured webhooks, never blocking.
 
 pub mod pipeline;
 pub mod service;
 pub mod watch;
+pub mod webhook;
