@@ -18,6 +18,7 @@ mod example_cmd;
 mod network;
 mod remesh;
 mod serve;
+mod train_campaign;
 mod validate;
 pub use network::{DataArgs, Schedule, TrainArgs};
 
@@ -122,6 +123,10 @@ pub enum Command {
         #[arg(long)]
         resume: Option<PathBuf>,
     },
+    /// Train the network on solver output in the campaign layout
+    /// (`DIR/<run>/<component>/<step>.obj`), each component remeshed once
+    /// as the daemon does; the last runs of each directory validate.
+    TrainCampaign(train_campaign::TrainCampaignArgs),
     /// Evaluate on a benchmark: `cosma eval gallop`.
     Eval {
         /// Which benchmark.
@@ -393,6 +398,7 @@ pub fn run(cli: Cli) -> Result<()> {
             }
         }
         Command::Example { what } => example_cmd::run(what),
+        Command::TrainCampaign(args) => train_campaign::train_campaign(&args),
         Command::Train { data, train, out, resume } => {
             network::check_resume(resume.as_deref(), &out)?;
             network::train(&data, &train, &out, resume.as_deref())

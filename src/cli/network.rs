@@ -84,7 +84,7 @@ pub struct TrainArgs {
 }
 
 impl TrainArgs {
-    fn config(&self) -> TrainConfig {
+    pub(crate) fn config(&self) -> TrainConfig {
         TrainConfig {
             epochs: self.epochs,
             lr: self.lr,
@@ -99,7 +99,7 @@ impl TrainArgs {
         }
     }
 
-    fn rotations(&self) -> Vec<Rotation> {
+    pub(crate) fn rotations(&self) -> Vec<Rotation> {
         if self.no_rotations {
             vec![Rotation::ALL[0]]
         } else {
@@ -147,6 +147,19 @@ fn train_protocol(
         "train_patches": train.len(),
         "validation_patches": val.len(),
     });
+    fit(&mut trainer, &train, &val, out, &data)?;
+    Ok(trainer)
+}
+
+/// Trains `trainer` to its configured epochs, with a progress bar and a
+/// line per epoch, saving the model (and its optimiser) after every epoch.
+pub(crate) fn fit(
+    trainer: &mut Trainer,
+    train: &crate::model::train::PatchData,
+    val: &crate::model::train::PatchData,
+    out: &Path,
+    data: &serde_json::Value,
+) -> Result<()> {
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
@@ -161,7 +174,7 @@ fn train_protocol(
                 .progress_chars("=> "),
         );
         bar.set_prefix(format!("{epoch}/{total}"));
-        let stats = trainer.epoch(&train, &val, |b, _, loss| {
+        let stats = trainer.epoch(train, val, |b, _, loss| {
             bar.set_position(b as u64);
             bar.set_message(format!("loss {loss:.3e}"));
         })?;
@@ -172,7 +185,7 @@ fn train_protocol(
         );
         trainer.save(out, data.clone()).with_context(|| format!("saving {}", out.display()))?;
     }
-    Ok(trainer)
+    Ok(())
 }
 
 /// `cosma train`.

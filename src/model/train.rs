@@ -362,17 +362,13 @@ impl Trainer {
 
     /// Surface-aware loss over `data`, averaged per patch.
     pub fn evaluate(&self, data: &PatchData) -> Result<f64> {
-        if data.is_empty() {
-            return Ok(f64::NAN);
-        }
-        let mut sum = 0.0;
-        let idx: Vec<usize> = (0..data.len()).collect();
-        for chunk in idx.chunks(self.config.batch.max(1) * 2) {
-            let (x, w) = data.batch(chunk, &self.device)?;
-            let l = surface_aware_mse(&self.model.forward(&x)?, &x, &w)?.to_scalar::<f32>()? as f64;
-            sum += l * chunk.len() as f64;
-        }
-        Ok(sum / data.len() as f64)
+        loss(&self.model, data, self.config.batch.max(1) * 2)
+    }
+
+    /// Starts from the weights of another model of the same architecture
+    /// (transfer learning); the optimiser and the history stay fresh.
+    pub fn load_weights(&mut self, path: &Path) -> Result<()> {
+        self.varmap.load(path)
     }
 
     /// The sidecar describing the current state.
@@ -399,6 +395,23 @@ impl Trainer {
         let card = serde_json::to_string_pretty(&self.card(data)).map_err(std::io::Error::other)?;
         std::fs::write(path.with_extension("json"), card)
     }
+}
+
+/// Surface-aware loss of `model` over `data`, averaged per patch, in
+/// chunks of `chunk` patches (no gradients are kept).
+pub fn loss(model: &Cosma, data: &PatchData, chunk: usize) -> Result<f64> {
+    if data.is_empty() {
+        return Ok(f64::NAN);
+    }
+    let device = Device::Cpu;
+    let mut sum = 0.0;
+    let idx: Vec<usize> = (0..data.len()).collect();
+    for c in idx.chunks(chunk.max(1)) {
+        let (x, w) = data.batch(c, &device)?;
+        let l = surface_aware_mse(&model.forward(&x)?, &x, &w)?.to_scalar::<f32>()? as f64;
+        sum += l * c.len() as f64;
+    }
+    Ok(sum / data.len() as f64)
 }
 
 /// Loads a model file written by [`Trainer::save`] and its sidecar.
