@@ -1,6 +1,7 @@
 //! The daemon's store (sled): components (base mesh, template, transfer
-//! map, frame), runs, the latents of every ingested timestep, analysis
-//! results and alerts. Survives restarts and `kill -9`: a timestep counts
+//! map, frame), the maps of its variants (meshes of other connectivity),
+//! runs, the latents of every ingested timestep, analysis results and
+//! alerts. Survives restarts and `kill -9`: a timestep counts
 //! as ingested only once its record is in the store and flushed, and the
 //! watcher asks the store before it reports a file, so every timestep is
 //! encoded once, also across crashes.
@@ -11,6 +12,7 @@
 
 use crate::component::Frame;
 use crate::mesh::TriMesh;
+use crate::semireg::variant::Agreement;
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -122,6 +124,31 @@ pub struct Alert {
     pub message: String,
 }
 
+/// A variant of a component: a mesh of it with other connectivity than its
+/// reference, mapped onto the template by closest points
+/// ([`crate::semireg::variant`]). Keyed by component and the connectivity's
+/// fingerprint, and shared by every run with that connectivity. It holds
+/// the measurement, not the verdict: the agreement is judged against the
+/// configured tolerance whenever the record is used, so a changed tolerance
+/// applies at the next start without building the map again.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct VariantRecord {
+    /// Component.
+    pub component: String,
+    /// The connectivity (`Fingerprint`'s display form).
+    pub fingerprint: String,
+    /// The run whose rest shape it was built from.
+    pub run: String,
+    /// That rest shape's file (the run's earliest step).
+    pub source: PathBuf,
+    /// The map (`TransferMap::to_bytes`): the variant's mesh → template.
+    pub map: Vec<u8>,
+    /// How well the rest shape agrees with the template.
+    pub agreement: Agreement,
+    /// Seconds since the epoch when it was stored.
+    pub created: u64,
+}
+
 /// The store: one sled database with a tree per kind of record.
 pub struct Store {
     path: PathBuf,
@@ -131,6 +158,7 @@ pub struct Store {
     steps: sled::Tree,
     analysis: sled::Tree,
     alerts: sled::Tree,
+    variants: sled::Tree,
 }
 
 /// `{"v": SCHEMA, "record": ...}`: the JSON records' envelope.
@@ -173,6 +201,7 @@ impl Store {
             steps: tree("steps")?,
             analysis: tree("analysis")?,
             alerts: tree("alerts")?,
+            variants: tree("variants")?,
             db,
             path,
         })
@@ -318,6 +347,30 @@ impl Store {
             .map(|kv| {
                 let (k, v) = self.sled(kv)?;
                 decode_json("alerts", &k, &v)
+            })
+            .collect()
+    }
+
+    /// Stores a variant's map (replacing an older record of the same
+    /// component and connectivity).
+    pub fn put_variant(&self, rec: &VariantRecord) -> Result<(), StoreError> {
+        self.put_json(&self.variants, &key2(&rec.component, &rec.fingerprint), rec)
+    }
+
+    /// The variant of `component` with connectivity `fingerprint`.
+    pub fn variant(&self, component: &str, fingerprint: &str) -> Result<Option<VariantRecord>, StoreError> {
+        self.get_json("variants", &self.variants, &key2(component, fingerprint))
+    }
+
+    /// All variants of a component, by fingerprint.
+    pub fn variants(&self, component: &str) -> Result<Vec<VariantRecord>, StoreError> {
+        let mut prefix = component.as_bytes().to_vec();
+        prefix.push(0);
+        self.variants
+            .scan_prefix(&prefix)
+            .map(|kv| {
+                let (k, v) = self.sled(kv)?;
+                decode_json("variants", &k, &v)
             })
             .collect()
     }
@@ -472,6 +525,37 @@ mod tests {
         let (x, y) = (s.push_alert(&a).unwrap(), s.push_alert(&a).unwrap());
         assert!(y.id > x.id);
         assert_eq!(s.alerts().unwrap(), vec![x, y]);
+    }
+
+    #[test]
+    fn variants_are_kept_per_component_and_connectivity() {
+        use crate::semireg::variant::Distances;
+        let dir = tempfile::tempdir().unwrap();
+        let d = |max| Distances { max, mean: max / 2.0, count: 6 };
+        let v = |component: &str, fingerprint: &str, max| VariantRecord {
+            component: component.into(),
+            fingerprint: fingerprint.into(),
+            run: "run-7".into(),
+            source: PathBuf::from("/r/run-7/rail/step-000.obj"),
+            map: vec![1, 2, 3],
+            agreement: Agreement { diagonal: 2.0, template_to_mesh: d(max), mesh_to_template: d(0.0) },
+            created: 3,
+        };
+        {
+            let s = Store::open(dir.path()).unwrap();
+            s.put_variant(&v("rail", "4v2fab", 0.01)).unwrap();
+            s.put_variant(&v("rail", "5v3fcd", 0.5)).unwrap();
+            s.put_variant(&v("rail-2", "4v2fab", 0.0)).unwrap();
+            s.flush().unwrap();
+        }
+        let s = Store::open(dir.path()).unwrap();
+        assert_eq!(s.variant("rail", "4v2fab").unwrap().unwrap(), v("rail", "4v2fab", 0.01));
+        assert!(s.variant("rail", "9v9f00").unwrap().is_none());
+        // Those of "rail" only, not "rail-2", by fingerprint.
+        let all = s.variants("rail").unwrap();
+        assert_eq!(all.iter().map(|r| r.fingerprint.as_str()).collect::<Vec<_>>(), vec!["4v2fab", "5v3fcd"]);
+        s.variants.insert(key2("rail", "old"), br#"{"v": 0, "record": {}}"#.to_vec()).unwrap();
+        assert!(matches!(s.variant("rail", "old"), Err(StoreError::Version { tree: "variants", found: 0, .. })));
     }
 
     #[test]

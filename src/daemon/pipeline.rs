@@ -9,6 +9,22 @@
 //! CPU work (parsing, remeshing, encoding) never runs on the async reactor
 //! that serves HTTP.
 //!
+//! Variants: a step whose mesh has other connectivity than the component's
+//! reference (the part was meshed again) is mapped onto the component's
+//! template by closest-point projection of a rest shape
+//! ([`crate::semireg::variant`]), once per connectivity: the map is stored
+//! (keyed by component and connectivity fingerprint) and serves every step
+//! of every run with that connectivity, also after a restart. The rest
+//! shape is the run's earliest step on disk, not the step that happened to
+//! arrive first: parsers reorder files, and a deformed step measured as the
+//! rest shape would be wrongly refused or wrongly anchored; a solver writes
+//! its steps in order, so once a later step is complete the first is too.
+//! Only a complete mesh of the run is taken for a variant: a step whose
+//! connectivity differs from its run's first step (a truncated or damaged
+//! file of a known mesh) is a plain failure. A rest shape farther from the
+//! template than `variant_tolerance` of its diagonal is a new variant: it
+//! is reported, and its steps fail with the distance and the tolerance.
+//!
 //! Shutdown: when the watcher is stopped its sender is dropped; the
 //! dispatcher sees the channel disconnect and drops the parse queue, the
 //! parsers finish the files they hold and exit, and the encoder drains what
@@ -23,6 +39,8 @@ use crate::mesh::{io, TriMesh};
 use crate::model::codec::MeshCodec;
 use crate::model::train::load_model;
 use crate::semireg::{ingest, RemeshOptions, TransferMap};
+use crate::semireg::{variant, Fingerprint};
+use crate::store::VariantRecord;
 use crate::store::{ComponentRecord, RunRecord, StepRecord, Store};
 use crossbeam::channel::{bounded, Receiver, RecvTimeoutError, Sender};
 use std::collections::HashMap;
@@ -40,6 +58,11 @@ pub struct PipelineOptions {
     pub threads: usize,
     /// How a new component is remeshed (level is taken from the model).
     pub remesh: RemeshOptions,
+    /// A mesh with other connectivity than a component's reference is
+    /// mapped onto its template when their rest shapes agree within this
+    /// fraction of the template's bounding-box diagonal
+    /// (`remesh.variant_tolerance`).
+    pub variant_tolerance: f64,
     /// Timesteps per encode batch.
     pub batch: usize,
     /// Parse worker threads.
@@ -59,6 +82,31 @@ pub enum Report {
         patches: usize,
         /// True if it was remeshed now (first sight), false if loaded.
         remeshed: bool,
+        /// Time it took.
+        seconds: f64,
+    },
+    /// A mesh of a component with other connectivity than its reference
+    /// was measured against the template (or its measurement loaded from
+    /// the store): accepted, its steps are mapped onto the template;
+    /// refused, it is a new variant and its steps fail.
+    Variant {
+        /// Component.
+        component: String,
+        /// The run whose step brought it up.
+        run: String,
+        /// Its connectivity (`Fingerprint`'s display form).
+        fingerprint: String,
+        /// The rest shape measured (a run's earliest step).
+        source: PathBuf,
+        /// Farthest distance between the rest shape and the template.
+        distance: f64,
+        /// The largest distance accepted (tolerance times the template's
+        /// bounding-box diagonal).
+        tolerance: f64,
+        /// Whether its steps are mapped (false: a new variant).
+        accepted: bool,
+        /// True if measured now, false if loaded from the store.
+        built: bool,
         /// Time it took.
         seconds: f64,
     },
@@ -227,6 +275,16 @@ struct Live<'m> {
     component: Component,
     codec: MeshCodec<'m>,
     pending: Vec<(StepEvent, Vec<f32>, Instant)>,
+    /// The reference's connectivity.
+    fingerprint: Fingerprint,
+    /// The variants met so far (other connectivity), by connectivity.
+    variants: HashMap<Fingerprint, VariantMap>,
+}
+
+/// A variant in the encoder: mapped onto the template, or refused (why).
+enum VariantMap {
+    Mapped(TransferMap),
+    Refused(String),
 }
 
 struct Encoder<'a> {
@@ -335,7 +393,10 @@ impl<'a> Encoder<'a> {
         };
         let codec = MeshCodec::new(self.model, &component.semireg).map_err(|e| e.to_string())?;
         let patches = codec.num_patches();
-        self.live.insert(name.to_string(), Live { component, codec, pending: Vec::new() });
+        let fingerprint =
+            component.map.as_ref().map_or_else(|| Fingerprint::of(&component.rest), TransferMap::input_fingerprint);
+        let live = Live { component, codec, pending: Vec::new(), fingerprint, variants: HashMap::new() };
+        self.live.insert(name.to_string(), live);
         self.report(Report::ComponentReady {
             component: name.to_string(),
             patches,
@@ -349,14 +410,30 @@ impl<'a> Encoder<'a> {
         if let Err(e) = self.prepare(&ev.component, &mesh, &ev.path) {
             return self.fail(ev, e);
         }
+        // Other connectivity than the reference's: a variant (module docs).
+        let fingerprint = Fingerprint::of(&mesh);
+        if fingerprint != self.live[&ev.component].fingerprint {
+            if let Err(e) = self.variant(&ev, &mesh, fingerprint) {
+                return self.fail(ev, e);
+            }
+        }
         let live = self.live.get_mut(&ev.component).expect("prepared");
         let mut positions = Vec::new();
-        match live.component.network_positions(&mesh, &mut self.scratch, &mut positions) {
+        let mapped = match live.variants.get(&fingerprint) {
+            None => live
+                .component
+                .network_positions(&mesh, &mut self.scratch, &mut positions)
+                .map_err(|e| format!("does not fit the component's reference mesh: {e}")),
+            Some(VariantMap::Mapped(map)) => {
+                variant_positions(&live.component, map, &mesh, &mut self.scratch, &mut positions)
+            }
+            Some(VariantMap::Refused(why)) => {
+                Err(format!("run {} of component {} is a new variant: {why}", ev.run, ev.component))
+            }
+        };
+        match mapped {
             Ok(()) => live.pending.push((ev.clone(), positions, t)),
-            // A run whose mesh has other connectivity than the reference:
-            // mapping it onto the template by closest-point projection is
-            // not built yet, so it is reported and left out.
-            Err(e) => return self.fail(ev, format!("does not fit the component's reference mesh: {e}")),
+            Err(e) => return self.fail(ev, e),
         }
         if live.pending.len() >= self.opts.batch.max(1) {
             let name = ev.component.clone();
@@ -486,4 +563,133 @@ pub fn from_record(rec: &ComponentRecord) -> Result<Component, String> {
         .transpose()
         .map_err(|e| format!("stored transfer map of {}: {e}", rec.name))?;
     Ok(Component { semireg, rest, base, map, frame: rec.frame })
+}
+
+impl Encoder<'_> {
+    /// Makes the component's variant with connectivity `fingerprint` live:
+    /// from the store if it was measured before (no rebuild), else built
+    /// from its run's rest shape, stored and flushed. Accepted or refused
+    /// by the configured tolerance either way. An error is a plain failure
+    /// of this step (no variant: an unreadable rest shape, a damaged file).
+    fn variant(&mut self, ev: &StepEvent, mesh: &TriMesh, fingerprint: Fingerprint) -> Result<(), String> {
+        let live = &self.live[&ev.component];
+        if live.variants.contains_key(&fingerprint) {
+            return Ok(());
+        }
+        let t = Instant::now();
+        let key = fingerprint.to_string();
+        let stored = self.store.variant(&ev.component, &key).map_err(|e| e.to_string())?;
+        let (rec, built) = match stored {
+            Some(rec) => (rec, false),
+            None => {
+                let (rest, source) = self.rest_shape(ev, mesh, fingerprint, live)?;
+                let v = variant::project(&live.component.rest, &rest).map_err(|e| {
+                    format!("has other connectivity than the component's reference mesh and cannot be mapped onto its template: {e}")
+                })?;
+                let rec = VariantRecord {
+                    component: ev.component.clone(),
+                    fingerprint: key.clone(),
+                    run: ev.run.clone(),
+                    source,
+                    map: v.map.to_bytes(),
+                    agreement: v.agreement,
+                    created: std::time::SystemTime::now()
+                        .duration_since(std::time::UNIX_EPOCH)
+                        .map_or(0, |d| d.as_secs()),
+                };
+                self.store.put_variant(&rec).map_err(|e| e.to_string())?;
+                self.store.flush().map_err(|e| e.to_string())?;
+                (rec, true)
+            }
+        };
+        let tolerance = self.opts.variant_tolerance;
+        let state = match rec.agreement.judge(tolerance) {
+            Ok(()) => {
+                let map = TransferMap::from_bytes(&rec.map)
+                    .ok()
+                    .filter(|m| m.input_fingerprint() == fingerprint && m.len() == live.component.num_vertices())
+                    .ok_or_else(|| format!("stored variant map {}/{key} is damaged", ev.component))?;
+                VariantMap::Mapped(map)
+            }
+            Err(why) => VariantMap::Refused(why.to_string()),
+        };
+        let (distance, _) = rec.agreement.farthest();
+        self.report(Report::Variant {
+            component: ev.component.clone(),
+            run: ev.run.clone(),
+            fingerprint: key,
+            source: rec.source,
+            distance,
+            tolerance: tolerance * rec.agreement.diagonal,
+            accepted: matches!(state, VariantMap::Mapped(_)),
+            built,
+            seconds: t.elapsed().as_secs_f64(),
+        });
+        self.live.get_mut(&ev.component).expect("prepared").variants.insert(fingerprint, state);
+        Ok(())
+    }
+
+    /// The rest shape of `ev`'s run for a variant: the run's earliest step
+    /// on disk (this step's mesh if it is that step, or if none earlier is
+    /// there), which must have this step's connectivity: a step that
+    /// differs from its own run's first step is damaged, not a variant.
+    fn rest_shape(
+        &self,
+        ev: &StepEvent,
+        mesh: &TriMesh,
+        fingerprint: Fingerprint,
+        live: &Live<'_>,
+    ) -> Result<(TriMesh, PathBuf), String> {
+        let counts = |f: Fingerprint| format!("{} vertices, {} faces", f.vertices, f.faces);
+        let Some((path, _)) = ev.path.parent().and_then(earliest_step).filter(|&(_, step)| step < ev.step) else {
+            return Ok((mesh.clone(), ev.path.clone()));
+        };
+        let rest = io::read_mesh(&path).map_err(|e| {
+            format!(
+                "has other connectivity than the component's reference mesh, and its run's first step {} (the rest shape a variant is measured on) cannot be read: {e}",
+                path.display()
+            )
+        })?;
+        let first = Fingerprint::of(&rest);
+        if first != fingerprint {
+            return Err(format!(
+                "does not fit the component's reference mesh ({}; the reference has {}) nor its run's first step {} ({}): a damaged file, not a variant",
+                counts(fingerprint),
+                counts(live.fingerprint),
+                path.display(),
+                counts(first)
+            ));
+        }
+        Ok((rest, path))
+    }
+}
+
+/// The lowest-numbered complete timestep file in a run's component
+/// directory (temporary names are not steps), and its number.
+fn earliest_step(dir: &std::path::Path) -> Option<(PathBuf, u64)> {
+    std::fs::read_dir(dir)
+        .ok()?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && !crate::campaign::is_temporary(p) && crate::mesh::MeshFormat::from_path(p).is_some())
+        .filter_map(|p| crate::campaign::step_number(&p).map(|s| (p, s)))
+        .min_by(|a, b| (a.1, &a.0).cmp(&(b.1, &b.0)))
+}
+
+/// A variant's timestep as the network reads it: its map onto the
+/// template, then the component's frame (what
+/// [`Component::network_positions`] does with the reference's map).
+fn variant_positions(
+    c: &Component,
+    map: &TransferMap,
+    mesh: &TriMesh,
+    scratch: &mut Vec<[f64; 3]>,
+    out: &mut Vec<f32>,
+) -> Result<(), String> {
+    if let Some(v) = mesh.positions.iter().position(|p| p.iter().any(|x| !x.is_finite())) {
+        return Err(format!("vertex {v} has a non-finite coordinate"));
+    }
+    map.apply_positions(&mesh.positions, scratch).map_err(|e| e.to_string())?;
+    out.clear();
+    out.extend(scratch.iter().flat_map(|&p| c.frame.apply(p)).map(|v| v as f32));
+    Ok(())
 }

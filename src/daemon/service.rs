@@ -109,6 +109,7 @@ pub fn serve(
             crease_angle_deg: Some(cfg.remesh.crease_angle_deg).filter(|a| *a < 180.0),
             ..RemeshOptions::default()
         },
+        variant_tolerance: cfg.remesh.variant_tolerance,
         batch: cfg.model.batch,
         workers: cfg.pipeline.workers,
         queue_depth: depth,
@@ -220,6 +221,15 @@ fn desk_report(r: &Report, c: &Counters) {
             tracing::info!(%run, "run finished ({} components)", components.len());
         }
         Report::Problem { path, message } => tracing::warn!(path = %path.display(), "{message}"),
+        Report::Variant { component, run, fingerprint, source, distance, tolerance, accepted, built, .. } => {
+            let how = if *built { "measured" } else { "loaded from the store" };
+            let (source, d, t) = (source.display(), distance, tolerance);
+            if *accepted {
+                tracing::info!(%component, %run, %fingerprint, %source, "other connectivity, mapped onto the template by closest points ({how}): rest shape {d:.3e} from the template, tolerance {t:.3e}");
+            } else {
+                tracing::warn!(%component, %run, %fingerprint, %source, "run {run} of component {component} is a new variant ({how}): its rest shape is {d:.3e} from the template (tolerance {t:.3e}); its steps are not ingested");
+            }
+        }
         Report::Listening { .. } | Report::Alert(_) => {}
     }
 }

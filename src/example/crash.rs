@@ -591,26 +591,7 @@ impl Campaign {
         if !(500..=2_000_000).contains(&spec.vertices) {
             return Err(bad("vertices", spec.vertices, "between 500 and 2000000"));
         }
-        let rail_shape =
-            TubeShape { width: RAIL_W, height: RAIL_H, length: RAIL_L, grade: RAIL_GRADE, vertices: spec.vertices };
-        let rail_frame =
-            Frame { origin: [0.0; 3], axis: [1.0, 0.0, 0.0], across: [0.0, 1.0, 0.0], up: [0.0, 0.0, 1.0] };
-        let cross_shape = TubeShape {
-            width: CROSS_W,
-            height: CROSS_H,
-            length: CROSS_L,
-            grade: [1.0, 1.0],
-            vertices: (spec.vertices as f64 * CROSS_FRACTION).round() as usize,
-        };
-        let cross_frame =
-            Frame { origin: CROSS_ORIGIN, axis: [0.0, 1.0, 0.0], across: [-1.0, 0.0, 0.0], up: [0.0, 0.0, 1.0] };
-        let rail = Tube::new(rail_shape, rail_frame, derive_seed(spec.seed, 0, RAIL as u64));
-        let cross = Tube::new(cross_shape, cross_frame, derive_seed(spec.seed, 0, CROSSMEMBER as u64));
-        let region = (spec.branches > 1).then(|| dent_region(&rail));
-        let components = vec![
-            Component { name: "rail".into(), rest: rail.mesh.clone(), branches: spec.branches, region },
-            Component { name: "crossmember".into(), rest: cross.mesh.clone(), branches: 1, region: None },
-        ];
+        let (tubes, components) = parts(spec, spec.seed);
         // Round-robin labels, shuffled: balanced to within one run per branch.
         let mut labels: Vec<usize> = (0..spec.runs).map(|r| r % spec.branches).collect();
         labels.shuffle(&mut StdRng::seed_from_u64(derive_seed(spec.seed, 3, 0)));
@@ -642,7 +623,18 @@ impl Campaign {
                 RunInfo { name: format!("run-{r:03}"), branch, onset }
             })
             .collect();
-        Ok(Self { spec: spec.clone(), tubes: vec![rail, cross], components, runs, params })
+        Ok(Self { spec: spec.clone(), tubes, components, runs, params })
+    }
+
+    /// The same campaign on another triangulation of the same parts: the
+    /// meshes are drawn from `mesh_seed` instead of the campaign's seed
+    /// (other rows, other vertices, other connectivity), the runs are the
+    /// same (branches, noise: the same motion of every material point). What
+    /// a solver writes when a part was meshed again. `mesh_seed` equal to
+    /// the spec's seed gives this campaign back.
+    pub fn remeshed(&self, mesh_seed: u64) -> Campaign {
+        let (tubes, components) = parts(&self.spec, mesh_seed);
+        Campaign { tubes, components, ..self.clone() }
     }
 
     /// The spec it was made from.
@@ -786,6 +778,31 @@ impl Campaign {
         std::fs::write(&truth, text).map_err(|error| CrashError::Io { path: truth.clone(), error })?;
         Ok(WriteSummary { dir: dir.to_path_buf(), files: jobs.len() * self.components.len(), bytes, truth })
     }
+}
+
+/// The rail and the crossmember meshed from `seed` (the campaign's seed,
+/// or another for [`Campaign::remeshed`]), and their components.
+fn parts(spec: &CampaignSpec, seed: u64) -> (Vec<Tube>, Vec<Component>) {
+    let rail_shape =
+        TubeShape { width: RAIL_W, height: RAIL_H, length: RAIL_L, grade: RAIL_GRADE, vertices: spec.vertices };
+    let rail_frame = Frame { origin: [0.0; 3], axis: [1.0, 0.0, 0.0], across: [0.0, 1.0, 0.0], up: [0.0, 0.0, 1.0] };
+    let cross_shape = TubeShape {
+        width: CROSS_W,
+        height: CROSS_H,
+        length: CROSS_L,
+        grade: [1.0, 1.0],
+        vertices: (spec.vertices as f64 * CROSS_FRACTION).round() as usize,
+    };
+    let cross_frame =
+        Frame { origin: CROSS_ORIGIN, axis: [0.0, 1.0, 0.0], across: [-1.0, 0.0, 0.0], up: [0.0, 0.0, 1.0] };
+    let rail = Tube::new(rail_shape, rail_frame, derive_seed(seed, 0, RAIL as u64));
+    let cross = Tube::new(cross_shape, cross_frame, derive_seed(seed, 0, CROSSMEMBER as u64));
+    let region = (spec.branches > 1).then(|| dent_region(&rail));
+    let components = vec![
+        Component { name: "rail".into(), rest: rail.mesh.clone(), branches: spec.branches, region },
+        Component { name: "crossmember".into(), rest: cross.mesh.clone(), branches: 1, region: None },
+    ];
+    (vec![rail, cross], components)
 }
 
 /// The rail's region: the core box where both factors of the dent shape are
@@ -1015,6 +1032,31 @@ mod tests {
                 assert_ne!(last[i], last[j]);
             }
         }
+    }
+
+    #[test]
+    fn remeshed_is_the_same_motion_on_other_meshes() {
+        let a = Campaign::new(&small()).unwrap();
+        let r = a.remeshed(99);
+        assert_eq!(a.runs(), r.runs());
+        assert_eq!(a.truth().runs, r.truth().runs);
+        for comp in 0..2 {
+            let (m, n) = (&a.components()[comp].rest, &r.components()[comp].rest);
+            assert_ne!(m.faces, n.faces);
+            // The same tube: the bounding boxes agree.
+            assert_eq!(m.bounding_box(), n.bounding_box());
+            // The corners of the two end rows are vertices of both meshes
+            // (the same material points), and they move the same way.
+            let shared: Vec<(usize, usize)> = (m.positions.iter().enumerate())
+                .filter_map(|(i, p)| n.positions.iter().position(|q| q == p).map(|j| (i, j)))
+                .collect();
+            assert!(shared.len() >= 8, "{shared:?}");
+            let (pa, pr, rest) = (a.positions(3, comp, 5), r.positions(3, comp, 5), a.positions(3, comp, 0));
+            assert!(shared.iter().all(|&(i, j)| pa[i] == pr[j]));
+            assert!(shared.iter().any(|&(i, _)| pa[i] != rest[i]));
+        }
+        let same = a.remeshed(small().seed);
+        assert_eq!(same.mesh(2, RAIL, 4), a.mesh(2, RAIL, 4));
     }
 
     #[test]

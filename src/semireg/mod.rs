@@ -8,7 +8,9 @@
 //! - [`SemiRegular`] holds the structure: for every base face the mesh vertex
 //!   id at each node of its patch grid (grid order: see [`lattice`]).
 //! - [`remesh`] makes a semi-regular mesh of an irregular one (a solver's
-//!   component), with the [`TransferMap`] that carries its later timesteps.
+//!   component), with the [`TransferMap`] that carries its later timesteps;
+//!   [`variant`] maps a mesh of the same part with other connectivity onto
+//!   that semi-regular mesh by closest points, if the shapes agree.
 //! - [`PatchSet`] turns it into the padded patches the network reads, for one
 //!   of three rotations, as precomputed gather tables.
 //!
@@ -30,13 +32,15 @@ mod patches;
 pub mod remesh;
 mod subdivide;
 pub mod transfer;
+pub mod variant;
 
 pub use ingest::ingest;
 pub use lattice::PaddedLayout;
 pub use patches::{multiplicity, PadSource, PatchSet, Rotation};
 pub use remesh::{remesh, FitQuality, RemeshError, RemeshOptions, Remeshed};
 pub use subdivide::subdivide;
-pub use transfer::{Anchor, TransferError, TransferMap};
+pub use transfer::{Anchor, Fingerprint, TransferError, TransferMap};
+pub use variant::{map_variant, Agreement, Variant, VariantError};
 
 use crate::mesh::{MeshError, Topology};
 use lattice::{grid_index, grid_len, side};

@@ -76,7 +76,42 @@ fn faces_hash(faces: &[[u32; 3]]) -> u64 {
     faces.iter().flatten().fold(0xcbf2_9ce4_8422_2325u64, |h, &v| (h ^ v as u64).wrapping_mul(0x0100_0000_01b3))
 }
 
+/// The connectivity of a mesh in one comparable value: vertex and face
+/// counts and the hash of the face list that [`TransferMap::check`] uses.
+/// Two meshes with equal fingerprints have (up to a hash collision) the
+/// same faces; the daemon keys the maps of a component's variants on it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Fingerprint {
+    /// Vertex count.
+    pub vertices: u32,
+    /// Face count.
+    pub faces: u32,
+    /// Hash of the face list.
+    pub hash: u64,
+}
+
+impl Fingerprint {
+    /// The fingerprint of `mesh`'s connectivity (positions play no part).
+    pub fn of(mesh: &TriMesh) -> Self {
+        Self { vertices: mesh.positions.len() as u32, faces: mesh.faces.len() as u32, hash: faces_hash(&mesh.faces) }
+    }
+}
+
+impl std::fmt::Display for Fingerprint {
+    /// `{vertices}v{faces}f{hash as 16 hex digits}`: short, and safe in a
+    /// store key or a file name.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}v{}f{:016x}", self.vertices, self.faces, self.hash)
+    }
+}
+
 impl TransferMap {
+    /// The connectivity of the input this map was built for: a timestep
+    /// passes [`TransferMap::check`] exactly when its fingerprint is this.
+    pub fn input_fingerprint(&self) -> Fingerprint {
+        Fingerprint { vertices: self.input_vertices, faces: self.input_faces, hash: self.input_hash }
+    }
+
     /// A map for `input` (the mesh the anchors refer to) onto a semi-regular
     /// mesh with `faces`, one anchor per semi-regular vertex.
     pub fn new(input: &TriMesh, anchors: Vec<Anchor>, faces: Vec<[u32; 3]>) -> Result<Self, TransferError> {
@@ -267,6 +302,23 @@ mod tests {
         assert_eq!(m.check(&step), Err(TransferError::FaceCount { got: 1, expected: 2 }));
         step.positions.pop();
         assert_eq!(m.check(&step), Err(TransferError::VertexCount { got: 3, expected: 4 }));
+    }
+
+    #[test]
+    fn fingerprint_is_what_check_compares() {
+        let m = map();
+        let mut step = two_triangles();
+        assert_eq!(Fingerprint::of(&step), m.input_fingerprint());
+        // Positions play no part, faces do.
+        step.positions[3] = [5.0, 5.0, 5.0];
+        assert_eq!(Fingerprint::of(&step), m.input_fingerprint());
+        step.faces[1] = [1, 3, 2];
+        let other = Fingerprint::of(&step);
+        assert_ne!(other, m.input_fingerprint());
+        assert_eq!((other.vertices, other.faces), (4, 2));
+        assert_eq!(m.check(&step), Err(TransferError::Connectivity));
+        let shown = m.input_fingerprint().to_string();
+        assert!(shown.starts_with("4v2f") && shown.len() == 4 + 16, "{shown}");
     }
 
     #[test]
