@@ -16,6 +16,7 @@ mod analyze;
 mod demo;
 mod example_cmd;
 mod network;
+mod query;
 mod remesh;
 mod serve;
 mod train_campaign;
@@ -100,6 +101,10 @@ pub enum Command {
         #[arg(long, default_value = "config/default.toml")]
         config: PathBuf,
     },
+    /// Ask a running daemon what the HTTP API answers (health, metrics,
+    /// components, runs, scores, embedding, VTK, alerts, failures) or
+    /// follow its alerts as they come.
+    Query(query::QueryArgs),
     /// Time the hot paths and print the figures.
     Bench {
         /// What to time.
@@ -416,6 +421,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Transfer { dir, step, out } => remesh::transfer(&dir, &step, &out),
         Command::Analyze(args) => analyze::analyze(&args),
         Command::Serve { config } => serve::run(&config),
+        Command::Query(args) => query::query(&args),
         Command::Interpolate { a, b, base, model, t, out } => analyze::interpolate(&a, &b, &base, &model, t, &out),
         Command::Validate { config, json } => validate::run(&config, json),
     }

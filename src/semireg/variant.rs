@@ -118,12 +118,14 @@ pub struct Agreement {
 }
 
 impl Agreement {
-    /// The larger of the two maxima, and which way it was measured.
+    /// The larger of the two maxima, and which way it was measured (a NaN
+    /// counts as the larger, so that it is never accepted).
     pub fn farthest(&self) -> (f64, Direction) {
-        if self.mesh_to_template.max > self.template_to_mesh.max {
-            (self.mesh_to_template.max, Direction::MeshToTemplate)
+        let (t, m) = (self.template_to_mesh.max, self.mesh_to_template.max);
+        if m > t || m.is_nan() {
+            (m, Direction::MeshToTemplate)
         } else {
-            (self.template_to_mesh.max, Direction::TemplateToMesh)
+            (t, Direction::TemplateToMesh)
         }
     }
 
@@ -364,11 +366,13 @@ mod tests {
         assert_eq!(err.to_string(), "mesh: surface mesh: mesh has no faces");
         let point = TriMesh { positions: vec![[1.0; 3]; 3], faces: vec![[0, 1, 2]] };
         assert_eq!(project(&point, &template).unwrap_err(), VariantError::FlatTemplate);
-        // A NaN distance is never accepted.
-        let mut a = project(&template, &template).unwrap().agreement;
-        a.template_to_mesh.max = f64::NAN;
-        a.mesh_to_template.max = f64::NAN;
-        assert!(a.judge(1.0).is_err());
+        // A NaN distance is never accepted, whichever way it was measured.
+        let a = project(&template, &template).unwrap().agreement;
+        let mut t = a;
+        t.template_to_mesh.max = f64::NAN;
+        let mut m = a;
+        m.mesh_to_template.max = f64::NAN;
+        assert!(a.judge(1.0).is_ok() && t.judge(1.0).is_err() && m.judge(1.0).is_err());
     }
 
     #[test]

@@ -1,0 +1,524 @@
+//! `cosma query`: the HTTP API's queries from the command line, against a
+//! running daemon (`cosma serve`).
+//!
+//! The daemon is found by `--url`, else by `http.address` of `--config
+//! FILE`, else by the built-in default (`127.0.0.1:8080`). The token is
+//! `--token`, else `COSMA_TOKEN`, else `http.token` of `--config FILE`.
+//! Answers are printed as pretty JSON, or with `--table` as a short table
+//! (components, runs, alerts, failures). `follow` prints each new alert of
+//! `/alerts/stream` as it is raised, until Ctrl-C.
+
+use crate::config::{Config, TOKEN_ENV};
+use anyhow::{anyhow, bail, Context, Result};
+use serde_json::Value;
+use std::io::{BufRead, BufReader, Write};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// `cosma query [--url URL] [--token T] [--config FILE] [--table] WHAT`.
+#[derive(Debug, clap::Args)]
+pub struct QueryArgs {
+    /// The daemon, `http://HOST:PORT` (default: `http.address` of --config,
+    /// else of the built-in configuration).
+    #[arg(long)]
+    pub url: Option<String>,
+    /// Bearer token (default: $COSMA_TOKEN, else `http.token` of --config).
+    #[arg(long)]
+    pub token: Option<String>,
+    /// Take the daemon's address and token from this configuration file.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// A short table instead of JSON (components, runs, alerts, failures,
+    /// follow).
+    #[arg(long, global = true)]
+    pub table: bool,
+    /// Seconds to wait for an answer (`follow` waits for alerts forever).
+    #[arg(long, default_value_t = 30)]
+    pub timeout: u64,
+    /// What to ask.
+    #[command(subcommand)]
+    pub what: What,
+}
+
+/// The queries: one per API endpoint.
+#[derive(Debug, clap::Subcommand)]
+pub enum What {
+    /// `/health`: the daemon is up, and how many timesteps it holds.
+    Health,
+    /// `/metrics`: the counters (Prometheus text).
+    Metrics,
+    /// `/components`: every component with its runs and branches.
+    Components,
+    /// `/components/C`: one component, with its mesh sizes and reference.
+    Component {
+        /// Component name.
+        component: String,
+    },
+    /// `/components/C/runs`: the runs, their branches and step counts.
+    Runs {
+        /// Component name.
+        component: String,
+    },
+    /// `/components/C/scores`: the pattern score and centroid of every patch.
+    Scores {
+        /// Component name.
+        component: String,
+    },
+    /// `/components/C/embedding`: the 2D shape PCA of every step of every run.
+    Embedding {
+        /// Component name.
+        component: String,
+    },
+    /// `/components/C/scores.vtk`: the scores on the mesh, for ParaView.
+    Vtk {
+        /// Component name.
+        component: String,
+        /// File to write (`-`: standard output).
+        #[arg(short, long)]
+        out: PathBuf,
+    },
+    /// `/alerts`: every alert, oldest first.
+    Alerts,
+    /// `/failures`: the timestep files that could not be ingested, with
+    /// their last error.
+    Failures,
+    /// `/alerts/stream`: print each new alert as it is raised, until Ctrl-C.
+    Follow,
+}
+
+/// Where the daemon is and what to show it.
+struct Daemon {
+    /// `http://host:port`, no trailing slash.
+    base: String,
+    token: Option<String>,
+    timeout: Duration,
+}
+
+/// Runs `cosma query`.
+pub fn query(args: &QueryArgs) -> Result<()> {
+    let daemon = daemon(args)?;
+    let table = args.table;
+    if table
+        && !matches!(args.what, What::Components | What::Runs { .. } | What::Alerts | What::Failures | What::Follow)
+    {
+        bail!("--table is for components, runs, alerts, failures and follow; the others print JSON");
+    }
+    match &args.what {
+        What::Health => print_json(&daemon.json("/health")?),
+        What::Metrics => print!("{}", daemon.text("/metrics")?),
+        What::Components => {
+            let v = daemon.json("/components")?;
+            if table {
+                print!("{}", components_table(&v));
+            } else {
+                print_json(&v);
+            }
+        }
+        What::Component { component } => print_json(&daemon.json(&component_path(component, ""))?),
+        What::Runs { component } => {
+            let v = daemon.json(&component_path(component, "/runs"))?;
+            if table {
+                print!("{}", runs_table(&v));
+            } else {
+                print_json(&v);
+            }
+        }
+        What::Scores { component } => print_json(&daemon.json(&component_path(component, "/scores"))?),
+        What::Embedding { component } => print_json(&daemon.json(&component_path(component, "/embedding"))?),
+        What::Vtk { component, out } => {
+            let text = daemon.text(&component_path(component, "/scores.vtk"))?;
+            if out.as_os_str() == "-" {
+                print!("{text}");
+            } else {
+                std::fs::write(out, &text).with_context(|| format!("writing {}", out.display()))?;
+                eprintln!("wrote {} ({} bytes)", out.display(), text.len());
+            }
+        }
+        What::Alerts => {
+            let v = daemon.json("/alerts")?;
+            if table {
+                print!("{}", alerts_table(&v));
+            } else {
+                print_json(&v);
+            }
+        }
+        What::Failures => {
+            let v = daemon.json("/failures")?;
+            if table {
+                print!("{}", failures_table(&v));
+            } else {
+                print_json(&v);
+            }
+        }
+        What::Follow => daemon.follow(table)?,
+    }
+    Ok(())
+}
+
+/// The daemon's URL and token from the arguments, the environment, the
+/// configuration file or the defaults (in that order).
+fn daemon(args: &QueryArgs) -> Result<Daemon> {
+    let config = args.config.as_ref().map(Config::load).transpose()?;
+    let base = match (&args.url, &config) {
+        (Some(url), _) => normalise_url(url)?,
+        (None, Some(cfg)) => {
+            let file = args.config.as_ref().map(|p| p.display().to_string()).unwrap_or_default();
+            url_of(cfg.http.address).with_context(|| format!("http.address of {file}"))?
+        }
+        (None, None) => url_of(Config::default().http.address)?,
+    };
+    let token = args
+        .token
+        .clone()
+        .filter(|t| !t.is_empty())
+        .or_else(|| std::env::var(TOKEN_ENV).ok().filter(|t| !t.is_empty()))
+        .or_else(|| config.and_then(|c| c.http.token));
+    Ok(Daemon { base, token, timeout: Duration::from_secs(args.timeout.max(1)) })
+}
+
+/// `http://` + `url` unless it has a scheme; no trailing slash.
+fn normalise_url(url: &str) -> Result<String> {
+    let url = url.trim().trim_end_matches('/');
+    if url.is_empty() {
+        bail!("--url is empty");
+    }
+    let lower = url.to_ascii_lowercase();
+    if lower.starts_with("http://") || lower.starts_with("https://") {
+        Ok(url.to_string())
+    } else if lower.contains("://") {
+        bail!("--url {url:?}: only http:// and https:// are supported")
+    } else {
+        Ok(format!("http://{url}"))
+    }
+}
+
+/// The URL a client reaches a listen address at: an unspecified address
+/// (`0.0.0.0`, `[::]`) is reached on loopback.
+fn url_of(address: SocketAddr) -> Result<String> {
+    if address.port() == 0 {
+        bail!("{address} has port 0 (the daemon picks a free port at start): pass --url");
+    }
+    let ip = match address.ip() {
+        std::net::IpAddr::V4(ip) if ip.is_unspecified() => std::net::Ipv4Addr::LOCALHOST.into(),
+        std::net::IpAddr::V6(ip) if ip.is_unspecified() => std::net::Ipv6Addr::LOCALHOST.into(),
+        ip => ip,
+    };
+    Ok(format!("http://{}", SocketAddr::new(ip, address.port())))
+}
+
+/// `/components/<name><rest>`, the name percent-encoded.
+fn component_path(name: &str, rest: &str) -> String {
+    let mut out = String::from("/components/");
+    for b in name.bytes() {
+        if b.is_ascii_alphanumeric() || matches!(b, b'-' | b'_' | b'.' | b'~') {
+            out.push(b as char);
+        } else {
+            out.push_str(&format!("%{b:02X}"));
+        }
+    }
+    out.push_str(rest);
+    out
+}
+
+impl Daemon {
+    fn agent(&self, timeout: Option<Duration>) -> ureq::Agent {
+        ureq::Agent::config_builder()
+            .timeout_global(timeout)
+            .timeout_connect(Some(self.timeout.min(Duration::from_secs(10))))
+            .http_status_as_error(false)
+            .user_agent(concat!("cosma/", env!("CARGO_PKG_VERSION")))
+            .tls_config(crate::daemon::webhook::tls_config())
+            .build()
+            .new_agent()
+    }
+
+    /// GET `path`; the response if it is 2xx, else the daemon's error
+    /// as a sentence.
+    fn get(&self, path: &str, timeout: Option<Duration>) -> Result<ureq::http::Response<ureq::Body>> {
+        let url = format!("{}{path}", self.base);
+        let mut request = self.agent(timeout).get(&url);
+        if let Some(t) = &self.token {
+            request = request.header("Authorization", format!("Bearer {t}"));
+        }
+        let mut response = request.call().map_err(|e| self.transport_error(e))?;
+        let status = response.status().as_u16();
+        if (200..300).contains(&status) {
+            return Ok(response);
+        }
+        let body = response.body_mut().with_config().limit(1 << 20).read_to_string().unwrap_or_default();
+        // The API answers `{"error": "..."}`; anything else is shown as is.
+        let message = serde_json::from_str::<Value>(&body)
+            .ok()
+            .and_then(|v| v.get("error").and_then(Value::as_str).map(str::to_string))
+            .unwrap_or_else(|| body.trim().chars().take(300).collect());
+        Err(match status {
+            401 if self.token.is_some() => {
+                anyhow!("the daemon at {} refused the token (--token or {TOKEN_ENV}): {message}", self.base)
+            }
+            401 => anyhow!("the daemon wants a token: --token or {TOKEN_ENV}"),
+            404 if message == "no such endpoint" => {
+                anyhow!("GET {path}: the daemon at {} has no such endpoint (is it older than this cosma?)", self.base)
+            }
+            404 | 409 => anyhow!("{message}"),
+            _ => anyhow!("GET {path}: HTTP {status} from the daemon at {}: {message}", self.base),
+        })
+    }
+
+    fn transport_error(&self, e: ureq::Error) -> anyhow::Error {
+        match &e {
+            ureq::Error::Io(io)
+                if matches!(
+                    io.kind(),
+                    std::io::ErrorKind::ConnectionRefused
+                        | std::io::ErrorKind::ConnectionReset
+                        | std::io::ErrorKind::AddrNotAvailable
+                ) =>
+            {
+                anyhow!("no cosma daemon at {} (is `cosma serve` running?)", self.base)
+            }
+            ureq::Error::ConnectionFailed => anyhow!("no cosma daemon at {} (is `cosma serve` running?)", self.base),
+            ureq::Error::HostNotFound => anyhow!("{}: host not found", self.base),
+            ureq::Error::Timeout(_) => {
+                anyhow!("no answer from the daemon at {} within {} s (--timeout)", self.base, self.timeout.as_secs())
+            }
+            _ => anyhow!("{}: {e}", self.base),
+        }
+    }
+
+    fn text(&self, path: &str) -> Result<String> {
+        let mut response = self.get(path, Some(self.timeout))?;
+        response
+            .body_mut()
+            .with_config()
+            .limit(1 << 30)
+            .read_to_string()
+            .with_context(|| format!("reading the answer to GET {path}"))
+    }
+
+    fn json(&self, path: &str) -> Result<Value> {
+        let text = self.text(path)?;
+        serde_json::from_str(&text).with_context(|| format!("GET {path}: the answer is not JSON"))
+    }
+
+    /// Prints every alert of `/alerts/stream` until the stream ends (the
+    /// daemon stopped) or the process is interrupted.
+    fn follow(&self, table: bool) -> Result<()> {
+        let response = self.get("/alerts/stream", None)?;
+        let reader = BufReader::new(response.into_body().into_reader());
+        let mut event = String::new();
+        let mut data = String::new();
+        let stdout = std::io::stdout();
+        for line in reader.lines() {
+            let line = line.context("reading the alert stream")?;
+            if line.is_empty() {
+                // An event is complete.
+                match event.as_str() {
+                    "alert" | "" if !data.is_empty() => match serde_json::from_str::<Value>(&data) {
+                        Ok(alert) => {
+                            let mut out = stdout.lock();
+                            if table {
+                                writeln!(out, "{}", alert_line(&alert))?;
+                            } else {
+                                writeln!(out, "{}", pretty(&alert))?;
+                            }
+                            out.flush()?;
+                        }
+                        Err(e) => eprintln!("cosma: an alert that is not JSON ({e}): {data}"),
+                    },
+                    "lagged" => eprintln!("cosma: missed some alerts ({data}); `cosma query alerts` has them all"),
+                    _ => {}
+                }
+                event.clear();
+                data.clear();
+            } else if let Some(comment) = line.strip_prefix(':') {
+                if comment.trim() == "connected" {
+                    eprintln!("following the alerts of {} (Ctrl-C to stop)", self.base);
+                }
+            } else if let Some(v) = line.strip_prefix("event:") {
+                event = v.trim().to_string();
+            } else if let Some(v) = line.strip_prefix("data:") {
+                if !data.is_empty() {
+                    data.push('\n');
+                }
+                data.push_str(v.strip_prefix(' ').unwrap_or(v));
+            }
+        }
+        bail!("the daemon at {} ended the alert stream (stopped?)", self.base)
+    }
+}
+
+fn pretty(v: &Value) -> String {
+    serde_json::to_string_pretty(v).unwrap_or_else(|_| v.to_string())
+}
+
+fn print_json(v: &Value) {
+    println!("{}", pretty(v));
+}
+
+/// A cell: strings as they are, null as `-`, numbers and the rest as JSON.
+fn cell(v: Option<&Value>) -> String {
+    match v {
+        None | Some(Value::Null) => "-".into(),
+        Some(Value::String(s)) => s.clone(),
+        Some(Value::Number(n)) => match n.as_f64() {
+            Some(f) if n.is_f64() => format!("{f:.2}"),
+            _ => n.to_string(),
+        },
+        Some(v) => v.to_string(),
+    }
+}
+
+/// Left-aligned columns two spaces apart, the last one unpadded; `empty`
+/// when there are no rows.
+fn table(headers: &[&str], rows: &[Vec<String>], empty: &str) -> String {
+    if rows.is_empty() {
+        return format!("{empty}\n");
+    }
+    let mut widths: Vec<usize> = headers.iter().map(|h| h.chars().count()).collect();
+    for row in rows {
+        for (w, c) in widths.iter_mut().zip(row) {
+            *w = (*w).max(c.chars().count());
+        }
+    }
+    let mut out = String::new();
+    let header_row: Vec<String> = headers.iter().map(|h| h.to_string()).collect();
+    for row in std::iter::once(&header_row).chain(rows) {
+        let last = row.len().saturating_sub(1);
+        let line: Vec<String> = row
+            .iter()
+            .enumerate()
+            .map(|(i, c)| if i == last { c.clone() } else { format!("{c:<w$}", w = widths[i]) })
+            .collect();
+        out.push_str(line.join("  ").trim_end());
+        out.push('\n');
+    }
+    out
+}
+
+fn rows(v: &Value, columns: &[&dyn Fn(&Value) -> String]) -> Vec<Vec<String>> {
+    v.as_array()
+        .map_or(&[][..], |a| a.as_slice())
+        .iter()
+        .map(|item| columns.iter().map(|f| f(item)).collect())
+        .collect()
+}
+
+fn components_table(v: &Value) -> String {
+    let col = |k: &'static str| move |x: &Value| cell(x.get(k));
+    let r =
+        rows(v, &[&col("name"), &col("level"), &col("patches"), &col("runs"), &col("finished_runs"), &col("branches")]);
+    table(&["COMPONENT", "LEVEL", "PATCHES", "RUNS", "FINISHED", "BRANCHES"], &r, "no components yet")
+}
+
+fn runs_table(v: &Value) -> String {
+    let col = |k: &'static str| move |x: &Value| cell(x.get(k));
+    let finished =
+        |x: &Value| if x.get("finished").and_then(Value::as_bool) == Some(true) { "yes" } else { "no" }.into();
+    let r = rows(
+        v,
+        &[
+            &col("name"),
+            &finished,
+            &col("branch"),
+            &col("distance"),
+            &col("steps"),
+            &col("first_step"),
+            &col("last_step"),
+        ],
+    );
+    table(&["RUN", "FINISHED", "BRANCH", "DISTANCE", "STEPS", "FIRST", "LAST"], &r, "no runs yet")
+}
+
+fn alerts_table(v: &Value) -> String {
+    let col = |k: &'static str| move |x: &Value| cell(x.get(k));
+    let time = |x: &Value| x.get("time").and_then(Value::as_u64).map_or("-".into(), utc);
+    let window = |x: &Value| match x.get("window").and_then(Value::as_array).map(|w| w.as_slice()) {
+        Some([a, b]) => format!("{}-{}", cell(Some(a)), cell(Some(b))),
+        _ => "-".into(),
+    };
+    let r = rows(v, &[&col("id"), &time, &col("component"), &col("run"), &window, &col("distance"), &col("message")]);
+    table(&["ID", "TIME (UTC)", "COMPONENT", "RUN", "STEPS", "DISTANCE", "MESSAGE"], &r, "no alerts")
+}
+
+fn failures_table(v: &Value) -> String {
+    let col = |k: &'static str| move |x: &Value| cell(x.get(k));
+    let last = |x: &Value| x.get("last").and_then(Value::as_u64).map_or("-".into(), utc);
+    // The first line of the error: a table row is one line.
+    let error = |x: &Value| cell(x.get("error")).lines().next().unwrap_or_default().to_string();
+    let r = rows(v, &[&col("path"), &col("count"), &last, &error]);
+    table(&["PATH", "TIMES", "LAST (UTC)", "ERROR"], &r, "no failed timesteps")
+}
+
+/// One line per alert for `follow --table`.
+fn alert_line(a: &Value) -> String {
+    let time = a.get("time").and_then(Value::as_u64).map_or("-".into(), utc);
+    format!("{time}  {}  {}  {}", cell(a.get("component")), cell(a.get("run")), cell(a.get("message")))
+}
+
+/// Seconds since the epoch as `YYYY-MM-DD HH:MM:SS` (UTC).
+fn utc(secs: u64) -> String {
+    let (days, rem) = (secs / 86_400, secs % 86_400);
+    // Days to the civil date (H. Hinnant's algorithm, proleptic Gregorian).
+    let z = days as i64 + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!("{year:04}-{month:02}-{day:02} {:02}:{:02}:{:02}", rem / 3600, rem % 3600 / 60, rem % 60)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    #[test]
+    fn utc_dates() {
+        assert_eq!(utc(0), "1970-01-01 00:00:00");
+        assert_eq!(utc(951_782_400), "2000-02-29 00:00:00");
+        assert_eq!(utc(1_700_000_000), "2023-11-14 22:13:20");
+    }
+
+    #[test]
+    fn urls() {
+        assert_eq!(normalise_url("127.0.0.1:7878/").unwrap(), "http://127.0.0.1:7878");
+        assert_eq!(normalise_url("https://cosma.example:443").unwrap(), "https://cosma.example:443");
+        assert!(normalise_url("ftp://x").is_err());
+        assert_eq!(url_of("0.0.0.0:8080".parse().unwrap()).unwrap(), "http://127.0.0.1:8080");
+        assert_eq!(url_of("[::]:9".parse().unwrap()).unwrap(), "http://[::1]:9");
+        assert!(url_of("127.0.0.1:0".parse().unwrap()).unwrap_err().to_string().contains("--url"));
+        assert_eq!(component_path("front rail/2", "/runs"), "/components/front%20rail%2F2/runs");
+    }
+
+    #[test]
+    fn tables() {
+        let v = json!([
+            {"name": "rail", "level": 4, "patches": 100, "runs": 9, "finished_runs": 9, "branches": 2},
+            {"name": "crossmember", "level": 4, "patches": 80, "runs": 1, "finished_runs": 0, "branches": null},
+        ]);
+        assert_eq!(
+            components_table(&v),
+            "COMPONENT    LEVEL  PATCHES  RUNS  FINISHED  BRANCHES\n\
+             rail         4      100      9     9         2\n\
+             crossmember  4      80       1     0         -\n"
+        );
+        assert_eq!(components_table(&json!([])), "no components yet\n");
+        let f = json!([{"path": "/r/a/rail/step-003.obj", "error": "line 7: bad face\nmore", "first": 0, "last": 60, "count": 2}]);
+        assert_eq!(
+            failures_table(&f),
+            "PATH                    TIMES  LAST (UTC)           ERROR\n\
+             /r/a/rail/step-003.obj  2      1970-01-01 00:01:00  line 7: bad face\n"
+        );
+        let a = json!([{"id": 3, "time": 0, "component": "rail", "run": "r9", "window": [8, 19], "distance": 4.25, "message": "new"}]);
+        assert!(alerts_table(&a)
+            .lines()
+            .nth(1)
+            .unwrap()
+            .starts_with("3   1970-01-01 00:00:00  rail       r9   8-19   4.25"));
+    }
+}
