@@ -1,7 +1,7 @@
 //! The daemon's HTTP API: what the store holds (components, runs, branch
-//! analysis, per-patch scores, the shape embedding, alerts), Prometheus
-//! metrics, a VTK file of the scores for ParaView and a live stream of new
-//! alerts (server-sent events).
+//! analysis, per-patch scores, the shape embedding, alerts, files that
+//! failed), Prometheus metrics, a VTK file of the scores for ParaView and a
+//! live stream of new alerts (server-sent events).
 //!
 //! Every endpoint except `/health` asks for `Authorization: Bearer <token>`
 //! when a token is configured. Errors are JSON `{"error": "..."}` with a
@@ -21,7 +21,7 @@ use crate::daemon::pipeline::from_record;
 use crate::daemon::service::Counters;
 use crate::mesh::io::write_vtk;
 use crate::mesh::{Scalars, TriMesh};
-use crate::store::{Alert, ComponentRecord, Store, StoreError};
+use crate::store::{Alert, ComponentRecord, Failure, Store, StoreError};
 use axum::extract::{Path, Request, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::middleware::{self, Next};
@@ -106,6 +106,7 @@ pub fn router(state: ApiState) -> Router {
         .route("/components/{component}/scores.vtk", get(scores_vtk))
         .route("/components/{component}/embedding", get(embedding))
         .route("/alerts", get(alerts))
+        .route("/failures", get(failures))
         .route("/alerts/stream", get(stream_elsewhere))
         .route_layer(middleware::from_fn_with_state(state.clone(), auth));
     Router::new()
@@ -374,29 +375,52 @@ async fn health(State(state): State<ApiState>) -> Json<Value> {
 async fn metrics(State(state): State<ApiState>) -> Response {
     let c = &state.counters;
     let mut out = String::new();
-    let mut metric = |name: &str, kind: &str, help: &str, value: u64| {
+    fn metric_into(out: &mut String, name: &str, kind: &str, help: &str, value: u64) {
         out.push_str(&format!("# HELP {name} {help}\n# TYPE {name} {kind}\n{name} {value}\n"));
-    };
+    }
+    let metric =
+        |out: &mut String, name: &str, kind: &str, help: &str, value: u64| metric_into(out, name, kind, help, value);
     let load = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
-    metric("cosma_timesteps_ingested_total", "counter", "Timesteps encoded and stored.", load(&c.ingested));
+    metric(&mut out, "cosma_timesteps_ingested_total", "counter", "Timesteps encoded and stored.", load(&c.ingested));
     metric(
+        &mut out,
         "cosma_timesteps_failed_total",
         "counter",
         "Timesteps that failed (bad file, wrong connectivity, ...).",
         load(&c.failed),
     );
     metric(
+        &mut out,
         "cosma_timesteps_duplicate_total",
         "counter",
         "Timesteps reported again and not stored twice.",
         load(&c.duplicates),
     );
-    metric("cosma_runs_finished_total", "counter", "Runs completed.", load(&c.runs_finished));
-    metric("cosma_alerts_total", "counter", "Alerts raised (runs in no existing branch).", load(&c.alerts));
-    metric("cosma_store_timesteps", "gauge", "Timesteps in the store.", state.store.num_steps() as u64);
-    // To come here: `cosma_encode_seconds` (histogram of the per-timestep
-    // encode latency the pipeline reports) and gauges of the watcher and
-    // pipeline queue depths, once `Counters` carries them.
+    metric(&mut out, "cosma_runs_finished_total", "counter", "Runs completed.", load(&c.runs_finished));
+    metric(&mut out, "cosma_alerts_total", "counter", "Alerts raised (runs in no existing branch).", load(&c.alerts));
+    metric(&mut out, "cosma_store_timesteps", "gauge", "Timesteps in the store.", state.store.num_steps() as u64);
+    c.ingest_latency.render(
+        "cosma_ingest_latency_seconds",
+        "From the pipeline taking a complete file to its latents stored and flushed.",
+        &mut out,
+    );
+    c.encode_seconds.render("cosma_encode_seconds", "Network time per timestep (batch time / batch size).", &mut out);
+    c.analysis_seconds.render(
+        "cosma_analysis_seconds",
+        "Branches, scores and novelty of a component after a run finished.",
+        &mut out,
+    );
+    c.queues.render(&mut out);
+    let hooks = c.webhooks.get().map(|h| h.stats()).unwrap_or_default();
+    for (name, help, value) in [
+        ("cosma_webhook_delivered_total", "Alert deliveries a webhook answered with 2xx.", hooks.delivered),
+        ("cosma_webhook_failed_total", "Alert deliveries given up (refused, or every attempt failed).", hooks.failed),
+        ("cosma_webhook_retried_total", "Webhook attempts after a failed one.", hooks.retried),
+        ("cosma_webhook_dropped_total", "Alerts dropped from a full webhook queue.", hooks.dropped),
+    ] {
+        metric(&mut out, name, "counter", help, value);
+    }
+    metric(&mut out, "cosma_webhook_pending", "gauge", "Alert deliveries queued or in flight.", hooks.pending);
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], out).into_response()
 }
 
@@ -577,6 +601,13 @@ async fn embedding(State(state): State<ApiState>, Path(name): Path<String>) -> A
 /// `GET /alerts`: every alert, oldest first.
 async fn alerts(State(state): State<ApiState>) -> ApiResult<Json<Vec<Alert>>> {
     Ok(Json(state.store.alerts()?))
+}
+
+/// `GET /failures`: every timestep file that could not be ingested, with
+/// its last error, by path.
+async fn failures(State(state): State<ApiState>) -> ApiResult<Json<Vec<Failure>>> {
+    let store = state.store.clone();
+    blocking(move || Ok(store.failures()?)).await.map(Json)
 }
 
 /// `GET /alerts/stream` reaching axum: only when it was not the first

@@ -210,7 +210,7 @@ pub mod raw {
 
     impl Default for Model {
         fn default() -> Self {
-            Self { path: "models/gallop-r4.safetensors".into(), threads: 2, batch: 16 }
+            Self { path: "models/crash-r4.safetensors".into(), threads: 2, batch: 16 }
         }
     }
 

@@ -124,6 +124,22 @@ pub struct Alert {
     pub message: String,
 }
 
+/// A timestep file that could not be ingested, with why. Keyed by path:
+/// a file that fails again (after a restart) updates its record.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Failure {
+    /// The file.
+    pub path: PathBuf,
+    /// The last error, for a human.
+    pub error: String,
+    /// Seconds since the epoch of the first failure.
+    pub first: u64,
+    /// Seconds since the epoch of the last failure.
+    pub last: u64,
+    /// How many times it failed.
+    pub count: u64,
+}
+
 /// A variant of a component: a mesh of it with other connectivity than its
 /// reference, mapped onto the template by closest points
 /// ([`crate::semireg::variant`]). Keyed by component and the connectivity's
@@ -158,6 +174,7 @@ pub struct Store {
     steps: sled::Tree,
     analysis: sled::Tree,
     alerts: sled::Tree,
+    failures: sled::Tree,
     variants: sled::Tree,
 }
 
@@ -201,6 +218,7 @@ impl Store {
             steps: tree("steps")?,
             analysis: tree("analysis")?,
             alerts: tree("alerts")?,
+            failures: tree("failures")?,
             variants: tree("variants")?,
             db,
             path,
@@ -347,6 +365,29 @@ impl Store {
             .map(|kv| {
                 let (k, v) = self.sled(kv)?;
                 decode_json("alerts", &k, &v)
+            })
+            .collect()
+    }
+
+    /// Records that `path` failed with `error` at `time` (seconds since the
+    /// epoch); returns the updated record.
+    pub fn record_failure(&self, path: &Path, error: &str, time: u64) -> Result<Failure, StoreError> {
+        let key = path.to_string_lossy().into_owned();
+        let f = match self.get_json::<Failure>("failures", &self.failures, key.as_bytes())? {
+            Some(old) => Failure { error: error.to_string(), last: time, count: old.count + 1, ..old },
+            None => Failure { path: path.to_path_buf(), error: error.to_string(), first: time, last: time, count: 1 },
+        };
+        self.put_json(&self.failures, key.as_bytes(), &f)?;
+        Ok(f)
+    }
+
+    /// Every failed file, by path.
+    pub fn failures(&self) -> Result<Vec<Failure>, StoreError> {
+        self.failures
+            .iter()
+            .map(|kv| {
+                let (k, v) = self.sled(kv)?;
+                decode_json("failures", &k, &v)
             })
             .collect()
     }
@@ -525,6 +566,21 @@ mod tests {
         let (x, y) = (s.push_alert(&a).unwrap(), s.push_alert(&a).unwrap());
         assert!(y.id > x.id);
         assert_eq!(s.alerts().unwrap(), vec![x, y]);
+    }
+
+    #[test]
+    fn a_file_that_fails_again_updates_its_record() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = Store::open(dir.path().join("db")).unwrap();
+        let p = Path::new("/runs/r1/rail/step-003.obj");
+        s.record_failure(p, "line 7: not a number", 10).unwrap();
+        s.record_failure(Path::new("/runs/r1/rail/step-004.obj"), "truncated", 11).unwrap();
+        let again = s.record_failure(p, "line 9: not a number", 20).unwrap();
+        assert_eq!((again.first, again.last, again.count), (10, 20, 2));
+        let all = s.failures().unwrap();
+        assert_eq!(all.len(), 2);
+        assert_eq!(all[0], again);
+        assert_eq!(all[1].error, "truncated");
     }
 
     #[test]

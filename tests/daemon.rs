@@ -161,3 +161,122 @@ fn daemon_ingests_every_step_once_and_alerts_on_a_new_branch() {
     let summary = service.join().unwrap();
     assert_eq!((summary.ingested, summary.duplicates, summary.failed), (0, 0, 0), "{:#?}", reports.lock().unwrap());
 }
+
+/// Polls `/failures` until it lists `n` files (the desk records a failure
+/// just after the pipeline reports it).
+fn failures(address: std::net::SocketAddr, n: usize) -> Vec<serde_json::Value> {
+    let t = Instant::now();
+    loop {
+        let (_, body) = get(address, "/failures");
+        let list: Vec<serde_json::Value> = serde_json::from_str(&body).unwrap_or_default();
+        if list.len() >= n || t.elapsed() > Duration::from_secs(30) {
+            return list;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[test]
+fn bad_files_are_recorded_with_their_error_and_ingest_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let (root, store_path) = (dir.path().join("runs"), dir.path().join("store"));
+    std::fs::create_dir_all(&root).unwrap();
+    let campaign =
+        Campaign::new(&CampaignSpec { runs: 2, steps: STEPS, seed: 4, branches: 1, vertices: 1500 }).unwrap();
+    // The reference run first, so the component exists before the bad files.
+    write_run(&root, "run-a", &campaign, 0);
+    let cfg = config(&root, &store_path);
+    let reports = Arc::new(Mutex::new(Vec::new()));
+    let (stop_tx, stop_rx) = crossbeam::channel::bounded::<()>(1);
+    let r2 = reports.clone();
+    let counters = Arc::new(Counters::default());
+    let c2 = counters.clone();
+    let service =
+        std::thread::spawn(move || serve(&cfg, stop_rx, c2, move |r| r2.lock().unwrap().push(r.clone())).unwrap());
+    let finished =
+        |n: usize| move |r: &[Report]| r.iter().filter(|x| matches!(x, Report::RunComplete { .. })).count() >= n;
+    wait_for(&reports, "the reference run", Duration::from_secs(120), finished(1));
+
+    // Run b: good steps with three bad ones among them.
+    let rail = root.join("run-b").join("rail");
+    std::fs::create_dir_all(&rail).unwrap();
+    let publish = |name: &str, bytes: &[u8]| {
+        let tmp = rail.join(format!(".{name}.tmp"));
+        std::fs::write(&tmp, bytes).unwrap();
+        std::fs::rename(&tmp, rail.join(name)).unwrap();
+    };
+    let good = |step: usize| {
+        let tmp = dir.path().join("good.obj");
+        write_mesh(&tmp, &campaign.mesh(1, 0, step), None).unwrap();
+        std::fs::read(&tmp).unwrap()
+    };
+    for step in 0..STEPS {
+        let bytes = good(step);
+        match step {
+            // Cut in the middle of the face list.
+            2 => publish("step-002.obj", &bytes[..bytes.len() * 3 / 4]),
+            // Not a mesh at all.
+            4 => publish("step-004.obj", b"\x00\x01garbage \xff\xfe\nv 1 2\nf 1 2 3 4 5\n"),
+            // A valid mesh of another size: the first 100 vertices' faces.
+            6 => {
+                let mut m = campaign.mesh(1, 0, step);
+                m.faces.retain(|f| f.iter().all(|&v| v < 100));
+                m.positions.truncate(100);
+                let tmp = dir.path().join("small.obj");
+                write_mesh(&tmp, &m, None).unwrap();
+                publish("step-006.obj", &std::fs::read(&tmp).unwrap());
+            }
+            _ => publish(&format!("step-{step:03}.obj"), &bytes),
+        }
+    }
+    std::fs::write(root.join("run-b").join("DONE"), b"").unwrap();
+    wait_for(&reports, "run b", Duration::from_secs(120), finished(2));
+
+    let address = reports
+        .lock()
+        .unwrap()
+        .iter()
+        .find_map(|r| if let Report::Listening { address } = r { Some(*address) } else { None })
+        .unwrap();
+    let list = failures(address, 3);
+    let by_step = |s: &str| {
+        list.iter()
+            .find(|f| f["path"].as_str().is_some_and(|p| p.ends_with(s)))
+            .unwrap_or_else(|| panic!("{s} not in /failures: {list:#?}"))["error"]
+            .as_str()
+            .unwrap()
+            .to_string()
+    };
+    assert_eq!(list.len(), 3, "{list:#?}");
+    eprintln!("{}", serde_json::to_string_pretty(&list).unwrap());
+    // Each error names the file's problem: where it broke, or what does not fit.
+    // A cut OBJ may still parse (it ends on a whole line): then the face
+    // list no longer fits the component.
+    let truncated = by_step("step-002.obj");
+    assert!(truncated.contains("line") || truncated.contains("face"), "{truncated}");
+    let garbage = by_step("step-004.obj");
+    assert!(garbage.contains("line"), "{garbage}");
+    let small = by_step("step-006.obj");
+    assert!(small.contains("100") && small.contains("vert"), "{small}");
+    for f in &list {
+        assert_eq!(f["count"], 1, "{f}");
+    }
+    let (_, metrics) = get(address, "/metrics");
+    for line in [
+        format!("cosma_timesteps_ingested_total {}", 2 * STEPS - 3),
+        "cosma_timesteps_failed_total 3".to_string(),
+        format!("cosma_ingest_latency_seconds_count {}", 2 * STEPS - 3),
+        format!("cosma_encode_seconds_count {}", 2 * STEPS - 3),
+        "cosma_analysis_seconds_count 2".to_string(),
+        "cosma_queue_depth{queue=\"parse\"} ".to_string(),
+        "# TYPE cosma_ingest_latency_seconds histogram".to_string(),
+    ] {
+        assert!(metrics.lines().any(|l| l.starts_with(&line)), "no {line:?} in\n{metrics}");
+    }
+    stop_tx.send(()).unwrap();
+    let summary = service.join().unwrap();
+    assert_eq!((summary.ingested, summary.failed), (2 * STEPS as u64 - 3, 3), "{:#?}", reports.lock().unwrap());
+    let store = Store::open(&store_path).unwrap();
+    assert_eq!(store.count_steps("rail", "run-b").unwrap(), STEPS - 3);
+    assert_eq!(store.failures().unwrap().len(), 3);
+}

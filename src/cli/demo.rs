@@ -53,7 +53,7 @@ pub fn run(out: &Path, once: bool) -> Result<()> {
     }
     let (root, store_path) = (dir.join("runs"), dir.join("store"));
     std::fs::create_dir_all(&root).with_context(|| format!("creating {}", root.display()))?;
-    let model = Path::new(super::DEFAULT_MODEL);
+    let model = Path::new(super::CRASH_MODEL);
     let toml = format!(
         "[watch]\nroots = [{root:?}]\ndebounce_ms = 200\n[model]\npath = {model:?}\n[analysis]\nmin_runs = 4\n\
          [store]\npath = {store:?}\n[http]\naddress = \"127.0.0.1:{port}\"\n",

@@ -356,6 +356,10 @@ pub enum BenchCommand {
 /// The model the commands use when none is named.
 pub const DEFAULT_MODEL: &str = "models/gallop-r4.safetensors";
 
+/// The model the daemon and its demo use by default: trained by cosma on
+/// generated crash campaigns (models/README.md).
+pub const CRASH_MODEL: &str = "models/crash-r4.safetensors";
+
 /// Runs one parsed command.
 pub fn run(cli: Cli) -> Result<()> {
     match cli.command {

@@ -33,6 +33,7 @@
 //! or it was never reported as ingested, and the next start finds it again
 //! (the watcher skips steps the store already holds, so none is doubled).
 
+use super::metrics::QueueDepths;
 use super::watch::{StepEvent, WatchEvent};
 use crate::component::Component;
 use crate::mesh::{io, TriMesh};
@@ -45,6 +46,7 @@ use crate::store::{ComponentRecord, RunRecord, StepRecord, Store};
 use crossbeam::channel::{bounded, Receiver, RecvTimeoutError, Sender};
 use std::collections::HashMap;
 use std::path::PathBuf;
+use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -69,6 +71,8 @@ pub struct PipelineOptions {
     pub workers: usize,
     /// Capacity of each channel between stages.
     pub queue_depth: usize,
+    /// Where the stages record their queues' depths (for `/metrics`).
+    pub depths: Arc<QueueDepths>,
 }
 
 /// What the pipeline did, for logs, metrics and tests.
@@ -118,8 +122,11 @@ pub enum Report {
         run: String,
         /// Step number.
         step: u64,
-        /// Seconds from the file's arrival in the pipeline to its storage.
+        /// Seconds from the pipeline taking the file from the watcher to
+        /// its latents being stored and flushed.
         latency: f64,
+        /// Seconds of network time per timestep of its batch.
+        encode: f64,
     },
     /// A timestep was already in the store (reported twice); nothing done.
     Duplicate {
@@ -194,20 +201,25 @@ impl Pipeline {
         reports: Sender<Report>,
     ) -> Result<Pipeline, PipelineError> {
         let depth = opts.queue_depth.max(1);
-        let (parse_tx, parse_rx) = bounded::<StepEvent>(depth);
+        // Each file carries the moment the pipeline took it, for latency.
+        let (parse_tx, parse_rx) = bounded::<(StepEvent, Instant)>(depth);
         let (parsed_tx, parsed_rx) = bounded::<Parsed>(depth);
         let mut threads = Vec::new();
 
         // Dispatcher: counts each run's steps, so the encoder knows when a
         // finished run is complete (parsers reorder files).
         let tx = parsed_tx.clone();
+        let depths = opts.depths.clone();
         threads.push(std::thread::spawn(move || {
             let mut steps_of: HashMap<String, usize> = HashMap::new();
-            for ev in events {
+            while let Ok(ev) = events.recv() {
+                depths.events.store(events.len(), Ordering::Relaxed);
                 let ok = match ev {
                     WatchEvent::Step(s) => {
                         *steps_of.entry(s.run.clone()).or_default() += 1;
-                        parse_tx.send(s).is_ok()
+                        let ok = parse_tx.send((s, Instant::now())).is_ok();
+                        depths.parse.store(parse_tx.len(), Ordering::Relaxed);
+                        ok
                     }
                     WatchEvent::RunFinished { run, .. } => {
                         let expected = steps_of.get(&run).copied().unwrap_or(0);
@@ -223,8 +235,7 @@ impl Pipeline {
         for _ in 0..opts.workers.max(1) {
             let (rx, tx) = (parse_rx.clone(), parsed_tx.clone());
             threads.push(std::thread::spawn(move || {
-                for ev in rx {
-                    let t = Instant::now();
+                for (ev, t) in rx {
                     let msg = match io::read_mesh(&ev.path) {
                         Ok(mesh) => Parsed::Mesh(ev, mesh, t),
                         Err(e) => Parsed::Failed(ev, e.to_string()),
@@ -330,7 +341,11 @@ impl<'a> Encoder<'a> {
 
     fn run(mut self, rx: Receiver<Parsed>) {
         loop {
-            match rx.recv_timeout(Duration::from_millis(50)) {
+            let got = rx.recv_timeout(Duration::from_millis(50));
+            let depths = &self.opts.depths;
+            depths.encode.store(rx.len(), Ordering::Relaxed);
+            depths.batch.store(self.live.values().map(|l| l.pending.len()).sum(), Ordering::Relaxed);
+            match got {
                 Ok(Parsed::Mesh(ev, mesh, t)) => self.accept(ev, mesh, t),
                 Ok(Parsed::Failed(ev, error)) => self.fail(ev, error),
                 Ok(Parsed::Finished { run, expected }) => {
@@ -458,8 +473,11 @@ impl<'a> Encoder<'a> {
             return;
         }
         let views: Vec<&[f32]> = batch.iter().map(|(_, p, _)| p.as_slice()).collect();
+        let t_encode = Instant::now();
         let encoded = live.codec.encode_batch(&views);
+        let encode = t_encode.elapsed().as_secs_f64() / batch.len() as f64;
         let mut reports = Vec::with_capacity(batch.len());
+        let flush_start = Instant::now();
         match encoded {
             Ok(encs) => {
                 for ((ev, _, t), enc) in batch.into_iter().zip(encs) {
@@ -474,7 +492,9 @@ impl<'a> Encoder<'a> {
                             component: ev.component.clone(),
                             run: ev.run.clone(),
                             step: ev.step,
-                            latency: t.elapsed().as_secs_f64(),
+                            // Completed once the store is flushed, below.
+                            latency: flush_start.saturating_duration_since(t).as_secs_f64(),
+                            encode,
                         },
                         Ok(false) => Report::Duplicate { path: ev.path.clone() },
                         Err(e) => Report::Failed { path: ev.path.clone(), error: e.to_string() },
@@ -501,7 +521,14 @@ impl<'a> Encoder<'a> {
                 }
             }
         }
-        if let Err(e) = self.store.flush() {
+        let flushed = self.store.flush();
+        // The latency ends when the step is durable, after the flush.
+        for r in &mut reports {
+            if let Report::Ingested { latency, .. } = r {
+                *latency += flush_start.elapsed().as_secs_f64();
+            }
+        }
+        if let Err(e) = flushed {
             reports.push(Report::Problem { path: PathBuf::new(), message: format!("store flush: {e}") });
         }
         for r in reports {

@@ -10,8 +10,10 @@
 //! stopped, the pipeline drains and flushes, the desk handles the last
 //! reports and the store is closed.
 
+use super::metrics::{Histogram, QueueDepths};
 use super::pipeline::{from_record, Pipeline, PipelineOptions, Report};
 use super::watch::{Completion, Finished, StepKey, WatchEvent, WatchOptions, Watcher};
+use super::webhook::{Notifier, StatsHandle};
 use crate::analysis::{find_branches, novelty, patch_scores, BranchOptions, Embeddings, RunEmbedding, ScoreOptions};
 use crate::config::{self, Config};
 use crate::semireg::RemeshOptions;
@@ -42,7 +44,7 @@ pub enum ServeError {
     },
 }
 
-/// Counters of what the service did (the future `/metrics`).
+/// Counters of what the service did, read by `/metrics`.
 #[derive(Debug, Default)]
 pub struct Counters {
     /// Timesteps stored.
@@ -55,6 +57,18 @@ pub struct Counters {
     pub runs_finished: AtomicU64,
     /// Alerts raised.
     pub alerts: AtomicU64,
+    /// Seconds from the pipeline taking a complete file from the watcher to
+    /// its latents being stored and flushed.
+    pub ingest_latency: Histogram,
+    /// Network time per timestep (its batch's encode time over its size).
+    pub encode_seconds: Histogram,
+    /// Seconds the analysis of a finished run took (branches, scores,
+    /// novelty).
+    pub analysis_seconds: Histogram,
+    /// Items waiting between the stages, as the stages last saw them.
+    pub queues: Arc<QueueDepths>,
+    /// The webhooks' delivery counters, once the service started them.
+    pub webhooks: std::sync::OnceLock<StatsHandle>,
 }
 
 /// What a service run did, returned at shutdown.
@@ -113,7 +127,14 @@ pub fn serve(
         batch: cfg.model.batch,
         workers: cfg.pipeline.workers,
         queue_depth: depth,
+        depths: counters.queues.clone(),
     };
+    // Runs a kill left finished but not analysed; looked for before the
+    // pipeline can finish more, redone by the desk before anything else.
+    let interrupted = unanalysed(&store, &cfg.analysis).unwrap_or_else(|e| {
+        tracing::warn!("looking for interrupted analyses: {e}");
+        Vec::new()
+    });
     let pipeline = Pipeline::start(store.clone(), opts, events_rx, reports_tx)?;
     // Exactly once across restarts: the watcher never reports a step the
     // store already holds.
@@ -147,25 +168,59 @@ pub fn serve(
     tracing::info!("HTTP API on http://{address}");
     on_report(&Report::Listening { address });
 
+    // Alerts go out from threads of their own: a slow or dead receiver
+    // never holds up the desk, and with it ingest.
+    let notifier = Notifier::start(cfg.webhooks.clone());
+    let _ = counters.webhooks.set(notifier.stats_handle());
+    let hooks_out = &notifier;
     let analysis = cfg.analysis.clone();
     let desk_store = store.clone();
     let desk_counters = counters.clone();
     std::thread::scope(|scope| {
         let desk = scope.spawn(move || {
-            for r in reports_rx {
+            // A finished run's analysis; its alert, if any, logged, counted,
+            // sent out and returned.
+            let analyse = |component: &str, run: &str| {
+                let t = std::time::Instant::now();
+                let result = update(&desk_store, component, run, &analysis);
+                desk_counters.analysis_seconds.observe(t.elapsed().as_secs_f64());
+                match result {
+                    Ok(Some(alert)) => {
+                        desk_counters.alerts.fetch_add(1, Ordering::Relaxed);
+                        tracing::warn!(component = %alert.component, run = %alert.run, "{}", alert.message);
+                        // No subscriber on /alerts/stream is fine.
+                        let _ = alerts_tx.send(alert.clone());
+                        hooks_out.send(&alert);
+                        Some(alert)
+                    }
+                    Ok(None) => None,
+                    Err(e) => {
+                        tracing::warn!(component = %component, run = %run, "analysis failed: {e}");
+                        None
+                    }
+                }
+            };
+            for (component, run) in &interrupted {
+                tracing::info!(%component, %run, "the analysis after this run finished was interrupted: redoing it");
+                if let Some(alert) = analyse(component, run) {
+                    on_report(&Report::Alert(alert));
+                }
+            }
+            while let Ok(r) = reports_rx.recv() {
+                desk_counters.queues.reports.store(reports_rx.len(), Ordering::Relaxed);
                 desk_report(&r, &desk_counters);
+                if let Report::Failed { path, error } = &r {
+                    // Kept so `/failures` can show it after the log scrolled.
+                    let now =
+                        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
+                    if let Err(e) = desk_store.record_failure(path, error, now) {
+                        tracing::warn!(path = %path.display(), "recording the failure: {e}");
+                    }
+                }
                 if let Report::RunComplete { run, components } = &r {
                     for (component, _) in components {
-                        match update(&desk_store, component, run, &analysis) {
-                            Ok(Some(alert)) => {
-                                desk_counters.alerts.fetch_add(1, Ordering::Relaxed);
-                                tracing::warn!(component = %alert.component, run = %alert.run, "{}", alert.message);
-                                // No subscriber on /alerts/stream is fine.
-                                let _ = alerts_tx.send(alert.clone());
-                                on_report(&Report::Alert(alert));
-                            }
-                            Ok(None) => {}
-                            Err(e) => tracing::warn!(component = %component, run = %run, "analysis failed: {e}"),
+                        if let Some(alert) = analyse(component, run) {
+                            on_report(&Report::Alert(alert));
                         }
                     }
                 }
@@ -181,6 +236,18 @@ pub fn serve(
         pipeline.join();
         let _ = desk.join();
     });
+    // The last alerts get a few seconds to go out; then shutdown goes on
+    // (what is left is logged as abandoned, and stays in the store).
+    let hooks = notifier.stop(std::time::Duration::from_secs(5));
+    if hooks != Default::default() {
+        tracing::info!(
+            delivered = hooks.delivered,
+            failed = hooks.failed,
+            dropped = hooks.dropped,
+            abandoned = hooks.abandoned,
+            "webhooks"
+        );
+    }
     // Last, so queries work until the data is final.
     let _ = api_stop.send(());
     match api.join() {
@@ -204,8 +271,10 @@ fn desk_report(r: &Report, c: &Counters) {
             let how = if *remeshed { "remeshed" } else { "loaded from the store" };
             tracing::info!(%component, patches, "component {how} in {seconds:.2} s");
         }
-        Report::Ingested { component, run, step, latency } => {
+        Report::Ingested { component, run, step, latency, encode } => {
             c.ingested.fetch_add(1, Ordering::Relaxed);
+            c.ingest_latency.observe(*latency);
+            c.encode_seconds.observe(*encode);
             tracing::debug!(%component, %run, step, "stored in {:.1} ms", latency * 1e3);
         }
         Report::Duplicate { path } => {
@@ -234,8 +303,43 @@ fn desk_report(r: &Report, c: &Counters) {
     }
 }
 
+/// Finished runs (component, run) whose analysis never reached the store,
+/// in the order they finished: the daemon was killed between marking a run
+/// finished and storing the analysis that includes it. A restart sees the
+/// run's marker again, but the pipeline does not report a run complete
+/// twice, so without this the analysis would stay stale (and the run's
+/// alert lost) until another run of the component finishes.
+fn unanalysed(store: &Store, cfg: &config::Analysis) -> Result<Vec<(String, String)>, StoreError> {
+    let mut out = Vec::new();
+    for component in store.component_names()? {
+        let mut done: Vec<crate::store::RunRecord> =
+            store.runs(&component)?.into_iter().filter(|r| r.finished).collect();
+        // Too few for an analysis: `update` stores none yet.
+        if done.len() < cfg.min_runs.max(2) {
+            continue;
+        }
+        done.sort_by_key(|r| (r.finished_seq.unwrap_or(0), r.name.clone()));
+        let analysis = store.analysis(&component)?;
+        let analysed: Vec<&str> = analysis
+            .as_ref()
+            .and_then(|a| a.get("runs"))
+            .and_then(|r| r.as_array())
+            .map(|r| r.iter().filter_map(|n| n.as_str()).collect())
+            .unwrap_or_default();
+        for r in done {
+            // A run without steps never enters an analysis.
+            if !analysed.contains(&r.name.as_str()) && store.count_steps(&component, &r.name)? > 0 {
+                out.push((component.clone(), r.name));
+            }
+        }
+    }
+    Ok(out)
+}
+
 /// Updates a component's branches and scores after `run` finished, and
 /// raises an alert if `run` falls in no branch of the other finished runs.
+/// Redone after a kill, it finds the run's alert stored already and
+/// returns that one (same id) instead of storing a second.
 pub fn update(store: &Store, component: &str, run: &str, cfg: &config::Analysis) -> Result<Option<Alert>, String> {
     let err = |e: StoreError| e.to_string();
     let Some(rec) = store.component(component).map_err(err)? else { return Ok(None) };
@@ -289,7 +393,11 @@ pub fn update(store: &Store, component: &str, run: &str, cfg: &config::Analysis)
                 patches,
                 message,
             };
-            alert = Some(store.push_alert(&a).map_err(err)?);
+            let stored = store.alerts().map_err(err)?.into_iter().find(|a| a.component == component && a.run == run);
+            alert = Some(match stored {
+                Some(a) => a,
+                None => store.push_alert(&a).map_err(err)?,
+            });
         }
     }
     let branches = find_branches(&emb, &bopts).map_err(|e| e.to_string())?;

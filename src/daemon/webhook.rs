@@ -81,6 +81,17 @@ pub struct WebhookStats {
     pub pending: u64,
 }
 
+/// Reads a [`Notifier`]'s counters from elsewhere.
+#[derive(Debug, Clone)]
+pub struct StatsHandle(Arc<Counters>);
+
+impl StatsHandle {
+    /// The counters now.
+    pub fn stats(&self) -> WebhookStats {
+        self.0.snapshot()
+    }
+}
+
 /// The counters behind [`WebhookStats`], shared with the threads.
 #[derive(Debug, Default)]
 struct Counters {
@@ -245,6 +256,12 @@ impl Notifier {
     /// The counters so far.
     pub fn stats(&self) -> WebhookStats {
         self.counters.snapshot()
+    }
+
+    /// A handle that reads the counters, also after the notifier stopped
+    /// (for `/metrics`, which lives on another thread).
+    pub fn stats_handle(&self) -> StatsHandle {
+        StatsHandle(self.counters.clone())
     }
 
     /// Stops accepting alerts, gives the threads until `deadline` to
