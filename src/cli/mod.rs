@@ -13,6 +13,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 mod analyze;
+mod bench_ingest;
 mod demo;
 mod example_cmd;
 mod network;
@@ -264,6 +265,9 @@ pub enum EvalCommand {
 /// What `cosma bench` times.
 #[derive(Debug, Subcommand)]
 pub enum BenchCommand {
+    /// The daemon's ingest from outside: timesteps/s of ~1 MB OBJ files
+    /// published all at once, and rename-to-stored latency one at a time.
+    Ingest(bench_ingest::BenchIngestArgs),
     /// Remeshing one irregular mesh and transferring a timestep with its map.
     Remesh {
         /// Irregular input mesh (default: the GALLOP elephant reference, under --data).
@@ -365,6 +369,7 @@ pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Inspect { mesh, base, level, json } => inspect(&mesh, base.as_deref(), level, json),
         Command::Patches { mesh, base, level, rotation, json } => patches(&mesh, &base, level, rotation, json),
+        Command::Bench { what: BenchCommand::Ingest(args) } => bench_ingest::bench_ingest(&args),
         Command::Bench { what: BenchCommand::Patches { mesh, base, data, iterations, json } } => {
             bench_patches(mesh, base, &data, iterations, json)
         }

@@ -346,7 +346,18 @@ impl<'a> Encoder<'a> {
             depths.encode.store(rx.len(), Ordering::Relaxed);
             depths.batch.store(self.live.values().map(|l| l.pending.len()).sum(), Ordering::Relaxed);
             match got {
-                Ok(Parsed::Mesh(ev, mesh, t)) => self.accept(ev, mesh, t),
+                Ok(Parsed::Mesh(ev, mesh, t)) => {
+                    self.accept(ev, mesh, t);
+                    // Nothing else parsed and waiting: encode what is held
+                    // now instead of waiting for a full batch. Under load
+                    // the queue is rarely empty and batches fill; when
+                    // files trickle in, each is stored at once (a solver
+                    // writing a step every 50 ms otherwise waited for 15
+                    // more: 0.8 s).
+                    if rx.is_empty() {
+                        self.flush_all();
+                    }
+                }
                 Ok(Parsed::Failed(ev, error)) => self.fail(ev, error),
                 Ok(Parsed::Finished { run, expected }) => {
                     self.waiting.insert(run, expected);
