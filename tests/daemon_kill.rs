@@ -1,13 +1,49 @@
-//! `cosma serve` as a process: killed with SIGKILL in the middle of
-//! ingesting, then restarted on the same store, it ends up with every
-//! timestep stored once, and a SIGTERM stops it cleanly with a summary.
+//! `cosma serve` as a process, killed with SIGKILL and restarted on the
+//! same store.
+//!
+//! - [`a_killed_daemon_loses_and_doubles_nothing`]: one kill mid-ingest,
+//!   runs written while it is down, a clean SIGTERM stop with a summary.
+//! - [`random_kills_during_a_campaign_change_nothing`]: an uninterrupted
+//!   reference run of a small two-branch campaign, then at least 20 trials
+//!   that SIGKILL the daemon at random moments (seeded; the seed and every
+//!   moment are printed) while a simulated solver writes the campaign or
+//!   while it ingests a campaign already on disk, restart it on the same
+//!   store (killing it again at times) until the campaign is through, and
+//!   compare the store with what an uninterrupted daemon gives: every
+//!   timestep stored exactly once, every run finished, the same branches,
+//!   scores and alerts. `COSMA_KILL_TRIALS`, `COSMA_KILL_SEED` and
+//!   `COSMA_KILL_CAMPAIGN` change the number of trials, the seed and the
+//!   campaign; `deploy/kill-trials.sh` runs many more on a release build.
+//!
+//! What "the same" means: the final branches and scores of a component are
+//! computed over its finished runs in the order they finished, and whether
+//! a run raises an alert is judged against the runs that finished before
+//! it. A kill changes that order legitimately when several runs are
+//! complete on disk by the time the daemon (re)starts: it cannot know which
+//! finished first. So each trial is compared with an uninterrupted analysis
+//! in the trial's own finish order (the service's own `update`, run once per
+//! run in that order over the trial's latents, as an uninterrupted daemon
+//! calls it), which must be bit-identical; that oracle, given the reference
+//! run's finish order and latents, reproduces the reference run's analysis
+//! bit for bit (checked). What cannot depend on the order is compared with
+//! the reference run directly: the steps stored, and which runs share a
+//! branch (unless the component's template was remeshed from a deformed
+//! timestep, see below). The latents equal the reference's only when the
+//! template was remeshed from the same timestep: the pipeline takes the
+//! first one that reaches it, step 0 or step 1 of the first run, whichever
+//! of the two parsers is done first.
 
 use cosma::example::crash::{Campaign, CampaignSpec};
 use cosma::mesh::io::write_mesh;
+use cosma::store::{RunRecord, Store};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
-use std::path::Path;
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{mpsc, Arc};
 use std::time::{Duration, Instant};
 
 const RUNS: usize = 3;
@@ -18,6 +54,7 @@ fn start(config: &Path) -> (Child, mpsc::Receiver<String>) {
         .args(["serve", "--config"])
         .arg(config)
         .env("RUST_LOG", "info")
+        .env_remove("COSMA_TOKEN")
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -99,7 +136,7 @@ fn a_killed_daemon_loses_and_doubles_nothing() {
     // so once runs 1 and 2 are finished, run 0 is through too.
     let (second, rx) = start(&config);
     let mut log = Vec::new();
-    wait_lines(&rx, "run finished", RUNS - 1, &mut log);
+    wait_lines(&rx, "run finished (", RUNS - 1, &mut log);
     std::thread::sleep(Duration::from_millis(500));
     // SAFETY: kill(2) on our own child's pid.
     assert_eq!(unsafe { libc::kill(second.id() as i32, libc::SIGTERM) }, 0);
@@ -121,4 +158,563 @@ fn a_killed_daemon_loses_and_doubles_nothing() {
         let steps: Vec<u64> = s.steps("rail", &format!("run-{r}")).unwrap().iter().map(|(k, _)| *k).collect();
         assert_eq!(steps, (0..STEPS as u64).collect::<Vec<_>>());
     }
+}
+
+// ---------------------------------------------------------------------------
+// Random kills during a campaign.
+
+/// The campaign: a generated one with two branches (the rail dents
+/// outward or inward); its runs are renamed so that the outward ones come
+/// first, and the first inward run to finish raises an alert.
+struct Sizes {
+    spec: CampaignSpec,
+    /// `remesh.base_faces`: patches of the rail.
+    base_faces: usize,
+}
+
+/// `COSMA_KILL_CAMPAIGN`: `small` (the default: 8 runs of 8 steps of a
+/// 1500-vertex rail on 40 patches, 4 + 4 runs, which separate at 21.5
+/// against the branch test's null of 14.3; crush-only against outward
+/// dents, or 3 + 3 runs, do not pass it at this size), `big` (12 runs of
+/// 12 steps, 3000 vertices, 80 patches) or `RUNS,STEPS,VERTICES,SEED,FACES`.
+fn sizes() -> &'static Sizes {
+    static SIZES: std::sync::OnceLock<Sizes> = std::sync::OnceLock::new();
+    SIZES.get_or_init(|| {
+        let choice = std::env::var("COSMA_KILL_CAMPAIGN").unwrap_or_default();
+        let n: Vec<usize> = match choice.as_str() {
+            "" | "small" => vec![8, 8, 1500, 5, 40],
+            "big" => vec![12, 12, 3000, 5, 80],
+            custom => custom.split(',').map(|x| x.trim().parse().expect("COSMA_KILL_CAMPAIGN: a number")).collect(),
+        };
+        assert_eq!(n.len(), 5, "COSMA_KILL_CAMPAIGN: small, big or RUNS,STEPS,VERTICES,SEED,FACES");
+        let spec = CampaignSpec { runs: n[0], steps: n[1], vertices: n[2], seed: n[3] as u64, branches: 2 };
+        Sizes { spec, base_faces: n[4] }
+    })
+}
+
+/// Trials when `COSMA_KILL_TRIALS` is not set.
+const TRIALS: usize = 20;
+/// The simulated solver's time per timestep in the trials that write the
+/// campaign while the daemon runs.
+const PACE: Duration = Duration::from_millis(20);
+/// How long one life may take to finish what is left before the test
+/// gives up (a debug build on a busy 2-core machine).
+const PATIENCE: Duration = Duration::from_secs(120);
+
+fn run_name(k: usize) -> String {
+    format!("run-{k:03}")
+}
+
+/// The daemon's configuration for the trials: small batches (several
+/// flushes per run, so kills land between them), short debounce windows.
+fn trial_config(dir: &Path, root: &Path, store: &Path) -> (PathBuf, cosma::config::Config) {
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/gallop-r4.safetensors");
+    let text = format!(
+        "[watch]\nroots = [{:?}]\ndebounce_ms = 50\n[model]\npath = {model:?}\nbatch = 4\n[remesh]\nbase_faces = {}\n\
+         [analysis]\nmin_runs = 4\n[store]\npath = {:?}\n[http]\naddress = \"127.0.0.1:0\"\n",
+        root.display().to_string(),
+        sizes().base_faces,
+        store.display().to_string()
+    );
+    let path = dir.join("cosma.toml");
+    std::fs::write(&path, &text).unwrap();
+    (path, cosma::config::Config::from_toml_str(&text, "trial config").unwrap())
+}
+
+/// The campaign's files, written once (`<src>/<run>/step-NNN.obj`); every
+/// trial copies them into its own root. (Not hard links: the debouncer
+/// folds a file created under the temporary name and renamed within one
+/// debounce window into a create of the final name, which then waits for a
+/// close-after-write that a link never has, so it is never reported.)
+fn write_sources(src: &Path) -> usize {
+    let campaign = Campaign::new(&sizes().spec).unwrap();
+    let mut order: Vec<usize> = (0..sizes().spec.runs).collect();
+    order.sort_by_key(|&r| (campaign.runs()[r].branch["rail"], r));
+    for (k, &r) in order.iter().enumerate() {
+        let d = src.join(run_name(k));
+        std::fs::create_dir_all(&d).unwrap();
+        for s in 0..sizes().spec.steps {
+            write_mesh(&d.join(format!("step-{s:03}.obj")), &campaign.mesh(r, 0, s), None).unwrap();
+        }
+    }
+    // Runs of the first branch.
+    campaign.runs().iter().filter(|r| r.branch["rail"] == 0).count()
+}
+
+/// Publishes step `s` of run `k` the way a solver with rename-on-close
+/// does: a temporary name, then a rename into place.
+fn publish(src: &Path, root: &Path, k: usize, s: usize) {
+    let d = root.join(run_name(k)).join("rail");
+    std::fs::create_dir_all(&d).unwrap();
+    let tmp = d.join(format!(".step-{s:03}.obj"));
+    std::fs::copy(src.join(run_name(k)).join(format!("step-{s:03}.obj")), &tmp).unwrap();
+    std::fs::rename(&tmp, d.join(format!("step-{s:03}.obj"))).unwrap();
+}
+
+fn mark_done(root: &Path, k: usize) {
+    std::fs::write(root.join(run_name(k)).join("DONE"), b"").unwrap();
+}
+
+/// One life of `cosma serve`: the process and its log lines.
+struct Life {
+    child: Child,
+    rx: mpsc::Receiver<String>,
+    log: Vec<String>,
+    born: Instant,
+}
+
+impl Life {
+    fn start(config: &Path) -> Life {
+        let (child, rx) = start(config);
+        Life { child, rx, log: Vec::new(), born: Instant::now() }
+    }
+
+    /// Waits until `count` lines (in this life) contain `needle`; false on
+    /// timeout.
+    fn wait_for(&mut self, needle: &str, count: usize, timeout: Duration) -> bool {
+        let t = Instant::now();
+        while self.log.iter().filter(|l| l.contains(needle)).count() < count {
+            let Some(left) = timeout.checked_sub(t.elapsed()) else { return false };
+            match self.rx.recv_timeout(left) {
+                Ok(line) => self.log.push(line),
+                Err(_) => return false,
+            }
+        }
+        true
+    }
+
+    /// The rest of the log, once the process is gone.
+    fn drain(&mut self) {
+        while let Ok(line) = self.rx.recv_timeout(Duration::from_secs(5)) {
+            self.log.push(line);
+        }
+    }
+
+    /// SIGKILL; returns ms since the start.
+    fn kill(&mut self) -> u128 {
+        let at = self.born.elapsed().as_millis();
+        self.child.kill().unwrap();
+        self.child.wait().unwrap();
+        self.drain();
+        at
+    }
+
+    /// SIGTERM, and the exit status once the daemon has drained.
+    fn stop(&mut self) -> ExitStatus {
+        // SAFETY: kill(2) on our own child's pid.
+        assert_eq!(unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) }, 0);
+        let status = self.child.wait().unwrap();
+        self.drain();
+        status
+    }
+}
+
+/// An alert without its id and time (which differ between runs).
+type AlertKey = (String, String, [u64; 2], f64, Vec<(usize, [f64; 3], f64)>, String);
+
+/// What a store holds at the end of a campaign, in comparable form.
+#[derive(Debug, Clone, PartialEq)]
+struct Outcome {
+    /// Stored step numbers per run.
+    steps: BTreeMap<String, Vec<u64>>,
+    /// Runs in the order they finished (unfinished runs left out).
+    order: Vec<String>,
+    /// Per run: finished, branch, distance to its branch centre.
+    runs: BTreeMap<String, (bool, Option<usize>, Option<f64>)>,
+    /// The component's last analysis (runs, branches, scores, headline).
+    analysis: Option<serde_json::Value>,
+    alerts: Vec<AlertKey>,
+}
+
+/// A store's latents per (run, step).
+type Latents = BTreeMap<(String, u64), Vec<f32>>;
+
+fn outcome(s: &Store) -> Outcome {
+    let runs_list = s.runs("rail").unwrap();
+    let mut order: Vec<&RunRecord> = runs_list.iter().filter(|r| r.finished).collect();
+    order.sort_by_key(|r| (r.finished_seq.unwrap_or(0), r.name.clone()));
+    Outcome {
+        steps: (0..sizes().spec.runs)
+            .map(|k| {
+                let n = run_name(k);
+                let steps = s.steps("rail", &n).unwrap().into_iter().map(|(k, _)| k).collect();
+                (n, steps)
+            })
+            .collect(),
+        order: order.iter().map(|r| r.name.clone()).collect(),
+        runs: runs_list.iter().map(|r| (r.name.clone(), (r.finished, r.branch, r.distance))).collect(),
+        analysis: s.analysis("rail").unwrap(),
+        alerts: s
+            .alerts()
+            .unwrap()
+            .into_iter()
+            .map(|a| (a.component, a.run, a.window, a.distance, a.patches, a.message))
+            .collect(),
+    }
+}
+
+fn latents(s: &Store) -> Latents {
+    let mut out = BTreeMap::new();
+    for k in 0..sizes().spec.runs {
+        for (step, rec) in s.steps("rail", &run_name(k)).unwrap() {
+            out.insert((run_name(k), step), rec.latents);
+        }
+    }
+    out
+}
+
+/// Which runs share a branch, independent of how branches are numbered:
+/// each run's label renumbered by first appearance in name order.
+fn partition(o: &Outcome) -> Vec<usize> {
+    let mut seen: Vec<usize> = Vec::new();
+    o.runs
+        .values()
+        .map(|&(_, b, _)| {
+            let b = b.expect("every run has a branch");
+            seen.iter().position(|&x| x == b).unwrap_or_else(|| {
+                seen.push(b);
+                seen.len() - 1
+            })
+        })
+        .collect()
+}
+
+/// What an uninterrupted daemon stores for these latents when the runs
+/// finish in `order`: the service's own `update`, called once per run as
+/// each finishes (the runs after it not finished yet), in a fresh store.
+/// Returns it and the seconds each call took.
+fn uninterrupted(from: &Store, order: &[String], cfg: &cosma::config::Config, dir: &Path) -> (Outcome, Vec<f64>) {
+    let o = Store::open(dir).unwrap();
+    o.put_component(&from.component("rail").unwrap().expect("component stored")).unwrap();
+    for k in 0..sizes().spec.runs {
+        for (step, rec) in from.steps("rail", &run_name(k)).unwrap() {
+            assert!(o.put_step("rail", &run_name(k), step, &rec).unwrap());
+        }
+    }
+    let mut seconds = Vec::new();
+    for (i, run) in order.iter().enumerate() {
+        let rec =
+            RunRecord { name: run.clone(), finished: true, branch: None, distance: None, finished_seq: Some(i as u64) };
+        o.put_run("rail", &rec).unwrap();
+        let t = Instant::now();
+        cosma::daemon::service::update(&o, "rail", run, &cfg.analysis).unwrap();
+        seconds.push(t.elapsed().as_secs_f64());
+    }
+    (outcome(&o), seconds)
+}
+
+/// Where the daemon was when it was killed, read from the store it left.
+#[derive(Debug, Default, Clone, Copy)]
+struct Landed {
+    before_component: usize,
+    mid_ingest: usize,
+    mid_analysis: usize,
+    /// Of those: a run's alert stored, its analysis not.
+    alert_not_analysis: usize,
+    waiting: usize,
+    after_completion: usize,
+}
+
+fn describe_kill(s: &Store, published: usize, min_runs: usize, landed: &mut Landed) -> String {
+    let runs = sizes().spec.runs;
+    let stored = s.num_steps();
+    let o = outcome(s);
+    let finished = o.order.len();
+    // The runs whose own analysis completed: those up to the one the
+    // stored analysis followed (analyses run in finish order).
+    let latest = o.analysis.as_ref().and_then(|a| a["latest_run"].as_str().map(String::from));
+    let analysed = latest.and_then(|l| o.order.iter().position(|r| *r == l)).map_or(0, |i| i + 1);
+    let mut what = Vec::new();
+    if s.component("rail").unwrap().is_none() {
+        landed.before_component += 1;
+        what.push("before the component was stored");
+    } else if stored < published {
+        landed.mid_ingest += 1;
+        what.push("mid-ingest");
+    }
+    if finished >= min_runs && analysed < finished {
+        landed.mid_analysis += 1;
+        what.push("mid-analysis (finished runs not analysed yet)");
+        if o.alerts.iter().any(|a| o.order[analysed..].contains(&a.1)) {
+            landed.alert_not_analysis += 1;
+            what.push("after storing the alert of a run whose analysis it interrupted");
+        }
+    }
+    if what.is_empty() {
+        if finished == runs && analysed == runs {
+            landed.after_completion += 1;
+            what.push("after the campaign was through");
+        } else {
+            landed.waiting += 1;
+            what.push("between steps (waiting for the solver or the debounce)");
+        }
+    }
+    format!(
+        "{stored}/{published} published steps stored, {finished}/{runs} runs finished, {analysed} analysed: {}",
+        what.join(", ")
+    )
+}
+
+#[test]
+fn random_kills_during_a_campaign_change_nothing() {
+    let t_all = Instant::now();
+    let seed: u64 = std::env::var("COSMA_KILL_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(20251212);
+    let trials: usize = std::env::var("COSMA_KILL_TRIALS").ok().and_then(|s| s.parse().ok()).unwrap_or(TRIALS);
+    let sz = sizes();
+    eprintln!(
+        "kill trials: seed {seed} (COSMA_KILL_SEED), {trials} trials (COSMA_KILL_TRIALS), campaign of {} runs x {} steps, {} vertices, seed {}, {} patches (COSMA_KILL_CAMPAIGN)",
+        sz.spec.runs, sz.spec.steps, sz.spec.vertices, sz.spec.seed, sz.base_faces
+    );
+    let mut rng = StdRng::seed_from_u64(seed);
+    let base = tempfile::tempdir().unwrap();
+    let src = base.path().join("sources");
+    let first_branch = write_sources(&src);
+    let total = sizes().spec.runs * sizes().spec.steps;
+
+    // The reference: one uninterrupted daemon; the solver writes each run
+    // once the previous one is finished, so they finish in name order.
+    let t_ref = Instant::now();
+    let dir = base.path().join("reference");
+    let (root, store_path) = (dir.join("runs"), dir.join("store"));
+    std::fs::create_dir_all(&root).unwrap();
+    let (config, cfg) = trial_config(&dir, &root, &store_path);
+    let mut life = Life::start(&config);
+    assert!(life.wait_for("HTTP API on", 1, PATIENCE), "{}", life.log.join("\n"));
+    for k in 0..sizes().spec.runs {
+        for s in 0..sizes().spec.steps {
+            publish(&src, &root, k, s);
+            std::thread::sleep(PACE);
+        }
+        mark_done(&root, k);
+        assert!(life.wait_for("run finished (", k + 1, PATIENCE), "{}", life.log.join("\n"));
+    }
+    let status = life.stop();
+    assert!(status.success(), "{status:?}\n{}", life.log.join("\n"));
+    let ref_seconds = t_ref.elapsed().as_secs_f64();
+    let (reference, ref_latents, ref_component) = {
+        let s = Store::open(&store_path).unwrap();
+        (outcome(&s), latents(&s), s.component("rail").unwrap().unwrap())
+    };
+    let names: Vec<String> = (0..sizes().spec.runs).map(run_name).collect();
+    assert_eq!(reference.order, names);
+    assert!(reference.steps.values().all(|s| s.len() == sizes().spec.steps), "{:?}", reference.steps);
+    // The campaign is what it is meant to be: the two kinds of dent are
+    // two branches, and the first inward run raised an alert.
+    let want: Vec<usize> = (0..sizes().spec.runs).map(|k| (k >= first_branch) as usize).collect();
+    assert_eq!(partition(&reference), want, "{:#?}", reference.analysis);
+    let alerted: Vec<&str> = reference.alerts.iter().map(|a| a.1.as_str()).collect();
+    eprintln!("reference alerts: {alerted:?}");
+    assert_eq!(alerted.first(), Some(&run_name(first_branch).as_str()), "{:?}", reference.alerts);
+    let headline = &reference.analysis.as_ref().unwrap()["headline"];
+    eprintln!("reference: {ref_seconds:.1} s, headline scores {headline}");
+
+    // The oracle reproduces the reference bit for bit.
+    let ref_store = Store::open(&store_path).unwrap();
+    let (again, update_seconds) = uninterrupted(&ref_store, &names, &cfg, &dir.join("oracle"));
+    drop(ref_store);
+    assert_eq!(again, reference, "the replayed analysis differs from the daemon's");
+    // Redoing a run's analysis (as a restart does after a kill that
+    // interrupted it) finds its alert stored and returns it, not a second.
+    {
+        let o = Store::open(dir.join("oracle")).unwrap();
+        let stored = o.alerts().unwrap();
+        let again = cosma::daemon::service::update(&o, "rail", &run_name(first_branch), &cfg.analysis).unwrap();
+        assert_eq!(again.as_ref(), stored.first(), "the alert of a redone analysis");
+        assert_eq!(o.alerts().unwrap(), stored);
+    }
+    let analysis_s = update_seconds.iter().copied().fold(0.0, f64::max);
+    eprintln!(
+        "one analysis (update) takes up to {analysis_s:.2} s ({:?})",
+        update_seconds.iter().map(|s| format!("{s:.2}")).collect::<Vec<_>>()
+    );
+    // Kills at a uniform moment fall within about one reference run.
+    let window_ms = (ref_seconds * 1000.0) as u64;
+    let analysis_ms = ((analysis_s * 1500.0) as u64).max(50);
+
+    let mut oracles: BTreeMap<Vec<String>, Outcome> = BTreeMap::new();
+    oracles.insert(names.clone(), reference.clone());
+    let mut landed = Landed::default();
+    let (mut kills, mut lives, mut reordered, mut other_latents, mut deformed_templates) = (0, 0, 0, 0, 0);
+    let mut problems = Vec::new();
+    for trial in 0..trials {
+        let t_trial = Instant::now();
+        let dir = base.path().join(format!("trial-{trial:02}"));
+        let (root, store_path) = (dir.join("runs"), dir.join("store"));
+        std::fs::create_dir_all(&root).unwrap();
+        let (config, cfg) = trial_config(&dir, &root, &store_path);
+        // Even trials: the campaign is on disk before the first start (the
+        // start-up scan ingests it); odd ones: a solver writes it while the
+        // daemon runs, dies and restarts (it does not wait for the daemon).
+        let prewritten = trial % 2 == 0;
+        let published = Arc::new(AtomicUsize::new(0));
+        let solver = if prewritten {
+            for k in 0..sizes().spec.runs {
+                (0..sizes().spec.steps).for_each(|s| publish(&src, &root, k, s));
+                mark_done(&root, k);
+            }
+            published.store(total, Ordering::SeqCst);
+            None
+        } else {
+            let (src, root, published) = (src.clone(), root.clone(), published.clone());
+            Some(std::thread::spawn(move || {
+                for k in 0..sizes().spec.runs {
+                    for s in 0..sizes().spec.steps {
+                        publish(&src, &root, k, s);
+                        published.fetch_add(1, Ordering::SeqCst);
+                        std::thread::sleep(PACE);
+                    }
+                    mark_done(&root, k);
+                }
+            }))
+        };
+        let mode = if prewritten { "on disk" } else { "solver" };
+        let mut killed_here = 0;
+        let mut unfinished = sizes().spec.runs;
+        loop {
+            let mut life = Life::start(&config);
+            lives += 1;
+            // The first life is always killed, later ones sometimes, at
+            // most four kills per trial.
+            let kill = killed_here == 0 || (killed_here < 4 && rng.random_bool(0.35));
+            if !kill {
+                // The last life: until every run left is finished, then a
+                // clean stop (which waits for the analyses in progress).
+                // Not before the signal handler is in place.
+                let ok =
+                    life.wait_for("HTTP API on", 1, PATIENCE) && life.wait_for("run finished (", unfinished, PATIENCE);
+                if let Some(s) = solver {
+                    s.join().unwrap();
+                }
+                let status = life.stop();
+                assert!(ok, "trial {trial}: {unfinished} runs never finished:\n{}", life.log.join("\n"));
+                assert!(status.success(), "trial {trial}: {status:?}\n{}", life.log.join("\n"));
+                if std::env::var_os("COSMA_KILL_LOG").is_some() {
+                    eprintln!("{}", life.log.join("\n"));
+                }
+                let summary = life.log.iter().find(|l| l.contains("cosma serve stopped")).cloned().unwrap_or_default();
+                assert!(summary.contains(" 0 failed, 0 duplicates"), "trial {trial}: {summary}");
+                break;
+            }
+            // Half the kills at a uniform moment, half just after a run
+            // finished (when the analysis of it runs).
+            let how = if unfinished == 0 || rng.random_bool(0.5) {
+                let delay = rng.random_range(0..window_ms);
+                std::thread::sleep(Duration::from_millis(delay));
+                format!("{delay} ms after the start")
+            } else {
+                let n = rng.random_range(1..=unfinished.max(1));
+                let delay = rng.random_range(0..analysis_ms);
+                let got = life.wait_for("run finished (", n, Duration::from_millis(2 * window_ms));
+                std::thread::sleep(Duration::from_millis(delay));
+                format!("{delay} ms after run finished #{n}{}", if got { "" } else { " (never came)" })
+            };
+            let at = life.kill();
+            kills += 1;
+            killed_here += 1;
+            let s = Store::open(&store_path).unwrap();
+            let state = describe_kill(&s, published.load(Ordering::SeqCst), cfg.analysis.min_runs, &mut landed);
+            unfinished = sizes().spec.runs - s.runs("rail").unwrap().iter().filter(|r| r.finished).count();
+            eprintln!("trial {trial} ({mode}): SIGKILL at {at} ms ({how}): {state}");
+        }
+
+        let s = Store::open(&store_path).unwrap();
+        let got = outcome(&s);
+        let got_latents = latents(&s);
+        // Every timestep stored exactly once (the keys are unique: none
+        // missing, none extra), every run finished.
+        assert_eq!(s.num_steps(), total, "trial {trial}: {:?}", got.steps);
+        assert_eq!(got.steps, reference.steps, "trial {trial}");
+        assert_eq!(got.order.len(), sizes().spec.runs, "trial {trial}: not every run finished: {:?}", got.runs);
+        // The same latents as the reference, when the component was
+        // remeshed from the same reference timestep.
+        let component = s.component("rail").unwrap().unwrap();
+        let same_component = component.base_positions == ref_component.base_positions
+            && component.rest_positions == ref_component.rest_positions;
+        let same_latents = got_latents == ref_latents;
+        if !same_latents {
+            other_latents += 1;
+            eprintln!(
+                "trial {trial}: latents differ from the reference's (component remeshed from {}, reference from {}; same template: {same_component})",
+                component.reference.display(),
+                ref_component.reference.display()
+            );
+            assert!(!same_component, "trial {trial}: same template, other latents");
+        }
+        // The pipeline remeshes a component from the first timestep that
+        // reaches it: with two parsers, step 0 or step 1 of the first run
+        // (whichever is parsed first), also without kills. After a kill
+        // before the component was stored, a restart finds the earlier
+        // files by a scan (reported after three quiet debounce windows)
+        // while the solver's new files arrive by rename (reported at once):
+        // a later, deformed step, even of another run, can win and become
+        // the template, and with it the branches can change. That is the
+        // pipeline's choice of reference, not a store or kill problem: such
+        // trials are reported and counted, their branches not compared,
+        // until the pipeline takes a run's earliest step as it does for
+        // variants.
+        let source = |p: &Path| {
+            let step = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            let run = p.ancestors().nth(2).and_then(|d| d.file_name()).map(|n| n.to_string_lossy().into_owned());
+            (run.unwrap_or_default(), step)
+        };
+        let (template_run, template_step) = source(&component.reference);
+        let deformed_template = template_run != run_name(0) || !["step-000", "step-001"].contains(&&*template_step);
+        if deformed_template {
+            deformed_templates += 1;
+            eprintln!(
+                "trial {trial}: the template was remeshed from {} (a deformed step): branches not compared ({:?}, reference {want:?})",
+                component.reference.display(),
+                got.runs.values().all(|r| r.1.is_some()).then(|| partition(&got))
+            );
+        }
+        // What an uninterrupted daemon gives in this finish order.
+        if got.order != reference.order {
+            reordered += 1;
+        }
+        let expected = match oracles.get(&got.order).filter(|_| same_latents) {
+            Some(o) => o.clone(),
+            None => {
+                let (o, _) = uninterrupted(&s, &got.order, &cfg, &dir.join("oracle"));
+                if same_latents {
+                    oracles.insert(got.order.clone(), o.clone());
+                }
+                o
+            }
+        };
+        drop(s);
+        let t = t_trial.elapsed().as_secs_f64();
+        eprintln!("trial {trial} ({mode}): {killed_here} kill(s), done in {t:.1} s, finish order {:?}", got.order);
+        if got != expected {
+            let brief = |o: &Outcome| {
+                let a = o.analysis.as_ref();
+                format!(
+                    "analysis after {} of {}; alerts for {:?}",
+                    a.map_or("-".into(), |a| a["latest_run"].to_string()),
+                    a.map_or("-".into(), |a| a["runs"].to_string()),
+                    o.alerts.iter().map(|a| &a.1).collect::<Vec<_>>()
+                )
+            };
+            let runs = if got.runs == expected.runs { "the same" } else { "other" };
+            problems.push(format!(
+                "trial {trial} ({mode}): the store differs from an uninterrupted run's: {} (expected {}); {runs} branches and distances per run",
+                brief(&got),
+                brief(&expected)
+            ));
+        }
+        // Which runs share a branch does not depend on the order.
+        if !deformed_template && got.runs.values().all(|r| r.1.is_some()) && partition(&got) != partition(&reference) {
+            problems.push(format!("trial {trial} ({mode}): branches {:?}, reference {want:?}", partition(&got)));
+        }
+    }
+    eprintln!(
+        "{trials} trials, {lives} lives, {kills} kills: {} before the component was stored, {} mid-ingest, {} mid-analysis ({} of them after a run's alert was stored), {} between steps, {} after completion; {reordered} trials finished the runs in another order than the reference, {other_latents} had other latents, {deformed_templates} a template remeshed from a deformed step; {:.1} s in all",
+        landed.before_component,
+        landed.mid_ingest,
+        landed.mid_analysis,
+        landed.alert_not_analysis,
+        landed.waiting,
+        landed.after_completion,
+        t_all.elapsed().as_secs_f64()
+    );
+    assert!(problems.is_empty(), "{}", problems.join("\n"));
 }

@@ -201,7 +201,7 @@ pub fn serve(
                 }
             };
             for (component, run) in &interrupted {
-                tracing::info!(%component, %run, "the analysis after this run finished was interrupted: redoing it");
+                tracing::info!(%component, %run, "redoing the analysis of a finished run: it was interrupted before it was stored");
                 if let Some(alert) = analyse(component, run) {
                     on_report(&Report::Alert(alert));
                 }
@@ -303,12 +303,15 @@ fn desk_report(r: &Report, c: &Counters) {
     }
 }
 
-/// Finished runs (component, run) whose analysis never reached the store,
-/// in the order they finished: the daemon was killed between marking a run
-/// finished and storing the analysis that includes it. A restart sees the
+/// Finished runs (component, run) whose own [`update`] never completed, in
+/// the order they finished: the daemon was killed after the pipeline marked
+/// them finished and before their analysis was stored. A restart sees a
 /// run's marker again, but the pipeline does not report a run complete
-/// twice, so without this the analysis would stay stale (and the run's
-/// alert lost) until another run of the component finishes.
+/// twice, so without this the analysis would stay stale and the run's alert
+/// would never be judged. Being included in a stored analysis is not
+/// enough: when the desk lags behind the pipeline, the analysis after one
+/// run already covers the runs finished after it, whose own updates (and
+/// alerts) are still to come.
 fn unanalysed(store: &Store, cfg: &config::Analysis) -> Result<Vec<(String, String)>, StoreError> {
     let mut out = Vec::new();
     for component in store.component_names()? {
@@ -320,15 +323,23 @@ fn unanalysed(store: &Store, cfg: &config::Analysis) -> Result<Vec<(String, Stri
         }
         done.sort_by_key(|r| (r.finished_seq.unwrap_or(0), r.name.clone()));
         let analysis = store.analysis(&component)?;
-        let analysed: Vec<&str> = analysis
-            .as_ref()
-            .and_then(|a| a.get("runs"))
-            .and_then(|r| r.as_array())
-            .map(|r| r.iter().filter_map(|n| n.as_str()).collect())
-            .unwrap_or_default();
-        for r in done {
+        let field = |key: &str| analysis.as_ref().and_then(|a| a.get(key));
+        // The desk updates runs in the order they finished, so every run up
+        // to the latest one an analysis was stored after has had its update.
+        // (An analysis stored before `latest_run` was recorded: the runs it
+        // covers.)
+        let judged = match field("latest_run").and_then(|r| r.as_str()) {
+            Some(latest) => done.iter().position(|r| r.name == latest).map_or(0, |i| i + 1),
+            None => {
+                let covered: Vec<&str> = field("runs")
+                    .and_then(|r| r.as_array())
+                    .map_or(Vec::new(), |r| r.iter().filter_map(|n| n.as_str()).collect());
+                done.iter().take_while(|r| covered.contains(&r.name.as_str())).count()
+            }
+        };
+        for r in done.into_iter().skip(judged) {
             // A run without steps never enters an analysis.
-            if !analysed.contains(&r.name.as_str()) && store.count_steps(&component, &r.name)? > 0 {
+            if store.count_steps(&component, &r.name)? > 0 {
                 out.push((component.clone(), r.name));
             }
         }
@@ -415,6 +426,8 @@ pub fn update(store: &Store, component: &str, run: &str, cfg: &config::Analysis)
     }
     let value = serde_json::json!({
         "runs": emb.runs().iter().map(|r| r.name.clone()).collect::<Vec<_>>(),
+        // The run whose finishing this analysis followed (`unanalysed`).
+        "latest_run": run,
         "branches": branches,
         "scores": scores,
         "headline": scores.as_ref().map(|s| s.headline()),
