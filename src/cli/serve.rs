@@ -21,17 +21,20 @@ pub fn run(config: &Path) -> Result<()> {
     // timesteps in flight); a second one quits at once.
     std::thread::spawn(move || {
         let Ok(rt) = tokio::runtime::Builder::new_current_thread().enable_all().build() else { return };
-        rt.block_on(async {
-            let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok();
-            tokio::select! {
-                _ = tokio::signal::ctrl_c() => {}
-                _ = async { match term.as_mut() { Some(t) => { t.recv().await; } None => std::future::pending().await } } => {}
-            }
-        });
+        let mut term =
+            rt.block_on(async { tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).ok() });
+        // SIGINT or SIGTERM, whichever comes first (the same both times).
+        let mut signal = || {
+            rt.block_on(async {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = async { match term.as_mut() { Some(t) => { t.recv().await; } None => std::future::pending().await } } => {}
+                }
+            })
+        };
+        signal();
         let _ = stop_tx.send(());
-        rt.block_on(async {
-            let _ = tokio::signal::ctrl_c().await;
-        });
+        signal();
         eprintln!("cosma: second signal, quitting without finishing");
         std::process::exit(130);
     });

@@ -396,11 +396,27 @@ impl<'a> Encoder<'a> {
         let (component, remeshed) = match self.store.component(name).map_err(|e| e.to_string())? {
             Some(rec) => (from_record(&rec)?, false),
             None => {
+                // The reference is the run's earliest step on disk, not the
+                // step that reached the encoder first: parsers reorder files,
+                // and after a restart the first file through can be a
+                // deformed step (a template of a crushed rail measures every
+                // run against the wrong shape).
+                let earliest = path
+                    .parent()
+                    .and_then(earliest_step)
+                    .filter(|(p, _)| p != path)
+                    .and_then(|(p, _)| io::read_mesh(&p).ok().map(|m| (m, p)))
+                    .filter(|(m, _)| Fingerprint::of(m) == Fingerprint::of(mesh));
+                let (reference, reference_path) = match &earliest {
+                    Some((m, p)) => (m, p.as_path()),
+                    None => (mesh, path),
+                };
                 let opts = RemeshOptions { level, ..self.opts.remesh.clone() };
-                let (c, _) = Component::remesh(mesh, &opts).map_err(|e| format!("remeshing the reference: {e}"))?;
+                let (c, _) =
+                    Component::remesh(reference, &opts).map_err(|e| format!("remeshing the reference: {e}"))?;
                 let rec = ComponentRecord {
                     name: name.to_string(),
-                    reference: path.to_path_buf(),
+                    reference: reference_path.to_path_buf(),
                     level,
                     base_positions: c.base.positions.clone(),
                     base_faces: c.base.faces.clone(),
@@ -550,12 +566,16 @@ impl<'a> Encoder<'a> {
     /// Finished runs whose reported steps are all through: mark them
     /// finished in the store and report them.
     fn check_finished(&mut self) {
-        let ready: Vec<String> = self
+        let mut ready: Vec<String> = self
             .waiting
             .iter()
             .filter(|(run, &expected)| self.done.get(*run).copied().unwrap_or(0) >= expected)
             .map(|(run, _)| run.clone())
             .collect();
+        // Runs complete together: finish them in name order, not the
+        // HashMap's, so the same files give the same finish order (and the
+        // same alerts) every time.
+        ready.sort();
         for run in ready {
             self.waiting.remove(&run);
             let mut components = Vec::new();

@@ -140,6 +140,16 @@ pub fn serve(
     // store already holds.
     let seen_store = store.clone();
     let seen = Arc::new(move |k: &StepKey| seen_store.has_step(&k.component, &k.run, k.step).unwrap_or(false));
+    // A root the solver has not made yet is created, so the daemon can be
+    // started before the first run (notify can only watch what exists).
+    for root in &cfg.watch.roots {
+        if !root.exists() {
+            match std::fs::create_dir_all(root) {
+                Ok(()) => tracing::info!(root = %root.display(), "created the watched root (it did not exist)"),
+                Err(e) => tracing::warn!(root = %root.display(), "cannot create the watched root: {e}"),
+            }
+        }
+    }
     let watcher = Watcher::start(watch_options(cfg), seen, events_tx)?;
 
     // The HTTP API on a small runtime of its own: the rest is threads.
