@@ -27,11 +27,9 @@
 //! run's finish order and latents, reproduces the reference run's analysis
 //! bit for bit (checked). What cannot depend on the order is compared with
 //! the reference run directly: the steps stored, and which runs share a
-//! branch (unless the component's template was remeshed from a deformed
-//! timestep, see below). The latents equal the reference's only when the
-//! template was remeshed from the same timestep: the pipeline takes the
-//! first one that reaches it, step 0 or step 1 of the first run, whichever
-//! of the two parsers is done first.
+//! branch. The template is always remeshed from a rest shape (the earliest
+//! step of the run whose file reaches the pipeline first); the latents equal
+//! the reference's when that rest shape is the same mesh.
 
 use cosma::example::crash::{Campaign, CampaignSpec};
 use cosma::mesh::io::write_mesh;
@@ -534,7 +532,7 @@ fn random_kills_during_a_campaign_change_nothing() {
     let mut oracles: BTreeMap<Vec<String>, Outcome> = BTreeMap::new();
     oracles.insert(names.clone(), reference.clone());
     let mut landed = Landed::default();
-    let (mut kills, mut lives, mut reordered, mut other_latents, mut deformed_templates) = (0, 0, 0, 0, 0);
+    let (mut kills, mut lives, mut reordered, mut other_latents) = (0, 0, 0, 0);
     let mut problems = Vec::new();
     for trial in 0..trials {
         let t_trial = Instant::now();
@@ -640,33 +638,17 @@ fn random_kills_during_a_campaign_change_nothing() {
             );
             assert!(!same_component, "trial {trial}: same template, other latents");
         }
-        // The pipeline remeshes a component from the first timestep that
-        // reaches it: with two parsers, step 0 or step 1 of the first run
-        // (whichever is parsed first), also without kills. After a kill
-        // before the component was stored, a restart finds the earlier
-        // files by a scan (reported after three quiet debounce windows)
-        // while the solver's new files arrive by rename (reported at once):
-        // a later, deformed step, even of another run, can win and become
-        // the template, and with it the branches can change. That is the
-        // pipeline's choice of reference, not a store or kill problem: such
-        // trials are reported and counted, their branches not compared,
-        // until the pipeline takes a run's earliest step as it does for
-        // variants.
-        let source = |p: &Path| {
-            let step = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-            let run = p.ancestors().nth(2).and_then(|d| d.file_name()).map(|n| n.to_string_lossy().into_owned());
-            (run.unwrap_or_default(), step)
-        };
-        let (template_run, template_step) = source(&component.reference);
-        let deformed_template = template_run != run_name(0) || !["step-000", "step-001"].contains(&&*template_step);
-        if deformed_template {
-            deformed_templates += 1;
-            eprintln!(
-                "trial {trial}: the template was remeshed from {} (a deformed step): branches not compared ({:?}, reference {want:?})",
-                component.reference.display(),
-                got.runs.values().all(|r| r.1.is_some()).then(|| partition(&got))
-            );
-        }
+        // The pipeline remeshes a component from the earliest step on disk
+        // of the run whose file reaches it first: after a kill that can be
+        // another run than the reference's, but always its rest shape
+        // (step 0), never a deformed step, so the branches must not change.
+        let template_step = component.reference.file_stem().map(|s| s.to_string_lossy().into_owned());
+        assert_eq!(
+            template_step.as_deref(),
+            Some("step-000"),
+            "trial {trial}: the template was remeshed from {}, not a rest shape",
+            component.reference.display()
+        );
         // What an uninterrupted daemon gives in this finish order.
         if got.order != reference.order {
             reordered += 1;
@@ -702,12 +684,12 @@ fn random_kills_during_a_campaign_change_nothing() {
             ));
         }
         // Which runs share a branch does not depend on the order.
-        if !deformed_template && got.runs.values().all(|r| r.1.is_some()) && partition(&got) != partition(&reference) {
+        if got.runs.values().all(|r| r.1.is_some()) && partition(&got) != partition(&reference) {
             problems.push(format!("trial {trial} ({mode}): branches {:?}, reference {want:?}", partition(&got)));
         }
     }
     eprintln!(
-        "{trials} trials, {lives} lives, {kills} kills: {} before the component was stored, {} mid-ingest, {} mid-analysis ({} of them after a run's alert was stored), {} between steps, {} after completion; {reordered} trials finished the runs in another order than the reference, {other_latents} had other latents, {deformed_templates} a template remeshed from a deformed step; {:.1} s in all",
+        "{trials} trials, {lives} lives, {kills} kills: {} before the component was stored, {} mid-ingest, {} mid-analysis ({} of them after a run's alert was stored), {} between steps, {} after completion; {reordered} trials finished the runs in another order than the reference, {other_latents} had other latents; {:.1} s in all",
         landed.before_component,
         landed.mid_ingest,
         landed.mid_analysis,
