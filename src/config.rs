@@ -173,7 +173,7 @@ pub mod raw {
                 complete: Complete::Rename,
                 settle_ms: 2000,
                 scan_on_start: true,
-                debounce_ms: 500,
+                debounce_ms: 20,
             }
         }
     }
@@ -1075,7 +1075,7 @@ mod tests {
         assert_eq!(c.watch.layout.extensions, ["obj", "ply", "vtk"]);
         assert_eq!(c.watch.complete, Completion::Rename);
         assert!(c.watch.scan_on_start);
-        assert_eq!(c.watch.debounce, Duration::from_millis(500));
+        assert_eq!(c.watch.debounce, Duration::from_millis(20));
         assert_eq!(c.runs.finished, Finished::Marker("DONE".into()));
         assert_eq!((c.model.threads, c.model.batch), (2, 16));
         assert_eq!((c.remesh.level, c.remesh.base_faces), (4, 100));
@@ -1231,7 +1231,9 @@ mod tests {
 
     #[test]
     fn timeout_must_outlast_settling() {
-        let p = one_problem("[watch]\ncomplete = \"settle\"\n[runs]\nfinished = \"timeout\"\ntimeout_s = 2\n");
+        let p = one_problem(
+            "[watch]\ncomplete = \"settle\"\ndebounce_ms = 500\n[runs]\nfinished = \"timeout\"\ntimeout_s = 2\n",
+        );
         assert!(
             p.starts_with("runs.timeout_s: 2 s is not longer than watch.debounce_ms + watch.settle_ms (2.5 s)"),
             "{p}"
