@@ -232,7 +232,7 @@ fn write_sources(src: &Path) -> usize {
         let d = src.join(run_name(k));
         std::fs::create_dir_all(&d).unwrap();
         for s in 0..sizes().spec.steps {
-            write_mesh(&d.join(format!("step-{s:03}.obj")), &campaign.mesh(r, 0, s), None).unwrap();
+            write_mesh(d.join(format!("step-{s:03}.obj")), &campaign.mesh(r, 0, s), None).unwrap();
         }
     }
     // Runs of the first branch.
