@@ -321,13 +321,13 @@ pub mod raw {
     pub struct Pipeline {
         /// Capacity of the bounded channels between stages.
         pub queue_depth: usize,
-        /// Remesh/encode worker threads.
+        /// Threads that parse timestep files.
         pub workers: usize,
     }
 
     impl Default for Pipeline {
         fn default() -> Self {
-            Self { queue_depth: 64, workers: 2 }
+            Self { queue_depth: 64, workers: 1 }
         }
     }
 }
@@ -584,7 +584,7 @@ pub struct Webhook {
 pub struct Pipeline {
     /// Capacity of the bounded channels between stages, at least 1.
     pub queue_depth: usize,
-    /// Remesh/encode worker threads, at least 1.
+    /// Threads that parse timestep files, at least 1.
     pub workers: usize,
 }
 
@@ -1086,7 +1086,7 @@ mod tests {
         assert_eq!(c.http.address, "127.0.0.1:8080".parse().unwrap());
         assert_eq!(c.http.token, None);
         assert!(c.webhooks.is_empty());
-        assert_eq!((c.pipeline.queue_depth, c.pipeline.workers), (64, 2));
+        assert_eq!((c.pipeline.queue_depth, c.pipeline.workers), (64, 1));
     }
 
     #[test]
