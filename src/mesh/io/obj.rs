@@ -38,17 +38,31 @@ pub fn parse_obj(bytes: &[u8], origin: &str) -> Result<TriMesh, IoError> {
     let mut polygon: Vec<u32> = Vec::new();
     let mut scratch: Vec<u32> = Vec::new();
 
-    for (i, raw) in bytes.split(|&b| b == b'\n').enumerate() {
-        let line = i + 1;
+    // Lines are found with memchr: the daemon parses every timestep file,
+    // and a byte-by-byte split was a fifth of the time of a 1 MB file.
+    let mut rest = bytes;
+    let mut line = 0;
+    while !rest.is_empty() {
+        let (raw, next) = match memchr::memchr(b'\n', rest) {
+            Some(i) => (&rest[..i], &rest[i + 1..]),
+            None => (rest, &[][..]),
+        };
+        rest = next;
+        line += 1;
         let raw = raw.strip_suffix(b"\r").unwrap_or(raw);
         // Comments are cut as bytes, before any UTF-8 check, so that a
         // Latin-1 comment from an old exporter does not reject the file.
-        let raw = raw.split(|&b| b == b'#').next().unwrap_or_default();
-        let Some(keyword) = raw.split(|b| b.is_ascii_whitespace()).find(|t| !t.is_empty()) else {
-            continue;
-        };
-        if IGNORED.contains(&keyword) {
-            continue;
+        let raw = memchr::memchr(b'#', raw).map_or(raw, |i| &raw[..i]);
+        // `v ` and `f ` lines, nearly all of a mesh file, skip the keyword
+        // search.
+        let common = raw.len() > 2 && matches!(raw[0], b'v' | b'f') && raw[1].is_ascii_whitespace();
+        if !common {
+            let Some(keyword) = raw.split(|b| b.is_ascii_whitespace()).find(|t| !t.is_empty()) else {
+                continue;
+            };
+            if IGNORED.contains(&keyword) {
+                continue;
+            }
         }
         let text = std::str::from_utf8(raw).map_err(|_| syntax(line, "line is not valid UTF-8".into()))?;
         let mut tokens = text.split_ascii_whitespace();
@@ -79,6 +93,16 @@ pub fn parse_obj(bytes: &[u8], origin: &str) -> Result<TriMesh, IoError> {
                 polygon.clear();
                 let defined = positions.len() as u64;
                 for token in tokens {
+                    // Plain positive indices (`f 1 2 3`), the usual form,
+                    // without the general path's splitting and error
+                    // handling; anything else takes that path.
+                    if let Some(k) = plain_index(token.as_bytes()) {
+                        if k > defined {
+                            forward.push((line, k));
+                        }
+                        polygon.push((k - 1) as u32);
+                        continue;
+                    }
                     let mut parts = token.split('/');
                     let vertex = parts.next().unwrap_or_default();
                     if parts.count() > 2 {
@@ -124,15 +148,21 @@ pub fn parse_obj(bytes: &[u8], origin: &str) -> Result<TriMesh, IoError> {
                 if polygon.len() < 3 {
                     return Err(syntax(line, format!("face has {} vertices, needs at least 3", polygon.len())));
                 }
-                // Sorting a copy keeps the check O(n log n) even for a
-                // hostile million-corner polygon.
-                scratch.clear();
-                scratch.extend_from_slice(&polygon);
-                scratch.sort_unstable();
-                if let Some(w) = scratch.windows(2).find(|w| w[0] == w[1]) {
+                let repeated = if let [a, b, c] = polygon[..] {
+                    // A triangle, nearly every face: compared directly.
+                    [(a, b), (b, c), (a, c)].into_iter().find(|(x, y)| x == y).map(|(x, _)| x)
+                } else {
+                    // Sorting a copy keeps the check O(n log n) even for a
+                    // hostile million-corner polygon.
+                    scratch.clear();
+                    scratch.extend_from_slice(&polygon);
+                    scratch.sort_unstable();
+                    scratch.windows(2).find(|w| w[0] == w[1]).map(|w| w[0])
+                };
+                if let Some(v) = repeated {
                     return Err(syntax(
                         line,
-                        format!("polygon repeats vertex {}, cannot be triangulated", u64::from(w[0]) + 1),
+                        format!("polygon repeats vertex {}, cannot be triangulated", u64::from(v) + 1),
                     ));
                 }
                 let first = polygon[0];
@@ -156,6 +186,16 @@ pub fn parse_obj(bytes: &[u8], origin: &str) -> Result<TriMesh, IoError> {
     // is the guarantee of the module, kept in one place.
     mesh.validate().map_err(|source| IoError::Mesh { origin: origin.to_string(), source })?;
     Ok(mesh)
+}
+
+/// A corner that is only digits, 1 to 9 of them (so no overflow and within
+/// u32 range), without a leading zero and not 0: its index; anything else
+/// (slashes, signs, 0, more digits) is None and left to the general path.
+fn plain_index(t: &[u8]) -> Option<u64> {
+    if t.is_empty() || t.len() > 9 || t[0] == b'0' || !t.iter().all(u8::is_ascii_digit) {
+        return None;
+    }
+    Some(t.iter().fold(0u64, |k, &d| k * 10 + u64::from(d - b'0')))
 }
 
 /// Writes `mesh` as OBJ: `v` lines in vertex order, then `f` lines with
@@ -268,6 +308,22 @@ mod tests {
         let mut bytes = TRI.as_bytes().to_vec();
         bytes.extend_from_slice(b"f 1 2 3\nv 0 \xFF 0\n");
         assert_eq!(parse_obj(&bytes, "t.obj").unwrap_err().to_string(), "t.obj:5: line is not valid UTF-8");
+    }
+
+    #[test]
+    fn plain_indices_take_the_fast_path_and_everything_else_the_general_one() {
+        assert_eq!(plain_index(b"1"), Some(1));
+        assert_eq!(plain_index(b"999999999"), Some(999_999_999));
+        for t in [&b""[..], b"0", b"01", b"1234567890", b"-1", b"1/2", b"1//3", b"+1", b"1a"] {
+            assert_eq!(plain_index(t), None, "{:?}", String::from_utf8_lossy(t));
+        }
+        // The general path still reads what the fast one declines.
+        let m = parse(&format!("{TRI}f 01 2/5 -1\nf 1\t2 3\n")).unwrap();
+        assert_eq!(m.faces, vec![[0, 1, 2], [0, 1, 2]]);
+        assert_eq!(err(&format!("{TRI}f 1 2 0\n")), "t.obj:4: vertex index 0 is invalid, OBJ indices start at 1");
+        assert_eq!(err(&format!("{TRI}f 1 2 2\n")), "t.obj:4: polygon repeats vertex 2, cannot be triangulated");
+        // A `v`/`f` lookalike keyword is still an unknown statement.
+        assert_eq!(err(&format!("{TRI}vx 1 2 3\n")), "t.obj:4: unknown statement `vx`");
     }
 
     #[test]
