@@ -17,6 +17,12 @@ use std::time::{Duration, Instant};
 const STEPS: usize = 8;
 
 fn config(root: &Path, store: &Path) -> Config {
+    config_with(root, store, "")
+}
+
+/// [`config`] with more TOML appended (top-level tables such as
+/// `[[webhooks]]`).
+fn config_with(root: &Path, store: &Path, extra: &str) -> Config {
     let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/gallop-r4.safetensors");
     let text = format!(
         r#"
@@ -37,6 +43,7 @@ min_runs = 4
 path = "{}"
 [http]
 address = "127.0.0.1:0"
+{extra}
 "#,
         root.display(),
         store.display()
@@ -90,7 +97,32 @@ fn daemon_ingests_every_step_once_and_alerts_on_a_new_branch() {
     write_run(&root, "run-a", &plain, 0);
     write_run(&root, "run-b", &plain, 1);
 
-    let cfg = config(&root, &store_path);
+    // A webhook receiver: every POST body it gets goes to `hooks`.
+    let hook = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let hook_url = format!("http://{}/cosma", hook.local_addr().unwrap());
+    let (hooks_tx, hooks) = std::sync::mpsc::channel::<String>();
+    std::thread::spawn(move || {
+        use std::io::{BufRead, BufReader, Read, Write};
+        for conn in hook.incoming() {
+            let Ok(mut conn) = conn else { return };
+            let mut reader = BufReader::new(conn.try_clone().unwrap());
+            let mut length = 0;
+            loop {
+                let mut line = String::new();
+                if reader.read_line(&mut line).unwrap_or(0) == 0 || line == "\r\n" {
+                    break;
+                }
+                if let Some(v) = line.to_ascii_lowercase().strip_prefix("content-length:") {
+                    length = v.trim().parse().unwrap_or(0);
+                }
+            }
+            let mut body = vec![0; length];
+            let _ = reader.read_exact(&mut body);
+            let _ = conn.write_all(b"HTTP/1.1 200 OK\r\ncontent-length: 0\r\nconnection: close\r\n\r\n");
+            let _ = hooks_tx.send(String::from_utf8_lossy(&body).into_owned());
+        }
+    });
+    let cfg = config_with(&root, &store_path, &format!("[[webhooks]]\nurl = \"{hook_url}\"\ntimeout_ms = 2000\n"));
     let reports = Arc::new(Mutex::new(Vec::new()));
     let (stop_tx, stop_rx) = crossbeam::channel::bounded::<()>(1);
     let (r2, cfg2) = (reports.clone(), cfg.clone());
@@ -119,8 +151,22 @@ fn daemon_ingests_every_step_once_and_alerts_on_a_new_branch() {
     assert!(body.contains("run-z"), "{body}");
     let (status, body) = get(address, "/components/rail/runs");
     assert!(status.contains("200") && body.contains("run-e"), "{status} {body}");
+    // The alert reached the webhook, as JSON with the run and its patches.
+    let posted = hooks.recv_timeout(Duration::from_secs(30)).expect("the webhook got the alert");
+    let posted: serde_json::Value = serde_json::from_str(&posted).unwrap();
+    assert_eq!(posted["event"], "alert", "{posted}");
+    assert_eq!((posted["alert"]["component"].as_str(), posted["alert"]["run"].as_str()), (Some("rail"), Some("run-z")));
+    assert!(!posted["alert"]["patches"].as_array().unwrap().is_empty(), "{posted}");
     let (_, metrics) = get(address, "/metrics");
     assert!(metrics.contains(&format!("cosma_timesteps_ingested_total {}", 6 * STEPS)), "{metrics}");
+    // Counted once the notifier has read the answer, just after the POST.
+    let t = Instant::now();
+    let mut metrics = metrics;
+    while !metrics.contains("cosma_webhook_delivered_total 1\n") && t.elapsed() < Duration::from_secs(10) {
+        std::thread::sleep(Duration::from_millis(50));
+        metrics = get(address, "/metrics").1;
+    }
+    assert!(metrics.contains("cosma_webhook_delivered_total 1\n"), "{metrics}");
     stop_tx.send(()).unwrap();
     let summary = service.join().unwrap();
     assert_eq!(summary.ingested, 6 * STEPS as u64, "{summary:?}");
