@@ -60,13 +60,14 @@ fn summary(c: &Config) -> String {
     };
     format!(
         "Watches {} for {} ({complete}; {scan}); {finished}. Encodes with {} ({} threads, batches of {}, {} \
-         workers), remeshing at level {} with {} base faces. Keeps results in {}. Serves HTTP on {} ({token}); {hooks}.",
+         parser{}), remeshing at level {} with {} base faces. Keeps results in {}. Serves HTTP on {} ({token}); {hooks}.",
         roots.join(", "),
         c.watch.layout.pattern,
         c.model.path.display(),
         c.model.threads,
         c.model.batch,
         c.pipeline.workers,
+        if c.pipeline.workers == 1 { "" } else { "s" },
         c.remesh.level,
         c.remesh.base_faces,
         c.store.path.display(),
