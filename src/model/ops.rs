@@ -22,6 +22,9 @@ use candle_core::{CpuStorage, CustomOp1, CustomOp3, Layout, Result, Shape, Tenso
 use std::cell::RefCell;
 use std::sync::{Arc, Mutex};
 
+/// Bytes of output a dense block of the ChebConv forward keeps in cache.
+const DENSE_BLOCK_BYTES: usize = 128 * 1024;
+
 fn slice<'a>(s: &'a CpuStorage, l: &Layout, what: &str) -> Result<&'a [f32]> {
     let data = s.as_slice::<f32>()?;
     match l.contiguous_offsets() {
@@ -188,20 +191,37 @@ impl CustomOp3 for ChebOp {
         let (x, w, bias) = (slice(s1, l1, "x")?, slice(s2, l2, "weight")?, slice(s3, l3, "bias")?);
         let t = timed(Kind::Laplacian, || self.basis(x, batch * cin));
         let m = nodes * batch;
-        let mut out: Vec<f32> = bias.iter().copied().cycle().take(m * cout).collect();
+        let mut out = vec![0f32; m * cout];
         // One product per basis term: each T_k block is already an m x cin
-        // matrix, so nothing is interleaved or copied.
+        // matrix, so nothing is interleaved or copied. The products are thin
+        // (cin = 3 or 16), so they go by blocks of rows small enough that a
+        // block of `out` stays in cache from the bias through the K products
+        // to the ELU: done over the whole of `out` each, those passes cost
+        // more in memory traffic than the arithmetic (and the ELU alone was
+        // a fifth of encoding, on one thread).
         timed(Kind::Dense, || {
-            for kk in 0..self.k {
-                let tk = Mat::new(&t[kk * m * cin..(kk + 1) * m * cin], m, cin);
-                let wk = Mat::new(&w[kk * cin * cout..(kk + 1) * cin * cout], cin, cout);
-                matmul(tk, wk, &mut out, true, parallelism(self.threads));
+            let rows = (DENSE_BLOCK_BYTES / (cout * 4)).clamp(64, m.max(64));
+            let block = |(b, chunk): (usize, &mut [f32])| {
+                let (r0, r) = (b * rows, chunk.len() / cout);
+                chunk.chunks_exact_mut(cout).for_each(|row| row.copy_from_slice(bias));
+                for kk in 0..self.k {
+                    let start = kk * m * cin + r0 * cin;
+                    let tk = Mat::new(&t[start..start + r * cin], r, cin);
+                    let wk = Mat::new(&w[kk * cin * cout..(kk + 1) * cin * cout], cin, cout);
+                    matmul(tk, wk, chunk, true, gemm::Parallelism::None);
+                }
+                if self.elu {
+                    elu_in_place(chunk);
+                }
+            };
+            if self.threads > 1 {
+                use rayon::prelude::*;
+                out.par_chunks_mut(rows * cout).enumerate().for_each(block);
+            } else {
+                out.chunks_mut(rows * cout).enumerate().for_each(block);
             }
         });
         self.remember(x, t);
-        if self.elu {
-            elu_in_place(&mut out);
-        }
         Ok((CpuStorage::F32(out), Shape::from((nodes, batch, cout))))
     }
 
