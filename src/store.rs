@@ -201,6 +201,12 @@ fn step_key(component: &str, run: &str, step: u64) -> Vec<u8> {
     k
 }
 
+/// Seconds since the Unix epoch, now: the time stamp of every record
+/// (0 on a clock before 1970).
+pub fn now_secs() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs())
+}
+
 fn show(key: &[u8]) -> String {
     String::from_utf8_lossy(key).replace('\0', "/")
 }
@@ -274,15 +280,32 @@ impl Store {
 
     /// All runs of a component, by name.
     pub fn runs(&self, component: &str) -> Result<Vec<RunRecord>, StoreError> {
+        self.component_json("runs", &self.runs, component)
+    }
+
+    /// Every JSON record of `tree` keyed `component \0 ...`, in key order.
+    fn component_json<T: DeserializeOwned>(
+        &self,
+        name: &'static str,
+        tree: &sled::Tree,
+        component: &str,
+    ) -> Result<Vec<T>, StoreError> {
         let mut prefix = component.as_bytes().to_vec();
         prefix.push(0);
-        self.runs
-            .scan_prefix(&prefix)
-            .map(|kv| {
-                let (k, v) = self.sled(kv)?;
-                decode_json("runs", &k, &v)
-            })
-            .collect()
+        self.all_json(name, tree.scan_prefix(&prefix))
+    }
+
+    /// Decodes every record an iterator over a tree yields.
+    fn all_json<T: DeserializeOwned>(
+        &self,
+        name: &'static str,
+        iter: impl Iterator<Item = Result<(sled::IVec, sled::IVec), sled::Error>>,
+    ) -> Result<Vec<T>, StoreError> {
+        iter.map(|kv| {
+            let (k, v) = self.sled(kv)?;
+            decode_json(name, &k, &v)
+        })
+        .collect()
     }
 
     /// Stores a timestep's latents if that step is not stored yet. Returns
@@ -360,13 +383,7 @@ impl Store {
 
     /// All alerts, oldest first.
     pub fn alerts(&self) -> Result<Vec<Alert>, StoreError> {
-        self.alerts
-            .iter()
-            .map(|kv| {
-                let (k, v) = self.sled(kv)?;
-                decode_json("alerts", &k, &v)
-            })
-            .collect()
+        self.all_json("alerts", self.alerts.iter())
     }
 
     /// Records that `path` failed with `error` at `time` (seconds since the
@@ -383,13 +400,7 @@ impl Store {
 
     /// Every failed file, by path.
     pub fn failures(&self) -> Result<Vec<Failure>, StoreError> {
-        self.failures
-            .iter()
-            .map(|kv| {
-                let (k, v) = self.sled(kv)?;
-                decode_json("failures", &k, &v)
-            })
-            .collect()
+        self.all_json("failures", self.failures.iter())
     }
 
     /// Stores a variant's map (replacing an older record of the same
@@ -405,15 +416,7 @@ impl Store {
 
     /// All variants of a component, by fingerprint.
     pub fn variants(&self, component: &str) -> Result<Vec<VariantRecord>, StoreError> {
-        let mut prefix = component.as_bytes().to_vec();
-        prefix.push(0);
-        self.variants
-            .scan_prefix(&prefix)
-            .map(|kv| {
-                let (k, v) = self.sled(kv)?;
-                decode_json("variants", &k, &v)
-            })
-            .collect()
+        self.component_json("variants", &self.variants, component)
     }
 
     /// Writes everything to disk. The pipeline calls it after each batch

@@ -424,9 +424,7 @@ impl<'a> Encoder<'a> {
                     rest_faces: c.rest.faces.clone(),
                     map: c.map.as_ref().map(TransferMap::to_bytes),
                     frame: c.frame,
-                    created: std::time::SystemTime::now()
-                        .duration_since(std::time::UNIX_EPOCH)
-                        .map_or(0, |d| d.as_secs()),
+                    created: crate::store::now_secs(),
                 };
                 self.store.put_component(&rec).map_err(|e| e.to_string())?;
                 self.store.flush().map_err(|e| e.to_string())?;
@@ -651,9 +649,7 @@ impl Encoder<'_> {
                     source,
                     map: v.map.to_bytes(),
                     agreement: v.agreement,
-                    created: std::time::SystemTime::now()
-                        .duration_since(std::time::UNIX_EPOCH)
-                        .map_or(0, |d| d.as_secs()),
+                    created: crate::store::now_secs(),
                 };
                 self.store.put_variant(&rec).map_err(|e| e.to_string())?;
                 self.store.flush().map_err(|e| e.to_string())?;

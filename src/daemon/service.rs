@@ -221,9 +221,7 @@ pub fn serve(
                 desk_report(&r, &desk_counters);
                 if let Report::Failed { path, error } = &r {
                     // Kept so `/failures` can show it after the log scrolled.
-                    let now =
-                        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
-                    if let Err(e) = desk_store.record_failure(path, error, now) {
+                    if let Err(e) = desk_store.record_failure(path, error, crate::store::now_secs()) {
                         tracing::warn!(path = %path.display(), "recording the failure: {e}");
                     }
                 }
@@ -406,7 +404,7 @@ pub fn update(store: &Store, component: &str, run: &str, cfg: &config::Analysis)
             );
             let a = Alert {
                 id: 0,
-                time: std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs()),
+                time: crate::store::now_secs(),
                 component: component.to_string(),
                 run: run.to_string(),
                 window: [steps[n.window[0]] as u64, steps[n.window[1]] as u64],
