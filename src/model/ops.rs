@@ -330,7 +330,8 @@ pub fn elu(x: f32) -> f32 {
     const LN2_HI: f32 = 0.693_359_4;
     const LN2_LO: f32 = -2.121_944_4e-4;
     const SHIFTER: f32 = 12_582_912.0;
-    let n = (z * std::f32::consts::LOG2_E + SHIFTER) - SHIFTER;
+    let shifted = z * std::f32::consts::LOG2_E + SHIFTER;
+    let n = shifted - SHIFTER;
     let r = z - n * LN2_HI - n * LN2_LO;
     let p = 1.0 / 720.0;
     let p = p * r + 1.0 / 120.0;
@@ -339,7 +340,11 @@ pub fn elu(x: f32) -> f32 {
     let p = p * r + 0.5;
     let p = p * r + 1.0;
     let er = p * r + 1.0;
-    let scale = f32::from_bits(((n as i32 + 127).max(0) as u32) << 23);
+    // n as an integer sits in the low mantissa bits of `shifted` (|n| < 2^22);
+    // `n as i32` would give the same value but its saturating conversion
+    // compiles to scalar code, which kept the whole loop from vectorising.
+    let ni = shifted.to_bits() as i32 - SHIFTER.to_bits() as i32;
+    let scale = f32::from_bits(((ni + 127).max(0) as u32) << 23);
     let large = er * scale - 1.0;
     let neg = if z > -0.5 { small } else { large };
     if x > 0.0 {
