@@ -62,7 +62,7 @@ pub struct BranchOptions {
 
 impl Default for BranchOptions {
     fn default() -> Self {
-        Self { window: 0.25, max_branches: 6, min_runs: 2, min_separation: 6.0, null_samples: 40, dims: 8 }
+        Self { window: 0.25, max_branches: 6, min_runs: 2, min_separation: 6.0, null_samples: 99, dims: 8 }
     }
 }
 
@@ -277,28 +277,71 @@ impl Split {
     }
 }
 
-/// One standard normal draw (Box-Muller; one crate less than rand_distr).
-fn normal(rng: &mut impl rand::Rng) -> f64 {
-    let (u, v): (f64, f64) = (rng.random::<f64>().max(1e-300), rng.random());
-    (-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * v).cos()
-}
-
-/// Separation of the k-means split of `sub` in two (None if degenerate).
-fn split_separation(sub: &Array2<f64>) -> Option<(Vec<usize>, f64)> {
-    let model =
-        KMeans::params(2).n_runs(8).tolerance(1e-9).max_n_iterations(300).fit(&DatasetBase::from(sub.clone())).ok()?;
-    let labels: Vec<usize> = Predict::<_, Array1<usize>>::predict(&model, sub).to_vec();
-    if labels.iter().all(|&l| l == labels[0]) {
-        return None;
+/// The most separated two-way split of `sub` (None if degenerate), with
+/// halves of at least `min_runs` when any such split is found.
+///
+/// Candidates are the k-means split (separation along the line through
+/// its centres) and every cut along each of the group's principal axes
+/// (separation along that axis). k-means alone follows the largest
+/// variance: on the demo campaign the run-to-run scatter (crush speed,
+/// folds) spread the runs wider along PC1 than the dent separated them
+/// along PC2, and it cut the scatter (5.0σ) and missed the gap. Along the
+/// line through the centres of the right halves, the scatter's chance
+/// difference between them tilts the line and blurs the gap, hence the
+/// axis itself for axis cuts. The null ([`null_separation`])
+/// searches the same candidates, so the wider search does not make chance
+/// splits easier to accept.
+fn split_separation(sub: &Array2<f64>, min_runs: usize) -> Option<(Vec<usize>, f64)> {
+    let n = sub.nrows();
+    let min_runs = min_runs.max(1);
+    let mut best: Option<(Vec<usize>, f64, bool)> = None;
+    let mut offer = |labels: Vec<usize>, sep: f64| {
+        let sep = if sep.is_nan() { 0.0 } else { sep };
+        let small = labels.iter().filter(|&&l| l == 0).count().min(labels.iter().filter(|&&l| l == 1).count());
+        let valid = small >= min_runs;
+        let better = match &best {
+            None => true,
+            Some((_, s, v)) => (valid && !v) || (valid == *v && sep > *s),
+        };
+        if better {
+            best = Some((labels, sep, valid));
+        }
+    };
+    if let Ok(model) =
+        KMeans::params(2).n_runs(8).tolerance(1e-9).max_n_iterations(300).fit(&DatasetBase::from(sub.clone()))
+    {
+        let labels: Vec<usize> = Predict::<_, Array1<usize>>::predict(&model, sub).to_vec();
+        if labels.iter().any(|&l| l != labels[0]) {
+            let sep = min_separation(sub.view(), &labels, 2);
+            offer(labels, sep);
+        }
     }
-    Some((labels.clone(), min_separation(sub.view(), &labels, 2)))
+    if n >= 2 * min_runs {
+        if let Ok(p) = Projection::fit(sub.view(), sub.ncols().min(n - 1).max(1)) {
+            if let Ok(y) = p.project(sub.view()) {
+                let mut order: Vec<usize> = (0..n).collect();
+                for axis in y.columns() {
+                    order.sort_by(|&a, &b| axis[a].total_cmp(&axis[b]));
+                    let mut labels = vec![1; n];
+                    for (m, &i) in order.iter().enumerate().take(n - min_runs) {
+                        labels[i] = 0;
+                        // Runs with equal coordinates stay on one side.
+                        if m + 1 >= min_runs && axis[order[m + 1]] > axis[i] {
+                            offer(labels.clone(), separation_along(axis, &labels));
+                        }
+                    }
+                }
+            }
+        }
+    }
+    best.map(|(labels, sep, _)| (labels, sep))
 }
 
 /// The largest separation over `sims` splits of unimodal samples (Gaussian
 /// and flat) with the size and principal variances of `sub`. Small groups in several
 /// dimensions split "well" by chance (12 points of one 3D blob reached
 /// 5.5σ), so a split must beat what one branch of that size gives.
-fn null_separation(sub: &Array2<f64>, sims: usize, seed: u64) -> f64 {
+fn null_separation(sub: &Array2<f64>, sims: usize, min_runs: usize, seed: u64) -> f64 {
     let (n, d) = sub.dim();
     let dims = d.min(n - 1).max(1);
     let Ok(p) = Projection::fit(sub.view(), dims) else { return f64::INFINITY };
@@ -313,9 +356,14 @@ fn null_separation(sub: &Array2<f64>, sims: usize, seed: u64) -> f64 {
         // runs split at 6.7σ where 39 Gaussian groups stayed below 6.4σ).
         let flat = i % 2 == 1;
         let z = Array2::from_shape_fn((n, dims), |(_, k)| {
-            sd[k] * if flat { 3f64.sqrt() * rng.random_range(-1.0..1.0) } else { normal(&mut rng) }
+            sd[k]
+                * if flat {
+                    3f64.sqrt() * rng.random_range(-1.0..1.0)
+                } else {
+                    rng.sample::<f64, _>(rand_distr::StandardNormal)
+                }
         });
-        if let Some((_, s)) = split_separation(&z) {
+        if let Some((_, s)) = split_separation(&z, min_runs) {
             worst = worst.max(if s.is_finite() { s } else { 0.0 });
         }
     }
@@ -332,7 +380,7 @@ fn best_split(x: ArrayView2<f64>, members: &[usize], opts: &BranchOptions) -> Op
     if sub.var_axis(Axis(0), 0.0).sum() == 0.0 {
         return None;
     }
-    let (labels, separation) = split_separation(&sub)?;
+    let (labels, separation) = split_separation(&sub, opts.min_runs)?;
     let (mut a, mut b) = (Vec::new(), Vec::new());
     for (k, &l) in labels.iter().enumerate() {
         if l == 0 {
@@ -342,7 +390,11 @@ fn best_split(x: ArrayView2<f64>, members: &[usize], opts: &BranchOptions) -> Op
         }
     }
     // The null is only worth simulating for a split that passes the rest.
-    let null = if separation >= opts.min_separation { null_separation(&sub, opts.null_samples, 1) } else { f64::NAN };
+    let null = if separation >= opts.min_separation {
+        null_separation(&sub, opts.null_samples, opts.min_runs, 1)
+    } else {
+        f64::NAN
+    };
     Some(Split { a, b, separation, null })
 }
 
@@ -385,6 +437,33 @@ fn centres(x: ArrayView2<f64>, labels: &[usize], k: usize) -> (Array2<f64>, Vec<
     }
     let radius = r2.iter().zip(&sizes).map(|(s, &n)| (s / n.max(1) as f64).sqrt().max(floor)).collect();
     (c, radius)
+}
+
+/// Separation of a two-way split along one axis: the distance of the
+/// halves' means over their pooled standard deviation (as
+/// [`min_separation`] along the line through the centres).
+fn separation_along(axis: ndarray::ArrayView1<f64>, labels: &[usize]) -> f64 {
+    let (mut sum, mut cnt) = ([0.0f64; 2], [0usize; 2]);
+    for (&v, &l) in axis.iter().zip(labels) {
+        sum[l] += v;
+        cnt[l] += 1;
+    }
+    if cnt[0] == 0 || cnt[1] == 0 {
+        return 0.0;
+    }
+    let mean = [sum[0] / cnt[0] as f64, sum[1] / cnt[1] as f64];
+    let ss: f64 = axis.iter().zip(labels).map(|(&v, &l)| (v - mean[l]) * (v - mean[l])).sum();
+    let pooled = (ss / (cnt[0] + cnt[1]) as f64).sqrt();
+    let gap = (mean[1] - mean[0]).abs();
+    if pooled == 0.0 {
+        if gap == 0.0 {
+            0.0
+        } else {
+            f64::INFINITY
+        }
+    } else {
+        gap / pooled
+    }
 }
 
 /// Smallest pairwise separation: centre distance over the pooled standard
@@ -450,7 +529,6 @@ pub fn adjusted_rand_index(a: &[usize], b: &[usize]) -> f64 {
 
 #[cfg(test)]
 mod tests {
-    use super::normal;
     use super::*;
     use rand::{Rng, SeedableRng};
 
@@ -461,7 +539,7 @@ mod tests {
         for (c, centre) in centres.iter().enumerate() {
             for i in 0..per {
                 for d in 0..3 {
-                    x[[c * per + i, d]] = centre[d] + sigma * normal(&mut rng);
+                    x[[c * per + i, d]] = centre[d] + sigma * rng.sample::<f64, _>(rand_distr::StandardNormal);
                 }
                 truth.push(c);
             }
@@ -488,16 +566,53 @@ mod tests {
 
     #[test]
     fn two_separated_blobs_are_two_branches() {
-        for seed in 0..5 {
+        // Each accepted split is a test at p < 0.01 (99 null groups), and
+        // a blob of 12 Gaussian points splits by chance about once in a
+        // hundred (1.6 % of 1,000 reached 7.06σ): over 20 seeds, the two
+        // blobs are always found and never mixed, and a blob splits again
+        // rarely.
+        let mut extra = 0;
+        for seed in 0..20 {
             let (x, truth) = blobs(&[[0.0; 3], [10.0, 0.0, 0.0]], 12, 1.0, seed);
             let b = cluster(x.view(), 1.0, &BranchOptions::default()).unwrap();
-            assert_eq!(b.count, 2, "seed {seed}: {:?}", b.candidates);
+            assert!(b.count >= 2, "seed {seed}: {:?}", b.candidates);
+            for k in 0..b.count {
+                let from: Vec<usize> = (0..x.nrows()).filter(|&i| b.labels[i] == k).map(|i| truth[i]).collect();
+                assert!(from.iter().all(|&t| t == from[0]), "seed {seed}: branch {k} mixes the blobs");
+            }
+            if b.count > 2 {
+                extra += 1;
+                continue;
+            }
             assert_eq!(adjusted_rand_index(&b.labels, &truth), 1.0);
-            // Members sit about one radius from their centre, far from the other.
+            // Members sit about one radius (√3 for σ = 1 in 3D) from their
+            // centre, and 10/√3 ≈ 5.8 radii from the other; a member 3σ
+            // towards it is still (10 − 3)/√3 ≈ 4 radii away, and the floor
+            // of 3 leaves room for radii estimated from 12 points.
             let mean: f64 = b.distance.iter().sum::<f64>() / b.distance.len() as f64;
             assert!(mean < 1.2, "{mean}");
-            assert!(b.nearest_other.iter().all(|&d| d > 4.0), "{:?}", b.nearest_other);
+            assert!(b.nearest_other.iter().all(|&d| d > 3.0), "{:?}", b.nearest_other);
         }
+        eprintln!("{extra} of 20 seeds split a blob again");
+        assert!(extra <= 2, "{extra} of 20 seeds split a blob");
+    }
+
+    #[test]
+    fn a_gap_across_the_smaller_axis_is_found() {
+        // Regression (the demo campaign): the runs scatter widely along x
+        // (run-to-run noise) and the branches sit apart along y. k-means
+        // alone cut the wide scatter; the axis cuts find the gap.
+        let mut rng = rand::rngs::StdRng::seed_from_u64(4);
+        let x = Array2::from_shape_fn((10, 2), |(i, d)| {
+            if d == 0 {
+                rng.random_range(-4.0..4.0)
+            } else {
+                (if i < 5 { 0.0 } else { 2.0 }) + 0.1 * rng.sample::<f64, _>(rand_distr::StandardNormal)
+            }
+        });
+        let b = cluster(x.view(), 1.0, &BranchOptions::default()).unwrap();
+        assert_eq!(b.count, 2, "{:?}", b.candidates);
+        assert_eq!(b.labels, [0, 0, 0, 0, 0, 1, 1, 1, 1, 1]);
     }
 
     #[test]

@@ -531,15 +531,28 @@ impl RunParams {
         let fold_amplitude = FOLD_AMPLITUDE * within(0.15);
         let crush_speed = within(0.05);
         let dent_amplitude = DENT_AMPLITUDE * within(0.2);
-        let cross_sag = CROSS_SAG * within(0.2);
-        let cross_shortening = 0.01 * within(0.2);
         let fold_phase = rng.random_range(-0.3..=0.3);
         let last = steps - 1;
         let nominal = (DENT_ONSET * steps as f64).round() as i64;
         let onset = (nominal as f64 + rng.random_range(-1.0..=1.0)).clamp(0.0, last as f64 - 1.0);
         let bend = [rng.random_range(-1.0..=1.0) * BEND_NOISE, rng.random_range(-1.0..=1.0) * BEND_NOISE];
-        let cross_wave = rng.random_range(-1.0..=1.0) * 0.0008;
-        let cross_sway = rng.random_range(-1.0..=1.0) * 0.001;
+        // The crossmember has no branch, so its scatter must have no gaps
+        // either: it is Gaussian (cut at 2.5σ), on a stream of its own.
+        // Uniform draws of a dozen runs leave chance gaps: with seed 35 the
+        // 12 runs' waves fell 6 on each side of a gap of 45 % of the range,
+        // two groups 8.3σ apart in the parameter itself, which any honest
+        // clusterer splits.
+        let mut cross = StdRng::seed_from_u64(derive_seed(seed, 4, run as u64));
+        let mut gauss = |sd: f64| loop {
+            let z: f64 = cross.sample(rand_distr::StandardNormal);
+            if z.abs() <= 2.5 {
+                break sd * z;
+            }
+        };
+        let cross_sag = CROSS_SAG * (1.0 + gauss(0.1));
+        let cross_shortening = 0.01 * (1.0 + gauss(0.1));
+        let cross_wave = gauss(0.0004);
+        let cross_sway = gauss(0.0005);
         Self {
             branch,
             fold_amplitude,
