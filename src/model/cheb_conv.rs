@@ -47,6 +47,12 @@ impl ChebConv {
         Self { weight, bias, op: ChebOp::new(lap, k, elu, threads) }
     }
 
+    /// The weight `(k * cin, cout)`, the bias and the op (graph, order,
+    /// activation), for the inference encoder.
+    pub(super) fn parts(&self) -> (&Tensor, &Tensor, &ChebOp) {
+        (&self.weight, &self.bias, &self.op)
+    }
+
     /// Trainable parameters: `K * cin * cout + cout`.
     pub fn num_parameters(&self) -> usize {
         self.weight.elem_count() + self.bias.elem_count()

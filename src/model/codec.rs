@@ -75,44 +75,55 @@ impl<'a> MeshCodec<'a> {
         self.set.num_patches()
     }
 
+    /// The centred patches of one timestep in stored order into `out`
+    /// (`patches * padded_len * 3`); `means` receives the patch means.
+    fn gather(&self, positions: &[f32], out: &mut [f32], means: &mut [f32]) -> Result<(), CodecError> {
+        Ok(self.set.gather_centred(positions, 3, out, means)?)
+    }
+
     fn network_input(&mut self, positions: &[f32], means: &mut [f32]) -> Result<Tensor, CodecError> {
         let (p, l) = (self.set.num_patches(), self.set.padded_len());
-        self.scratch.resize(p * l * 3, 0.0);
-        self.set.gather_centred(positions, 3, &mut self.scratch, means)?;
+        let mut scratch = std::mem::take(&mut self.scratch);
+        scratch.resize(p * l * 3, 0.0);
+        self.gather(positions, &mut scratch, means)?;
         self.input.clear();
-        self.set.to_network_order(&self.scratch, 3, &mut self.input);
+        self.set.to_network_order(&scratch, 3, &mut self.input);
+        self.scratch = scratch;
         let nodes = self.set.layout().network_map().len();
         Ok(Tensor::from_slice(&self.input, (p, nodes, 3), &self.device)?)
     }
 
     /// Latents of every patch of one timestep (`positions`: vertices x 3).
     pub fn encode(&mut self, positions: &[f32]) -> Result<Encoding, CodecError> {
-        let mut means = vec![0f32; self.set.num_patches() * 3];
-        let x = self.network_input(positions, &mut means)?;
-        let z = self.model.encode(&x)?;
-        Ok(Encoding { latents: z.flatten_all()?.to_vec1()?, means, latent: self.model.config().latent })
+        let mut v = self.encode_batch(&[positions])?;
+        Ok(v.pop().expect("one timestep in, one encoding out"))
     }
 
     /// Latents of several timesteps in one pass through the network (the
     /// daemon's and `cosma analyze`'s path: one large batch amortises the
-    /// per-call overhead of the layers).
+    /// per-call overhead).
     pub fn encode_batch(&mut self, steps: &[&[f32]]) -> Result<Vec<Encoding>, CodecError> {
         let (p, l) = (self.set.num_patches(), self.set.padded_len());
-        let nodes = self.set.layout().network_map().len();
         let mut means = vec![0f32; steps.len() * p * 3];
-        let mut batch = Vec::with_capacity(steps.len() * p * nodes * 3);
-        self.scratch.resize(p * l * 3, 0.0);
-        for (t, positions) in steps.iter().enumerate() {
-            self.set.gather_centred(positions, 3, &mut self.scratch, &mut means[t * p * 3..(t + 1) * p * 3])?;
-            self.input.clear();
-            self.set.to_network_order(&self.scratch, 3, &mut self.input);
-            batch.extend_from_slice(&self.input);
-        }
         if steps.is_empty() {
             return Ok(Vec::new());
         }
-        let x = Tensor::from_vec(batch, (steps.len() * p, nodes, 3), &self.device)?;
-        let z: Vec<f32> = self.model.encode(&x)?.flatten_all()?.to_vec1()?;
+        // The whole batch in stored order, in a buffer kept between calls
+        // (allocating and faulting in its megabytes each time showed in
+        // profiles); the encoder reads it through the network map, so it is
+        // not reordered into a second buffer first.
+        let mut scratch = std::mem::take(&mut self.scratch);
+        scratch.resize(steps.len() * p * l * 3, 0.0);
+        let gathered = steps
+            .iter()
+            .zip(scratch.chunks_exact_mut(p * l * 3))
+            .zip(means.chunks_exact_mut(p * 3))
+            .try_for_each(|((positions, out), m)| self.gather(positions, out, m));
+        let z = gathered.and_then(|()| {
+            Ok(self.model.encode_stored(&scratch, steps.len() * p, l, self.set.layout().network_map())?)
+        });
+        self.scratch = scratch;
+        let z = z?;
         let latent = self.model.config().latent;
         Ok(z.chunks_exact(p * latent)
             .zip(means.chunks_exact(p * 3))

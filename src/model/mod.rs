@@ -22,6 +22,7 @@
 //! - [`sparse`]: CSR matrices and the dense kernels.
 //! - [`ops`]: the fused Chebyshev op and node maps as candle custom ops.
 //! - [`cheb_conv`], [`pool`]: the layers.
+//! - [`infer`]: the encoder for inference, by blocks of patches in cache.
 //! - [`codec`]: whole timesteps to per-patch latents and back.
 //! - [`loss`]: surface-aware and plain patch losses.
 //! - [`train`]: datasets, Adam, schedules, epochs, checkpoints.
@@ -29,6 +30,7 @@
 pub mod cheb_conv;
 pub mod codec;
 pub mod graph;
+pub mod infer;
 pub mod loss;
 pub mod ops;
 pub mod pool;
@@ -125,6 +127,8 @@ pub struct Cosma {
     unpool1: NodeMapLayer,
     dec1: ChebConv,
     out: ChebConv,
+    /// Threads of the products (1: one thread, reproducible).
+    threads: usize,
 }
 
 /// Gain of the Xavier initialisation of the convolutions (published: 0.2).
@@ -172,6 +176,7 @@ impl Cosma {
             unpool1: NodeMapLayer::new(graph::top_unpool(config.level), threads),
             dec1,
             out,
+            threads,
         })
     }
 

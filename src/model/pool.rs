@@ -20,6 +20,11 @@ impl NodeMapLayer {
     pub fn new(map: Csr, threads: usize) -> Self {
         Self { op: NodeMap::new(map, threads) }
     }
+
+    /// The map (`nodes_out x nodes_in`), for the inference encoder.
+    pub(super) fn map(&self) -> &Csr {
+        &self.op.map
+    }
 }
 
 impl Module for NodeMapLayer {

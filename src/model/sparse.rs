@@ -53,6 +53,13 @@ impl Csr {
         self.col[a..b].iter().zip(&self.val[a..b]).map(|(&c, &v)| (c as usize, v))
     }
 
+    /// Row `i`'s columns and values as slices (for kernels that walk a
+    /// row many times).
+    pub fn row_parts(&self, i: usize) -> (&[u32], &[f32]) {
+        let (a, b) = (self.row_start[i] as usize, self.row_start[i + 1] as usize);
+        (&self.col[a..b], &self.val[a..b])
+    }
+
     /// The transpose.
     pub fn transpose(&self) -> Self {
         let mut rows = vec![Vec::new(); self.cols];
