@@ -237,7 +237,12 @@ fn demo_once_runs_the_daemon_on_a_simulated_campaign_and_alerts() {
     let dir = tempfile::tempdir().unwrap();
     let text = ok(&["demo", "--once", "--out", dir.path().to_str().unwrap()]);
     assert!(text.contains("component rail remeshed once"), "{text}");
-    assert!(text.contains("ALERT run run-005"), "{text}");
-    assert!(text.contains("9 runs finished, 1 alert(s)") && text.contains("0 failed, 0 duplicates"), "{text}");
+    // 8 runs without the dent, then 8 with it: the first dented run
+    // raises the one alert, and the final clustering has the two branches.
+    assert!(text.contains("ALERT run run-008"), "{text}");
+    assert!(text.contains("16 runs finished, 1 alert(s)") && text.contains("0 failed, 0 duplicates"), "{text}");
+    for r in 0..16 {
+        assert!(text.contains(&format!("run-{r:03}: branch {}", usize::from(r >= 8))), "run {r}: {text}");
+    }
     assert!(dir.path().join("daemon/analysis/rail/embedding.png").is_file());
 }

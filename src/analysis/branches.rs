@@ -10,24 +10,39 @@
 //! that carry 99 % of their variance.
 //!
 //! The number of branches comes from the data by **bisection**: starting
-//! from one branch of all runs, the branch whose best two-way split
-//! (k-means, linfa-clustering) is the most separated is split, as long as
-//! that split is real: both halves have at least `min_runs` runs and, along
-//! the line through the two centres, the centres are at least
-//! `min_separation` pooled within-half standard deviations apart. A mixture
-//! of two equal Gaussians only becomes bimodal beyond 2σ, and k-means
-//! happily cuts one Gaussian blob (≈ 2.7σ between the halves) or a uniform
-//! smear (≈ 3.5σ) in two; the default asks for 6σ, so that members of two
-//! branches sit at least 3σ from the midpoint between them (on generated
-//! campaigns real branches stood 8.6–17.8σ apart, while splits of runs
-//! without branches reached 4.7σ with 40 runs and 6.7σ with 12).
+//! from one branch of all runs, the most separated of the branches' best
+//! two-way splits that are real is made, until none is. A split is real
+//! when both halves have at least `min_runs` runs, the halves' centres are
+//! at least `min_separation` pooled within-half standard deviations apart
+//! (along the line through the centres, or along the axis that was cut),
+//! and it beats every one of `null_samples` simulated unimodal groups
+//! (half Gaussian, half flat) of the same size and principal variances,
+//! searched the same way (p < 0.01 with 99). A mixture of two equal
+//! Gaussians only becomes bimodal beyond 2σ, and k-means happily cuts one
+//! Gaussian blob (≈ 2.7σ between the halves) or a uniform smear (≈ 3.5σ)
+//! in two; the floor of 6σ puts members of two branches at least 3σ from
+//! the midpoint between them. Small groups split "well" by chance (of
+//! 1,000 blobs of 9 runs in 4D, 1 % split beyond 10σ), which is what the
+//! simulated groups measure. Testing one split at a time keeps this
+//! honest: a direct k = 6 clustering of 12 runs makes pairs that look
+//! separated by chance.
 //!
-//! Small groups in several dimensions split "well" by chance (12 points of
-//! one 3D blob reached 5.5σ), so a split must also beat every one of 40
-//! simulated unimodal groups (half Gaussian, half flat) of the same size
-//! and principal variances. Testing one split at a time keeps this honest:
-//! a direct k = 6 clustering of 12 runs makes pairs that look separated by
-//! chance.
+//! Each group's best split is searched in two views. The **whole shape**
+//! first: k-means (linfa-clustering) and every cut along each principal
+//! axis of the group's reduced summaries (k-means follows the largest
+//! variance, which can be run-to-run scatter across a smaller gap). Then,
+//! if that does not pass, **each patch** on its own: cuts along the
+//! leading axes of that patch's latents, against a null in which every
+//! patch is an independent group. A dent that only some runs show moves a
+//! few patches of a hundred, and in the whole shape the scatter of the
+//! others drowns it (5.2σ on the demo campaign) where the dented patches
+//! alone split the runs at 11–23σ. Distances, radii and centres are always
+//! those of the whole shape.
+//!
+//! Measured with `examples/sweep-branches.sh` (seeds 30–35 × 12, 20 and 40
+//! runs of 20 steps): all 18 rails split into their two branches (ARI 1)
+//! and all 18 crossmembers, which never branch, stay one branch (best
+//! splits 3.2–5.7σ).
 //! The mean silhouette of the result is reported but not used to decide:
 //! it also counts the continuous run-to-run variation inside a branch (on
 //! a generated rail campaign, branches 11σ apart had a silhouette of 0.44).
@@ -81,6 +96,9 @@ pub struct Candidate {
     pub null_separation: f64,
     /// Size of the smaller half.
     pub smallest: usize,
+    /// The patch whose latents gave the split, or None for the whole
+    /// shape (see [`find_branches`]).
+    pub patch: Option<usize>,
     /// Whether the split was made.
     pub accepted: bool,
 }
@@ -158,7 +176,10 @@ pub fn find_branches(emb: &Embeddings, opts: &BranchOptions) -> Result<Branches,
     }
     let y = full.project(x.view())?;
     let y = y.slice(ndarray::s![.., ..dims]).to_owned();
-    let mut b = cluster(y.view(), ratio[..dims].iter().sum(), opts)?;
+    let lat = emb.latent();
+    let patches: Vec<Array2<f64>> =
+        (0..emb.patches()).map(|p| x.slice(ndarray::s![.., p * lat..(p + 1) * lat]).to_owned()).collect();
+    let mut b = cluster_views(y.view(), &patches, ratio[..dims].iter().sum(), opts)?;
     let mut p = full;
     p.components = p.components.slice(ndarray::s![..dims, ..]).to_owned();
     p.variance.truncate(dims);
@@ -169,6 +190,18 @@ pub fn find_branches(emb: &Embeddings, opts: &BranchOptions) -> Result<Branches,
 /// Clusters points (`runs x dims`) into branches; the core of
 /// [`find_branches`], usable on any features.
 pub fn cluster(x: ArrayView2<f64>, explained: f64, opts: &BranchOptions) -> Result<Branches, AnalysisError> {
+    cluster_views(x, &[], explained, opts)
+}
+
+/// [`cluster`] with, besides the points, local views of the same runs
+/// (`runs x features` each, one per patch) whose splits are tried too;
+/// distances and centres stay in the points' space.
+fn cluster_views(
+    x: ArrayView2<f64>,
+    patches: &[Array2<f64>],
+    explained: f64,
+    opts: &BranchOptions,
+) -> Result<Branches, AnalysisError> {
     let n = x.nrows();
     if n == 0 {
         return Err(AnalysisError::TooFew { what: "runs to cluster", need: 1, got: 0 });
@@ -179,38 +212,37 @@ pub fn cluster(x: ArrayView2<f64>, explained: f64, opts: &BranchOptions) -> Resu
     let mut candidates = Vec::new();
     let mut groups: Vec<Vec<usize>> = vec![(0..n).collect()];
     // Best split of each group, computed once per group.
-    let mut splits: Vec<Option<Split>> = vec![best_split(x, &groups[0], opts)];
+    let mut splits: Vec<Option<Split>> = vec![best_split(x, patches, &groups[0], opts)];
     while groups.len() < opts.max_branches.max(1) {
+        // The most separated of the splits that pass; the nulls differ
+        // from group to group and view to view, so a less separated split
+        // may pass where a more separated one failed.
         let Some((g, _)) = splits
             .iter()
             .enumerate()
-            .filter_map(|(g, s)| s.as_ref().map(|s| (g, s.separation)))
+            .filter_map(|(g, s)| s.as_ref().filter(|s| s.accepted(opts)).map(|s| (g, s.separation)))
             .max_by(|a, b| a.1.total_cmp(&b.1))
         else {
             break;
         };
         let split = splits[g].take().expect("chosen split exists");
-        let accepted = split.accepted(opts);
         candidates.push(Candidate {
             runs: groups[g].len(),
             branches: groups.len(),
             separation: split.separation,
             null_separation: split.null,
             smallest: split.a.len().min(split.b.len()),
-            accepted,
+            patch: split.patch,
+            accepted: true,
         });
-        if !accepted {
-            // The most separated split fails: no other can pass.
-            break;
-        }
         groups[g] = split.a;
         groups.push(split.b);
-        splits[g] = best_split(x, &groups[g], opts);
-        splits.push(best_split(x, &groups[groups.len() - 1], opts));
+        splits[g] = best_split(x, patches, &groups[g], opts);
+        splits.push(best_split(x, patches, &groups[groups.len() - 1], opts));
     }
-    // The other branches' best splits were less separated than the one
-    // that failed (or the branch limit was reached): record them too, so
-    // the report shows how far each final branch is from splitting again.
+    // The final branches' best splits, none of which passed (or the
+    // branch limit was reached): recorded so the report shows how far each
+    // branch is from splitting again.
     for s in splits.into_iter().flatten() {
         candidates.push(Candidate {
             runs: s.a.len() + s.b.len(),
@@ -218,6 +250,7 @@ pub fn cluster(x: ArrayView2<f64>, explained: f64, opts: &BranchOptions) -> Resu
             separation: s.separation,
             null_separation: s.null,
             smallest: s.a.len().min(s.b.len()),
+            patch: s.patch,
             accepted: false,
         });
     }
@@ -267,6 +300,8 @@ struct Split {
     /// Largest separation of the same split on Gaussian data of the
     /// group's size and covariance (the null of "one branch").
     null: f64,
+    /// The patch view that gave it (None: the whole shape).
+    patch: Option<usize>,
 }
 
 impl Split {
@@ -292,49 +327,102 @@ impl Split {
 /// searches the same candidates, so the wider search does not make chance
 /// splits easier to accept.
 fn split_separation(sub: &Array2<f64>, min_runs: usize) -> Option<(Vec<usize>, f64)> {
-    let n = sub.nrows();
-    let min_runs = min_runs.max(1);
-    let mut best: Option<(Vec<usize>, f64, bool)> = None;
-    let mut offer = |labels: Vec<usize>, sep: f64| {
-        let sep = if sep.is_nan() { 0.0 } else { sep };
-        let small = labels.iter().filter(|&&l| l == 0).count().min(labels.iter().filter(|&&l| l == 1).count());
-        let valid = small >= min_runs;
-        let better = match &best {
-            None => true,
-            Some((_, s, v)) => (valid && !v) || (valid == *v && sep > *s),
-        };
-        if better {
-            best = Some((labels, sep, valid));
-        }
-    };
+    let mut best = BestSplit::new(min_runs);
     if let Ok(model) =
         KMeans::params(2).n_runs(8).tolerance(1e-9).max_n_iterations(300).fit(&DatasetBase::from(sub.clone()))
     {
         let labels: Vec<usize> = Predict::<_, Array1<usize>>::predict(&model, sub).to_vec();
         if labels.iter().any(|&l| l != labels[0]) {
             let sep = min_separation(sub.view(), &labels, 2);
-            offer(labels, sep);
+            best.offer(&labels, sep);
         }
     }
-    if n >= 2 * min_runs {
-        if let Ok(p) = Projection::fit(sub.view(), sub.ncols().min(n - 1).max(1)) {
-            if let Ok(y) = p.project(sub.view()) {
-                let mut order: Vec<usize> = (0..n).collect();
-                for axis in y.columns() {
-                    order.sort_by(|&a, &b| axis[a].total_cmp(&axis[b]));
-                    let mut labels = vec![1; n];
-                    for (m, &i) in order.iter().enumerate().take(n - min_runs) {
-                        labels[i] = 0;
-                        // Runs with equal coordinates stay on one side.
-                        if m + 1 >= min_runs && axis[order[m + 1]] > axis[i] {
-                            offer(labels.clone(), separation_along(axis, &labels));
-                        }
-                    }
-                }
+    axis_cuts(sub, sub.ncols(), &mut best);
+    best.into_inner()
+}
+
+/// The best split offered so far: halves of at least `min_runs` beat any
+/// smaller ones, then the larger separation wins.
+struct BestSplit {
+    min_runs: usize,
+    best: Option<(Vec<usize>, f64, bool)>,
+}
+
+impl BestSplit {
+    fn new(min_runs: usize) -> Self {
+        Self { min_runs: min_runs.max(1), best: None }
+    }
+
+    fn offer(&mut self, labels: &[usize], sep: f64) {
+        let sep = if sep.is_nan() { 0.0 } else { sep };
+        let ones = labels.iter().filter(|&&l| l == 1).count();
+        let valid = ones.min(labels.len() - ones) >= self.min_runs;
+        let better = match &self.best {
+            None => true,
+            Some((_, s, v)) => (valid && !v) || (valid == *v && sep > *s),
+        };
+        if better {
+            self.best = Some((labels.to_vec(), sep, valid));
+        }
+    }
+
+    fn separation(&self) -> f64 {
+        self.best.as_ref().map_or(0.0, |b| b.1)
+    }
+
+    fn into_inner(self) -> Option<(Vec<usize>, f64)> {
+        self.best.map(|(labels, sep, _)| (labels, sep))
+    }
+}
+
+/// Offers every cut along each of the `axes` leading principal axes of
+/// `sub` with halves of at least `min_runs` (separation along the axis).
+fn axis_cuts(sub: &Array2<f64>, axes: usize, best: &mut BestSplit) {
+    let n = sub.nrows();
+    let min_runs = best.min_runs;
+    if n < 2 * min_runs {
+        return;
+    }
+    let Ok(p) = Projection::fit(sub.view(), axes.min(sub.ncols()).min(n - 1).max(1)) else { return };
+    let Ok(y) = p.project(sub.view()) else { return };
+    let mut order: Vec<usize> = (0..n).collect();
+    let mut labels = vec![1; n];
+    for axis in y.columns() {
+        order.sort_by(|&a, &b| axis[a].total_cmp(&axis[b]));
+        labels.fill(1);
+        for (m, &i) in order.iter().enumerate().take(n - min_runs) {
+            labels[i] = 0;
+            // Runs with equal coordinates stay on one side.
+            if m + 1 >= min_runs && axis[order[m + 1]] > axis[i] {
+                best.offer(&labels, separation_along(axis, &labels));
             }
         }
     }
-    best.map(|(labels, sep, _)| (labels, sep))
+}
+
+/// Standard deviations of `sub` along its principal axes (as many as its
+/// size allows), the scales of the null's simulated groups.
+fn principal_sd(sub: &Array2<f64>) -> Option<Vec<f64>> {
+    let (n, d) = sub.dim();
+    let p = Projection::fit(sub.view(), d.min(n - 1).max(1)).ok()?;
+    Some(p.variance.iter().map(|v| v.max(0.0).sqrt()).collect())
+}
+
+/// One simulated unimodal group of `n` runs with principal standard
+/// deviations `sd`: Gaussian, or flat (uniform with the same variance).
+/// Half the null groups are flat: a box is the most easily split unimodal
+/// shape, and run-to-run scatter need not be Gaussian (a flat spread of
+/// 12 runs split at 6.7σ where 39 Gaussian groups stayed below 6.4σ).
+fn simulate(n: usize, sd: &[f64], flat: bool, rng: &mut rand::rngs::StdRng) -> Array2<f64> {
+    use rand::Rng;
+    Array2::from_shape_fn((n, sd.len()), |(_, k)| {
+        sd[k]
+            * if flat {
+                3f64.sqrt() * rng.random_range(-1.0..1.0)
+            } else {
+                rng.sample::<f64, _>(rand_distr::StandardNormal)
+            }
+    })
 }
 
 /// The largest separation over `sims` splits of unimodal samples (Gaussian
@@ -342,60 +430,119 @@ fn split_separation(sub: &Array2<f64>, min_runs: usize) -> Option<(Vec<usize>, f
 /// dimensions split "well" by chance (12 points of one 3D blob reached
 /// 5.5σ), so a split must beat what one branch of that size gives.
 fn null_separation(sub: &Array2<f64>, sims: usize, min_runs: usize, seed: u64) -> f64 {
-    let (n, d) = sub.dim();
-    let dims = d.min(n - 1).max(1);
-    let Ok(p) = Projection::fit(sub.view(), dims) else { return f64::INFINITY };
-    let sd: Vec<f64> = p.variance.iter().map(|v| v.max(0.0).sqrt()).collect();
+    let n = sub.nrows();
+    let Some(sd) = principal_sd(sub) else { return f64::INFINITY };
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ ((n as u64) << 32));
-    use rand::Rng;
     let mut worst: f64 = 0.0;
     for i in 0..sims {
-        // Half the groups Gaussian, half flat (uniform with the same
-        // variance): a box is the most easily split unimodal shape, and
-        // run-to-run scatter need not be Gaussian (a flat spread of 12
-        // runs split at 6.7σ where 39 Gaussian groups stayed below 6.4σ).
-        let flat = i % 2 == 1;
-        let z = Array2::from_shape_fn((n, dims), |(_, k)| {
-            sd[k]
-                * if flat {
-                    3f64.sqrt() * rng.random_range(-1.0..1.0)
-                } else {
-                    rng.sample::<f64, _>(rand_distr::StandardNormal)
-                }
-        });
-        if let Some((_, s)) = split_separation(&z, min_runs) {
+        if let Some((_, s)) = split_separation(&simulate(n, &sd, i % 2 == 1, &mut rng), min_runs) {
             worst = worst.max(if s.is_finite() { s } else { 0.0 });
         }
     }
     worst
 }
 
-/// The k-means split of `members` in two, or None if the group is too
-/// small to give two halves of `min_runs` or has no spread.
-fn best_split(x: ArrayView2<f64>, members: &[usize], opts: &BranchOptions) -> Option<Split> {
+/// Leading principal axes of one patch's latents that the patch views
+/// cut: an instability moves the patches it touches along their leading
+/// axis, and every further axis is one more chance to cut noise.
+const PATCH_AXES: usize = 2;
+
+/// The null of the patch views: in each of `sims` simulations every patch
+/// is an independent unimodal group (Gaussian or flat) with its own
+/// principal variances, cut as [`best_split`] cuts it, and the best patch
+/// counts. Real patches share the run-to-run scatter, so their best is
+/// less extreme than that of independent ones: the null is conservative.
+/// It stops at the first simulation that reaches `observed` (the split
+/// fails then, and the value returned is that simulation's).
+fn patch_null(subs: &[(usize, Array2<f64>)], sims: usize, min_runs: usize, seed: u64, observed: f64) -> f64 {
+    let sds: Vec<(usize, Vec<f64>)> =
+        subs.iter().filter_map(|(_, s)| principal_sd(s).map(|sd| (s.nrows(), sd))).collect();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0x5eed ^ ((subs.len() as u64) << 32));
+    let mut worst: f64 = 0.0;
+    for i in 0..sims {
+        let mut best = BestSplit::new(min_runs);
+        for (n, sd) in &sds {
+            axis_cuts(&simulate(*n, sd, i % 2 == 1, &mut rng), PATCH_AXES, &mut best);
+            if best.separation() >= observed {
+                return best.separation();
+            }
+        }
+        worst = worst.max(best.separation());
+    }
+    worst
+}
+
+/// The best two-way split of `members`, or None if the group is too small
+/// to give two halves of `min_runs` or has no spread.
+///
+/// The whole shape is tried first (k-means and axis cuts on the reduced
+/// summaries), then, if that does not pass, each patch on its own
+/// (`patches`, axis cuts on its leading axes). A local instability that
+/// only one side of the runs shows (a dent against no dent) moves a few
+/// patches out of a hundred: in the whole shape the run-to-run scatter of
+/// the others drowned it (5.2σ on the demo campaign, 5 runs without and 4
+/// with the dent), while the dented patches alone split the runs at about
+/// 20σ, a dozen of them the same way.
+fn best_split(x: ArrayView2<f64>, patches: &[Array2<f64>], members: &[usize], opts: &BranchOptions) -> Option<Split> {
     if members.len() < 2 * opts.min_runs.max(1) {
         return None;
     }
+    let halves = |labels: &[usize]| {
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        for (k, &l) in labels.iter().enumerate() {
+            if l == 0 {
+                a.push(members[k])
+            } else {
+                b.push(members[k])
+            }
+        }
+        (a, b)
+    };
     let sub = x.select(Axis(0), members);
-    if sub.var_axis(Axis(0), 0.0).sum() == 0.0 {
-        return None;
-    }
-    let (labels, separation) = split_separation(&sub, opts.min_runs)?;
-    let (mut a, mut b) = (Vec::new(), Vec::new());
-    for (k, &l) in labels.iter().enumerate() {
-        if l == 0 {
-            a.push(members[k])
-        } else {
-            b.push(members[k])
+    let mut shape = None;
+    if sub.var_axis(Axis(0), 0.0).sum() > 0.0 {
+        if let Some((labels, separation)) = split_separation(&sub, opts.min_runs) {
+            let (a, b) = halves(&labels);
+            // The null is only worth simulating for a split that passes the rest.
+            let null = if separation >= opts.min_separation {
+                null_separation(&sub, opts.null_samples, opts.min_runs, 1)
+            } else {
+                f64::NAN
+            };
+            shape = Some(Split { a, b, separation, null, patch: None });
         }
     }
-    // The null is only worth simulating for a split that passes the rest.
-    let null = if separation >= opts.min_separation {
-        null_separation(&sub, opts.null_samples, opts.min_runs, 1)
+    if patches.is_empty() || shape.as_ref().is_some_and(|s| s.accepted(opts)) {
+        return shape;
+    }
+    let subs: Vec<(usize, Array2<f64>)> = patches
+        .iter()
+        .map(|p| p.select(Axis(0), members))
+        .enumerate()
+        .filter(|(_, s)| s.var_axis(Axis(0), 0.0).sum() > 0.0)
+        .collect();
+    let mut best: Option<(Vec<usize>, f64, usize)> = None;
+    for (p, sub) in &subs {
+        let mut cut = BestSplit::new(opts.min_runs);
+        axis_cuts(sub, PATCH_AXES, &mut cut);
+        if let Some((labels, sep)) = cut.into_inner() {
+            if best.as_ref().is_none_or(|b| sep > b.1) {
+                best = Some((labels, sep, *p));
+            }
+        }
+    }
+    let Some((labels, separation, patch)) = best else { return shape };
+    if separation < opts.min_separation {
+        return shape;
+    }
+    let null = patch_null(&subs, opts.null_samples, opts.min_runs, 1, separation);
+    let (a, b) = halves(&labels);
+    let local = Split { a, b, separation, null, patch: Some(patch) };
+    if local.accepted(opts) || shape.is_none() {
+        Some(local)
     } else {
-        f64::NAN
-    };
-    Some(Split { a, b, separation, null })
+        shape
+    }
 }
 
 /// Renumbers labels by first appearance.
@@ -530,6 +677,7 @@ pub fn adjusted_rand_index(a: &[usize], b: &[usize]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::analysis::RunEmbedding;
     use rand::{Rng, SeedableRng};
 
     fn blobs(centres: &[[f64; 3]], per: usize, sigma: f64, seed: u64) -> (Array2<f64>, Vec<usize>) {
@@ -613,6 +761,39 @@ mod tests {
         let b = cluster(x.view(), 1.0, &BranchOptions::default()).unwrap();
         assert_eq!(b.count, 2, "{:?}", b.candidates);
         assert_eq!(b.labels, [0, 0, 0, 0, 0, 1, 1, 1, 1, 1]);
+    }
+
+    /// 16 runs of one step, 20 patches of latent 2: every patch follows a
+    /// strong run-to-run factor plus noise; with `gap`, patch 7 of runs
+    /// 8..16 is also moved by `gap` (a local dent).
+    fn local_dent(gap: f64, seed: u64) -> Embeddings {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let mut emb = Embeddings::new(20, 2);
+        for r in 0..16 {
+            let g: f64 = rng.sample(rand_distr::StandardNormal);
+            let mut latents = Vec::new();
+            for p in 0..20 {
+                for k in 0..2 {
+                    let noise: f64 = rng.sample(rand_distr::StandardNormal);
+                    let dent = if p == 7 && k == 0 && r >= 8 { gap } else { 0.0 };
+                    latents.push((g * (1.0 + 0.1 * k as f64) + 0.05 * noise + dent) as f32);
+                }
+            }
+            emb.push(RunEmbedding { name: format!("run-{r:03}"), steps: vec![0], latents }).unwrap();
+        }
+        emb
+    }
+
+    #[test]
+    fn a_dent_in_one_patch_is_a_branch_and_no_dent_is_none() {
+        // The whole shape: a 1.0 shift in one of 40 dimensions, against a
+        // common factor of variance about 40 (the patch view decides).
+        let b = find_branches(&local_dent(1.0, 3), &BranchOptions::default()).unwrap();
+        assert_eq!(b.count, 2, "{:?}", b.candidates);
+        assert_eq!(b.labels, [0, 0, 0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1]);
+        assert_eq!(b.candidates[0].patch, Some(7));
+        let none = find_branches(&local_dent(0.0, 3), &BranchOptions::default()).unwrap();
+        assert_eq!(none.count, 1, "{:?}", none.candidates);
     }
 
     #[test]

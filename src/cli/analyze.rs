@@ -590,11 +590,12 @@ fn print_report(r: &ComponentReport) {
         .iter()
         .map(|c| {
             format!(
-                "{} runs -> {}+{}: {:.1} sigma{}",
+                "{} runs -> {}+{}: {:.1} sigma{}{}",
                 c.runs,
                 c.runs - c.smallest,
                 c.smallest,
                 c.separation,
+                c.patch.map_or(String::new(), |p| format!(" (patch {p})")),
                 if c.accepted { " split" } else { "" }
             )
         })

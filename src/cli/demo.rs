@@ -16,9 +16,13 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::Duration;
 
-/// Runs without the instability, then runs that dent.
-const PLAIN: usize = 5;
-const DENTED: usize = 4;
+/// Runs without the instability, then runs that dent. Eight of each:
+/// with 5 and 4 the branches' split (patch 40 at 21.9σ) did not beat what
+/// 9 runs without branches reach by chance, and with 6 and 6 the chance
+/// association of the run noise with the branch made half the rail's
+/// patches score 1.0.
+const PLAIN: usize = 8;
+const DENTED: usize = 8;
 const STEPS: usize = 12;
 
 /// Writes one run the way a solver does: each step in two halves under a
