@@ -15,10 +15,27 @@ fn main() -> std::process::ExitCode {
     match cosma::cli::run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("cosma: {e:#}");
+            eprintln!("cosma: {}", user_message(&e));
             std::process::ExitCode::FAILURE
         }
     }
+}
+
+/// The error and its causes, joined by ": ". The library's errors name
+/// their cause in their own message, so a cause whose text the message
+/// above it already contains is left out (`{:#}` said every such cause
+/// twice: "models/x.json: No such file or directory (os error 2): No such
+/// file or directory (os error 2)").
+fn user_message(e: &anyhow::Error) -> String {
+    let mut parts: Vec<String> = Vec::new();
+    for cause in e.chain() {
+        let m = cause.to_string();
+        if parts.last().is_some_and(|above| above.contains(&m)) {
+            continue;
+        }
+        parts.push(m);
+    }
+    parts.join(": ")
 }
 
 /// Training and encoding allocate and free buffers of megabytes per layer
