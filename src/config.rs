@@ -327,7 +327,7 @@ pub mod raw {
 
     impl Default for Pipeline {
         fn default() -> Self {
-            Self { queue_depth: 64, workers: 1 }
+            Self { queue_depth: 64, workers: 2 }
         }
     }
 }
@@ -1086,7 +1086,7 @@ mod tests {
         assert_eq!(c.http.address, "127.0.0.1:8080".parse().unwrap());
         assert_eq!(c.http.token, None);
         assert!(c.webhooks.is_empty());
-        assert_eq!((c.pipeline.queue_depth, c.pipeline.workers), (64, 1));
+        assert_eq!((c.pipeline.queue_depth, c.pipeline.workers), (64, 2));
     }
 
     #[test]

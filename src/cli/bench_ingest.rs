@@ -45,7 +45,7 @@ pub struct BenchIngestArgs {
     #[arg(long, default_value_t = 16)]
     pub batch: usize,
     /// Parse workers (`pipeline.workers`).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 2)]
     pub workers: usize,
     /// Threads of the network's dense products (`model.threads`).
     #[arg(long, default_value_t = 2)]
