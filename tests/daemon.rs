@@ -4,6 +4,8 @@
 //! that dents where no earlier run did raises an alert that names the
 //! dented patches.
 
+mod common;
+
 use cosma::config::Config;
 use cosma::daemon::pipeline::Report;
 use cosma::daemon::service::{serve, Counters};
@@ -23,32 +25,7 @@ fn config(root: &Path, store: &Path) -> Config {
 /// [`config`] with more TOML appended (top-level tables such as
 /// `[[webhooks]]`).
 fn config_with(root: &Path, store: &Path, extra: &str) -> Config {
-    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/gallop-r4.safetensors");
-    let text = format!(
-        r#"
-[watch]
-roots = ["{}"]
-debounce_ms = 100
-[runs]
-finished = "marker"
-marker = "DONE"
-[model]
-path = "{model}"
-batch = 8
-[remesh]
-base_faces = 40
-[analysis]
-min_runs = 4
-[store]
-path = "{}"
-[http]
-address = "127.0.0.1:0"
-{extra}
-"#,
-        root.display(),
-        store.display()
-    );
-    Config::from_toml_str(&text, "test config").unwrap()
+    common::daemon_config(root, store, "", "min_runs = 4", extra)
 }
 
 /// Writes run `src_run` of `campaign` as `<root>/<name>/rail/step-NNN.obj`

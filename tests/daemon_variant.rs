@@ -6,6 +6,8 @@
 //! distance, a damaged step of a known mesh is a plain failure, and a
 //! restart reuses the stored measurements instead of building them again.
 
+mod common;
+
 use cosma::config::Config;
 use cosma::daemon::pipeline::Report;
 use cosma::daemon::service::{serve, Counters};
@@ -20,33 +22,8 @@ use std::time::{Duration, Instant};
 const STEPS: usize = 6;
 
 fn config(root: &Path, store: &Path) -> Config {
-    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/gallop-r4.safetensors");
     // No branch analysis: this test is about ingest.
-    let text = format!(
-        r#"
-[watch]
-roots = ["{}"]
-debounce_ms = 100
-[runs]
-finished = "marker"
-marker = "DONE"
-[model]
-path = "{model}"
-batch = 8
-[remesh]
-base_faces = 40
-variant_tolerance = 0.01
-[analysis]
-min_runs = 1000
-[store]
-path = "{}"
-[http]
-address = "127.0.0.1:0"
-"#,
-        root.display(),
-        store.display()
-    );
-    Config::from_toml_str(&text, "test config").unwrap()
+    common::daemon_config(root, store, "variant_tolerance = 0.01", "min_runs = 1000", "")
 }
 
 /// Writes `steps` of a run as `<root>/<run>/rail/step-NNN.obj` with rename

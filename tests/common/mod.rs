@@ -1,7 +1,11 @@
-//! Shared helpers of the integration tests: where the GALLOP data is, and the
-//! skip-or-fail rule for tests that need it.
+//! Shared helpers of the integration tests: where the GALLOP data is, the
+//! skip-or-fail rule for tests that need it, and the daemon's test
+//! configuration.
 
-use std::path::PathBuf;
+// Each test crate compiles this module and uses only part of it.
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
 
 /// The GALLOP data directory (`$COSMA_GALLOP_DIR`, else `../shared/data/gallop`
 /// beside the checkout), or `None` when it is absent. A fresh clone has no
@@ -32,3 +36,38 @@ pub fn gallop_dir(test: &str) -> Option<PathBuf> {
 /// The three animals with their published patch counts.
 #[allow(dead_code)]
 pub const ANIMALS: [(&str, usize); 3] = [("horse", 115), ("camel", 100), ("elephant", 120)];
+
+/// The in-process daemon's configuration of the end-to-end tests: a
+/// watched `root` with rename-on-close steps and `DONE` markers, the
+/// shipped GALLOP model, 40 base faces, the store at `store` and the API on
+/// a free port. `remesh` and `analysis` are more keys of those tables;
+/// `extra`, more top-level tables (such as `[[webhooks]]`).
+pub fn daemon_config(root: &Path, store: &Path, remesh: &str, analysis: &str, extra: &str) -> cosma::config::Config {
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/gallop-r4.safetensors");
+    let text = format!(
+        r#"
+[watch]
+roots = ["{}"]
+debounce_ms = 100
+[runs]
+finished = "marker"
+marker = "DONE"
+[model]
+path = "{model}"
+batch = 8
+[remesh]
+base_faces = 40
+{remesh}
+[analysis]
+{analysis}
+[store]
+path = "{}"
+[http]
+address = "127.0.0.1:0"
+{extra}
+"#,
+        root.display(),
+        store.display()
+    );
+    cosma::config::Config::from_toml_str(&text, "test config").unwrap()
+}
