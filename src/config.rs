@@ -161,6 +161,8 @@ pub mod raw {
         pub settle_ms: u64,
         /// Scan the roots at start-up.
         pub scan_on_start: bool,
+        /// Scan the roots again every this many seconds (0: never).
+        pub rescan_s: u64,
         /// Events of one file closer than this are merged, milliseconds.
         pub debounce_ms: u64,
     }
@@ -173,6 +175,7 @@ pub mod raw {
                 complete: Complete::Rename,
                 settle_ms: 2000,
                 scan_on_start: true,
+                rescan_s: 0,
                 debounce_ms: 20,
             }
         }
@@ -493,6 +496,10 @@ pub struct Watch {
     pub complete: Completion,
     /// Scan the roots at start-up (files already there are processed).
     pub scan_on_start: bool,
+    /// Scan the roots again this often (None: only at start-up and when
+    /// events were lost), for file systems whose writes from other hosts
+    /// raise no events (NFS, Lustre, GPFS).
+    pub rescan: Option<Duration>,
     /// File events closer than this are merged.
     pub debounce: Duration,
 }
@@ -903,7 +910,14 @@ impl Config {
             return Err(ConfigError::Invalid { origin: "configuration".into(), problems: c.problems });
         };
         Ok(Config {
-            watch: Watch { roots, layout, complete, scan_on_start: w.scan_on_start, debounce },
+            watch: Watch {
+                roots,
+                layout,
+                complete,
+                scan_on_start: w.scan_on_start,
+                rescan: (w.rescan_s > 0).then(|| Duration::from_secs(w.rescan_s)),
+                debounce,
+            },
             runs: Runs { finished },
             model: Model { path: model_path, threads: m.threads, batch: m.batch },
             remesh: Remesh {
@@ -946,6 +960,7 @@ impl Config {
                 complete,
                 settle_ms,
                 scan_on_start: self.watch.scan_on_start,
+                rescan_s: self.watch.rescan.map_or(0, |d| d.as_secs()),
                 debounce_ms: millis(self.watch.debounce),
             },
             runs: raw::Runs { finished, marker, timeout_s },

@@ -41,7 +41,12 @@ fn summary(c: &Config) -> String {
             format!("complete once unchanged for {} ms", settle.as_millis())
         }
     };
-    let scan = if c.watch.scan_on_start { "existing files are processed at start-up" } else { "only new files count" };
+    let mut scan =
+        if c.watch.scan_on_start { "existing files are processed at start-up" } else { "only new files count" }
+            .to_string();
+    if let Some(every) = c.watch.rescan {
+        scan.push_str(&format!(", and the roots are scanned again every {} s", every.as_secs()));
+    }
     let finished = match &c.runs.finished {
         Finished::Marker(m) => format!("a run is finished when <root>/<run>/{m} appears"),
         Finished::Timeout(t) => format!("a run is finished after {} s without a new step", t.as_secs()),

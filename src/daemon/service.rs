@@ -98,6 +98,7 @@ fn watch_options(cfg: &Config) -> WatchOptions {
             config::Finished::Timeout(t) => Finished::Timeout(*t),
         },
         debounce: cfg.watch.debounce,
+        rescan: cfg.watch.rescan,
         scan_on_start: cfg.watch.scan_on_start,
     }
 }

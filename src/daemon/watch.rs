@@ -98,6 +98,9 @@ pub struct WatchOptions {
     /// Scan the roots in [`Watcher::start`], so files written while the
     /// daemon was down are found.
     pub scan_on_start: bool,
+    /// Scan them again this often: writes from other hosts to a network
+    /// file system raise no events here.
+    pub rescan: Option<Duration>,
 }
 
 /// One timestep of one component of one run, as the store knows it.
@@ -438,6 +441,7 @@ struct State {
     finished: Finished,
     debounce: Duration,
     scan_on_start: bool,
+    rescan: Option<Duration>,
     roots: Vec<PathBuf>,
     seen: SeenFilter,
     tx: Sender<WatchEvent>,
@@ -474,6 +478,7 @@ impl State {
             finished: opts.finished,
             debounce: opts.debounce,
             scan_on_start: opts.scan_on_start,
+            rescan: opts.rescan,
             roots,
             seen,
             tx,
@@ -509,9 +514,14 @@ impl State {
         }
         let stop = self.stop.clone();
         let ticker = channel::tick(self.tick());
+        // Files that raised no event (written from another host to a
+        // network file system) are found by the periodic scan; what was
+        // reported or ingested already is recognised and skipped.
+        let rescan = self.rescan.map_or_else(channel::never, channel::tick);
         loop {
             crossbeam::select! {
                 recv(stop) -> _ => return,
+                recv(rescan) -> _ => self.rescan(Instant::now()),
                 recv(raw) -> batch => match batch {
                     Ok(Ok(events)) => {
                         let now = Instant::now();
@@ -958,7 +968,14 @@ mod tests {
     const PATIENCE: Duration = Duration::from_secs(3);
 
     fn options(root: &Path, completion: Completion, finished: Finished) -> WatchOptions {
-        WatchOptions { roots: vec![root.to_path_buf()], completion, finished, debounce: DEBOUNCE, scan_on_start: true }
+        WatchOptions {
+            roots: vec![root.to_path_buf()],
+            completion,
+            finished,
+            debounce: DEBOUNCE,
+            scan_on_start: true,
+            rescan: None,
+        }
     }
 
     fn never() -> Finished {
@@ -1028,6 +1045,62 @@ mod tests {
                 }
             })
             .collect()
+    }
+
+    /// The watcher's thread without notify behind it: no file event ever
+    /// arrives, as on a network file system written from another host.
+    fn start_deaf(opts: WatchOptions) -> (Receiver<WatchEvent>, Sender<()>, std::thread::JoinHandle<()>) {
+        let (tx, rx) = channel::bounded(16);
+        let (stop_tx, stop_rx) = channel::bounded::<()>(0);
+        let (raw_tx, raw_rx) = channel::bounded::<DebounceEventResult>(1);
+        let roots = opts.roots.clone();
+        let mut state = State::new(opts, roots, nothing_seen(), tx, stop_rx);
+        if state.scan_on_start {
+            state.rescan(Instant::now());
+        }
+        let thread = std::thread::spawn(move || {
+            let _raw_tx = raw_tx; // kept open: "no events", not "debouncer gone"
+            state.run(raw_rx)
+        });
+        (rx, stop_tx, thread)
+    }
+
+    #[test]
+    fn periodic_rescan_finds_files_that_raised_no_event_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().canonicalize().unwrap();
+        write(&root.join("r1/rail/step-1.obj"), b"one");
+        std::thread::sleep(DEBOUNCE * 2);
+        let rescan = Duration::from_millis(100);
+        let (rx, stop, thread) =
+            start_deaf(WatchOptions { rescan: Some(rescan), ..options(&root, Completion::Rename, never()) });
+        let (got, ok) = until(&rx, |got| !steps(got).is_empty());
+        assert!(ok, "start-up scan: {got:?}");
+        assert_eq!(step_ids(&got), [id("r1", "rail", 1)]);
+        // Written "on another host": only a scan can find it, and it is
+        // reported once, though every later scan sees it again.
+        write(&root.join("r1/rail/step-2.obj"), b"two");
+        write(&root.join("r2/rail/step-1.obj"), b"other run");
+        let (got, ok) = until(&rx, |got| steps(got).len() >= 2);
+        assert!(ok, "periodic scan: {got:?}");
+        let again = during(&rx, rescan * 5);
+        let mut ids = step_ids(&got);
+        ids.extend(step_ids(&again));
+        ids.sort();
+        assert_eq!(ids, [id("r1", "rail", 2), id("r2", "rail", 1)], "{got:?} then {again:?}");
+        drop(stop);
+        thread.join().unwrap();
+    }
+
+    #[test]
+    fn without_rescan_a_file_that_raised_no_event_is_not_found() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().canonicalize().unwrap();
+        let (rx, stop, thread) = start_deaf(options(&root, Completion::Rename, never()));
+        write(&root.join("r1/rail/step-1.obj"), b"one");
+        assert!(steps(&during(&rx, Duration::from_millis(500))).is_empty());
+        drop(stop);
+        thread.join().unwrap();
     }
 
     #[test]
