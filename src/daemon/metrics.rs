@@ -103,8 +103,10 @@ pub struct QueueDepths {
     pub encode: AtomicUsize,
     /// Timesteps the encoder holds for its next batch, over all components.
     pub batch: AtomicUsize,
-    /// Pipeline → the service's desk (reports, analysis on run completion).
+    /// Pipeline → the service's desk (reports).
     pub reports: AtomicUsize,
+    /// Desk → analyst: finished runs waiting for their analysis.
+    pub analysis: AtomicUsize,
 }
 
 impl QueueDepths {
@@ -121,6 +123,7 @@ impl QueueDepths {
             ("encode", &self.encode),
             ("batch", &self.batch),
             ("reports", &self.reports),
+            ("analysis", &self.analysis),
         ] {
             let _ = writeln!(out, "{name}{{queue=\"{queue}\"}} {}", v.load(Ordering::Relaxed));
         }
@@ -178,6 +181,8 @@ mod tests {
         let mut out = String::new();
         q.render(&mut out);
         assert!(out.contains("cosma_queue_depth{queue=\"parse\"} 3\n"), "{out}");
-        assert_eq!(out.matches("cosma_queue_depth{").count(), 5);
+        assert!(out.contains("cosma_queue_depth{queue=\"analysis\"} 0\n"), "{out}");
+        // events, parse, encode, batch, reports, analysis.
+        assert_eq!(out.matches("cosma_queue_depth{").count(), 6);
     }
 }

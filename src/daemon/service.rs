@@ -185,19 +185,30 @@ pub fn serve(
     let _ = counters.webhooks.set(notifier.stats_handle());
     let hooks_out = &notifier;
     let analysis = cfg.analysis.clone();
-    let desk_store = store.clone();
-    let desk_counters = counters.clone();
+    let (desk_store, desk_counters) = (store.clone(), counters.clone());
+    let (analyst_store, analyst_counters) = (store.clone(), counters.clone());
+    // Two threads report from here on: the desk (every report as it comes)
+    // and the analyst (alerts, and each finished run once analysed).
+    let on_report = std::sync::Mutex::new(on_report);
+    let on_report = &on_report;
+    let tell = move |r: &Report| (on_report.lock().unwrap_or_else(|e| e.into_inner()))(r);
+    // Finished runs waiting for their analysis. Analyses take seconds (a
+    // 40-run rail: about 9 s) and ran on the desk, which then stopped
+    // taking reports: the pipeline blocked on the full report queue and
+    // ingest stood still for the whole analysis. The analyst has its own
+    // queue; its items are two names, and at most one per finished run.
+    let (finished_tx, finished_rx) = crossbeam::channel::unbounded::<Report>();
     std::thread::scope(|scope| {
-        let desk = scope.spawn(move || {
+        let analyst = scope.spawn(move || {
             // A finished run's analysis; its alert, if any, logged, counted,
             // sent out and returned.
             let analyse = |component: &str, run: &str| {
                 let t = std::time::Instant::now();
-                let result = update(&desk_store, component, run, &analysis);
-                desk_counters.analysis_seconds.observe(t.elapsed().as_secs_f64());
+                let result = update(&analyst_store, component, run, &analysis);
+                analyst_counters.analysis_seconds.observe(t.elapsed().as_secs_f64());
                 match result {
                     Ok(Some(alert)) => {
-                        desk_counters.alerts.fetch_add(1, Ordering::Relaxed);
+                        analyst_counters.alerts.fetch_add(1, Ordering::Relaxed);
                         tracing::warn!(component = %alert.component, run = %alert.run, "{}", alert.message);
                         // No subscriber on /alerts/stream is fine.
                         let _ = alerts_tx.send(alert.clone());
@@ -214,9 +225,28 @@ pub fn serve(
             for (component, run) in &interrupted {
                 tracing::info!(%component, %run, "redoing the analysis of a finished run: it was interrupted before it was stored");
                 if let Some(alert) = analyse(component, run) {
-                    on_report(&Report::Alert(alert));
+                    tell(&Report::Alert(alert));
                 }
             }
+            // In finishing order, one at a time: each run is judged against
+            // the runs finished before it, as an uninterrupted daemon does.
+            // At shutdown the queue is worked off (a kill leaves the rest to
+            // `unanalysed` at the next start).
+            while let Ok(r) = finished_rx.recv() {
+                analyst_counters.queues.analysis.store(finished_rx.len(), Ordering::Relaxed);
+                if let Report::RunComplete { run, components } = &r {
+                    for (component, _) in components {
+                        if let Some(alert) = analyse(component, run) {
+                            tell(&Report::Alert(alert));
+                        }
+                    }
+                }
+                // After the analysis, so whoever sees a run complete also
+                // sees its alert and its updated branches.
+                tell(&r);
+            }
+        });
+        let desk = scope.spawn(move || {
             while let Ok(r) = reports_rx.recv() {
                 desk_counters.queues.reports.store(reports_rx.len(), Ordering::Relaxed);
                 desk_report(&r, &desk_counters);
@@ -226,17 +256,14 @@ pub fn serve(
                         tracing::warn!(path = %path.display(), "recording the failure: {e}");
                     }
                 }
-                if let Report::RunComplete { run, components } = &r {
-                    for (component, _) in components {
-                        if let Some(alert) = analyse(component, run) {
-                            on_report(&Report::Alert(alert));
-                        }
-                    }
+                if matches!(r, Report::RunComplete { .. }) {
+                    // The analyst reports it once analysed.
+                    let _ = finished_tx.send(r);
+                } else {
+                    tell(&r);
                 }
-                // After the analysis, so whoever sees a run complete also
-                // sees its alert and its updated branches.
-                on_report(&r);
             }
+            // Dropping `finished_tx` here lets the analyst finish.
         });
         // Either a stop signal or the stop sender going away ends serving.
         let _ = stop.recv();
@@ -244,6 +271,7 @@ pub fn serve(
         watcher.stop();
         pipeline.join();
         let _ = desk.join();
+        let _ = analyst.join();
     });
     // The last alerts get a few seconds to go out; then shutdown goes on
     // (what is left is logged as abandoned, and stays in the store).
