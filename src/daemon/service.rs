@@ -112,6 +112,13 @@ pub fn serve(
     mut on_report: impl FnMut(&Report) + Send,
 ) -> Result<Summary, ServeError> {
     let store = Arc::new(Store::open(&cfg.store.path)?);
+    // The network's products run on rayon's global pool, which otherwise
+    // takes every core: beside a solver, `model.threads` is what cosma may
+    // use. Only the first call in a process sizes it (tests serve many
+    // times); later ones change nothing and say so at debug level.
+    if let Err(e) = rayon::ThreadPoolBuilder::new().num_threads(cfg.model.threads.max(1)).build_global() {
+        tracing::debug!("compute pool already sized: {e}");
+    }
     let depth = cfg.pipeline.queue_depth.max(1);
     let (events_tx, events_rx) = bounded::<WatchEvent>(depth);
     let (reports_tx, reports_rx) = bounded::<Report>(depth);
