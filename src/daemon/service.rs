@@ -192,8 +192,8 @@ pub fn serve(
     let _ = counters.webhooks.set(notifier.stats_handle());
     let hooks_out = &notifier;
     let analysis = cfg.analysis.clone();
-    let (desk_store, desk_counters) = (store.clone(), counters.clone());
-    let (analyst_store, analyst_counters) = (store.clone(), counters.clone());
+    // Both threads are scoped: they borrow the store and the counters.
+    let (store, counters): (&Store, &Counters) = (&store, &counters);
     // Two threads report from here on: the desk (every report as it comes)
     // and the analyst (alerts, and each finished run once analysed).
     let on_report = std::sync::Mutex::new(on_report);
@@ -211,11 +211,11 @@ pub fn serve(
             // sent out and returned.
             let analyse = |component: &str, run: &str| {
                 let t = std::time::Instant::now();
-                let result = update(&analyst_store, component, run, &analysis);
-                analyst_counters.analysis_seconds.observe(t.elapsed().as_secs_f64());
+                let result = update(store, component, run, &analysis);
+                counters.analysis_seconds.observe(t.elapsed().as_secs_f64());
                 match result {
                     Ok(Some(alert)) => {
-                        analyst_counters.alerts.fetch_add(1, Ordering::Relaxed);
+                        counters.alerts.fetch_add(1, Ordering::Relaxed);
                         tracing::warn!(component = %alert.component, run = %alert.run, "{}", alert.message);
                         // No subscriber on /alerts/stream is fine.
                         let _ = alerts_tx.send(alert.clone());
@@ -240,7 +240,7 @@ pub fn serve(
             // At shutdown the queue is worked off (a kill leaves the rest to
             // `unanalysed` at the next start).
             while let Ok(r) = finished_rx.recv() {
-                analyst_counters.queues.analysis.store(finished_rx.len(), Ordering::Relaxed);
+                counters.queues.analysis.store(finished_rx.len(), Ordering::Relaxed);
                 if let Report::RunComplete { run, components } = &r {
                     for (component, _) in components {
                         if let Some(alert) = analyse(component, run) {
@@ -255,11 +255,11 @@ pub fn serve(
         });
         let desk = scope.spawn(move || {
             while let Ok(r) = reports_rx.recv() {
-                desk_counters.queues.reports.store(reports_rx.len(), Ordering::Relaxed);
-                desk_report(&r, &desk_counters);
+                counters.queues.reports.store(reports_rx.len(), Ordering::Relaxed);
+                desk_report(&r, counters);
                 if let Report::Failed { path, error } = &r {
                     // Kept so `/failures` can show it after the log scrolled.
-                    if let Err(e) = desk_store.record_failure(path, error, crate::store::now_secs()) {
+                    if let Err(e) = store.record_failure(path, error, crate::store::now_secs()) {
                         tracing::warn!(path = %path.display(), "recording the failure: {e}");
                     }
                 }
