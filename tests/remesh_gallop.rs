@@ -11,7 +11,8 @@ use cosma::semireg::{ingest, remesh, subdivide, RemeshOptions, SemiRegular};
 
 /// The published templates measured with `cosma p2s` (README, "Frames"):
 /// template → reference and reference → template.
-const TEMPLATE: [(&str, usize, f64, f64); 2] = [("horse", 115, 1.34e-5, 4.77e-5), ("elephant", 120, 3.72e-5, 1.24e-4)];
+const TEMPLATE: [(&str, usize, f64, f64); 3] =
+    [("horse", 115, 1.34e-5, 4.77e-5), ("camel", 100, 2.09e-5, 9.33e-5), ("elephant", 120, 3.72e-5, 1.24e-4)];
 
 #[test]
 fn remeshed_references_fit_as_well_as_the_published_templates() {

@@ -7,6 +7,7 @@
 
 pub mod distance;
 pub mod geometry;
+pub mod handles;
 pub mod io;
 pub mod repair;
 pub mod simplify;

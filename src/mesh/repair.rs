@@ -7,9 +7,12 @@
 //!   node per part at shared interfaces; a tolerance would weld a thin
 //!   gap shut, so only exact duplicates are merged);
 //! - faces over the same three vertices as an earlier face are dropped;
-//! - non-manifold edges (three or more faces) are cut open and vertices
-//!   where surface sheets touch (bow-ties) are split, so every edge has one
-//!   or two faces: the surface is unchanged, it gains boundaries;
+//! - at a non-manifold edge (three or more faces) the faces are paired into
+//!   the sheets that touch there and any face left over is cut open, and
+//!   vertices where sheets touch (bow-ties) are split, so every edge has one
+//!   or two faces: the surface is unchanged, it may gain boundaries;
+//! - holes of one missing triangle are closed with it (one way to close
+//!   them; bigger holes stay, they may be real);
 //! - faces are oriented consistently per connected piece (closed pieces
 //!   outward);
 //! - vertices used by no face are dropped.
@@ -23,7 +26,7 @@
 
 use std::collections::HashMap;
 
-use super::geometry::{area, area_vector, dot, sub};
+use super::geometry::{area, area_vector, cross, dot, normalize, scale, sub};
 use super::{MeshError, TriMesh};
 
 /// Why a mesh cannot be repaired.
@@ -54,10 +57,21 @@ pub struct RepairReport {
     /// Faces dropped in pairs: the same three vertices in both orientations
     /// (a zero-thickness flap).
     pub flap_faces: usize,
-    /// Edges that had three or more faces and were cut open.
+    /// Edges that had three or more faces: their faces are paired into the
+    /// sheets that touch there, and faces left unpaired are cut open.
     pub non_manifold_edges: usize,
+    /// Faces at non-manifold edges that no sheet claimed, cut open (each
+    /// gains a boundary edge).
+    pub non_manifold_cut: usize,
+    /// Holes of one missing triangle, closed with it.
+    pub closed_holes: usize,
     /// Extra vertices created by splitting where sheets touch.
     pub split_vertices: usize,
+    /// Small handles (topological noise) cut out and closed with discs; see
+    /// [`super::handles`]. Set by the remesher, which knows the scale.
+    pub handles_cut: usize,
+    /// Input faces removed with them.
+    pub handle_faces: usize,
     /// Faces whose orientation was reversed to agree with their piece.
     pub reoriented_faces: usize,
     /// Input vertices used by no face (dropped).
@@ -78,6 +92,8 @@ impl RepairReport {
             + self.flap_faces
             + self.non_manifold_edges
             + self.split_vertices
+            + self.closed_holes
+            + self.handles_cut
             + self.reoriented_faces
             + self.isolated_vertices
             > 0
@@ -85,19 +101,30 @@ impl RepairReport {
 
     /// One line per change, for logs (empty when nothing changed).
     pub fn lines(&self) -> Vec<String> {
+        let handles = format!(
+            "small handles (topological noise) cut out, {} faces replaced by discs over their rims",
+            self.handle_faces
+        );
         let items = [
             (self.degenerate_faces, "faces repeating a vertex dropped"),
             (self.welded_vertices, "duplicate vertices welded"),
             (self.duplicate_faces, "duplicate faces dropped"),
             (self.flap_faces, "faces of zero-thickness flaps (a face in both orientations) dropped"),
-            (self.non_manifold_edges, "non-manifold edges cut open"),
+            (self.non_manifold_edges, "non-manifold edges resolved into the sheets that touch there"),
+            (self.non_manifold_cut, "faces at non-manifold edges claimed by no sheet, cut open"),
             (self.split_vertices, "vertices split where sheets touch"),
+            (self.closed_holes, "holes of one missing triangle closed"),
+            (self.handles_cut, handles.as_str()),
             (self.reoriented_faces, "faces reoriented"),
             (self.isolated_vertices, "isolated vertices dropped"),
         ];
         items.iter().filter(|(n, _)| *n > 0).map(|(n, what)| format!("{n} {what}")).collect()
     }
 }
+
+/// The origin of a face that repair added to close a hole: it is no face of
+/// the input, but its corners are input vertices.
+pub const ADDED_FACE: u32 = u32::MAX;
 
 /// A repaired mesh with the provenance of its elements.
 #[derive(Debug, Clone)]
@@ -107,7 +134,8 @@ pub struct Repaired {
     pub mesh: TriMesh,
     /// For each vertex of `mesh`, the input vertex it comes from.
     pub vertex_origin: Vec<u32>,
-    /// For each face of `mesh`, the input face it comes from.
+    /// For each face of `mesh`, the input face it comes from, or
+    /// [`ADDED_FACE`] for a face that closes a hole.
     pub face_origin: Vec<u32>,
     /// What was changed.
     pub report: RepairReport,
@@ -246,7 +274,19 @@ pub fn repair(input: &TriMesh) -> Result<Repaired, RepairError> {
                 manifold_pairs.push((f, g, e));
             }
             1 => {}
-            _ => report.non_manifold_edges += 1,
+            _ => {
+                report.non_manifold_edges += 1;
+                let e = uses[i].0;
+                let fs: Vec<u32> = uses[i..j].iter().map(|u| u.1).collect();
+                let pairs = sheets_around_edge(&input.positions, &faces, e, &fs);
+                report.non_manifold_cut += fs.len() - 2 * pairs.len();
+                for (f, g) in pairs {
+                    for v in e {
+                        uf.union(corner(&faces, f, v), corner(&faces, g, v));
+                    }
+                    manifold_pairs.push((f, g, e));
+                }
+            }
         }
         i = j;
     }
@@ -268,6 +308,8 @@ pub fn repair(input: &TriMesh) -> Result<Repaired, RepairError> {
         out_faces.push(o);
     }
     report.split_vertices = groups_per_vertex.iter().map(|&g| g.saturating_sub(1) as usize).sum();
+    report.closed_holes =
+        close_triangle_holes(&mut faces, &mut out_faces, &mut origin, &mut manifold_pairs, &vertex_origin);
 
     // Orientation: breadth-first over manifold edges, per piece.
     let mut adj: Vec<Vec<(u32, [u32; 2])>> = vec![Vec::new(); faces.len()];
@@ -350,6 +392,118 @@ pub fn repair(input: &TriMesh) -> Result<Repaired, RepairError> {
     Ok(Repaired { mesh: TriMesh { positions, faces: out_faces }, vertex_origin, face_origin: origin, report })
 }
 
+/// Closes every hole of exactly one missing triangle (three boundary edges
+/// `a b`, `b c`, `c a` whose corners have no other boundary edge) with that
+/// triangle, added as face [`ADDED_FACE`] of the input. Such a hole has
+/// one way to be closed; scans have them where a flap or a fin was cut
+/// away, and left open each pins three corners of the base mesh as a
+/// boundary that no collapse may remove. Bigger holes stay open: how to
+/// close them is a guess, and on solver meshes they are real (bolt holes).
+/// Returns the number of holes closed.
+fn close_triangle_holes(
+    faces: &mut Vec<[u32; 3]>,
+    out_faces: &mut Vec<[u32; 3]>,
+    origin: &mut Vec<u32>,
+    manifold_pairs: &mut Vec<(u32, u32, [u32; 2])>,
+    vertex_origin: &[u32],
+) -> usize {
+    let key = |a: u32, b: u32| [a.min(b), a.max(b)];
+    let mut edge_faces: HashMap<[u32; 2], (u32, u32)> = HashMap::with_capacity(3 * out_faces.len());
+    for (f, t) in out_faces.iter().enumerate() {
+        for k in 0..3 {
+            edge_faces.entry(key(t[k], t[(k + 1) % 3])).or_insert((0, f as u32)).0 += 1;
+        }
+    }
+    let mut boundary_nbrs: HashMap<u32, Vec<u32>> = HashMap::new();
+    let mut boundary: Vec<[u32; 2]> = edge_faces.iter().filter(|(_, &(n, _))| n == 1).map(|(&e, _)| e).collect();
+    boundary.sort_unstable();
+    for &[a, b] in &boundary {
+        boundary_nbrs.entry(a).or_default().push(b);
+        boundary_nbrs.entry(b).or_default().push(a);
+    }
+    let mut closed = 0;
+    for &[a, b] in &boundary {
+        let (na, nb) = (&boundary_nbrs[&a], &boundary_nbrs[&b]);
+        if na.len() != 2 || nb.len() != 2 {
+            continue;
+        }
+        let Some(&c) = na.iter().find(|&&c| c != b && c > b && nb.contains(&c)) else { continue };
+        if boundary_nbrs[&c].len() != 2 {
+            continue;
+        }
+        let sides = [key(a, b), key(b, c), key(c, a)].map(|e| edge_faces[&e].1);
+        // A lone triangle has three boundary edges too: they are its own.
+        if sides[0] == sides[1] || sides[1] == sides[2] || sides[0] == sides[2] {
+            continue;
+        }
+        // The face on a-b runs it one way; the new face runs it the other.
+        let t = out_faces[sides[0] as usize];
+        let forward = (0..3).any(|k| t[k] == a && t[(k + 1) % 3] == b);
+        let new = if forward { [b, a, c] } else { [a, b, c] };
+        let f = out_faces.len() as u32;
+        out_faces.push(new);
+        faces.push(new.map(|v| vertex_origin[v as usize]));
+        origin.push(ADDED_FACE);
+        for (&g, (x, y)) in sides.iter().zip([(a, b), (b, c), (c, a)]) {
+            let (x, y) = (vertex_origin[x as usize], vertex_origin[y as usize]);
+            manifold_pairs.push((g, f, key(x, y)));
+        }
+        closed += 1;
+    }
+    closed
+}
+
+/// Pairs of the faces `fs` around the non-manifold edge `e` that are one
+/// surface sheet: sheets that touch along an edge (two parts of a scan
+/// pressed together, a lip on a lip) each bring two faces to it, and the
+/// faces of one sheet are neighbours around the edge with the material
+/// between them. A face's partner is therefore the next face around the
+/// edge on its back side (against its normal), and a pair is kept only when
+/// the choice is mutual and the two run the edge in opposite directions (as
+/// faces of one oriented sheet do). Faces left unpaired are cut open: each
+/// keeps the edge as a boundary of its own. The back side is the material
+/// side when the input's normals point out of it, as solver and scan
+/// output does; with inverted normals the pairs are made across the gap
+/// instead, which is as manifold but joins the two parts at the edge.
+fn sheets_around_edge(positions: &[[f64; 3]], faces: &[[u32; 3]], e: [u32; 2], fs: &[u32]) -> Vec<(u32, u32)> {
+    let [a, b] = e.map(|v| positions[v as usize]);
+    let axis = normalize(sub(b, a));
+    // Each face as (angle of its third corner around the axis, whether its
+    // back side lies towards increasing angle, whether it runs a -> b).
+    let perp = |p: [f64; 3]| {
+        let d = sub(p, a);
+        sub(d, scale(axis, dot(d, axis)))
+    };
+    let third = |t: [u32; 3]| t.into_iter().find(|&v| v != e[0] && v != e[1]).expect("a face has three corners");
+    let u = normalize(perp(positions[third(faces[fs[0] as usize]) as usize]));
+    let w = cross(axis, u);
+    let mut around: Vec<(f64, bool, bool, u32)> = fs
+        .iter()
+        .map(|&f| {
+            let t = faces[f as usize];
+            let d = perp(positions[third(t) as usize]);
+            let n = area_vector(positions[t[0] as usize], positions[t[1] as usize], positions[t[2] as usize]);
+            // Turning d towards increasing angle is moving along axis x d.
+            let back_up = dot(n, cross(axis, d)) < 0.0;
+            let forward = (0..3).any(|k| t[k] == e[0] && t[(k + 1) % 3] == e[1]);
+            (dot(d, w).atan2(dot(d, u)), back_up, forward, f)
+        })
+        .collect();
+    if around.iter().any(|x| !x.0.is_finite()) || axis == [0.0; 3] {
+        return Vec::new();
+    }
+    around.sort_by(|x, y| x.0.total_cmp(&y.0));
+    let m = around.len();
+    let partner = |k: usize| if around[k].1 { (k + 1) % m } else { (k + m - 1) % m };
+    (0..m)
+        .filter(|&k| {
+            let p = partner(k);
+            k < p && partner(p) == k && around[k].2 != around[p].2
+        })
+        .map(|k| (around[k].3, around[partner(k)].3))
+        .collect()
+}
+
 /// Connected pieces of a mesh (faces joined across shared edges): for each
 /// face its piece id, pieces numbered by their lowest face.
 pub fn pieces(mesh: &TriMesh) -> Vec<u32> {
@@ -421,8 +575,77 @@ mod tests {
         m.faces.push(extra);
         let r = repair(&m).unwrap();
         assert_eq!(r.report.flap_faces, 2);
-        assert_eq!(r.mesh.faces.len(), 3);
-        assert_eq!(r.face_origin, vec![1, 2, 3]);
+        // Both copies go; the hole of one triangle they leave is closed
+        // again, as a face repair added.
+        assert_eq!(r.report.closed_holes, 1);
+        assert_eq!(r.mesh.faces.len(), 4);
+        assert_eq!(r.face_origin, vec![1, 2, 3, ADDED_FACE]);
+        assert_eq!(r.mesh.topology().boundary_edges().count(), 0);
+        assert_eq!(r.report.reoriented_faces, 0);
+    }
+
+    #[test]
+    fn a_lone_triangle_is_not_closed_into_a_flap() {
+        let r = repair(&triangle()).unwrap();
+        assert_eq!(r.report.closed_holes, 0);
+        assert_eq!(r.mesh.faces.len(), 1);
+    }
+
+    #[test]
+    fn a_missing_triangle_is_closed_and_bigger_holes_stay() {
+        // An octahedron without one face: one hole of three edges.
+        let o = double_cone(4); // an octahedron
+        let mut m = o.clone();
+        let gone = m.faces.remove(3);
+        let r = repair(&m).unwrap();
+        assert_eq!(r.report.closed_holes, 1);
+        assert_eq!(r.mesh.faces.len(), 8);
+        assert!(r.mesh.faces.iter().any(|t| {
+            let mut a = t.map(|v| r.vertex_origin[v as usize]);
+            let mut b = gone;
+            a.sort_unstable();
+            b.sort_unstable();
+            a == b
+        }));
+        assert_eq!(r.report.reoriented_faces, 0);
+        // Without two faces that share an edge the hole has four edges and stays.
+        let mut m = o.clone();
+        let t = m.faces[0];
+        let other = (1..m.faces.len()).find(|&g| m.faces[g].iter().filter(|v| t.contains(v)).count() == 2).unwrap();
+        m.faces.remove(other);
+        m.faces.remove(0);
+        let r = repair(&m).unwrap();
+        assert_eq!(r.report.closed_holes, 0);
+        assert_eq!(r.mesh.topology().boundary_edges().count(), 4);
+    }
+
+    #[test]
+    fn touching_sheets_are_paired_not_cut() {
+        // Two tetrahedra sharing one edge (0-1): four faces on it. Paired
+        // into the two solids, nothing is cut open and no boundary appears.
+        let positions = vec![
+            [0.0, 0.0, 0.0],
+            [0.0, 0.0, 1.0],
+            [1.0, 0.2, 0.5],
+            [1.0, -0.2, 0.5],
+            [-1.0, 0.2, 0.5],
+            [-1.0, -0.2, 0.5],
+        ];
+        let tet = |a: u32, b: u32, c: u32, d: u32| {
+            // Outward for a positive orientation of (a, b, c, d).
+            vec![[a, c, b], [a, b, d], [a, d, c], [b, c, d]]
+        };
+        let mut faces = tet(0, 1, 3, 2);
+        faces.extend(tet(0, 1, 4, 5));
+        let m = TriMesh { positions, faces };
+        assert_eq!(m.topology().non_manifold_edges().count(), 1);
+        let r = repair(&m).unwrap();
+        assert_eq!(r.report.non_manifold_edges, 1);
+        assert_eq!(r.report.non_manifold_cut, 0);
+        let topo = r.mesh.topology();
+        assert_eq!(topo.non_manifold_edges().count(), 0);
+        assert_eq!(topo.boundary_edges().count(), 0);
+        assert_eq!(r.report.pieces, vec![4, 4]);
     }
 
     #[test]

@@ -35,7 +35,8 @@ use super::{SemiRegError, SemiRegular};
 use crate::mesh::geometry::{
     add, angles_deg, area_vector, barycentric, dist2, dot, face_normals, interpolate, scale, sub, vertex_normals, Vec3,
 };
-use crate::mesh::repair::{repair, RepairError, RepairReport};
+use crate::mesh::handles::remove_small_handles;
+use crate::mesh::repair::{repair, RepairError, RepairReport, ADDED_FACE};
 use crate::mesh::simplify::{simplify, SimplifyError, SimplifyOptions};
 use crate::mesh::{Curves, DistanceError, P2s, Surface, Topology, TriMesh};
 
@@ -164,6 +165,18 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
     }
     let mut warnings = Vec::new();
     let fixed = drop_small_pieces(input, opts, &mut warnings)?;
+    // Handles smaller than a quarter of a base edge cannot be patches of
+    // their own; kept, each would hold a torus of base vertices.
+    let max_radius = 0.25 * target_edge(&fixed.mesh, opts.base_faces);
+    let (mut fixed, handles) = remove_small_handles(fixed, max_radius);
+    fixed.report.handles_cut = handles.handles;
+    fixed.report.handle_faces = handles.faces_removed;
+    if handles.genus_left > 0 {
+        warnings.push(format!(
+            "the surface has {} handle(s) too big to cut as noise: each keeps a ring of base faces",
+            handles.genus_left
+        ));
+    }
     let mesh = &fixed.mesh;
     let sopts = SimplifyOptions {
         target_faces: opts.base_faces,
@@ -260,6 +273,18 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
     Ok(Remeshed { repair: fixed.report, base, base_origin, semireg, mesh: sr_mesh, map, quality, warnings })
 }
 
+/// Side of an equilateral triangle with the mean base face area when
+/// `mesh` is cut into `faces` base faces.
+fn target_edge(mesh: &TriMesh, faces: usize) -> f64 {
+    let p = &mesh.positions;
+    let total: f64 = mesh
+        .faces
+        .iter()
+        .map(|t| crate::mesh::geometry::area(p[t[0] as usize], p[t[1] as usize], p[t[2] as usize]))
+        .sum();
+    (4.0 * total / faces.max(1) as f64 / 3f64.sqrt()).sqrt()
+}
+
 /// Repairs `input`, then drops the pieces too small to be a patch (below
 /// 2 % of a base face's area): after non-manifold edges are cut, a fin or
 /// flap of a few triangles stands alone, and kept it would take a base face
@@ -292,7 +317,9 @@ fn drop_small_pieces(
     let mut dropped = 0;
     for (f, &p) in piece.iter().enumerate() {
         if small[p as usize] {
-            keep[fixed.face_origin[f] as usize] = false;
+            if let Some(k) = keep.get_mut(fixed.face_origin[f] as usize) {
+                *k = false;
+            }
             dropped += 1;
         }
     }
@@ -309,7 +336,8 @@ fn drop_small_pieces(
     // report counts the degenerate, duplicate and non-manifold faces again:
     // it replaces the first report rather than adding to it.
     let mut again = repair(&sub)?;
-    again.face_origin.iter_mut().for_each(|f| *f = kept[*f as usize]);
+    // Faces that close holes (`ADDED_FACE`) are no input face and keep their mark.
+    again.face_origin.iter_mut().filter(|f| **f != ADDED_FACE).for_each(|f| *f = kept[*f as usize]);
     Ok(again)
 }
 

@@ -51,7 +51,8 @@ pub enum TransferError {
 /// One semi-regular vertex as a point of an input face.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Anchor {
-    /// The input face.
+    /// The input face, or [`crate::mesh::repair::ADDED_FACE`] for a face
+    /// that repair added to close a hole (its corners are input vertices).
     pub face: u32,
     /// Its corners (input vertex ids).
     pub corners: [u32; 3],
