@@ -127,13 +127,15 @@ pub struct TrainBench {
     pub train_seconds: f64,
     /// Of which validation.
     pub val_seconds: f64,
-    /// Seconds per epoch in the sparse Laplacian products.
+    /// Thread-seconds per epoch in the sparse Laplacian products (summed
+    /// over the threads: the engine times each block on its own thread).
     pub laplacian_seconds: f64,
-    /// Seconds per epoch in the dense products of the convolutions.
+    /// Thread-seconds per epoch in the dense products (convolutions and the
+    /// two linear layers).
     pub dense_seconds: f64,
-    /// Seconds per epoch in pooling and unpooling.
+    /// Thread-seconds per epoch in pooling and unpooling.
     pub pool_seconds: f64,
-    /// Seconds per epoch in the optimiser.
+    /// Seconds per epoch in the optimiser (on the calling thread alone).
     pub optimiser_seconds: f64,
     /// Loss after the last epoch (training, validation).
     pub losses: (f64, f64),
@@ -182,19 +184,24 @@ impl fmt::Display for TrainBench {
             self.seconds_per_epoch, self.train_patches, self.val_patches, self.threads, self.epochs
         )?;
         writeln!(f, "  training {:.2} s, validation {:.2} s", self.train_seconds, self.val_seconds)?;
-        let other = self.seconds_per_epoch
-            - self.laplacian_seconds
-            - self.dense_seconds
-            - self.pool_seconds
-            - self.optimiser_seconds;
+        // The kinds are timed on the thread that does the work, so they add
+        // up to the threads' time, wall time times threads, not wall time.
+        let threads = self.threads.max(1) as f64;
+        let budget = self.seconds_per_epoch * threads;
+        writeln!(
+            f,
+            "  thread-seconds per epoch by kind of work, as a share of {} thread(s) x {:.2} s wall = {budget:.2} s:",
+            self.threads, self.seconds_per_epoch
+        )?;
+        let other = budget - self.laplacian_seconds - self.dense_seconds - self.pool_seconds - self.optimiser_seconds;
         for (name, s) in [
-            ("Laplacian products", self.laplacian_seconds),
-            ("dense layers (gemm)", self.dense_seconds),
+            ("Laplacian products (sparse)", self.laplacian_seconds),
+            ("dense layers (conv + linear)", self.dense_seconds),
             ("pooling/unpooling", self.pool_seconds),
             ("optimiser", self.optimiser_seconds),
-            ("other (elementwise, linear, loss, batching)", other),
+            ("other (elementwise, loss, gather, idle threads)", other),
         ] {
-            writeln!(f, "  {name:<44} {s:7.2} s  {:5.1} %", 100.0 * s / self.seconds_per_epoch)?;
+            writeln!(f, "  {name:<48} {s:7.2} s  {:5.1} %", 100.0 * s / budget)?;
         }
         write!(f, "  losses after the last epoch: train {:.3e}, validation {:.3e}", self.losses.0, self.losses.1)
     }

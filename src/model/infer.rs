@@ -350,7 +350,7 @@ fn conv<const FMA: bool>(c: &Conv, basis: &mut [f32], b: usize, out: &mut [f32])
 /// arrays of accumulators, LLVM split them into scalar FMAs and spilled
 /// (it vectorises loops, not a row's 16 or 32 outputs held across a loop).
 #[cfg(target_arch = "x86_64")]
-mod avx2 {
+pub(super) mod avx2 {
     use super::Conv;
     use std::arch::x86_64::*;
 
@@ -420,7 +420,7 @@ mod avx2 {
     /// [`super::elu_fast`] on eight lanes, the same operations in the same
     /// order (so bit for bit the same values; a NaN stays a NaN).
     #[inline(always)]
-    pub(super) unsafe fn elu(x: __m256) -> __m256 {
+    pub(in crate::model) unsafe fn elu(x: __m256) -> __m256 {
         let set = _mm256_set1_ps;
         let shifter = set(12_582_912.0);
         let z = _mm256_max_ps(set(-87.0), _mm256_min_ps(set(0.0), x));

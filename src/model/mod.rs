@@ -23,14 +23,18 @@
 //! - [`ops`]: the fused Chebyshev op and node maps as candle custom ops.
 //! - [`cheb_conv`], [`pool`]: the layers.
 //! - [`infer`]: the encoder for inference, by blocks of patches in cache.
+//! - [`engine`], [`kernels`]: training and evaluation, forward and
+//!   backward by blocks of patches in cache, and their SIMD kernels.
 //! - [`codec`]: whole timesteps to per-patch latents and back.
 //! - [`loss`]: surface-aware and plain patch losses.
 //! - [`train`]: datasets, Adam, schedules, epochs, checkpoints.
 
 pub mod cheb_conv;
 pub mod codec;
+pub mod engine;
 pub mod graph;
 pub mod infer;
+pub mod kernels;
 pub mod loss;
 pub mod ops;
 pub mod pool;

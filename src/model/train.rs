@@ -4,10 +4,10 @@
 //! Pure: data comes in as [`PatchData`] built from in-memory meshes; files
 //! are written only by [`Trainer::save`].
 
-use super::loss::surface_aware_mse;
+use super::engine::Engine;
 use super::{Cosma, ModelConfig, Params};
 use crate::semireg::{PatchSet, SemiRegError};
-use candle_core::{backprop::GradStore, Device, Module, Result, Tensor, Var};
+use candle_core::{Device, Result, Tensor, Var};
 use candle_nn::VarMap;
 use rand::{rngs::StdRng, seq::SliceRandom, SeedableRng};
 use serde::{Deserialize, Serialize};
@@ -48,6 +48,18 @@ impl PatchData {
     /// The zero-mean inputs, `(n, nodes, 3)` flat.
     pub fn inputs(&self) -> &[f32] {
         &self.inputs
+    }
+
+    /// The surface-aware loss weights, `(n, nodes)` flat.
+    pub fn weights(&self) -> &[f32] {
+        &self.weights
+    }
+
+    /// A set from raw inputs `(n, nodes, 3)` and weights `(n, nodes)`, for tests.
+    #[cfg(test)]
+    pub(crate) fn from_parts(nodes: usize, inputs: Vec<f32>, weights: Vec<f32>) -> Self {
+        let means = vec![0.0; weights.len() / nodes.max(1) * 3];
+        Self { nodes, inputs, weights, means }
     }
 
     /// The per-patch means removed from the inputs, `(n, 3)` flat.
@@ -194,13 +206,15 @@ impl Adam {
         Ok(Self { vars, m, v, step: 0 })
     }
 
-    fn update(&mut self, grads: &GradStore, lr: f64) -> Result<()> {
+    /// One step with the gradients by variable name (a variable without one
+    /// is left as it is).
+    fn update(&mut self, grads: &HashMap<String, Tensor>, lr: f64) -> Result<()> {
         self.step += 1;
         let (b1, b2) = BETAS;
         let c1 = 1.0 - b1.powi(self.step as i32);
         let c2 = 1.0 - b2.powi(self.step as i32);
-        for (i, (_, var)) in self.vars.iter().enumerate() {
-            let Some(g) = grads.get(var.as_tensor()) else { continue };
+        for (i, (name, var)) in self.vars.iter().enumerate() {
+            let Some(g) = grads.get(name) else { continue };
             self.m[i] = ((&self.m[i] * b1)? + (g * (1.0 - b1))?)?;
             self.v[i] = ((&self.v[i] * b2)? + (g.sqr()? * (1.0 - b2))?)?;
             let denom = ((&self.v[i] / c2)?.sqrt()? + EPS)?;
@@ -261,6 +275,8 @@ pub struct ModelCard {
 pub struct Trainer {
     /// The network.
     pub model: Cosma,
+    /// Its forward and backward passes (the candle layers are the reference).
+    engine: Engine,
     varmap: VarMap,
     adam: Adam,
     config: TrainConfig,
@@ -275,7 +291,8 @@ impl Trainer {
         let varmap = VarMap::new();
         let model = Cosma::new(arch, &mut Params::new(&varmap, config.seed, &device), config.threads)?;
         let adam = Adam::new(&varmap)?;
-        Ok(Self { model, varmap, adam, config, history: Vec::new(), device })
+        let engine = Engine::new(&model, config.threads)?;
+        Ok(Self { model, engine, varmap, adam, config, history: Vec::new(), device })
     }
 
     /// Resumes from a checkpoint written by [`Trainer::save`]; `epochs`
@@ -336,14 +353,11 @@ impl Trainer {
         let mut sum = 0.0;
         let mut lr = self.config.lr;
         for (b, idx) in order.chunks(batch).enumerate() {
-            let (x, w) = train.batch(idx, &self.device)?;
-            let loss = surface_aware_mse(&self.model.forward(&x)?, &x, &w)?;
-            let grads = loss.backward()?;
+            let step = self.engine.train_step(&self.model, train, idx)?;
             lr = self.config.schedule.rate(self.config.lr, self.adam.step, total_steps);
-            super::profile::timed(super::profile::Kind::Optimiser, || self.adam.update(&grads, lr))?;
-            let l = loss.to_scalar::<f32>()? as f64;
-            sum += l;
-            progress(b + 1, batches, l);
+            super::profile::timed(super::profile::Kind::Optimiser, || self.adam.update(&step.grads, lr))?;
+            sum += step.loss;
+            progress(b + 1, batches, step.loss);
         }
         let train_seconds = start.elapsed().as_secs_f64();
         let start = std::time::Instant::now();
@@ -362,7 +376,7 @@ impl Trainer {
 
     /// Surface-aware loss over `data`, averaged per patch.
     pub fn evaluate(&self, data: &PatchData) -> Result<f64> {
-        loss(&self.model, data, self.config.batch.max(1) * 2)
+        self.engine.loss(&self.model, data)
     }
 
     /// Starts from the weights of another model of the same architecture
@@ -397,21 +411,14 @@ impl Trainer {
     }
 }
 
-/// Surface-aware loss of `model` over `data`, averaged per patch, in
-/// chunks of `chunk` patches (no gradients are kept).
+/// Surface-aware loss of `model` over `data`, averaged per patch (NaN for
+/// no patches), by forward passes of the engine on the model's threads.
+/// `chunk` no longer matters: the engine goes by its own blocks of
+/// [`super::engine::BLOCK`] patches, and the result is the same for any
+/// chunking up to rounding.
 pub fn loss(model: &Cosma, data: &PatchData, chunk: usize) -> Result<f64> {
-    if data.is_empty() {
-        return Ok(f64::NAN);
-    }
-    let device = Device::Cpu;
-    let mut sum = 0.0;
-    let idx: Vec<usize> = (0..data.len()).collect();
-    for c in idx.chunks(chunk.max(1)) {
-        let (x, w) = data.batch(c, &device)?;
-        let l = surface_aware_mse(&model.forward(&x)?, &x, &w)?.to_scalar::<f32>()? as f64;
-        sum += l * c.len() as f64;
-    }
-    Ok(sum / data.len() as f64)
+    let _ = chunk;
+    Engine::new(model, model.threads)?.loss(model, data)
 }
 
 /// Loads a model file written by [`Trainer::save`] and its sidecar.

@@ -1,0 +1,933 @@
+//! The training engine: the whole autoencoder, forward and backward, by
+//! blocks of [`BLOCK`] patches, without candle between the layers.
+//!
+//! Why: candle's autograd runs the network layer by layer over the whole
+//! batch, so every intermediate of 100 patches (the basis of one layer
+//! alone is megabytes) streams through memory, is allocated and
+//! zero-filled per call, and each thin product is a separate gemm call.
+//! Patches are independent, so here a block of patches goes through the
+//! whole network and back on one thread, in per-thread buffers that stay in
+//! L2, with the kernels of [`super::kernels`]. [`super::Cosma`] stays the
+//! owner of the parameters (its `VarMap`, the file format) and the
+//! reference the tests compare against; this module reads the weights from
+//! it for every step and hands back gradients under the same names and
+//! shapes, for the optimiser in [`super::train`].
+//!
+//! Layout: node-major blocks `(nodes, patches, channels)` as in
+//! [`super::ops`]; a Chebyshev basis is `K` such blocks one after another.
+//!
+//! Each convolution applies its polynomial on the cheaper side:
+//!
+//! - input side (`cout >= cin`, and always the first layer, which needs
+//!   no input gradient): `T_k = T_k(L^) x` on `cin` channels, then one
+//!   product of the `(rows, K * cin)` basis with the stacked weights;
+//!   backward `dW = T^T g`, `dT_k = g W_k^T`, `dx = sum_k T_k(L^) dT_k`
+//!   (Clenshaw; `L^` is symmetric).
+//! - output side (`cout < cin`: 32 -> 16 and 16 -> 3): `Y_k = x W_k` in one
+//!   product, then `out = sum_k T_k(L^) Y_k` by Clenshaw on `cout`
+//!   channels; backward `G_k = T_k(L^) g`, `dW_k = x^T G_k`, `dx = sum_k
+//!   G_k W_k^T` (one product with inner dimension `K * cout`). Same
+//!   arithmetic, half the sparse work (or less) of the other side.
+//!
+//! Determinism: each block writes its own loss and gradient buffer, and
+//! the blocks are summed in block order after the parallel part, so a
+//! step's result is the same bit for bit for any number of threads.
+
+use super::kernels::{self, padded, Isa, Seg, Sub};
+use super::profile::{timed, Kind};
+use super::sparse::Csr;
+use super::train::PatchData;
+use super::Cosma;
+use candle_core::{Device, Result, Tensor};
+use std::cell::RefCell;
+use std::collections::HashMap;
+
+/// Patches per block. A block's largest buffers (the output-side
+/// products of the top level) then stay near the size of a core's L2, and
+/// node rows are `BLOCK * channels` values wide, whole vectors even for
+/// three channels.
+pub const BLOCK: usize = 16;
+
+/// Where a convolution applies its Chebyshev polynomial (see the module doc).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Side {
+    Input,
+    Output,
+}
+
+/// One convolution's shape and graph.
+struct ConvPlan {
+    /// The variable prefix in the `VarMap` (`enc1`, ..., `out`).
+    name: &'static str,
+    lap: Csr,
+    k: usize,
+    cin: usize,
+    cout: usize,
+    elu: bool,
+    side: Side,
+}
+
+impl ConvPlan {
+    fn nodes(&self) -> usize {
+        self.lap.rows()
+    }
+
+    /// Values of the layer's input buffer for `b` patches: room for the
+    /// whole basis on the input side.
+    fn input_len(&self, b: usize) -> usize {
+        let x = self.nodes() * b * self.cin;
+        match self.side {
+            Side::Input => self.k * x,
+            Side::Output => x,
+        }
+    }
+
+    /// Rows `F` and columns `N` of the weight gradient as accumulated
+    /// (`F x padded(N)`): `(K * cin, cout)` on the input side, its
+    /// transpose per term `(K * cout, cin)` on the output side.
+    fn grad_shape(&self) -> (usize, usize) {
+        match self.side {
+            Side::Input => (self.k * self.cin, self.cout),
+            Side::Output => (self.k * self.cout, self.cin),
+        }
+    }
+}
+
+/// The network's fixed structure, from the model once.
+struct Plan {
+    nodes: [usize; 3],
+    cin0: usize,
+    c2: usize,
+    latent: usize,
+    /// enc1, enc2, dec2, dec1, out.
+    conv: [ConvPlan; 5],
+    /// pool1, pool2, unpool2, unpool1, and their transposes (backward).
+    maps: [Csr; 4],
+    maps_t: [Csr; 4],
+    grads: GradLayout,
+}
+
+/// Offsets of every gradient in a block's flat buffer.
+struct GradLayout {
+    /// Per convolution: (weight, bias) offsets.
+    conv: [(usize, usize); 5],
+    enc: (usize, usize),
+    dec: (usize, usize),
+    len: usize,
+}
+
+impl Plan {
+    fn new(model: &Cosma) -> Result<Self> {
+        let cfg = *model.config();
+        let [c1, c2] = cfg.channels;
+        let conv = |name: &'static str, layer: &super::cheb_conv::ChebConv, first: bool| -> Result<ConvPlan> {
+            let (w, _, op) = layer.parts();
+            let (kc, cout) = w.dims2()?;
+            let cin = kc / op.k;
+            // The input side costs `cin` channels of sparse work forward and
+            // again backward (unless no input gradient is needed); the
+            // output side `cout` channels both ways.
+            let back = if first { 0 } else { 1 };
+            let side = if op.k > 1 && 2 * cout < cin * (1 + back) { Side::Output } else { Side::Input };
+            Ok(ConvPlan { name, lap: (*op.lap).clone(), k: op.k, cin, cout, elu: op.elu, side })
+        };
+        let conv = [
+            conv("enc1", &model.enc1, true)?,
+            conv("enc2", &model.enc2, false)?,
+            conv("dec2", &model.dec2, false)?,
+            conv("dec1", &model.dec1, false)?,
+            conv("out", &model.out, false)?,
+        ];
+        let maps = [model.pool1.map(), model.pool2.map(), model.unpool2.map(), model.unpool1.map()].map(Csr::clone);
+        let maps_t = [0, 1, 2, 3].map(|i| maps[i].transpose());
+        let (nodes, latent) = (model.nodes, cfg.latent);
+        let feats = nodes[2] * c2;
+        let mut len = 0;
+        let mut take = |n: usize| {
+            let at = len;
+            len += n;
+            at
+        };
+        let conv_grads = [0, 1, 2, 3, 4].map(|i| {
+            let (f, n) = conv[i].grad_shape();
+            (take(f * padded(n)), take(conv[i].cout))
+        });
+        let enc = (take(feats * padded(latent)), take(latent));
+        let dec = (take(feats * padded(latent)), take(feats));
+        let grads = GradLayout { conv: conv_grads, enc, dec, len };
+        debug_assert_eq!(conv[0].cout, c1);
+        Ok(Self { nodes, cin0: cfg.in_channels, c2, latent, conv, maps, maps_t, grads })
+    }
+}
+
+impl Plan {
+    /// Convolution `i`'s weight and bias gradients in a block's buffer.
+    fn conv_grads<'a>(&self, grads: &'a mut [f32], i: usize) -> (&'a mut [f32], &'a mut [f32]) {
+        let (f, n) = self.conv[i].grad_shape();
+        pair(grads, self.grads.conv[i].0, f * padded(n), self.conv[i].cout)
+    }
+}
+
+/// A convolution's weights packed for the kernels (rows of `padded`
+/// columns, zeros in the padding).
+struct ConvWeights {
+    /// Input side: `W`, `(K * cin) x cout`. Output side: `[W_0 .. W_{K-1}]`
+    /// side by side, `cin x (K * cout)`.
+    fwd: Vec<f32>,
+    /// Input side: `W_k^T` for each `k`, `cout x cin` each. Output side:
+    /// the `W_k^T` stacked, `(K * cout) x cin`.
+    bwd: Vec<f32>,
+    /// `padded(cout)` values.
+    bias: Vec<f32>,
+}
+
+/// All weights for one step.
+struct Weights {
+    conv: [ConvWeights; 5],
+    /// `W_enc^T`, `feats x latent`, and `W_enc`, `latent x feats`.
+    enc_fwd: Vec<f32>,
+    enc_bwd: Vec<f32>,
+    enc_bias: Vec<f32>,
+    /// `W_dec^T`, `latent x feats`, and `W_dec`, `feats x latent`.
+    dec_fwd: Vec<f32>,
+    dec_bwd: Vec<f32>,
+    dec_bias: Vec<f32>,
+}
+
+/// `rows x padded(cols)` from `at(r, c)`.
+fn pack(rows: usize, cols: usize, at: impl Fn(usize, usize) -> f32) -> Vec<f32> {
+    let np = padded(cols);
+    let mut v = vec![0f32; rows * np];
+    for r in 0..rows {
+        for c in 0..cols {
+            v[r * np + c] = at(r, c);
+        }
+    }
+    v
+}
+
+fn values(t: &Tensor) -> Result<Vec<f32>> {
+    t.flatten_all()?.to_vec1::<f32>()
+}
+
+impl Weights {
+    fn new(plan: &Plan, model: &Cosma) -> Result<Self> {
+        let layers = [&model.enc1, &model.enc2, &model.dec2, &model.dec1, &model.out];
+        let mut conv = Vec::with_capacity(5);
+        for (c, layer) in plan.conv.iter().zip(layers) {
+            let (w, b, _) = layer.parts();
+            let (w, b) = (values(w)?, values(b)?);
+            let (k, cin, cout) = (c.k, c.cin, c.cout);
+            // w[(k * cin + i) * cout + o] multiplies input channel i of T_k.
+            let at = |kk: usize, i: usize, o: usize| w[(kk * cin + i) * cout + o];
+            let (fwd, bwd) = match c.side {
+                Side::Input => {
+                    let fwd = pack(k * cin, cout, |r, o| w[r * cout + o]);
+                    let bwd = (0..k).flat_map(|kk| pack(cout, cin, |o, i| at(kk, i, o))).collect();
+                    (fwd, bwd)
+                }
+                Side::Output => {
+                    let fwd = pack(cin, k * cout, |i, col| at(col / cout, i, col % cout));
+                    let bwd = pack(k * cout, cin, |row, i| at(row / cout, i, row % cout));
+                    (fwd, bwd)
+                }
+            };
+            conv.push(ConvWeights { fwd, bwd, bias: pack(1, cout, |_, o| b[o]) });
+        }
+        let conv: [ConvWeights; 5] = conv.try_into().map_err(|_| candle_core::Error::Msg("five layers".into()))?;
+        let (latent, feats) = (plan.latent, plan.nodes[2] * plan.c2);
+        let bias = |l: &candle_nn::Linear, n: usize| -> Result<Vec<f32>> {
+            let b = match l.bias() {
+                Some(b) => values(b)?,
+                None => vec![0.0; n],
+            };
+            Ok(pack(1, n, |_, i| b[i]))
+        };
+        // candle's Linear: weight (out, in), y = x W^T + b.
+        let enc = values(model.enc_lin.weight())?;
+        let dec = values(model.dec_lin.weight())?;
+        Ok(Self {
+            conv,
+            enc_fwd: pack(feats, latent, |f, l| enc[l * feats + f]),
+            enc_bwd: pack(latent, feats, |l, f| enc[l * feats + f]),
+            enc_bias: bias(&model.enc_lin, latent)?,
+            dec_fwd: pack(latent, feats, |l, f| dec[f * latent + l]),
+            dec_bwd: pack(feats, latent, |f, l| dec[f * latent + l]),
+            dec_bias: bias(&model.dec_lin, feats)?,
+        })
+    }
+}
+
+/// One thread's buffers, grown to the largest block seen and never
+/// cleared: every stage overwrites what a later one reads.
+#[derive(Default)]
+struct Work {
+    /// Each convolution's input (with room for its basis on the input side).
+    x: [Vec<f32>; 5],
+    /// Outputs of enc1, enc2, dec2 (dec1 writes `x[4]`, out writes `pred`).
+    h: [Vec<f32>; 3],
+    pred: Vec<f32>,
+    /// Loss weights, node-major `(nodes, patches)`.
+    wnode: Vec<f32>,
+    /// Pooled bottom level, the latents, the decoder's linear output
+    /// (patch-major) and the same node-major.
+    p2: Vec<f32>,
+    z: Vec<f32>,
+    lin: Vec<f32>,
+    d0: Vec<f32>,
+    /// Output-side products `Y` (forward).
+    y: Vec<f32>,
+    /// Terms of the backward (`dT_k` or `G_k`) and two recursion buffers.
+    d: Vec<f32>,
+    t1: Vec<f32>,
+    t2: Vec<f32>,
+    /// Gradients flowing back, ping-pong.
+    ga: Vec<f32>,
+    gb: Vec<f32>,
+    dz: Vec<f32>,
+}
+
+thread_local! {
+    static WORK: RefCell<Work> = RefCell::new(Work::default());
+}
+
+fn grow(v: &mut Vec<f32>, len: usize) -> &mut [f32] {
+    if v.len() < len {
+        v.resize(len, 0.0);
+    }
+    &mut v[..len]
+}
+
+/// The `K` terms a Clenshaw sum adds: term `k` of row `r` (a node and
+/// patch) starts at `k * k_stride + r * row_stride` and has `c` values.
+#[derive(Clone, Copy)]
+struct Terms<'a> {
+    data: &'a [f32],
+    k_stride: usize,
+    row_stride: usize,
+    c: usize,
+}
+
+impl Terms<'_> {
+    /// `out = u_k` (`out`: rows x c).
+    fn copy(&self, k: usize, out: &mut [f32]) {
+        self.apply(k, out, |o, u| *o = u)
+    }
+
+    /// `out += u_k`.
+    fn add(&self, k: usize, out: &mut [f32]) {
+        self.apply(k, out, |o, u| *o += u)
+    }
+
+    #[inline(always)]
+    fn apply(&self, k: usize, out: &mut [f32], f: impl Fn(&mut f32, f32)) {
+        let base = &self.data[k * self.k_stride..];
+        if self.row_stride == self.c {
+            out.iter_mut().zip(base).for_each(|(o, &u)| f(o, u));
+        } else {
+            // Element by element: `copy_from_slice` of three values is a
+            // call to memcpy.
+            for (o, u) in out.chunks_exact_mut(self.c).zip(base.chunks(self.row_stride)) {
+                o.iter_mut().zip(u).for_each(|(o, &u)| f(o, u));
+            }
+        }
+    }
+}
+
+/// Fills blocks `1..k` of `basis` (block 0 holds `x`, each block `len`
+/// values of node rows `width` wide) with `T_k(L^) x`.
+fn basis(isa: Isa, lap: &Csr, basis: &mut [f32], k: usize, len: usize, width: usize) {
+    for kk in 1..k {
+        let (done, rest) = basis.split_at_mut(kk * len);
+        let prev = &done[(kk - 1) * len..];
+        let (scale, sub) = if kk == 1 { (1.0, Sub::None) } else { (2.0, Sub::Other(&done[(kk - 2) * len..])) };
+        kernels::spmm(isa, lap, prev, width, &mut rest[..len], scale, sub);
+    }
+}
+
+/// `out = sum_k T_k(L^) u_k` by Clenshaw's recurrence: `b_k = u_k + 2 L^
+/// b_{k+1} - b_{k+2}`, `out = u_0 + L^ b_1 - b_2`; node rows of
+/// `width = patches * u.c` values.
+#[allow(clippy::too_many_arguments)]
+fn clenshaw(
+    isa: Isa,
+    lap: &Csr,
+    u: Terms,
+    k: usize,
+    width: usize,
+    out: &mut [f32],
+    t1: &mut Vec<f32>,
+    t2: &mut Vec<f32>,
+) {
+    let len = lap.rows() * width;
+    let out = &mut out[..len];
+    if k == 1 {
+        u.copy(0, out);
+        return;
+    }
+    let (older, newer) = (grow(t1, len), grow(t2, len));
+    u.copy(k - 1, older);
+    if k == 2 {
+        kernels::spmm(isa, lap, older, width, out, 1.0, Sub::None);
+        u.add(0, out);
+        return;
+    }
+    kernels::spmm(isa, lap, older, width, newer, 2.0, Sub::None);
+    u.add(k - 2, newer);
+    let (mut newer, mut older) = (newer, older);
+    for kk in (1..k - 2).rev() {
+        // b_kk over b_{kk+2}: each row reads only its own old value.
+        kernels::spmm(isa, lap, newer, width, older, 2.0, Sub::InPlace);
+        u.add(kk, older);
+        std::mem::swap(&mut newer, &mut older);
+    }
+    kernels::spmm(isa, lap, newer, width, out, 1.0, Sub::Other(older));
+    u.add(0, out);
+}
+
+/// Scratch a convolution borrows from [`Work`].
+struct Scratch<'a> {
+    y: &'a mut Vec<f32>,
+    d: &'a mut Vec<f32>,
+    t1: &'a mut Vec<f32>,
+    t2: &'a mut Vec<f32>,
+}
+
+/// Forward of one convolution on `b` patches: `x` holds the input (block 0
+/// of the basis on the input side, whose other blocks are filled here);
+/// `out` receives the activations `(nodes, b, cout)`.
+fn conv_forward(isa: Isa, c: &ConvPlan, w: &ConvWeights, b: usize, x: &mut [f32], s: Scratch, out: &mut [f32]) {
+    let rows = c.nodes() * b;
+    let out = &mut out[..rows * c.cout];
+    match c.side {
+        Side::Input => {
+            let len = rows * c.cin;
+            timed(Kind::Laplacian, || basis(isa, &c.lap, x, c.k, len, b * c.cin));
+            let t = Seg::blocks(&x[..c.k * len], c.k, rows, c.cin);
+            timed(Kind::Dense, || kernels::dense(isa, t, rows, &w.fwd, c.cout, out, Some(&w.bias), c.elu));
+        }
+        Side::Output => {
+            let kc = c.k * c.cout;
+            let y = grow(s.y, rows * kc);
+            let xs = Seg::rows(&x[..rows * c.cin], c.cin);
+            timed(Kind::Dense, || kernels::dense(isa, xs, rows, &w.fwd, kc, y, None, false));
+            let u = Terms { data: y, k_stride: c.cout, row_stride: kc, c: c.cout };
+            timed(Kind::Laplacian, || clenshaw(isa, &c.lap, u, c.k, b * c.cout, out, s.t1, s.t2));
+            kernels::bias_act(isa, out, c.cout, &w.bias[..c.cout], c.elu);
+        }
+    }
+}
+
+/// Backward of one convolution: `g` is the gradient at its pre-activation
+/// `(nodes, b, cout)`, `x` its input as the forward left it; adds the
+/// weight and bias gradients and writes the input gradient to `dx` if asked.
+#[allow(clippy::too_many_arguments)]
+fn conv_backward(
+    isa: Isa,
+    c: &ConvPlan,
+    w: &ConvWeights,
+    b: usize,
+    x: &[f32],
+    g: &[f32],
+    s: Scratch,
+    dx: Option<&mut [f32]>,
+    dw: &mut [f32],
+    db: &mut [f32],
+) {
+    let rows = c.nodes() * b;
+    let g = &g[..rows * c.cout];
+    kernels::col_sums(isa, g, c.cout, db);
+    match c.side {
+        Side::Input => {
+            let len = rows * c.cin;
+            let t = Seg::blocks(&x[..c.k * len], c.k, rows, c.cin);
+            timed(Kind::Dense, || kernels::at_b(isa, t, rows, g, c.cout, dw));
+            let Some(dx) = dx else { return };
+            let d = grow(s.d, c.k * len);
+            let wt = c.cout * padded(c.cin);
+            timed(Kind::Dense, || {
+                for (kk, dk) in d.chunks_exact_mut(len).enumerate() {
+                    let wk = &w.bwd[kk * wt..(kk + 1) * wt];
+                    kernels::dense(isa, Seg::rows(g, c.cout), rows, wk, c.cin, dk, None, false);
+                }
+            });
+            let u = Terms { data: d, k_stride: len, row_stride: c.cin, c: c.cin };
+            timed(Kind::Laplacian, || clenshaw(isa, &c.lap, u, c.k, b * c.cin, dx, s.t1, s.t2));
+        }
+        Side::Output => {
+            let len = rows * c.cout;
+            let d = grow(s.d, c.k * len);
+            d[..len].copy_from_slice(g);
+            timed(Kind::Laplacian, || basis(isa, &c.lap, d, c.k, len, b * c.cout));
+            let terms = Seg::blocks(d, c.k, rows, c.cout);
+            let xs = &x[..rows * c.cin];
+            timed(Kind::Dense, || kernels::at_b(isa, terms, rows, xs, c.cin, dw));
+            if let Some(dx) = dx {
+                let dx = &mut dx[..rows * c.cin];
+                timed(Kind::Dense, || kernels::dense(isa, terms, rows, &w.bwd, c.cin, dx, None, false));
+            }
+        }
+    }
+}
+
+/// `(patches, nodes * c)` patch-major to `(nodes, patches, c)` node-major.
+fn to_node_major(src: &[f32], nodes: usize, b: usize, c: usize, dst: &mut [f32]) {
+    for p in 0..b {
+        for i in 0..nodes {
+            let s = &src[(p * nodes + i) * c..(p * nodes + i + 1) * c];
+            let d = &mut dst[(i * b + p) * c..(i * b + p + 1) * c];
+            d.iter_mut().zip(s).for_each(|(d, &s)| *d = s);
+        }
+    }
+}
+
+/// Everything a block reads, shared by the threads.
+#[derive(Clone, Copy)]
+struct Ctx<'a> {
+    isa: Isa,
+    plan: &'a Plan,
+    w: &'a Weights,
+    data: &'a PatchData,
+}
+
+/// The forward pass of the patches `idx`; the reconstruction is left in
+/// `wk.pred`, every activation the backward needs in `wk`.
+fn forward_block(cx: Ctx, idx: &[usize], wk: &mut Work) {
+    let (isa, plan, w) = (cx.isa, cx.plan, cx.w);
+    let b = idx.len();
+    let [n0, n1, n2] = plan.nodes;
+    let (cin0, c2, latent) = (plan.cin0, plan.c2, plan.latent);
+    let c1 = plan.conv[0].cout;
+    let feats = n2 * c2;
+    let Work { x, h, pred, wnode, p2, z, lin, d0, y, d, t1, t2, .. } = wk;
+    for (i, c) in plan.conv.iter().enumerate() {
+        grow(&mut x[i], c.input_len(b));
+    }
+    let [x0, x1, x2, x3, x4] = x;
+    let [h0, h1, h2] = h;
+    // Patch-major input and weights to node-major.
+    let (inputs, weights) = (cx.data.inputs(), cx.data.weights());
+    let (x0s, ws) = (&mut x0[..n0 * b * cin0], grow(wnode, n0 * b));
+    for (p, &id) in idx.iter().enumerate() {
+        let patch = &inputs[id * n0 * cin0..(id + 1) * n0 * cin0];
+        for (i, v) in patch.chunks_exact(cin0).enumerate() {
+            x0s[(i * b + p) * cin0..(i * b + p + 1) * cin0].iter_mut().zip(v).for_each(|(d, &s)| *d = s);
+            ws[i * b + p] = weights[id * n0 + i];
+        }
+    }
+    macro_rules! scratch {
+        () => {
+            Scratch { y: &mut *y, d: &mut *d, t1: &mut *t1, t2: &mut *t2 }
+        };
+    }
+    let [m_pool1, m_pool2, m_unpool2, m_unpool1] = &plan.maps;
+    let [cv0, cv1, cv2, cv3, cv4] = &plan.conv;
+    let [w0, w1, w2, w3, w4] = &w.conv;
+    let h0 = grow(h0, n0 * b * c1);
+    conv_forward(isa, cv0, w0, b, x0, scratch!(), h0);
+    timed(Kind::Pool, || kernels::spmm(isa, m_pool1, h0, b * c1, x1, 1.0, Sub::None));
+    let h1 = grow(h1, n1 * b * c2);
+    conv_forward(isa, cv1, w1, b, x1, scratch!(), h1);
+    let p2 = grow(p2, n2 * b * c2);
+    timed(Kind::Pool, || kernels::spmm(isa, m_pool2, h1, b * c2, p2, 1.0, Sub::None));
+    let (z, lin, d0) = (grow(z, b * latent), grow(lin, b * feats), grow(d0, feats * b));
+    timed(Kind::Dense, || {
+        let pooled = Seg { data: p2, segs: n2, width: c2, seg_stride: b * c2 };
+        kernels::dense(isa, pooled, b, &w.enc_fwd, latent, z, Some(&w.enc_bias), false);
+        kernels::dense(isa, Seg::rows(z, latent), b, &w.dec_fwd, feats, lin, Some(&w.dec_bias), false);
+    });
+    to_node_major(lin, n2, b, c2, d0);
+    timed(Kind::Pool, || kernels::spmm(isa, m_unpool2, d0, b * c2, x2, 1.0, Sub::None));
+    let h2 = grow(h2, n1 * b * c2);
+    conv_forward(isa, cv2, w2, b, x2, scratch!(), h2);
+    timed(Kind::Pool, || kernels::spmm(isa, m_unpool1, h2, b * c2, x3, 1.0, Sub::None));
+    conv_forward(isa, cv3, w3, b, x3, scratch!(), x4);
+    let pred = grow(pred, n0 * b * cin0);
+    conv_forward(isa, cv4, w4, b, x4, scratch!(), pred);
+}
+
+/// The block's weighted squared error `sum w (pred - x)^2` (in f64), and
+/// with `grad = Some(scale)` its gradient `scale * 2 w (pred - x)` into
+/// `wk.ga` (`scale`: one over the batch's entry count, as the mean takes).
+fn loss_block(plan: &Plan, b: usize, wk: &mut Work, grad: Option<f32>) -> f64 {
+    let (n0, c) = (plan.nodes[0], plan.cin0);
+    let len = n0 * b * c;
+    let (pred, target, w) = (&wk.pred[..len], &wk.x[0][..len], &wk.wnode[..n0 * b]);
+    let mut sum = 0f64;
+    match grad {
+        Some(scale) => {
+            let ga = grow(&mut wk.ga, len);
+            for (((g, p), t), &w) in ga.chunks_exact_mut(c).zip(pred.chunks_exact(c)).zip(target.chunks_exact(c)).zip(w)
+            {
+                for ((g, p), t) in g.iter_mut().zip(p).zip(t) {
+                    let d = p - t;
+                    sum += (d * d * w) as f64;
+                    *g = 2.0 * scale * w * d;
+                }
+            }
+        }
+        None => {
+            for ((p, t), &w) in pred.chunks_exact(c).zip(target.chunks_exact(c)).zip(w) {
+                sum += p.iter().zip(t).map(|(p, t)| ((p - t) * (p - t) * w) as f64).sum::<f64>();
+            }
+        }
+    }
+    sum
+}
+
+/// A layer's weight and bias gradients: `wl` values at `at`, then `bl`
+/// ([`GradLayout`] puts a layer's two side by side).
+fn pair(grads: &mut [f32], at: usize, wl: usize, bl: usize) -> (&mut [f32], &mut [f32]) {
+    let (w, rest) = grads[at..].split_at_mut(wl);
+    (w, &mut rest[..bl])
+}
+
+/// The backward pass of the block [`forward_block`] and [`loss_block`]
+/// (with a gradient) just ran; adds every parameter gradient to `grads`.
+fn backward_block(isa: Isa, plan: &Plan, w: &Weights, b: usize, wk: &mut Work, grads: &mut [f32]) {
+    let [n0, n1, n2] = plan.nodes;
+    let (c2, latent) = (plan.c2, plan.latent);
+    let c1 = plan.conv[0].cout;
+    let feats = n2 * c2;
+    let gmax = plan.conv.iter().map(|c| c.nodes() * c.cin.max(c.cout)).max().unwrap_or(0).max(feats) * b;
+    let Work { x, h, p2, z, d0: _, y, d, t1, t2, ga, gb, dz, .. } = wk;
+    let (ga, gb) = (grow(ga, gmax), grow(gb, gmax));
+    let dz = grow(dz, b * latent);
+    macro_rules! scratch {
+        () => {
+            Scratch { y: &mut *y, d: &mut *d, t1: &mut *t1, t2: &mut *t2 }
+        };
+    }
+    let [x0, x1, x2, x3, x4] = x;
+    let [h0, h1, h2] = h;
+    let [m_pool1, m_pool2, m_unpool2, m_unpool1] = &plan.maps_t;
+    let [cv0, cv1, cv2, cv3, cv4] = &plan.conv;
+    let [w0, w1, w2, w3, w4] = &w.conv;
+    let lay = &plan.grads;
+    // out (no activation): g = dL/dpred, already in ga.
+    let (dw, db) = plan.conv_grads(grads, 4);
+    conv_backward(isa, cv4, w4, b, x4, ga, scratch!(), Some(gb), dw, db);
+    kernels::elu_grad(isa, &mut gb[..n0 * b * c1], x4);
+    let (dw, db) = plan.conv_grads(grads, 3);
+    conv_backward(isa, cv3, w3, b, x3, gb, scratch!(), Some(ga), dw, db);
+    timed(Kind::Pool, || kernels::spmm(isa, m_unpool1, ga, b * c2, gb, 1.0, Sub::None));
+    kernels::elu_grad(isa, &mut gb[..n1 * b * c2], h2);
+    let (dw, db) = plan.conv_grads(grads, 2);
+    conv_backward(isa, cv2, w2, b, x2, gb, scratch!(), Some(ga), dw, db);
+    timed(Kind::Pool, || kernels::spmm(isa, m_unpool2, ga, b * c2, gb, 1.0, Sub::None));
+    // gb: the gradient of the decoder's linear output, node-major.
+    {
+        let dy = Seg { data: &gb[..n2 * b * c2], segs: n2, width: c2, seg_stride: b * c2 };
+        let (dw, db) = pair(grads, lay.dec.0, feats * padded(latent), feats);
+        for (i, row) in gb[..n2 * b * c2].chunks_exact(b * c2).enumerate() {
+            for pr in row.chunks_exact(c2) {
+                db[i * c2..(i + 1) * c2].iter_mut().zip(pr).for_each(|(d, &v)| *d += v);
+            }
+        }
+        timed(Kind::Dense, || {
+            kernels::at_b(isa, dy, b, z, latent, dw);
+            kernels::dense(isa, dy, b, &w.dec_bwd, latent, dz, None, false);
+        });
+        let (dw, db) = pair(grads, lay.enc.0, feats * padded(latent), latent);
+        kernels::col_sums(isa, dz, latent, db);
+        let pooled = Seg { data: &p2[..n2 * b * c2], segs: n2, width: c2, seg_stride: b * c2 };
+        timed(Kind::Dense, || {
+            kernels::at_b(isa, pooled, b, dz, latent, dw);
+            kernels::dense(isa, Seg::rows(dz, latent), b, &w.enc_bwd, feats, &mut ga[..b * feats], None, false);
+        });
+        to_node_major(&ga[..b * feats], n2, b, c2, gb);
+    }
+    timed(Kind::Pool, || kernels::spmm(isa, m_pool2, gb, b * c2, ga, 1.0, Sub::None));
+    kernels::elu_grad(isa, &mut ga[..n1 * b * c2], h1);
+    let (dw, db) = plan.conv_grads(grads, 1);
+    conv_backward(isa, cv1, w1, b, x1, ga, scratch!(), Some(gb), dw, db);
+    timed(Kind::Pool, || kernels::spmm(isa, m_pool1, gb, b * c1, ga, 1.0, Sub::None));
+    kernels::elu_grad(isa, &mut ga[..n0 * b * c1], h0);
+    let (dw, db) = plan.conv_grads(grads, 0);
+    conv_backward(isa, cv0, w0, b, x0, ga, scratch!(), None, dw, db);
+}
+
+/// A block's results in a training step.
+#[derive(Default)]
+struct BlockOut {
+    loss: f64,
+    grads: Vec<f32>,
+}
+
+/// The result of [`Engine::train_step`].
+pub struct Step {
+    /// The batch's surface-aware loss (the mean, as [`super::loss::surface_aware_mse`]).
+    pub loss: f64,
+    /// The gradient of the loss for every variable, by its `VarMap` name.
+    pub grads: HashMap<String, Tensor>,
+}
+
+/// Forward and backward passes of a [`Cosma`] network by blocks of patches.
+pub struct Engine {
+    plan: Plan,
+    isa: Isa,
+    /// Threads of its own (`None`: the calling thread only), so the
+    /// configured count is the count used.
+    pool: Option<rayon::ThreadPool>,
+    blocks: Vec<BlockOut>,
+}
+
+impl Engine {
+    /// An engine for `model`'s architecture on `threads` threads, with the
+    /// kernels for this CPU.
+    pub fn new(model: &Cosma, threads: usize) -> Result<Self> {
+        Self::with_isa(model, threads, Isa::detect())
+    }
+
+    fn with_isa(model: &Cosma, threads: usize, isa: Isa) -> Result<Self> {
+        let pool = if threads > 1 {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .thread_name(|i| format!("cosma-train-{i}"))
+                .build()
+                .map_err(|e| candle_core::Error::Msg(format!("training threads: {e}")))?;
+            Some(pool)
+        } else {
+            None
+        };
+        Ok(Self { plan: Plan::new(model)?, isa, pool, blocks: Vec::new() })
+    }
+
+    fn check(&self, data: &PatchData, idx: &[usize]) -> Result<()> {
+        let (n0, c) = (self.plan.nodes[0], self.plan.cin0);
+        if data.nodes() != n0 || data.inputs().len() != data.len() * n0 * c {
+            candle_core::bail!(
+                "patch data of {} nodes x {} values do not fit the network's {n0} nodes x {c} channels",
+                data.nodes(),
+                data.inputs().len().checked_div(data.len() * data.nodes()).unwrap_or(0)
+            );
+        }
+        if let Some(&i) = idx.iter().find(|&&i| i >= data.len()) {
+            candle_core::bail!("patch {i} of {}", data.len());
+        }
+        Ok(())
+    }
+
+    /// Runs `f(block index, block)` over `items`, on the engine's threads.
+    fn run<T: Send>(&self, items: &mut [T], f: impl Fn(usize, &mut T) + Sync) {
+        match &self.pool {
+            Some(pool) => pool.install(|| {
+                use rayon::prelude::*;
+                items.par_iter_mut().enumerate().for_each(|(i, t)| f(i, t))
+            }),
+            None => items.iter_mut().enumerate().for_each(|(i, t)| f(i, t)),
+        }
+    }
+
+    /// The loss of `model` on the patches `idx` of `data` and its gradient
+    /// for every variable (one optimiser step's worth).
+    pub fn train_step(&mut self, model: &Cosma, data: &PatchData, idx: &[usize]) -> Result<Step> {
+        self.check(data, idx)?;
+        if idx.is_empty() {
+            candle_core::bail!("a training step needs patches");
+        }
+        let w = Weights::new(&self.plan, model)?;
+        let nb = idx.len().div_ceil(BLOCK);
+        let mut blocks = std::mem::take(&mut self.blocks);
+        blocks.resize_with(nb, BlockOut::default);
+        let len = self.plan.grads.len;
+        let scale = 1.0 / (idx.len() * self.plan.nodes[0] * self.plan.cin0) as f32;
+        let cx = Ctx { isa: self.isa, plan: &self.plan, w: &w, data };
+        self.run(&mut blocks, |bi, out| {
+            let ids = &idx[bi * BLOCK..((bi + 1) * BLOCK).min(idx.len())];
+            out.grads.clear();
+            out.grads.resize(len, 0.0);
+            WORK.with(|wk| {
+                let wk = &mut wk.borrow_mut();
+                forward_block(cx, ids, wk);
+                out.loss = loss_block(cx.plan, ids.len(), wk, Some(scale));
+                backward_block(cx.isa, cx.plan, cx.w, ids.len(), wk, &mut out.grads);
+            });
+        });
+        // In block order, whatever thread ran which block.
+        let mut total = vec![0f32; len];
+        let mut loss = 0.0;
+        for b in &blocks {
+            total.iter_mut().zip(&b.grads).for_each(|(t, g)| *t += g);
+            loss += b.loss;
+        }
+        self.blocks = blocks;
+        Ok(Step { loss: loss * scale as f64, grads: self.tensors(&total)? })
+    }
+
+    /// Surface-aware loss of `model` over all of `data`, averaged per
+    /// entry as [`super::loss::surface_aware_mse`] on the whole set
+    /// (forward passes only).
+    pub fn loss(&self, model: &Cosma, data: &PatchData) -> Result<f64> {
+        self.check(data, &[])?;
+        if data.is_empty() {
+            return Ok(f64::NAN);
+        }
+        let w = Weights::new(&self.plan, model)?;
+        let cx = Ctx { isa: self.isa, plan: &self.plan, w: &w, data };
+        let n = data.len();
+        let mut sums = vec![0f64; n.div_ceil(BLOCK)];
+        self.run(&mut sums, |bi, sum| {
+            let ids: Vec<usize> = (bi * BLOCK..((bi + 1) * BLOCK).min(n)).collect();
+            WORK.with(|wk| {
+                let wk = &mut wk.borrow_mut();
+                forward_block(cx, &ids, wk);
+                *sum = loss_block(cx.plan, ids.len(), wk, None);
+            });
+        });
+        Ok(sums.iter().sum::<f64>() / (n * self.plan.nodes[0] * self.plan.cin0) as f64)
+    }
+
+    /// The summed gradient buffer as candle tensors of the variables' shapes.
+    fn tensors(&self, g: &[f32]) -> Result<HashMap<String, Tensor>> {
+        let (plan, dev) = (&self.plan, &Device::Cpu);
+        let lay = &plan.grads;
+        let mut out = HashMap::new();
+        for (c, &(wo, bo)) in plan.conv.iter().zip(&lay.conv) {
+            let (k, cin, cout) = (c.k, c.cin, c.cout);
+            let (_, n) = c.grad_shape();
+            let np = padded(n);
+            let mut w = vec![0f32; k * cin * cout];
+            for kk in 0..k {
+                for i in 0..cin {
+                    for o in 0..cout {
+                        w[(kk * cin + i) * cout + o] = match c.side {
+                            Side::Input => g[wo + (kk * cin + i) * np + o],
+                            Side::Output => g[wo + (kk * cout + o) * np + i],
+                        };
+                    }
+                }
+            }
+            out.insert(format!("{}.weight", c.name), Tensor::from_vec(w, (k * cin, cout), dev)?);
+            out.insert(format!("{}.bias", c.name), Tensor::from_slice(&g[bo..bo + cout], cout, dev)?);
+        }
+        let (feats, latent) = (plan.nodes[2] * plan.c2, plan.latent);
+        let lp = padded(latent);
+        let enc: Vec<f32> = (0..latent * feats).map(|i| g[lay.enc.0 + (i % feats) * lp + i / feats]).collect();
+        out.insert("enc_lin.weight".into(), Tensor::from_vec(enc, (latent, feats), dev)?);
+        out.insert("enc_lin.bias".into(), Tensor::from_slice(&g[lay.enc.1..lay.enc.1 + latent], latent, dev)?);
+        let dec: Vec<f32> = (0..feats * latent).map(|i| g[lay.dec.0 + (i / latent) * lp + i % latent]).collect();
+        out.insert("dec_lin.weight".into(), Tensor::from_vec(dec, (feats, latent), dev)?);
+        out.insert("dec_lin.bias".into(), Tensor::from_slice(&g[lay.dec.1..lay.dec.1 + feats], feats, dev)?);
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::loss::surface_aware_mse;
+    use crate::model::{ModelConfig, Params};
+    use candle_core::Module;
+    use candle_nn::VarMap;
+
+    /// A model with nonzero biases (so their paths are checked) and random
+    /// patches with loss weights, some zero as on padding.
+    fn setup(cfg: ModelConfig, patches: usize) -> (Cosma, VarMap, PatchData) {
+        let vm = VarMap::new();
+        let model = Cosma::new(cfg, &mut Params::new(&vm, 5, &Device::Cpu), 1).unwrap();
+        for (name, v) in vm.data().lock().unwrap().iter() {
+            let n = v.elem_count();
+            let t = v.as_tensor();
+            if name.ends_with("bias") {
+                let b: Vec<f32> = (0..n).map(|i| ((i * 7 % 11) as f32 - 5.0) * 0.03).collect();
+                v.set(&Tensor::from_vec(b, t.shape(), &Device::Cpu).unwrap()).unwrap();
+            } else {
+                // Larger than the initialisation, so the ELUs see both signs.
+                v.set(&(t * 3.0).unwrap()).unwrap();
+            }
+        }
+        let nodes = model.input_nodes();
+        let c = cfg.in_channels;
+        let inputs: Vec<f32> = (0..patches * nodes * c).map(|i| ((i * 37 % 101) as f32 / 50.0 - 1.0) * 0.5).collect();
+        let weights: Vec<f32> = (0..patches * nodes).map(|i| [0.0, 1.0, 0.5, 0.2, 1.0][i * 13 % 5]).collect();
+        (model, vm, PatchData::from_parts(nodes, inputs, weights))
+    }
+
+    fn reference(model: &Cosma, vm: &VarMap, data: &PatchData, idx: &[usize]) -> (f64, HashMap<String, Tensor>) {
+        let (x, w) = data.batch(idx, &Device::Cpu).unwrap();
+        let loss = surface_aware_mse(&model.forward(&x).unwrap(), &x, &w).unwrap();
+        let grads = loss.backward().unwrap();
+        let named = vm
+            .data()
+            .lock()
+            .unwrap()
+            .iter()
+            .map(|(name, v)| (name.clone(), grads.get(v.as_tensor()).unwrap().clone()))
+            .collect();
+        (loss.to_scalar::<f32>().unwrap() as f64, named)
+    }
+
+    fn flat(t: &Tensor) -> Vec<f32> {
+        t.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+    }
+
+    /// Every gradient within `tol` of the reference, relative to the
+    /// largest entry of its tensor.
+    fn assert_grads_close(got: &HashMap<String, Tensor>, want: &HashMap<String, Tensor>, tol: f32) {
+        assert_eq!(got.len(), want.len());
+        for (name, w) in want {
+            let g = &got[name];
+            assert_eq!(g.dims(), w.dims(), "{name}: shape");
+            let (g, w) = (flat(g), flat(w));
+            let scale = w.iter().fold(0f32, |m, x| m.max(x.abs()));
+            assert!(scale > 0.0, "{name}: a zero reference gradient");
+            for (i, (a, b)) in g.iter().zip(&w).enumerate() {
+                assert!((a - b).abs() <= tol * scale, "{name}[{i}]: {a} vs {b} (largest {scale})");
+            }
+        }
+    }
+
+    fn matches_candle(cfg: ModelConfig, patches: usize, idx: &[usize]) {
+        let (model, vm, data) = setup(cfg, patches);
+        let (want_loss, want) = reference(&model, &vm, &data, idx);
+        let mut runs = Vec::new();
+        for (threads, isa) in [(1, Isa::detect()), (2, Isa::detect()), (2, Isa::portable())] {
+            let mut e = Engine::with_isa(&model, threads, isa).unwrap();
+            let step = e.train_step(&model, &data, idx).unwrap();
+            assert!((step.loss - want_loss).abs() <= 1e-5 * want_loss, "loss {} vs {want_loss}", step.loss);
+            assert_grads_close(&step.grads, &want, 1e-4);
+            // Forward only, over the whole set, against candle's mean.
+            let all: Vec<usize> = (0..data.len()).collect();
+            let (x, w) = data.batch(&all, &Device::Cpu).unwrap();
+            let whole = surface_aware_mse(&model.forward(&x).unwrap(), &x, &w).unwrap().to_scalar::<f32>().unwrap();
+            let l = e.loss(&model, &data).unwrap();
+            assert!((l - whole as f64).abs() <= 1e-5 * whole as f64, "forward-only loss {l} vs {whole}");
+            runs.push((step.loss, step.grads));
+        }
+        // One thread and two: the same bit for bit.
+        assert_eq!(runs[0].0, runs[1].0);
+        for (name, g) in &runs[0].1 {
+            assert_eq!(flat(g), flat(&runs[1].1[name]), "{name}: 1 vs 2 threads");
+        }
+    }
+
+    #[test]
+    fn matches_candle_for_the_papers_architecture() {
+        // 37 of 40 patches out of order: two full blocks and a partial one.
+        let idx: Vec<usize> = (0..37).map(|i| (i * 11 + 3) % 40).collect();
+        matches_candle(ModelConfig::default(), 40, &idx);
+    }
+
+    #[test]
+    fn matches_candle_for_other_architectures() {
+        let idx: Vec<usize> = (0..21).map(|i| (i * 5 + 1) % 23).collect();
+        // Level 3, K = 3: enc 3 -> 4 -> 8; dec 8 -> 8, 8 -> 4 (output side), 4 -> 3.
+        matches_candle(ModelConfig { level: 3, k: 3, channels: [4, 8], latent: 5, in_channels: 3 }, 23, &idx);
+        // K = 2 and wider first layers, so the out layer is on the output side and dec1 on the input side.
+        matches_candle(ModelConfig { level: 2, k: 2, channels: [12, 5], latent: 3, in_channels: 3 }, 23, &idx[..9]);
+        // K = 1: no sparse products at all.
+        matches_candle(ModelConfig { level: 2, k: 1, channels: [5, 12], latent: 7, in_channels: 3 }, 23, &idx[..5]);
+        // K = 4 at level 3, channels that are not multiples of 8.
+        matches_candle(ModelConfig { level: 3, k: 4, channels: [9, 20], latent: 11, in_channels: 3 }, 23, &idx);
+    }
+
+    #[test]
+    fn rejects_data_of_another_level() {
+        let (model, _, _) = setup(ModelConfig::default(), 1);
+        let (_, _, other) = setup(ModelConfig { level: 3, ..ModelConfig::default() }, 2);
+        let mut e = Engine::new(&model, 1).unwrap();
+        assert!(e.train_step(&model, &other, &[0]).is_err());
+        assert!(e.loss(&model, &other).is_err());
+    }
+}

@@ -1,0 +1,790 @@
+//! The dense, sparse and elementwise kernels of the training engine
+//! ([`super::engine`]), written once over a tiny vector abstraction
+//! ([`Simd`]) and compiled twice: for AVX2 with FMA, chosen at run time,
+//! and portably (eight-lane arrays, a multiply and an add) for other CPUs
+//! and for the tests that check the two agree.
+//!
+//! Why not `gemm`: the network's products are thin (inner dimensions 3 to
+//! 192, 3 to 96 output columns) and there are thousands of them per epoch
+//! on blocks of a few thousand rows that sit in L2; gemm's packing and
+//! dispatch cost more there than the arithmetic. Here a product reads its
+//! left operand in place, in whatever segmented layout the engine keeps it
+//! (the `K` Chebyshev terms of a row are `K` separate blocks, see [`Seg`]),
+//! so "one product with inner dimension `K * cin`" needs no interleaving
+//! copy, and the bias and ELU are applied in registers before the one store.
+//!
+//! Register budget: AVX2 has 16 vector registers, so a tile holds at most
+//! 12 accumulators plus the vectors loaded per step (`R * NV + NV + 1 <= 16`).
+//!
+//! Every public function checks the sizes of its slices and then works on
+//! raw pointers inside those bounds.
+
+use super::sparse::Csr;
+
+/// Which instruction set the kernels use: detected once, or forced to the
+/// portable code (tests, CPUs without AVX2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Isa(IsaKind);
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum IsaKind {
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+    Portable,
+}
+
+impl Isa {
+    /// AVX2 with FMA where the CPU has them, else the portable kernels.
+    pub fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            return Self(IsaKind::Avx2);
+        }
+        Self::portable()
+    }
+
+    /// The portable kernels, whatever the CPU.
+    pub fn portable() -> Self {
+        Self(IsaKind::Portable)
+    }
+
+    /// Whether these are the AVX2 kernels.
+    pub fn is_avx2(self) -> bool {
+        self.0 != IsaKind::Portable
+    }
+}
+
+/// Eight `f32` lanes and the few operations the kernels need. Every method
+/// is `unsafe`: pointers must be valid for eight values (or `n`), and the
+/// AVX2 implementation may only run where the CPU has AVX2 and FMA.
+trait Simd {
+    type V: Copy;
+    unsafe fn zero() -> Self::V;
+    unsafe fn splat(x: f32) -> Self::V;
+    unsafe fn load(p: *const f32) -> Self::V;
+    /// The first `n < 8` values, zeros after.
+    unsafe fn load_part(p: *const f32, n: usize) -> Self::V;
+    unsafe fn store(p: *mut f32, v: Self::V);
+    /// Stores the first `n < 8` lanes.
+    unsafe fn store_part(p: *mut f32, v: Self::V, n: usize);
+    /// `a * b + c`.
+    unsafe fn fma(a: Self::V, b: Self::V, c: Self::V) -> Self::V;
+    unsafe fn mul(a: Self::V, b: Self::V) -> Self::V;
+    /// ELU with alpha 1 ([`super::infer::elu_fast`]).
+    unsafe fn elu(v: Self::V) -> Self::V;
+    /// The ELU's derivative from its output `h`, times `d`: `d` where
+    /// `h > 0`, `d * (h + 1)` elsewhere.
+    unsafe fn elu_grad(d: Self::V, h: Self::V) -> Self::V;
+}
+
+/// Plain arrays: LLVM vectorises them to the baseline's SSE2.
+struct Portable;
+
+impl Simd for Portable {
+    type V = [f32; 8];
+    #[inline(always)]
+    unsafe fn zero() -> Self::V {
+        [0.0; 8]
+    }
+    #[inline(always)]
+    unsafe fn splat(x: f32) -> Self::V {
+        [x; 8]
+    }
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> Self::V {
+        std::ptr::read_unaligned(p as *const [f32; 8])
+    }
+    #[inline(always)]
+    unsafe fn load_part(p: *const f32, n: usize) -> Self::V {
+        let mut v = [0.0; 8];
+        std::ptr::copy_nonoverlapping(p, v.as_mut_ptr(), n);
+        v
+    }
+    #[inline(always)]
+    unsafe fn store(p: *mut f32, v: Self::V) {
+        std::ptr::write_unaligned(p as *mut [f32; 8], v)
+    }
+    #[inline(always)]
+    unsafe fn store_part(p: *mut f32, v: Self::V, n: usize) {
+        std::ptr::copy_nonoverlapping(v.as_ptr(), p, n);
+    }
+    #[inline(always)]
+    unsafe fn fma(a: Self::V, b: Self::V, c: Self::V) -> Self::V {
+        std::array::from_fn(|i| a[i] * b[i] + c[i])
+    }
+    #[inline(always)]
+    unsafe fn mul(a: Self::V, b: Self::V) -> Self::V {
+        std::array::from_fn(|i| a[i] * b[i])
+    }
+    #[inline(always)]
+    unsafe fn elu(v: Self::V) -> Self::V {
+        v.map(super::infer::elu_fast::<false>)
+    }
+    #[inline(always)]
+    unsafe fn elu_grad(d: Self::V, h: Self::V) -> Self::V {
+        std::array::from_fn(|i| if h[i] > 0.0 { d[i] } else { d[i] * (h[i] + 1.0) })
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::Simd;
+    use std::arch::x86_64::*;
+
+    /// AVX2 and FMA intrinsics. Only used inside functions compiled with
+    /// `#[target_feature(enable = "avx2,fma")]`, which [`super::Isa`]
+    /// selects after checking the CPU.
+    pub(super) struct Avx2;
+
+    #[inline(always)]
+    unsafe fn mask(n: usize) -> __m256i {
+        _mm256_cmpgt_epi32(_mm256_set1_epi32(n as i32), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7))
+    }
+
+    impl Simd for Avx2 {
+        type V = __m256;
+        #[inline(always)]
+        unsafe fn zero() -> __m256 {
+            _mm256_setzero_ps()
+        }
+        #[inline(always)]
+        unsafe fn splat(x: f32) -> __m256 {
+            _mm256_set1_ps(x)
+        }
+        #[inline(always)]
+        unsafe fn load(p: *const f32) -> __m256 {
+            _mm256_loadu_ps(p)
+        }
+        #[inline(always)]
+        unsafe fn load_part(p: *const f32, n: usize) -> __m256 {
+            _mm256_maskload_ps(p, mask(n))
+        }
+        #[inline(always)]
+        unsafe fn store(p: *mut f32, v: __m256) {
+            _mm256_storeu_ps(p, v)
+        }
+        #[inline(always)]
+        unsafe fn store_part(p: *mut f32, v: __m256, n: usize) {
+            _mm256_maskstore_ps(p, mask(n), v)
+        }
+        #[inline(always)]
+        unsafe fn fma(a: __m256, b: __m256, c: __m256) -> __m256 {
+            _mm256_fmadd_ps(a, b, c)
+        }
+        #[inline(always)]
+        unsafe fn mul(a: __m256, b: __m256) -> __m256 {
+            _mm256_mul_ps(a, b)
+        }
+        #[inline(always)]
+        unsafe fn elu(v: __m256) -> __m256 {
+            super::super::infer::avx2::elu(v)
+        }
+        #[inline(always)]
+        unsafe fn elu_grad(d: __m256, h: __m256) -> __m256 {
+            let damped = _mm256_mul_ps(d, _mm256_add_ps(h, _mm256_set1_ps(1.0)));
+            _mm256_blendv_ps(damped, d, _mm256_cmp_ps::<_CMP_GT_OQ>(h, _mm256_setzero_ps()))
+        }
+    }
+}
+
+/// Runs `$body` (a generic call over `S: Simd`) with the kernels of `$isa`:
+/// through a function compiled for AVX2 and FMA, or portably.
+macro_rules! dispatch {
+    ($isa:expr, $name:ident, ($($arg:ident: $ty:ty),*), $body:expr) => {{
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn $name($($arg: $ty),*) {
+            type S = avx2::Avx2;
+            $body
+        }
+        match $isa.0 {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `Isa` holds `Avx2` only after `Isa::detect` found the
+            // CPU features; the arguments' bounds were checked by the caller.
+            IsaKind::Avx2 => unsafe { $name($($arg),*) },
+            IsaKind::Portable => {
+                type S = Portable;
+                // SAFETY: bounds checked by the caller.
+                unsafe { $body }
+            }
+        }
+    }};
+}
+
+/// The left operand of a product, read in place: `rows` rows of `segs`
+/// segments of `width` features each; feature `j` of segment `k` of row
+/// `r` is `data[k * seg_stride + r * width + j]`. A Chebyshev basis
+/// `(K, nodes, batch, c)` is `K` segments of width `c`, one per term; a
+/// node-major block `(nodes, batch, c)` read per patch is `nodes` segments
+/// of width `c`, stride `batch * c`; a plain row-major matrix is one segment.
+#[derive(Clone, Copy)]
+pub struct Seg<'a> {
+    /// The values.
+    pub data: &'a [f32],
+    /// Segments per row.
+    pub segs: usize,
+    /// Features per segment (also the row stride inside a segment).
+    pub width: usize,
+    /// Distance between segments.
+    pub seg_stride: usize,
+}
+
+impl<'a> Seg<'a> {
+    /// A row-major matrix of `width` columns.
+    pub fn rows(data: &'a [f32], width: usize) -> Self {
+        Self { data, segs: 1, width, seg_stride: 0 }
+    }
+
+    /// `K` equal blocks of `rows x width` one after another.
+    pub fn blocks(data: &'a [f32], segs: usize, rows: usize, width: usize) -> Self {
+        Self { data, segs, width, seg_stride: rows * width }
+    }
+
+    /// Features per row.
+    pub fn features(&self) -> usize {
+        self.segs * self.width
+    }
+
+    fn check(&self, rows: usize) {
+        if rows > 0 && self.segs > 0 {
+            let need = (self.segs - 1) * self.seg_stride + rows * self.width;
+            assert!(self.data.len() >= need, "segmented operand: {} values, {need} needed", self.data.len());
+        }
+    }
+}
+
+/// `n` rounded up to whole vectors: the column count of packed right
+/// operands and of gradient accumulators.
+pub fn padded(n: usize) -> usize {
+    n.div_ceil(8) * 8
+}
+
+/// `out = act(bias + a * b)`: `a` is `rows x F` ([`Seg`], `F =
+/// a.features()`), `b` is `F x padded(n)` row-major with zeros beyond
+/// column `n`, `out` is `rows x n` row-major. `bias` (if any) has
+/// `padded(n)` values; `elu` applies ELU.
+#[allow(clippy::too_many_arguments)]
+pub fn dense(isa: Isa, a: Seg, rows: usize, b: &[f32], n: usize, out: &mut [f32], bias: Option<&[f32]>, elu: bool) {
+    let np = padded(n);
+    a.check(rows);
+    assert_eq!(b.len(), a.features() * np, "dense: right operand");
+    assert!(out.len() >= rows * n, "dense: output");
+    if let Some(bias) = bias {
+        assert_eq!(bias.len(), np, "dense: bias");
+    }
+    let bias = bias.map_or(std::ptr::null(), <[f32]>::as_ptr);
+    let out = out.as_mut_ptr();
+    dispatch!(isa, dense_avx2, (a: Seg, rows: usize, b: &[f32], n: usize, out: *mut f32, bias: *const f32, elu: bool), {
+        dense_impl::<S>(a, rows, b, n, out, bias, elu)
+    })
+}
+
+#[inline(always)]
+unsafe fn dense_impl<S: Simd>(a: Seg, rows: usize, b: &[f32], n: usize, out: *mut f32, bias: *const f32, elu: bool) {
+    let mut c0 = 0;
+    while c0 + 16 <= n {
+        dense_cols::<S, 2, 6>(a, rows, b, n, c0, 8, out, bias, elu);
+        c0 += 16;
+    }
+    if c0 < n {
+        let lanes = (n - c0).min(8);
+        dense_cols::<S, 1, 8>(a, rows, b, n, c0, lanes, out, bias, elu);
+        c0 += 8;
+    }
+    if c0 < n {
+        dense_cols::<S, 1, 8>(a, rows, b, n, c0, n - c0, out, bias, elu);
+    }
+}
+
+/// Columns `c0..c0 + 8 * NV` of [`dense`] (the last vector `lanes` wide),
+/// `R` rows at a time.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+unsafe fn dense_cols<S: Simd, const NV: usize, const R: usize>(
+    a: Seg,
+    rows: usize,
+    b: &[f32],
+    n: usize,
+    c0: usize,
+    lanes: usize,
+    out: *mut f32,
+    bias: *const f32,
+    elu: bool,
+) {
+    let mut r0 = 0;
+    while r0 + R <= rows {
+        dense_tile::<S, NV, R>(a, r0, b, n, c0, lanes, out, bias, elu);
+        r0 += R;
+    }
+    while r0 < rows {
+        dense_tile::<S, NV, 1>(a, r0, b, n, c0, lanes, out, bias, elu);
+        r0 += 1;
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+unsafe fn dense_tile<S: Simd, const NV: usize, const R: usize>(
+    a: Seg,
+    r0: usize,
+    b: &[f32],
+    n: usize,
+    c0: usize,
+    lanes: usize,
+    out: *mut f32,
+    bias: *const f32,
+    elu: bool,
+) {
+    let np = padded(n);
+    let mut acc = [[S::zero(); NV]; R];
+    if !bias.is_null() {
+        for v in 0..NV {
+            let bv = S::load(bias.add(c0 + 8 * v));
+            acc.iter_mut().for_each(|row| row[v] = bv);
+        }
+    }
+    let (w, ap, bp) = (a.width, a.data.as_ptr(), b.as_ptr());
+    for k in 0..a.segs {
+        let ak = ap.add(k * a.seg_stride + r0 * w);
+        let bk = bp.add(k * w * np + c0);
+        for j in 0..w {
+            let mut wv = [S::zero(); NV];
+            for (v, x) in wv.iter_mut().enumerate() {
+                *x = S::load(bk.add(j * np + 8 * v));
+            }
+            for (r, row) in acc.iter_mut().enumerate() {
+                let x = S::splat(*ak.add(r * w + j));
+                for (acc, &wv) in row.iter_mut().zip(&wv) {
+                    *acc = S::fma(x, wv, *acc);
+                }
+            }
+        }
+    }
+    for (r, row) in acc.iter().enumerate() {
+        let o = out.add((r0 + r) * n + c0);
+        for (v, &x) in row.iter().enumerate() {
+            let x = if elu { S::elu(x) } else { x };
+            if v + 1 == NV && lanes < 8 {
+                S::store_part(o.add(8 * v), x, lanes);
+            } else {
+                S::store(o.add(8 * v), x);
+            }
+        }
+    }
+}
+
+/// Rows of the left operand [`at_b`] walks per pass over its tiles, so a
+/// pass's rows of both operands stay in L1.
+const AT_B_ROWS: usize = 48;
+
+/// `c += a^T b`: `a` is `rows x F` ([`Seg`]), `b` is `rows x n` row-major,
+/// `c` is `F x padded(n)` (the columns beyond `n` stay as they are).
+/// Weight gradients: the reduction runs over the rows (nodes times patches).
+pub fn at_b(isa: Isa, a: Seg, rows: usize, b: &[f32], n: usize, c: &mut [f32]) {
+    a.check(rows);
+    assert!(b.len() >= rows * n, "at_b: right operand");
+    assert_eq!(c.len(), a.features() * padded(n), "at_b: accumulator");
+    let c = c.as_mut_ptr();
+    dispatch!(isa, at_b_avx2, (a: Seg, rows: usize, b: &[f32], n: usize, c: *mut f32), at_b_impl::<S>(a, rows, b, n, c))
+}
+
+#[inline(always)]
+unsafe fn at_b_impl<S: Simd>(a: Seg, rows: usize, b: &[f32], n: usize, c: *mut f32) {
+    let mut r0 = 0;
+    while r0 < rows {
+        let r1 = (r0 + AT_B_ROWS).min(rows);
+        for k in 0..a.segs {
+            let mut j = 0;
+            while j < a.width {
+                let f = match a.width - j {
+                    6.. => 6,
+                    4 | 5 => 4,
+                    2 | 3 => 2,
+                    _ => 1,
+                };
+                match f {
+                    6 => at_b_feats::<S, 6>(a, k, j, r0, r1, b, n, c),
+                    4 => at_b_feats::<S, 4>(a, k, j, r0, r1, b, n, c),
+                    2 => at_b_feats::<S, 2>(a, k, j, r0, r1, b, n, c),
+                    _ => at_b_feats::<S, 1>(a, k, j, r0, r1, b, n, c),
+                }
+                j += f;
+            }
+        }
+        r0 = r1;
+    }
+}
+
+/// Features `j..j + FT` of segment `k`, all columns, rows `r0..r1`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+unsafe fn at_b_feats<S: Simd, const FT: usize>(
+    a: Seg,
+    k: usize,
+    j: usize,
+    r0: usize,
+    r1: usize,
+    b: &[f32],
+    n: usize,
+    c: *mut f32,
+) {
+    let mut c0 = 0;
+    while c0 + 16 <= n {
+        at_b_tile::<S, FT, 2>(a, k, j, r0, r1, b, n, c0, 8, c);
+        c0 += 16;
+    }
+    while c0 < n {
+        at_b_tile::<S, FT, 1>(a, k, j, r0, r1, b, n, c0, (n - c0).min(8), c);
+        c0 += 8;
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+unsafe fn at_b_tile<S: Simd, const FT: usize, const NV: usize>(
+    a: Seg,
+    k: usize,
+    j: usize,
+    r0: usize,
+    r1: usize,
+    b: &[f32],
+    n: usize,
+    c0: usize,
+    lanes: usize,
+    c: *mut f32,
+) {
+    let np = padded(n);
+    let f0 = k * a.width + j;
+    let mut acc = [[S::zero(); NV]; FT];
+    for (f, row) in acc.iter_mut().enumerate() {
+        for (v, x) in row.iter_mut().enumerate() {
+            *x = S::load(c.add((f0 + f) * np + c0 + 8 * v));
+        }
+    }
+    let w = a.width;
+    let ap = a.data.as_ptr().add(k * a.seg_stride + j);
+    let bp = b.as_ptr().add(c0);
+    for r in r0..r1 {
+        let mut bv = [S::zero(); NV];
+        for (v, x) in bv.iter_mut().enumerate() {
+            let p = bp.add(r * n + 8 * v);
+            *x = if v + 1 == NV && lanes < 8 { S::load_part(p, lanes) } else { S::load(p) };
+        }
+        let ar = ap.add(r * w);
+        for (f, row) in acc.iter_mut().enumerate() {
+            let x = S::splat(*ar.add(f));
+            for (acc, &bv) in row.iter_mut().zip(&bv) {
+                *acc = S::fma(x, bv, *acc);
+            }
+        }
+    }
+    for (f, row) in acc.iter().enumerate() {
+        for (v, &x) in row.iter().enumerate() {
+            S::store(c.add((f0 + f) * np + c0 + 8 * v), x);
+        }
+    }
+}
+
+/// What a sparse product subtracts: nothing, another buffer, or the
+/// output's own previous values (the Chebyshev and Clenshaw recursions
+/// overwrite the term two steps back, which only its own row reads).
+#[derive(Clone, Copy)]
+pub enum Sub<'a> {
+    /// `out = scale * A x`.
+    None,
+    /// `out = scale * A x - sub`.
+    Other(&'a [f32]),
+    /// `out = scale * A x - out`.
+    InPlace,
+}
+
+/// `out_i = scale * sum_j A_ij x_j - sub_i` over node rows of `width`
+/// values (node-major blocks: every patch and channel of a node). Each row
+/// goes by chunks of 32 values, then 8, then a partial vector, each chunk
+/// in registers through all of the row's entries.
+pub fn spmm(isa: Isa, m: &Csr, x: &[f32], width: usize, out: &mut [f32], scale: f32, sub: Sub) {
+    assert!(x.len() >= m.cols() * width, "spmm: input");
+    assert!(out.len() >= m.rows() * width, "spmm: output");
+    let out = out.as_mut_ptr();
+    let sub = match sub {
+        Sub::None => std::ptr::null(),
+        Sub::Other(s) => {
+            assert!(s.len() >= m.rows() * width, "spmm: subtrahend");
+            s.as_ptr()
+        }
+        // Each chunk of a row reads its subtrahend before it stores.
+        Sub::InPlace => out as *const f32,
+    };
+    dispatch!(isa, spmm_avx2, (m: &Csr, x: &[f32], width: usize, out: *mut f32, scale: f32, sub: *const f32), {
+        spmm_impl::<S>(m, x, width, out, scale, sub)
+    })
+}
+
+#[inline(always)]
+unsafe fn spmm_impl<S: Simd>(m: &Csr, x: &[f32], width: usize, out: *mut f32, scale: f32, sub: *const f32) {
+    for i in 0..m.rows() {
+        let (cols, vals) = m.row_parts(i);
+        let o = out.add(i * width);
+        let s = if sub.is_null() { sub } else { sub.add(i * width) };
+        let mut j = 0;
+        while j + 32 <= width {
+            spmm_chunk::<S, 4>(cols, vals, x, width, j, 8, scale, s, o);
+            j += 32;
+        }
+        while j < width {
+            spmm_chunk::<S, 1>(cols, vals, x, width, j, (width - j).min(8), scale, s, o);
+            j += 8;
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+unsafe fn spmm_chunk<S: Simd, const NV: usize>(
+    cols: &[u32],
+    vals: &[f32],
+    x: &[f32],
+    width: usize,
+    j: usize,
+    lanes: usize,
+    scale: f32,
+    sub: *const f32,
+    o: *mut f32,
+) {
+    let part = |v: usize| v + 1 == NV && lanes < 8;
+    let mut acc = [S::zero(); NV];
+    if !sub.is_null() {
+        for (v, a) in acc.iter_mut().enumerate() {
+            let p = sub.add(j + 8 * v);
+            let s = if part(v) { S::load_part(p, lanes) } else { S::load(p) };
+            *a = S::mul(S::splat(-1.0), s);
+        }
+    }
+    let xp = x.as_ptr();
+    for (&c, &val) in cols.iter().zip(vals) {
+        let val = S::splat(scale * val);
+        let xr = xp.add(c as usize * width + j);
+        for (v, a) in acc.iter_mut().enumerate() {
+            let xv = if part(v) { S::load_part(xr.add(8 * v), lanes) } else { S::load(xr.add(8 * v)) };
+            *a = S::fma(val, xv, *a);
+        }
+    }
+    for (v, &a) in acc.iter().enumerate() {
+        if part(v) {
+            S::store_part(o.add(j + 8 * v), a, lanes);
+        } else {
+            S::store(o.add(j + 8 * v), a);
+        }
+    }
+}
+
+/// `v = act(v + bias)` over rows of `bias.len()` channels (`bias` may be
+/// empty: no bias).
+pub fn bias_act(isa: Isa, v: &mut [f32], channels: usize, bias: &[f32], elu: bool) {
+    assert!(bias.is_empty() || bias.len() == channels, "bias_act: bias");
+    assert_eq!(v.len() % channels.max(1), 0, "bias_act: whole rows");
+    dispatch!(isa, bias_act_avx2, (v: &mut [f32], channels: usize, bias: &[f32], elu: bool), {
+        bias_act_impl::<S>(v, channels, bias, elu)
+    })
+}
+
+#[inline(always)]
+unsafe fn bias_act_impl<S: Simd>(v: &mut [f32], channels: usize, bias: &[f32], elu: bool) {
+    if !bias.is_empty() {
+        for row in v.chunks_exact_mut(channels) {
+            row.iter_mut().zip(bias).for_each(|(x, b)| *x += b);
+        }
+    }
+    if elu {
+        let (p, len) = (v.as_mut_ptr(), v.len());
+        let mut i = 0;
+        while i < len {
+            let lanes = (len - i).min(8);
+            if lanes == 8 {
+                S::store(p.add(i), S::elu(S::load(p.add(i))));
+            } else {
+                S::store_part(p.add(i), S::elu(S::load_part(p.add(i), lanes)), lanes);
+            }
+            i += 8;
+        }
+    }
+}
+
+/// `d = d * elu'(z)` from the ELU's output `h = elu(z)`, in place.
+pub fn elu_grad(isa: Isa, d: &mut [f32], h: &[f32]) {
+    assert!(h.len() >= d.len(), "elu_grad: outputs");
+    dispatch!(isa, elu_grad_avx2, (d: &mut [f32], h: &[f32]), elu_grad_impl::<S>(d, h))
+}
+
+#[inline(always)]
+unsafe fn elu_grad_impl<S: Simd>(d: &mut [f32], h: &[f32]) {
+    let (dp, hp, len) = (d.as_mut_ptr(), h.as_ptr(), d.len());
+    let mut i = 0;
+    while i < len {
+        let lanes = (len - i).min(8);
+        if lanes == 8 {
+            S::store(dp.add(i), S::elu_grad(S::load(dp.add(i)), S::load(hp.add(i))));
+        } else {
+            let g = S::elu_grad(S::load_part(dp.add(i), lanes), S::load_part(hp.add(i), lanes));
+            S::store_part(dp.add(i), g, lanes);
+        }
+        i += 8;
+    }
+}
+
+/// `sums[c] += sum over rows of v[row * channels + c]`: bias gradients.
+pub fn col_sums(isa: Isa, v: &[f32], channels: usize, sums: &mut [f32]) {
+    assert_eq!(sums.len(), channels, "col_sums: sums");
+    assert_eq!(v.len() % channels.max(1), 0, "col_sums: whole rows");
+    dispatch!(isa, col_sums_avx2, (v: &[f32], channels: usize, sums: &mut [f32]), {
+        col_sums_impl::<S>(v, channels, sums)
+    })
+}
+
+#[inline(always)]
+unsafe fn col_sums_impl<S: Simd>(v: &[f32], channels: usize, sums: &mut [f32]) {
+    // Plain loops: compiled inside the AVX2 function, LLVM vectorises them.
+    for row in v.chunks_exact(channels) {
+        sums.iter_mut().zip(row).for_each(|(s, x)| *s += x);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn values(n: usize, seed: usize) -> Vec<f32> {
+        (0..n).map(|i| (((i * 37 + seed * 101) % 211) as f32 / 105.0 - 1.0) * 0.9).collect()
+    }
+
+    fn isas() -> Vec<Isa> {
+        let mut v = vec![Isa::portable()];
+        if Isa::detect().is_avx2() {
+            v.push(Isa::detect());
+        }
+        v
+    }
+
+    fn close(got: &[f32], want: &[f32], tol: f32, what: &str) {
+        assert_eq!(got.len(), want.len(), "{what}: lengths");
+        for (i, (a, b)) in got.iter().zip(want).enumerate() {
+            assert!((a - b).abs() <= tol * (1.0 + b.abs()), "{what}[{i}]: {a} vs {b}");
+        }
+    }
+
+    /// Reference: element (r, f) of a segmented operand.
+    fn seg_at(a: &Seg, r: usize, f: usize) -> f32 {
+        let (k, j) = (f / a.width, f % a.width);
+        a.data[k * a.seg_stride + r * a.width + j]
+    }
+
+    #[test]
+    fn dense_matches_a_reference_for_every_column_count() {
+        for isa in isas() {
+            for (segs, width, rows, n) in [(6, 3, 37, 16), (3, 5, 13, 3), (2, 16, 20, 32), (1, 7, 9, 18), (4, 2, 7, 41)]
+            {
+                let data = values(segs * rows * width + 5, 1);
+                let a = Seg { data: &data, segs, width, seg_stride: rows * width + 1 };
+                let f = segs * width;
+                let np = padded(n);
+                let mut b = values(f * np, 2);
+                b.iter_mut().enumerate().filter(|(i, _)| i % np >= n).for_each(|(_, x)| *x = 0.0);
+                let bias = values(np, 3);
+                for elu in [false, true] {
+                    let mut out = vec![f32::NAN; rows * n + 3];
+                    dense(isa, a, rows, &b, n, &mut out, Some(&bias), elu);
+                    let want: Vec<f32> = (0..rows * n)
+                        .map(|i| {
+                            let (r, c) = (i / n, i % n);
+                            let z = bias[c] + (0..f).map(|f| seg_at(&a, r, f) * b[f * np + c]).sum::<f32>();
+                            if elu && z <= 0.0 {
+                                (z as f64).exp_m1() as f32
+                            } else {
+                                z
+                            }
+                        })
+                        .collect();
+                    close(&out[..rows * n], &want, 1e-5, "dense");
+                    assert!(out[rows * n..].iter().all(|x| x.is_nan()), "dense wrote past its output");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn at_b_matches_a_reference() {
+        for isa in isas() {
+            for (segs, width, rows, n) in [(6, 3, 100, 16), (2, 16, 77, 32), (1, 13, 5, 3), (3, 7, 60, 21)] {
+                let data = values(segs * rows * width, 4);
+                let a = Seg::blocks(&data, segs, rows, width);
+                let b = values(rows * n, 5);
+                let np = padded(n);
+                let start = values(a.features() * np, 6);
+                let mut c = start.clone();
+                at_b(isa, a, rows, &b, n, &mut c);
+                for f in 0..a.features() {
+                    for col in 0..np {
+                        let add =
+                            if col < n { (0..rows).map(|r| seg_at(&a, r, f) * b[r * n + col]).sum() } else { 0.0 };
+                        let want = start[f * np + col] + add;
+                        let got = c[f * np + col];
+                        assert!((got - want).abs() <= 1e-4 * (1.0 + want.abs()), "c[{f},{col}] {got} vs {want}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn spmm_matches_the_dense_product_and_subtracts_in_place() {
+        let m = super::super::graph::cheb_laplacian(6);
+        let d = m.to_dense();
+        for isa in isas() {
+            for width in [3, 8, 45, 64, 70] {
+                let x = values(m.cols() * width, 7);
+                let s = values(m.rows() * width, 8);
+                let want: Vec<f32> = (0..m.rows() * width)
+                    .map(|i| {
+                        let (r, c) = (i / width, i % width);
+                        2.0 * (0..m.cols()).map(|j| d[r][j] * x[j * width + c]).sum::<f32>() - s[i]
+                    })
+                    .collect();
+                let mut out = vec![0f32; m.rows() * width];
+                spmm(isa, &m, &x, width, &mut out, 2.0, Sub::Other(&s));
+                close(&out, &want, 1e-5, "spmm");
+                let mut inplace = s.clone();
+                spmm(isa, &m, &x, width, &mut inplace, 2.0, Sub::InPlace);
+                close(&inplace, &want, 1e-5, "spmm in place");
+            }
+        }
+    }
+
+    #[test]
+    fn portable_and_avx2_kernels_agree() {
+        let (avx, port) = (Isa::detect(), Isa::portable());
+        if !avx.is_avx2() {
+            return;
+        }
+        let (rows, n) = (300, 24);
+        let data = values(6 * rows * 16, 9);
+        let a = Seg::blocks(&data, 6, rows, 16);
+        let b = values(96 * n, 10);
+        let bias = values(n, 11);
+        let (mut o1, mut o2) = (vec![0f32; rows * n], vec![0f32; rows * n]);
+        dense(avx, a, rows, &b, n, &mut o1, Some(&bias), true);
+        dense(port, a, rows, &b, n, &mut o2, Some(&bias), true);
+        close(&o1, &o2, 1e-5, "dense avx2 vs portable");
+        let (mut h1, mut h2) = (o1.clone(), o1.clone());
+        bias_act(avx, &mut h1, n, &bias, true);
+        bias_act(port, &mut h2, n, &bias, true);
+        close(&h1, &h2, 1e-6, "bias_act");
+        let (mut g1, mut g2) = (o2.clone(), o2.clone());
+        elu_grad(avx, &mut g1, &h1);
+        elu_grad(port, &mut g2, &h1);
+        assert_eq!(g1, g2, "elu_grad");
+        let (mut s1, mut s2) = (vec![0f32; n], vec![0f32; n]);
+        col_sums(avx, &o1, n, &mut s1);
+        col_sums(port, &o1, n, &mut s2);
+        assert_eq!(s1, s2, "col_sums");
+    }
+}
