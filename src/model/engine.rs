@@ -33,7 +33,7 @@
 //! the blocks are summed in block order after the parallel part, so a
 //! step's result is the same bit for bit for any number of threads.
 
-use super::kernels::{self, padded, Isa, Seg, Sub};
+use super::kernels::{self, padded, Extra, Isa, Seg, Sub};
 use super::profile::{timed, Kind};
 use super::sparse::Csr;
 use super::train::PatchData;
@@ -171,8 +171,8 @@ impl Plan {
 /// A convolution's weights packed for the kernels (rows of `padded`
 /// columns, zeros in the padding).
 struct ConvWeights {
-    /// Input side: `W`, `(K * cin) x cout`. Output side: `[W_0 .. W_{K-1}]`
-    /// side by side, `cin x (K * cout)`.
+    /// Input side: `W`, `(K * cin) x cout`. Output side: the `W_k`,
+    /// `cin x cout` each, one after another.
     fwd: Vec<f32>,
     /// Input side: `W_k^T` for each `k`, `cout x cin` each. Output side:
     /// the `W_k^T` stacked, `(K * cout) x cin`.
@@ -227,7 +227,7 @@ impl Weights {
                     (fwd, bwd)
                 }
                 Side::Output => {
-                    let fwd = pack(cin, k * cout, |i, col| at(col / cout, i, col % cout));
+                    let fwd = (0..k).flat_map(|kk| pack(cin, cout, |i, o| at(kk, i, o))).collect();
                     let bwd = pack(k * cout, cin, |row, i| at(row / cout, i, row % cout));
                     (fwd, bwd)
                 }
@@ -277,10 +277,9 @@ struct Work {
     d0: Vec<f32>,
     /// Output-side products `Y` (forward).
     y: Vec<f32>,
-    /// Terms of the backward (`dT_k` or `G_k`) and two recursion buffers.
+    /// Terms of the backward (`dT_k` or `G_k`) and a recursion buffer.
     d: Vec<f32>,
-    t1: Vec<f32>,
-    t2: Vec<f32>,
+    t: Vec<f32>,
     /// Gradients flowing back, ping-pong.
     ga: Vec<f32>,
     gb: Vec<f32>,
@@ -298,42 +297,6 @@ fn grow(v: &mut Vec<f32>, len: usize) -> &mut [f32] {
     &mut v[..len]
 }
 
-/// The `K` terms a Clenshaw sum adds: term `k` of row `r` (a node and
-/// patch) starts at `k * k_stride + r * row_stride` and has `c` values.
-#[derive(Clone, Copy)]
-struct Terms<'a> {
-    data: &'a [f32],
-    k_stride: usize,
-    row_stride: usize,
-    c: usize,
-}
-
-impl Terms<'_> {
-    /// `out = u_k` (`out`: rows x c).
-    fn copy(&self, k: usize, out: &mut [f32]) {
-        self.apply(k, out, |o, u| *o = u)
-    }
-
-    /// `out += u_k`.
-    fn add(&self, k: usize, out: &mut [f32]) {
-        self.apply(k, out, |o, u| *o += u)
-    }
-
-    #[inline(always)]
-    fn apply(&self, k: usize, out: &mut [f32], f: impl Fn(&mut f32, f32)) {
-        let base = &self.data[k * self.k_stride..];
-        if self.row_stride == self.c {
-            out.iter_mut().zip(base).for_each(|(o, &u)| f(o, u));
-        } else {
-            // Element by element: `copy_from_slice` of three values is a
-            // call to memcpy.
-            for (o, u) in out.chunks_exact_mut(self.c).zip(base.chunks(self.row_stride)) {
-                o.iter_mut().zip(u).for_each(|(o, &u)| f(o, u));
-            }
-        }
-    }
-}
-
 /// Fills blocks `1..k` of `basis` (block 0 holds `x`, each block `len`
 /// values of node rows `width` wide) with `T_k(L^) x`.
 fn basis(isa: Isa, lap: &Csr, basis: &mut [f32], k: usize, len: usize, width: usize) {
@@ -341,56 +304,48 @@ fn basis(isa: Isa, lap: &Csr, basis: &mut [f32], k: usize, len: usize, width: us
         let (done, rest) = basis.split_at_mut(kk * len);
         let prev = &done[(kk - 1) * len..];
         let (scale, sub) = if kk == 1 { (1.0, Sub::None) } else { (2.0, Sub::Other(&done[(kk - 2) * len..])) };
-        kernels::spmm(isa, lap, prev, width, &mut rest[..len], scale, sub);
+        kernels::spmm(isa, lap, prev, width, &mut rest[..len], scale, Extra { sub, ..Extra::NONE });
     }
 }
 
-/// `out = sum_k T_k(L^) u_k` by Clenshaw's recurrence: `b_k = u_k + 2 L^
-/// b_{k+1} - b_{k+2}`, `out = u_0 + L^ b_1 - b_2`; node rows of
-/// `width = patches * u.c` values.
+/// `out = act(sum_k T_k(L^) u_k)` by Clenshaw's recurrence, `b_k = u_k +
+/// 2 L^ b_{k+1} - b_{k+2}`, `out = u_0 + L^ b_1 - b_2`, for `u` the `k`
+/// terms as blocks of `len` values (node rows `width` wide) one after
+/// another. The last term's block is overwritten (it serves as one of the
+/// two recursion buffers, `t` as the other). `elu` needs `k > 1`.
 #[allow(clippy::too_many_arguments)]
-fn clenshaw(
-    isa: Isa,
-    lap: &Csr,
-    u: Terms,
-    k: usize,
-    width: usize,
-    out: &mut [f32],
-    t1: &mut Vec<f32>,
-    t2: &mut Vec<f32>,
-) {
+fn clenshaw(isa: Isa, lap: &Csr, u: &mut [f32], k: usize, width: usize, out: &mut [f32], t: &mut Vec<f32>, elu: bool) {
     let len = lap.rows() * width;
     let out = &mut out[..len];
+    let last = Extra { elu, ..Extra::NONE };
     if k == 1 {
-        u.copy(0, out);
+        // Only the input side's backward gets here (the output side needs K > 1).
+        assert!(!elu, "clenshaw: an ELU needs a sparse product to ride on");
+        out.copy_from_slice(&u[..len]);
         return;
     }
-    let (older, newer) = (grow(t1, len), grow(t2, len));
-    u.copy(k - 1, older);
+    let (terms, older) = u[..k * len].split_at_mut((k - 1) * len);
     if k == 2 {
-        kernels::spmm(isa, lap, older, width, out, 1.0, Sub::None);
-        u.add(0, out);
+        kernels::spmm(isa, lap, older, width, out, 1.0, Extra { add: &terms[..len], ..last });
         return;
     }
-    kernels::spmm(isa, lap, older, width, newer, 2.0, Sub::None);
-    u.add(k - 2, newer);
+    let newer = grow(t, len);
+    let term = |kk: usize| &terms[kk * len..(kk + 1) * len];
+    kernels::spmm(isa, lap, older, width, newer, 2.0, Extra { add: term(k - 2), ..Extra::NONE });
     let (mut newer, mut older) = (newer, older);
     for kk in (1..k - 2).rev() {
         // b_kk over b_{kk+2}: each row reads only its own old value.
-        kernels::spmm(isa, lap, newer, width, older, 2.0, Sub::InPlace);
-        u.add(kk, older);
+        kernels::spmm(isa, lap, newer, width, older, 2.0, Extra { sub: Sub::InPlace, add: term(kk), elu: false });
         std::mem::swap(&mut newer, &mut older);
     }
-    kernels::spmm(isa, lap, newer, width, out, 1.0, Sub::Other(older));
-    u.add(0, out);
+    kernels::spmm(isa, lap, newer, width, out, 1.0, Extra { sub: Sub::Other(older), add: term(0), elu });
 }
 
 /// Scratch a convolution borrows from [`Work`].
 struct Scratch<'a> {
     y: &'a mut Vec<f32>,
     d: &'a mut Vec<f32>,
-    t1: &'a mut Vec<f32>,
-    t2: &'a mut Vec<f32>,
+    t: &'a mut Vec<f32>,
 }
 
 /// Forward of one convolution on `b` patches: `x` holds the input (block 0
@@ -407,13 +362,18 @@ fn conv_forward(isa: Isa, c: &ConvPlan, w: &ConvWeights, b: usize, x: &mut [f32]
             timed(Kind::Dense, || kernels::dense(isa, t, rows, &w.fwd, c.cout, out, Some(&w.bias), c.elu));
         }
         Side::Output => {
-            let kc = c.k * c.cout;
-            let y = grow(s.y, rows * kc);
+            // Y_k = x W_k as K blocks (the bias rides on Y_0), then Clenshaw.
+            let len = rows * c.cout;
+            let y = grow(s.y, c.k * len);
             let xs = Seg::rows(&x[..rows * c.cin], c.cin);
-            timed(Kind::Dense, || kernels::dense(isa, xs, rows, &w.fwd, kc, y, None, false));
-            let u = Terms { data: y, k_stride: c.cout, row_stride: kc, c: c.cout };
-            timed(Kind::Laplacian, || clenshaw(isa, &c.lap, u, c.k, b * c.cout, out, s.t1, s.t2));
-            kernels::bias_act(isa, out, c.cout, &w.bias[..c.cout], c.elu);
+            let wl = c.cin * padded(c.cout);
+            timed(Kind::Dense, || {
+                for (kk, yk) in y.chunks_exact_mut(len).enumerate() {
+                    let bias = if kk == 0 { Some(&w.bias[..]) } else { None };
+                    kernels::dense(isa, xs, rows, &w.fwd[kk * wl..(kk + 1) * wl], c.cout, yk, bias, false);
+                }
+            });
+            timed(Kind::Laplacian, || clenshaw(isa, &c.lap, y, c.k, b * c.cout, out, s.t, c.elu));
         }
     }
 }
@@ -451,8 +411,7 @@ fn conv_backward(
                     kernels::dense(isa, Seg::rows(g, c.cout), rows, wk, c.cin, dk, None, false);
                 }
             });
-            let u = Terms { data: d, k_stride: len, row_stride: c.cin, c: c.cin };
-            timed(Kind::Laplacian, || clenshaw(isa, &c.lap, u, c.k, b * c.cin, dx, s.t1, s.t2));
+            timed(Kind::Laplacian, || clenshaw(isa, &c.lap, d, c.k, b * c.cin, dx, s.t, false));
         }
         Side::Output => {
             let len = rows * c.cout;
@@ -499,7 +458,7 @@ fn forward_block(cx: Ctx, idx: &[usize], wk: &mut Work) {
     let (cin0, c2, latent) = (plan.cin0, plan.c2, plan.latent);
     let c1 = plan.conv[0].cout;
     let feats = n2 * c2;
-    let Work { x, h, pred, wnode, p2, z, lin, d0, y, d, t1, t2, .. } = wk;
+    let Work { x, h, pred, wnode, p2, z, lin, d0, y, d, t, .. } = wk;
     for (i, c) in plan.conv.iter().enumerate() {
         grow(&mut x[i], c.input_len(b));
     }
@@ -517,7 +476,7 @@ fn forward_block(cx: Ctx, idx: &[usize], wk: &mut Work) {
     }
     macro_rules! scratch {
         () => {
-            Scratch { y: &mut *y, d: &mut *d, t1: &mut *t1, t2: &mut *t2 }
+            Scratch { y: &mut *y, d: &mut *d, t: &mut *t }
         };
     }
     let [m_pool1, m_pool2, m_unpool2, m_unpool1] = &plan.maps;
@@ -525,11 +484,11 @@ fn forward_block(cx: Ctx, idx: &[usize], wk: &mut Work) {
     let [w0, w1, w2, w3, w4] = &w.conv;
     let h0 = grow(h0, n0 * b * c1);
     conv_forward(isa, cv0, w0, b, x0, scratch!(), h0);
-    timed(Kind::Pool, || kernels::spmm(isa, m_pool1, h0, b * c1, x1, 1.0, Sub::None));
+    timed(Kind::Pool, || kernels::spmm(isa, m_pool1, h0, b * c1, x1, 1.0, Extra::NONE));
     let h1 = grow(h1, n1 * b * c2);
     conv_forward(isa, cv1, w1, b, x1, scratch!(), h1);
     let p2 = grow(p2, n2 * b * c2);
-    timed(Kind::Pool, || kernels::spmm(isa, m_pool2, h1, b * c2, p2, 1.0, Sub::None));
+    timed(Kind::Pool, || kernels::spmm(isa, m_pool2, h1, b * c2, p2, 1.0, Extra::NONE));
     let (z, lin, d0) = (grow(z, b * latent), grow(lin, b * feats), grow(d0, feats * b));
     timed(Kind::Dense, || {
         let pooled = Seg { data: p2, segs: n2, width: c2, seg_stride: b * c2 };
@@ -537,10 +496,10 @@ fn forward_block(cx: Ctx, idx: &[usize], wk: &mut Work) {
         kernels::dense(isa, Seg::rows(z, latent), b, &w.dec_fwd, feats, lin, Some(&w.dec_bias), false);
     });
     to_node_major(lin, n2, b, c2, d0);
-    timed(Kind::Pool, || kernels::spmm(isa, m_unpool2, d0, b * c2, x2, 1.0, Sub::None));
+    timed(Kind::Pool, || kernels::spmm(isa, m_unpool2, d0, b * c2, x2, 1.0, Extra::NONE));
     let h2 = grow(h2, n1 * b * c2);
     conv_forward(isa, cv2, w2, b, x2, scratch!(), h2);
-    timed(Kind::Pool, || kernels::spmm(isa, m_unpool1, h2, b * c2, x3, 1.0, Sub::None));
+    timed(Kind::Pool, || kernels::spmm(isa, m_unpool1, h2, b * c2, x3, 1.0, Extra::NONE));
     conv_forward(isa, cv3, w3, b, x3, scratch!(), x4);
     let pred = grow(pred, n0 * b * cin0);
     conv_forward(isa, cv4, w4, b, x4, scratch!(), pred);
@@ -590,12 +549,12 @@ fn backward_block(isa: Isa, plan: &Plan, w: &Weights, b: usize, wk: &mut Work, g
     let c1 = plan.conv[0].cout;
     let feats = n2 * c2;
     let gmax = plan.conv.iter().map(|c| c.nodes() * c.cin.max(c.cout)).max().unwrap_or(0).max(feats) * b;
-    let Work { x, h, p2, z, d0: _, y, d, t1, t2, ga, gb, dz, .. } = wk;
+    let Work { x, h, p2, z, y, d, t, ga, gb, dz, .. } = wk;
     let (ga, gb) = (grow(ga, gmax), grow(gb, gmax));
     let dz = grow(dz, b * latent);
     macro_rules! scratch {
         () => {
-            Scratch { y: &mut *y, d: &mut *d, t1: &mut *t1, t2: &mut *t2 }
+            Scratch { y: &mut *y, d: &mut *d, t: &mut *t }
         };
     }
     let [x0, x1, x2, x3, x4] = x;
@@ -610,11 +569,11 @@ fn backward_block(isa: Isa, plan: &Plan, w: &Weights, b: usize, wk: &mut Work, g
     kernels::elu_grad(isa, &mut gb[..n0 * b * c1], x4);
     let (dw, db) = plan.conv_grads(grads, 3);
     conv_backward(isa, cv3, w3, b, x3, gb, scratch!(), Some(ga), dw, db);
-    timed(Kind::Pool, || kernels::spmm(isa, m_unpool1, ga, b * c2, gb, 1.0, Sub::None));
+    timed(Kind::Pool, || kernels::spmm(isa, m_unpool1, ga, b * c2, gb, 1.0, Extra::NONE));
     kernels::elu_grad(isa, &mut gb[..n1 * b * c2], h2);
     let (dw, db) = plan.conv_grads(grads, 2);
     conv_backward(isa, cv2, w2, b, x2, gb, scratch!(), Some(ga), dw, db);
-    timed(Kind::Pool, || kernels::spmm(isa, m_unpool2, ga, b * c2, gb, 1.0, Sub::None));
+    timed(Kind::Pool, || kernels::spmm(isa, m_unpool2, ga, b * c2, gb, 1.0, Extra::NONE));
     // gb: the gradient of the decoder's linear output, node-major.
     {
         let dy = Seg { data: &gb[..n2 * b * c2], segs: n2, width: c2, seg_stride: b * c2 };
@@ -637,11 +596,11 @@ fn backward_block(isa: Isa, plan: &Plan, w: &Weights, b: usize, wk: &mut Work, g
         });
         to_node_major(&ga[..b * feats], n2, b, c2, gb);
     }
-    timed(Kind::Pool, || kernels::spmm(isa, m_pool2, gb, b * c2, ga, 1.0, Sub::None));
+    timed(Kind::Pool, || kernels::spmm(isa, m_pool2, gb, b * c2, ga, 1.0, Extra::NONE));
     kernels::elu_grad(isa, &mut ga[..n1 * b * c2], h1);
     let (dw, db) = plan.conv_grads(grads, 1);
     conv_backward(isa, cv1, w1, b, x1, ga, scratch!(), Some(gb), dw, db);
-    timed(Kind::Pool, || kernels::spmm(isa, m_pool1, gb, b * c1, ga, 1.0, Sub::None));
+    timed(Kind::Pool, || kernels::spmm(isa, m_pool1, gb, b * c1, ga, 1.0, Extra::NONE));
     kernels::elu_grad(isa, &mut ga[..n0 * b * c1], h0);
     let (dw, db) = plan.conv_grads(grads, 0);
     conv_backward(isa, cv0, w0, b, x0, ga, scratch!(), None, dw, db);
@@ -929,5 +888,48 @@ mod tests {
         let mut e = Engine::new(&model, 1).unwrap();
         assert!(e.train_step(&model, &other, &[0]).is_err());
         assert!(e.loss(&model, &other).is_err());
+    }
+}
+
+#[cfg(test)]
+mod speed {
+    use super::*;
+    use crate::model::{ModelConfig, Params};
+    use candle_nn::VarMap;
+
+    /// `cargo test --release --lib engine::speed -- --ignored --nocapture`:
+    /// the fastest of many training steps and forward passes on 128 random
+    /// patches (8 blocks), on `COSMA_THREADS` threads (1), so builds can be
+    /// compared on a noisy machine.
+    #[test]
+    #[ignore]
+    fn step_times() {
+        let cfg = ModelConfig::default();
+        let vm = VarMap::new();
+        let model = Cosma::new(cfg, &mut Params::new(&vm, 5, &Device::Cpu), 1).unwrap();
+        let nodes = model.input_nodes();
+        let n = 8 * BLOCK;
+        let inputs: Vec<f32> = (0..n * nodes * 3).map(|i| ((i * 37 % 101) as f32 / 50.0 - 1.0) * 0.5).collect();
+        let weights = vec![1.0; n * nodes];
+        let data = PatchData::from_parts(nodes, inputs, weights);
+        let idx: Vec<usize> = (0..n).collect();
+        let threads = std::env::var("COSMA_THREADS").ok().and_then(|t| t.parse().ok()).unwrap_or(1);
+        let mut e = Engine::new(&model, threads).unwrap();
+        let best = |f: &mut dyn FnMut()| {
+            (0..40)
+                .map(|_| {
+                    let t = std::time::Instant::now();
+                    f();
+                    t.elapsed().as_secs_f64()
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        let train = best(&mut || {
+            e.train_step(&model, &data, &idx).unwrap();
+        });
+        let fwd = best(&mut || {
+            e.loss(&model, &data).unwrap();
+        });
+        eprintln!("per patch: training step {:.1} us, forward {:.1} us", train * 1e6 / n as f64, fwd * 1e6 / n as f64);
     }
 }

@@ -69,6 +69,7 @@ trait Simd {
     unsafe fn store_part(p: *mut f32, v: Self::V, n: usize);
     /// `a * b + c`.
     unsafe fn fma(a: Self::V, b: Self::V, c: Self::V) -> Self::V;
+    unsafe fn add(a: Self::V, b: Self::V) -> Self::V;
     unsafe fn mul(a: Self::V, b: Self::V) -> Self::V;
     /// ELU with alpha 1 ([`super::infer::elu_fast`]).
     unsafe fn elu(v: Self::V) -> Self::V;
@@ -111,6 +112,10 @@ impl Simd for Portable {
     #[inline(always)]
     unsafe fn fma(a: Self::V, b: Self::V, c: Self::V) -> Self::V {
         std::array::from_fn(|i| a[i] * b[i] + c[i])
+    }
+    #[inline(always)]
+    unsafe fn add(a: Self::V, b: Self::V) -> Self::V {
+        std::array::from_fn(|i| a[i] + b[i])
     }
     #[inline(always)]
     unsafe fn mul(a: Self::V, b: Self::V) -> Self::V {
@@ -170,6 +175,10 @@ mod avx2 {
         #[inline(always)]
         unsafe fn fma(a: __m256, b: __m256, c: __m256) -> __m256 {
             _mm256_fmadd_ps(a, b, c)
+        }
+        #[inline(always)]
+        unsafe fn add(a: __m256, b: __m256) -> __m256 {
+            _mm256_add_ps(a, b)
         }
         #[inline(always)]
         unsafe fn mul(a: __m256, b: __m256) -> __m256 {
@@ -390,51 +399,55 @@ pub fn at_b(isa: Isa, a: Seg, rows: usize, b: &[f32], n: usize, c: &mut [f32]) {
 
 #[inline(always)]
 unsafe fn at_b_impl<S: Simd>(a: Seg, rows: usize, b: &[f32], n: usize, c: *mut f32) {
+    // Tiles of features may straddle segments (three-channel bases have
+    // segments of 3 features): each feature of a tile has its own offset.
+    let feats = a.features();
     let mut r0 = 0;
     while r0 < rows {
         let r1 = (r0 + AT_B_ROWS).min(rows);
-        for k in 0..a.segs {
-            let mut j = 0;
-            while j < a.width {
-                let f = match a.width - j {
-                    6.. => 6,
-                    4 | 5 => 4,
-                    2 | 3 => 2,
-                    _ => 1,
-                };
-                match f {
-                    6 => at_b_feats::<S, 6>(a, k, j, r0, r1, b, n, c),
-                    4 => at_b_feats::<S, 4>(a, k, j, r0, r1, b, n, c),
-                    2 => at_b_feats::<S, 2>(a, k, j, r0, r1, b, n, c),
-                    _ => at_b_feats::<S, 1>(a, k, j, r0, r1, b, n, c),
-                }
-                j += f;
+        let mut f0 = 0;
+        while f0 < feats {
+            let ft = match feats - f0 {
+                6.. => 6,
+                4 | 5 => 4,
+                2 | 3 => 2,
+                _ => 1,
+            };
+            match ft {
+                6 => at_b_feats::<S, 6>(a, f0, r0, r1, b, n, c),
+                4 => at_b_feats::<S, 4>(a, f0, r0, r1, b, n, c),
+                2 => at_b_feats::<S, 2>(a, f0, r0, r1, b, n, c),
+                _ => at_b_feats::<S, 1>(a, f0, r0, r1, b, n, c),
             }
+            f0 += ft;
         }
         r0 = r1;
     }
 }
 
-/// Features `j..j + FT` of segment `k`, all columns, rows `r0..r1`.
+/// Features `f0..f0 + FT`, all columns, rows `r0..r1`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 unsafe fn at_b_feats<S: Simd, const FT: usize>(
     a: Seg,
-    k: usize,
-    j: usize,
+    f0: usize,
     r0: usize,
     r1: usize,
     b: &[f32],
     n: usize,
     c: *mut f32,
 ) {
+    let off: [usize; FT] = std::array::from_fn(|f| {
+        let (k, j) = ((f0 + f) / a.width, (f0 + f) % a.width);
+        k * a.seg_stride + j
+    });
     let mut c0 = 0;
     while c0 + 16 <= n {
-        at_b_tile::<S, FT, 2>(a, k, j, r0, r1, b, n, c0, 8, c);
+        at_b_tile::<S, FT, 2>(a, &off, f0, r0, r1, b, n, c0, 8, c);
         c0 += 16;
     }
     while c0 < n {
-        at_b_tile::<S, FT, 1>(a, k, j, r0, r1, b, n, c0, (n - c0).min(8), c);
+        at_b_tile::<S, FT, 1>(a, &off, f0, r0, r1, b, n, c0, (n - c0).min(8), c);
         c0 += 8;
     }
 }
@@ -443,8 +456,8 @@ unsafe fn at_b_feats<S: Simd, const FT: usize>(
 #[inline(always)]
 unsafe fn at_b_tile<S: Simd, const FT: usize, const NV: usize>(
     a: Seg,
-    k: usize,
-    j: usize,
+    off: &[usize; FT],
+    f0: usize,
     r0: usize,
     r1: usize,
     b: &[f32],
@@ -454,7 +467,6 @@ unsafe fn at_b_tile<S: Simd, const FT: usize, const NV: usize>(
     c: *mut f32,
 ) {
     let np = padded(n);
-    let f0 = k * a.width + j;
     let mut acc = [[S::zero(); NV]; FT];
     for (f, row) in acc.iter_mut().enumerate() {
         for (v, x) in row.iter_mut().enumerate() {
@@ -462,7 +474,7 @@ unsafe fn at_b_tile<S: Simd, const FT: usize, const NV: usize>(
         }
     }
     let w = a.width;
-    let ap = a.data.as_ptr().add(k * a.seg_stride + j);
+    let ap: [*const f32; FT] = off.map(|o| a.data.as_ptr().add(o));
     let bp = b.as_ptr().add(c0);
     for r in r0..r1 {
         let mut bv = [S::zero(); NV];
@@ -470,9 +482,8 @@ unsafe fn at_b_tile<S: Simd, const FT: usize, const NV: usize>(
             let p = bp.add(r * n + 8 * v);
             *x = if v + 1 == NV && lanes < 8 { S::load_part(p, lanes) } else { S::load(p) };
         }
-        let ar = ap.add(r * w);
-        for (f, row) in acc.iter_mut().enumerate() {
-            let x = S::splat(*ar.add(f));
+        for (row, &p) in acc.iter_mut().zip(&ap) {
+            let x = S::splat(*p.add(r * w));
             for (acc, &bv) in row.iter_mut().zip(&bv) {
                 *acc = S::fma(x, bv, *acc);
             }
@@ -498,41 +509,80 @@ pub enum Sub<'a> {
     InPlace,
 }
 
-/// `out_i = scale * sum_j A_ij x_j - sub_i` over node rows of `width`
-/// values (node-major blocks: every patch and channel of a node). Each row
-/// goes by chunks of 32 values, then 8, then a partial vector, each chunk
-/// in registers through all of the row's entries.
-pub fn spmm(isa: Isa, m: &Csr, x: &[f32], width: usize, out: &mut [f32], scale: f32, sub: Sub) {
+/// The optional parts of a sparse product [`spmm`]: `out = act(scale * A x
+/// - sub + add)`, `add` laid out like `out` (the Clenshaw recursion adds a
+/// term per step; fusing it saves a pass over the rows).
+#[derive(Clone, Copy)]
+pub struct Extra<'a> {
+    /// What is subtracted.
+    pub sub: Sub<'a>,
+    /// What is added (empty: nothing).
+    pub add: &'a [f32],
+    /// ELU on the result.
+    pub elu: bool,
+}
+
+impl Extra<'_> {
+    /// Nothing but the product.
+    pub const NONE: Extra<'static> = Extra { sub: Sub::None, add: &[], elu: false };
+}
+
+/// `out_i = act(scale * sum_j A_ij x_j - sub_i + add_i)` over node rows of
+/// `width` values (node-major blocks: every patch and channel of a node).
+/// Each row goes by chunks of 32 values, then 8, then a partial vector,
+/// each chunk in registers through all of the row's entries.
+pub fn spmm(isa: Isa, m: &Csr, x: &[f32], width: usize, out: &mut [f32], scale: f32, extra: Extra) {
+    let len = m.rows() * width;
     assert!(x.len() >= m.cols() * width, "spmm: input");
-    assert!(out.len() >= m.rows() * width, "spmm: output");
+    assert!(out.len() >= len, "spmm: output");
     let out = out.as_mut_ptr();
-    let sub = match sub {
+    let sub = match extra.sub {
         Sub::None => std::ptr::null(),
         Sub::Other(s) => {
-            assert!(s.len() >= m.rows() * width, "spmm: subtrahend");
+            assert!(s.len() >= len, "spmm: subtrahend");
             s.as_ptr()
         }
         // Each chunk of a row reads its subtrahend before it stores.
         Sub::InPlace => out as *const f32,
     };
-    dispatch!(isa, spmm_avx2, (m: &Csr, x: &[f32], width: usize, out: *mut f32, scale: f32, sub: *const f32), {
-        spmm_impl::<S>(m, x, width, out, scale, sub)
-    })
+    let add = if extra.add.is_empty() {
+        std::ptr::null()
+    } else {
+        assert!(extra.add.len() >= len, "spmm: addend");
+        extra.add.as_ptr()
+    };
+    let elu = extra.elu;
+    dispatch!(
+        isa,
+        spmm_avx2,
+        (m: &Csr, x: &[f32], width: usize, out: *mut f32, scale: f32, sub: *const f32, add: *const f32, elu: bool),
+        spmm_impl::<S>(m, x, width, out, scale, sub, add, elu)
+    )
 }
 
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
-unsafe fn spmm_impl<S: Simd>(m: &Csr, x: &[f32], width: usize, out: *mut f32, scale: f32, sub: *const f32) {
+unsafe fn spmm_impl<S: Simd>(
+    m: &Csr,
+    x: &[f32],
+    width: usize,
+    out: *mut f32,
+    scale: f32,
+    sub: *const f32,
+    add: *const f32,
+    elu: bool,
+) {
+    let row = |p: *const f32, i: usize| if p.is_null() { p } else { p.add(i * width) };
     for i in 0..m.rows() {
         let (cols, vals) = m.row_parts(i);
-        let o = out.add(i * width);
-        let s = if sub.is_null() { sub } else { sub.add(i * width) };
+        let (o, s, a) = (out.add(i * width), row(sub, i), row(add, i));
         let mut j = 0;
         while j + 32 <= width {
-            spmm_chunk::<S, 4>(cols, vals, x, width, j, 8, scale, s, o);
+            spmm_chunk::<S, 4>(cols, vals, x, width, j, 8, scale, s, a, elu, o);
             j += 32;
         }
         while j < width {
-            spmm_chunk::<S, 1>(cols, vals, x, width, j, (width - j).min(8), scale, s, o);
+            spmm_chunk::<S, 1>(cols, vals, x, width, j, (width - j).min(8), scale, s, a, elu, o);
             j += 8;
         }
     }
@@ -549,15 +599,21 @@ unsafe fn spmm_chunk<S: Simd, const NV: usize>(
     lanes: usize,
     scale: f32,
     sub: *const f32,
+    add: *const f32,
+    elu: bool,
     o: *mut f32,
 ) {
     let part = |v: usize| v + 1 == NV && lanes < 8;
+    let load = |p: *const f32, v: usize| if part(v) { S::load_part(p, lanes) } else { S::load(p) };
     let mut acc = [S::zero(); NV];
     if !sub.is_null() {
         for (v, a) in acc.iter_mut().enumerate() {
-            let p = sub.add(j + 8 * v);
-            let s = if part(v) { S::load_part(p, lanes) } else { S::load(p) };
-            *a = S::mul(S::splat(-1.0), s);
+            *a = S::mul(S::splat(-1.0), load(sub.add(j + 8 * v), v));
+        }
+    }
+    if !add.is_null() {
+        for (v, a) in acc.iter_mut().enumerate() {
+            *a = S::add(*a, load(add.add(j + 8 * v), v));
         }
     }
     let xp = x.as_ptr();
@@ -565,47 +621,15 @@ unsafe fn spmm_chunk<S: Simd, const NV: usize>(
         let val = S::splat(scale * val);
         let xr = xp.add(c as usize * width + j);
         for (v, a) in acc.iter_mut().enumerate() {
-            let xv = if part(v) { S::load_part(xr.add(8 * v), lanes) } else { S::load(xr.add(8 * v)) };
-            *a = S::fma(val, xv, *a);
+            *a = S::fma(val, load(xr.add(8 * v), v), *a);
         }
     }
     for (v, &a) in acc.iter().enumerate() {
+        let a = if elu { S::elu(a) } else { a };
         if part(v) {
             S::store_part(o.add(j + 8 * v), a, lanes);
         } else {
             S::store(o.add(j + 8 * v), a);
-        }
-    }
-}
-
-/// `v = act(v + bias)` over rows of `bias.len()` channels (`bias` may be
-/// empty: no bias).
-pub fn bias_act(isa: Isa, v: &mut [f32], channels: usize, bias: &[f32], elu: bool) {
-    assert!(bias.is_empty() || bias.len() == channels, "bias_act: bias");
-    assert_eq!(v.len() % channels.max(1), 0, "bias_act: whole rows");
-    dispatch!(isa, bias_act_avx2, (v: &mut [f32], channels: usize, bias: &[f32], elu: bool), {
-        bias_act_impl::<S>(v, channels, bias, elu)
-    })
-}
-
-#[inline(always)]
-unsafe fn bias_act_impl<S: Simd>(v: &mut [f32], channels: usize, bias: &[f32], elu: bool) {
-    if !bias.is_empty() {
-        for row in v.chunks_exact_mut(channels) {
-            row.iter_mut().zip(bias).for_each(|(x, b)| *x += b);
-        }
-    }
-    if elu {
-        let (p, len) = (v.as_mut_ptr(), v.len());
-        let mut i = 0;
-        while i < len {
-            let lanes = (len - i).min(8);
-            if lanes == 8 {
-                S::store(p.add(i), S::elu(S::load(p.add(i))));
-            } else {
-                S::store_part(p.add(i), S::elu(S::load_part(p.add(i), lanes)), lanes);
-            }
-            i += 8;
         }
     }
 }
@@ -750,11 +774,21 @@ mod tests {
                     })
                     .collect();
                 let mut out = vec![0f32; m.rows() * width];
-                spmm(isa, &m, &x, width, &mut out, 2.0, Sub::Other(&s));
+                spmm(isa, &m, &x, width, &mut out, 2.0, Extra { sub: Sub::Other(&s), ..Extra::NONE });
                 close(&out, &want, 1e-5, "spmm");
                 let mut inplace = s.clone();
-                spmm(isa, &m, &x, width, &mut inplace, 2.0, Sub::InPlace);
+                spmm(isa, &m, &x, width, &mut inplace, 2.0, Extra { sub: Sub::InPlace, ..Extra::NONE });
                 close(&inplace, &want, 1e-5, "spmm in place");
+                // Plus a term, through the ELU.
+                let add = values(m.rows() * width, 9);
+                spmm(isa, &m, &x, width, &mut out, 2.0, Extra { sub: Sub::Other(&s), add: &add, elu: true });
+                let want: Vec<f32> = want
+                    .iter()
+                    .zip(&add)
+                    .map(|(w, a)| w + a)
+                    .map(|z| if z > 0.0 { z } else { (z as f64).exp_m1() as f32 })
+                    .collect();
+                close(&out, &want, 1e-5, "spmm with a term and ELU");
             }
         }
     }
@@ -774,10 +808,7 @@ mod tests {
         dense(avx, a, rows, &b, n, &mut o1, Some(&bias), true);
         dense(port, a, rows, &b, n, &mut o2, Some(&bias), true);
         close(&o1, &o2, 1e-5, "dense avx2 vs portable");
-        let (mut h1, mut h2) = (o1.clone(), o1.clone());
-        bias_act(avx, &mut h1, n, &bias, true);
-        bias_act(port, &mut h2, n, &bias, true);
-        close(&h1, &h2, 1e-6, "bias_act");
+        let h1 = o1.clone();
         let (mut g1, mut g2) = (o2.clone(), o2.clone());
         elu_grad(avx, &mut g1, &h1);
         elu_grad(port, &mut g2, &h1);
