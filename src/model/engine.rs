@@ -171,13 +171,14 @@ impl Plan {
 /// A convolution's weights packed for the kernels (rows of `padded`
 /// columns, zeros in the padding).
 struct ConvWeights {
-    /// Input side: `W`, `(K * cin) x cout`. Output side: the `W_k`,
-    /// `cin x cout` each, one after another.
+    /// Input side: `W`, `(K * cin) x cout`. Output side: `[W_0 .. W_{K-1}]`
+    /// side by side, `cin x (K * cout)`.
     fwd: Vec<f32>,
     /// Input side: `W_k^T` for each `k`, `cout x cin` each. Output side:
     /// the `W_k^T` stacked, `(K * cout) x cin`.
     bwd: Vec<f32>,
-    /// `padded(cout)` values.
+    /// `padded(cout)` values; on the output side `padded(K * cout)`, zero
+    /// beyond the first `cout` (the bias is added to `Y_0`).
     bias: Vec<f32>,
 }
 
@@ -227,12 +228,16 @@ impl Weights {
                     (fwd, bwd)
                 }
                 Side::Output => {
-                    let fwd = (0..k).flat_map(|kk| pack(cin, cout, |i, o| at(kk, i, o))).collect();
+                    let fwd = pack(cin, k * cout, |i, col| at(col / cout, i, col % cout));
                     let bwd = pack(k * cout, cin, |row, i| at(row / cout, i, row % cout));
                     (fwd, bwd)
                 }
             };
-            conv.push(ConvWeights { fwd, bwd, bias: pack(1, cout, |_, o| b[o]) });
+            let bias = match c.side {
+                Side::Input => pack(1, cout, |_, o| b[o]),
+                Side::Output => pack(1, k * cout, |_, o| if o < cout { b[o] } else { 0.0 }),
+            };
+            conv.push(ConvWeights { fwd, bwd, bias });
         }
         let conv: [ConvWeights; 5] = conv.try_into().map_err(|_| candle_core::Error::Msg("five layers".into()))?;
         let (latent, feats) = (plan.latent, plan.nodes[2] * plan.c2);
@@ -363,16 +368,11 @@ fn conv_forward(isa: Isa, c: &ConvPlan, w: &ConvWeights, b: usize, x: &mut [f32]
         }
         Side::Output => {
             // Y_k = x W_k as K blocks (the bias rides on Y_0), then Clenshaw.
-            let len = rows * c.cout;
-            let y = grow(s.y, c.k * len);
+            let kc = c.k * c.cout;
+            let y = grow(s.y, rows * kc);
             let xs = Seg::rows(&x[..rows * c.cin], c.cin);
-            let wl = c.cin * padded(c.cout);
-            timed(Kind::Dense, || {
-                for (kk, yk) in y.chunks_exact_mut(len).enumerate() {
-                    let bias = if kk == 0 { Some(&w.bias[..]) } else { None };
-                    kernels::dense(isa, xs, rows, &w.fwd[kk * wl..(kk + 1) * wl], c.cout, yk, bias, false);
-                }
-            });
+            let bias = Some(&w.bias[..]);
+            timed(Kind::Dense, || kernels::dense_split(isa, xs, rows, &w.fwd, kc, c.cout, y, bias, false));
             timed(Kind::Laplacian, || clenshaw(isa, &c.lap, y, c.k, b * c.cout, out, s.t, c.elu));
         }
     }
@@ -427,6 +427,78 @@ fn conv_backward(
             }
         }
     }
+}
+
+/// Unpooling followed by an output-side convolution (dec1: unpool to the
+/// top level, then 32 -> 16), on the coarse side of the unpooling where it
+/// can be: unpooling is linear over nodes and the products mix channels,
+/// so `Y_k = U h W_k = U (h W_k)`, and the product runs on the 78 coarse
+/// nodes instead of the 276 fine ones (the bias rides on `Y_0`: each row of
+/// `U` sums to one). `h`: `(coarse nodes, b, cin)`; `out`: the activations
+/// on the fine level.
+#[allow(clippy::too_many_arguments)]
+fn unpool_conv_forward(
+    isa: Isa,
+    c: &ConvPlan,
+    w: &ConvWeights,
+    u: &Csr,
+    b: usize,
+    h: &[f32],
+    s: Scratch,
+    out: &mut [f32],
+) {
+    let (coarse, fine) = (u.cols() * b, c.nodes() * b);
+    let kc = c.k * c.cout;
+    let z = grow(s.d, coarse * kc);
+    let hs = Seg::rows(&h[..coarse * c.cin], c.cin);
+    let bias = Some(&w.bias[..]);
+    timed(Kind::Dense, || kernels::dense_split(isa, hs, coarse, &w.fwd, kc, c.cout, z, bias, false));
+    let y = grow(s.y, fine * kc);
+    timed(Kind::Pool, || {
+        for (zk, yk) in z.chunks_exact(coarse * c.cout).zip(y.chunks_exact_mut(fine * c.cout)) {
+            kernels::spmm(isa, u, zk, b * c.cout, yk, 1.0, Extra::NONE);
+        }
+    });
+    let out = &mut out[..fine * c.cout];
+    timed(Kind::Laplacian, || clenshaw(isa, &c.lap, y, c.k, b * c.cout, out, s.t, c.elu));
+}
+
+/// Backward of [`unpool_conv_forward`]: `g` holds the gradient at the
+/// pre-activation on the fine level and receives the gradient of `h`
+/// (the coarse input); with `P_k = U^T T_k(L^) g`, `dW_k = h^T P_k` and
+/// `dh = sum_k P_k W_k^T`, all on the coarse nodes. `ut` is `U^T`.
+#[allow(clippy::too_many_arguments)]
+fn unpool_conv_backward(
+    isa: Isa,
+    c: &ConvPlan,
+    w: &ConvWeights,
+    ut: &Csr,
+    b: usize,
+    h: &[f32],
+    g: &mut [f32],
+    s: Scratch,
+    dw: &mut [f32],
+    db: &mut [f32],
+) {
+    let (coarse, fine) = (ut.rows() * b, c.nodes() * b);
+    let len = fine * c.cout;
+    kernels::col_sums(isa, &g[..len], c.cout, db);
+    let d = grow(s.d, c.k * len);
+    d[..len].copy_from_slice(&g[..len]);
+    timed(Kind::Laplacian, || basis(isa, &c.lap, d, c.k, len, b * c.cout));
+    let p = grow(s.y, c.k * coarse * c.cout);
+    timed(Kind::Pool, || {
+        for (dk, pk) in d.chunks_exact(len).zip(p.chunks_exact_mut(coarse * c.cout)) {
+            kernels::spmm(isa, ut, dk, b * c.cout, pk, 1.0, Extra::NONE);
+        }
+    });
+    let terms = Seg::blocks(p, c.k, coarse, c.cout);
+    let hs = &h[..coarse * c.cin];
+    let dh = &mut g[..coarse * c.cin];
+    timed(Kind::Dense, || {
+        kernels::at_b(isa, terms, coarse, hs, c.cin, dw);
+        kernels::dense(isa, terms, coarse, &w.bwd, c.cin, dh, None, false);
+    });
 }
 
 /// `(patches, nodes * c)` patch-major to `(nodes, patches, c)` node-major.
@@ -499,8 +571,12 @@ fn forward_block(cx: Ctx, idx: &[usize], wk: &mut Work) {
     timed(Kind::Pool, || kernels::spmm(isa, m_unpool2, d0, b * c2, x2, 1.0, Extra::NONE));
     let h2 = grow(h2, n1 * b * c2);
     conv_forward(isa, cv2, w2, b, x2, scratch!(), h2);
-    timed(Kind::Pool, || kernels::spmm(isa, m_unpool1, h2, b * c2, x3, 1.0, Extra::NONE));
-    conv_forward(isa, cv3, w3, b, x3, scratch!(), x4);
+    if cv3.side == Side::Output {
+        unpool_conv_forward(isa, cv3, w3, m_unpool1, b, h2, scratch!(), x4);
+    } else {
+        timed(Kind::Pool, || kernels::spmm(isa, m_unpool1, h2, b * c2, x3, 1.0, Extra::NONE));
+        conv_forward(isa, cv3, w3, b, x3, scratch!(), x4);
+    }
     let pred = grow(pred, n0 * b * cin0);
     conv_forward(isa, cv4, w4, b, x4, scratch!(), pred);
 }
@@ -568,8 +644,12 @@ fn backward_block(isa: Isa, plan: &Plan, w: &Weights, b: usize, wk: &mut Work, g
     conv_backward(isa, cv4, w4, b, x4, ga, scratch!(), Some(gb), dw, db);
     kernels::elu_grad(isa, &mut gb[..n0 * b * c1], x4);
     let (dw, db) = plan.conv_grads(grads, 3);
-    conv_backward(isa, cv3, w3, b, x3, gb, scratch!(), Some(ga), dw, db);
-    timed(Kind::Pool, || kernels::spmm(isa, m_unpool1, ga, b * c2, gb, 1.0, Extra::NONE));
+    if cv3.side == Side::Output {
+        unpool_conv_backward(isa, cv3, w3, m_unpool1, b, h2, gb, scratch!(), dw, db);
+    } else {
+        conv_backward(isa, cv3, w3, b, x3, gb, scratch!(), Some(ga), dw, db);
+        timed(Kind::Pool, || kernels::spmm(isa, m_unpool1, ga, b * c2, gb, 1.0, Extra::NONE));
+    }
     kernels::elu_grad(isa, &mut gb[..n1 * b * c2], h2);
     let (dw, db) = plan.conv_grads(grads, 2);
     conv_backward(isa, cv2, w2, b, x2, gb, scratch!(), Some(ga), dw, db);

@@ -202,6 +202,7 @@ macro_rules! dispatch {
     ($isa:expr, $name:ident, ($($arg:ident: $ty:ty),*), $body:expr) => {{
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx2,fma")]
+        #[allow(clippy::too_many_arguments)]
         unsafe fn $name($($arg: $ty),*) {
             type S = avx2::Avx2;
             $body
@@ -274,34 +275,83 @@ pub fn padded(n: usize) -> usize {
 /// `padded(n)` values; `elu` applies ELU.
 #[allow(clippy::too_many_arguments)]
 pub fn dense(isa: Isa, a: Seg, rows: usize, b: &[f32], n: usize, out: &mut [f32], bias: Option<&[f32]>, elu: bool) {
+    dense_split(isa, a, rows, b, n, n, out, bias, elu)
+}
+
+/// [`dense`] with the output columns split into blocks of `split`
+/// (`n / split` of them, `split` dividing `n`): column `q * split + c` of
+/// row `r` goes to `out[q * rows * split + r * split + c]`. The output-side
+/// convolutions compute all `Y_k = x W_k` in one product this way, each
+/// `Y_k` a block of its own; one call per `k` would cost a whole pass over
+/// `a` per term, and with three output channels a pass fills three lanes of
+/// eight.
+#[allow(clippy::too_many_arguments)]
+pub fn dense_split(
+    isa: Isa,
+    a: Seg,
+    rows: usize,
+    b: &[f32],
+    n: usize,
+    split: usize,
+    out: &mut [f32],
+    bias: Option<&[f32]>,
+    elu: bool,
+) {
     let np = padded(n);
     a.check(rows);
+    assert!(split > 0 && n % split == 0, "dense: {split} does not divide {n} columns");
     assert_eq!(b.len(), a.features() * np, "dense: right operand");
     assert!(out.len() >= rows * n, "dense: output");
     if let Some(bias) = bias {
         assert_eq!(bias.len(), np, "dense: bias");
     }
+    // Where each column of row 0 goes, for blocks that split vectors.
+    let offs: Vec<usize> = if split == n || split % 8 == 0 {
+        Vec::new()
+    } else {
+        (0..n).map(|c| c / split * rows * split + c % split).collect()
+    };
+    let o = Out {
+        ptr: out.as_mut_ptr(),
+        n,
+        split,
+        rows,
+        offs: if offs.is_empty() { std::ptr::null() } else { offs.as_ptr() },
+    };
     let bias = bias.map_or(std::ptr::null(), <[f32]>::as_ptr);
-    let out = out.as_mut_ptr();
-    dispatch!(isa, dense_avx2, (a: Seg, rows: usize, b: &[f32], n: usize, out: *mut f32, bias: *const f32, elu: bool), {
-        dense_impl::<S>(a, rows, b, n, out, bias, elu)
-    })
+    dispatch!(
+        isa,
+        dense_avx2,
+        (a: Seg, rows: usize, b: &[f32], n: usize, o: Out, bias: *const f32, elu: bool),
+        dense_impl::<S>(a, rows, b, n, o, bias, elu)
+    )
+}
+
+/// Where [`dense_split`] stores (see there); `offs` is null unless the
+/// blocks split vectors.
+#[derive(Clone, Copy)]
+struct Out {
+    ptr: *mut f32,
+    n: usize,
+    split: usize,
+    rows: usize,
+    offs: *const usize,
 }
 
 #[inline(always)]
-unsafe fn dense_impl<S: Simd>(a: Seg, rows: usize, b: &[f32], n: usize, out: *mut f32, bias: *const f32, elu: bool) {
+unsafe fn dense_impl<S: Simd>(a: Seg, rows: usize, b: &[f32], n: usize, o: Out, bias: *const f32, elu: bool) {
     let mut c0 = 0;
     while c0 + 16 <= n {
-        dense_cols::<S, 2, 6>(a, rows, b, n, c0, 8, out, bias, elu);
+        dense_cols::<S, 2, 6>(a, rows, b, c0, 8, o, bias, elu);
         c0 += 16;
     }
     if c0 < n {
         let lanes = (n - c0).min(8);
-        dense_cols::<S, 1, 8>(a, rows, b, n, c0, lanes, out, bias, elu);
+        dense_cols::<S, 1, 8>(a, rows, b, c0, lanes, o, bias, elu);
         c0 += 8;
     }
     if c0 < n {
-        dense_cols::<S, 1, 8>(a, rows, b, n, c0, n - c0, out, bias, elu);
+        dense_cols::<S, 1, 8>(a, rows, b, c0, n - c0, o, bias, elu);
     }
 }
 
@@ -313,20 +363,19 @@ unsafe fn dense_cols<S: Simd, const NV: usize, const R: usize>(
     a: Seg,
     rows: usize,
     b: &[f32],
-    n: usize,
     c0: usize,
     lanes: usize,
-    out: *mut f32,
+    o: Out,
     bias: *const f32,
     elu: bool,
 ) {
     let mut r0 = 0;
     while r0 + R <= rows {
-        dense_tile::<S, NV, R>(a, r0, b, n, c0, lanes, out, bias, elu);
+        dense_tile::<S, NV, R>(a, r0, b, c0, lanes, o, bias, elu);
         r0 += R;
     }
     while r0 < rows {
-        dense_tile::<S, NV, 1>(a, r0, b, n, c0, lanes, out, bias, elu);
+        dense_tile::<S, NV, 1>(a, r0, b, c0, lanes, o, bias, elu);
         r0 += 1;
     }
 }
@@ -337,14 +386,13 @@ unsafe fn dense_tile<S: Simd, const NV: usize, const R: usize>(
     a: Seg,
     r0: usize,
     b: &[f32],
-    n: usize,
     c0: usize,
     lanes: usize,
-    out: *mut f32,
+    o: Out,
     bias: *const f32,
     elu: bool,
 ) {
-    let np = padded(n);
+    let np = padded(o.n);
     let mut acc = [[S::zero(); NV]; R];
     if !bias.is_null() {
         for v in 0..NV {
@@ -370,13 +418,26 @@ unsafe fn dense_tile<S: Simd, const NV: usize, const R: usize>(
         }
     }
     for (r, row) in acc.iter().enumerate() {
-        let o = out.add((r0 + r) * n + c0);
+        let rr = r0 + r;
         for (v, &x) in row.iter().enumerate() {
             let x = if elu { S::elu(x) } else { x };
-            if v + 1 == NV && lanes < 8 {
-                S::store_part(o.add(8 * v), x, lanes);
+            let col = c0 + 8 * v;
+            let valid = if v + 1 == NV { lanes } else { 8 };
+            if !o.offs.is_null() {
+                // Blocks narrower than a vector: lane by lane.
+                let mut tmp = [0f32; 8];
+                S::store(tmp.as_mut_ptr(), x);
+                for (l, &t) in tmp[..valid].iter().enumerate() {
+                    *o.ptr.add(*o.offs.add(col + l) + rr * o.split) = t;
+                }
+                continue;
+            }
+            // Plain rows (split == n), or blocks of whole vectors.
+            let at = o.ptr.add(col / o.split * o.rows * o.split + rr * o.split + col % o.split);
+            if valid < 8 {
+                S::store_part(at, x, valid);
             } else {
-                S::store(o.add(8 * v), x);
+                S::store(at, x);
             }
         }
     }
@@ -509,9 +570,10 @@ pub enum Sub<'a> {
     InPlace,
 }
 
-/// The optional parts of a sparse product [`spmm`]: `out = act(scale * A x
-/// - sub + add)`, `add` laid out like `out` (the Clenshaw recursion adds a
-/// term per step; fusing it saves a pass over the rows).
+/// The optional parts of a sparse product [`spmm`], which computes
+/// `out = act(scale * A x + add - sub)`; `add` is laid out like `out` (the
+/// Clenshaw recursion adds a term per step: fused, it saves a pass over
+/// the rows).
 #[derive(Clone, Copy)]
 pub struct Extra<'a> {
     /// What is subtracted.
@@ -529,8 +591,8 @@ impl Extra<'_> {
 
 /// `out_i = act(scale * sum_j A_ij x_j - sub_i + add_i)` over node rows of
 /// `width` values (node-major blocks: every patch and channel of a node).
-/// Each row goes by chunks of 32 values, then 8, then a partial vector,
-/// each chunk in registers through all of the row's entries.
+/// Each row goes by chunks of 64 values and one chunk for the rest, each
+/// chunk in registers through all of the row's entries.
 pub fn spmm(isa: Isa, m: &Csr, x: &[f32], width: usize, out: &mut [f32], scale: f32, extra: Extra) {
     let len = m.rows() * width;
     assert!(x.len() >= m.cols() * width, "spmm: input");
@@ -576,14 +638,26 @@ unsafe fn spmm_impl<S: Simd>(
     for i in 0..m.rows() {
         let (cols, vals) = m.row_parts(i);
         let (o, s, a) = (out.add(i * width), row(sub, i), row(add, i));
+        // Eight vectors per chunk: each is a chain of dependent FMAs over
+        // the row's entries, and with four the FMA latency, not the
+        // throughput, set the pace. The rest of the row is one chunk.
         let mut j = 0;
-        while j + 32 <= width {
-            spmm_chunk::<S, 4>(cols, vals, x, width, j, 8, scale, s, a, elu, o);
-            j += 32;
+        while j + 64 <= width {
+            spmm_chunk::<S, 8>(cols, vals, x, width, j, 8, scale, s, a, elu, o);
+            j += 64;
         }
-        while j < width {
-            spmm_chunk::<S, 1>(cols, vals, x, width, j, (width - j).min(8), scale, s, a, elu, o);
-            j += 8;
+        let rest = width - j;
+        let lanes = if rest % 8 == 0 { 8 } else { rest % 8 };
+        match rest.div_ceil(8) {
+            0 => {}
+            1 => spmm_chunk::<S, 1>(cols, vals, x, width, j, lanes, scale, s, a, elu, o),
+            2 => spmm_chunk::<S, 2>(cols, vals, x, width, j, lanes, scale, s, a, elu, o),
+            3 => spmm_chunk::<S, 3>(cols, vals, x, width, j, lanes, scale, s, a, elu, o),
+            4 => spmm_chunk::<S, 4>(cols, vals, x, width, j, lanes, scale, s, a, elu, o),
+            5 => spmm_chunk::<S, 5>(cols, vals, x, width, j, lanes, scale, s, a, elu, o),
+            6 => spmm_chunk::<S, 6>(cols, vals, x, width, j, lanes, scale, s, a, elu, o),
+            7 => spmm_chunk::<S, 7>(cols, vals, x, width, j, lanes, scale, s, a, elu, o),
+            _ => spmm_chunk::<S, 8>(cols, vals, x, width, j, lanes, scale, s, a, elu, o),
         }
     }
 }
@@ -736,6 +810,28 @@ mod tests {
     }
 
     #[test]
+    fn dense_split_writes_blocks() {
+        for isa in isas() {
+            for (split, blocks) in [(3, 6), (16, 3), (5, 2), (8, 4)] {
+                let (rows, n, f) = (29, split * blocks, 7);
+                let data = values(rows * f, 12);
+                let a = Seg::rows(&data, f);
+                let mut b = values(f * padded(n), 13);
+                b.iter_mut().enumerate().filter(|(i, _)| i % padded(n) >= n).for_each(|(_, x)| *x = 0.0);
+                let (mut plain, mut split_out) = (vec![0f32; rows * n], vec![0f32; rows * n]);
+                dense(isa, a, rows, &b, n, &mut plain, None, false);
+                dense_split(isa, a, rows, &b, n, split, &mut split_out, None, false);
+                for r in 0..rows {
+                    for c in 0..n {
+                        let got = split_out[c / split * rows * split + r * split + c % split];
+                        assert_eq!(got, plain[r * n + c], "split {split}: row {r} column {c}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
     fn at_b_matches_a_reference() {
         for isa in isas() {
             for (segs, width, rows, n) in [(6, 3, 100, 16), (2, 16, 77, 32), (1, 13, 5, 3), (3, 7, 60, 21)] {
@@ -817,5 +913,55 @@ mod tests {
         col_sums(avx, &o1, n, &mut s1);
         col_sums(port, &o1, n, &mut s2);
         assert_eq!(s1, s2, "col_sums");
+    }
+}
+
+#[cfg(test)]
+mod speed {
+    use super::*;
+
+    /// `cargo test --release --lib kernels::speed -- --ignored --nocapture`:
+    /// GFLOP/s of the products at the shapes of the paper's network (one
+    /// block of 16 patches), fastest of many runs.
+    #[test]
+    #[ignore]
+    fn product_rates() {
+        let isa = Isa::detect();
+        let best = |f: &mut dyn FnMut()| {
+            (0..200)
+                .map(|_| {
+                    let t = std::time::Instant::now();
+                    f();
+                    t.elapsed().as_secs_f64()
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        for (what, segs, width, rows, n, split) in [
+            ("enc1 fwd", 6, 3, 4416, 16, 16),
+            ("enc2 fwd", 6, 16, 1248, 32, 32),
+            ("dec2 fwd", 6, 32, 1248, 32, 32),
+            ("dec1 fwd", 1, 32, 4416, 96, 16),
+            ("out fwd", 1, 16, 4416, 18, 3),
+            ("enc2 dT/k", 1, 32, 1248, 16, 16),
+            ("dec2 dT/k", 1, 32, 1248, 32, 32),
+            ("dec1 dx", 6, 16, 4416, 32, 32),
+            ("out dx", 6, 3, 4416, 16, 16),
+        ] {
+            let data = vec![0.5f32; segs * rows * width];
+            let a = Seg::blocks(&data, segs, rows, width);
+            let b = vec![0.25f32; segs * width * padded(n)];
+            let mut out = vec![0f32; rows * n];
+            let t = best(&mut || dense_split(isa, a, rows, &b, n, split, &mut out, None, false));
+            let mut c = vec![0f32; segs * width * padded(n)];
+            let tb = best(&mut || at_b(isa, a, rows, &out, n, &mut c));
+            let flops = 2.0 * (rows * segs * width * n) as f64;
+            eprintln!(
+                "{what:<12} dense {:6.1} us {:6.1} GFLOP/s   at_b {:6.1} us {:6.1} GFLOP/s",
+                t * 1e6,
+                flops / t * 1e-9,
+                tb * 1e6,
+                flops / tb * 1e-9
+            );
+        }
     }
 }
