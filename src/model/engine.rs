@@ -48,6 +48,10 @@ use std::collections::HashMap;
 /// three channels.
 pub const BLOCK: usize = 16;
 
+/// A training step's blocks come in multiples of this (see
+/// [`Engine::train_step`]).
+const STEP_BLOCKS: usize = 4;
+
 /// Where a convolution applies its Chebyshev polynomial (see the module doc).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Side {
@@ -766,14 +770,18 @@ impl Engine {
             candle_core::bail!("a training step needs patches");
         }
         let w = Weights::new(&self.plan, model)?;
-        let nb = idx.len().div_ceil(BLOCK);
+        // A batch of 100 in blocks of 16 is six blocks and a seventh of 4,
+        // which two threads share 3.25 : 3. An even count of equal blocks
+        // (8 of 12 or 13) shares evenly, and the split does not depend on the
+        // thread count, so neither do the results.
+        let nb = idx.len().div_ceil(BLOCK).next_multiple_of(STEP_BLOCKS).min(idx.len());
         let mut blocks = std::mem::take(&mut self.blocks);
         blocks.resize_with(nb, BlockOut::default);
         let len = self.plan.grads.len;
         let scale = 1.0 / (idx.len() * self.plan.nodes[0] * self.plan.cin0) as f32;
         let cx = Ctx { isa: self.isa, plan: &self.plan, w: &w, data };
         self.run(&mut blocks, |bi, out| {
-            let ids = &idx[bi * BLOCK..((bi + 1) * BLOCK).min(idx.len())];
+            let ids = &idx[bi * idx.len() / nb..(bi + 1) * idx.len() / nb];
             out.grads.clear();
             out.grads.resize(len, 0.0);
             WORK.with(|wk| {
