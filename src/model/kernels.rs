@@ -69,8 +69,7 @@ trait Simd {
     unsafe fn store_part(p: *mut f32, v: Self::V, n: usize);
     /// `a * b + c`.
     unsafe fn fma(a: Self::V, b: Self::V, c: Self::V) -> Self::V;
-    unsafe fn add(a: Self::V, b: Self::V) -> Self::V;
-    unsafe fn mul(a: Self::V, b: Self::V) -> Self::V;
+    unsafe fn sub(a: Self::V, b: Self::V) -> Self::V;
     /// ELU with alpha 1 ([`super::infer::elu_fast`]).
     unsafe fn elu(v: Self::V) -> Self::V;
     /// The ELU's derivative from its output `h`, times `d`: `d` where
@@ -114,12 +113,8 @@ impl Simd for Portable {
         std::array::from_fn(|i| a[i] * b[i] + c[i])
     }
     #[inline(always)]
-    unsafe fn add(a: Self::V, b: Self::V) -> Self::V {
-        std::array::from_fn(|i| a[i] + b[i])
-    }
-    #[inline(always)]
-    unsafe fn mul(a: Self::V, b: Self::V) -> Self::V {
-        std::array::from_fn(|i| a[i] * b[i])
+    unsafe fn sub(a: Self::V, b: Self::V) -> Self::V {
+        std::array::from_fn(|i| a[i] - b[i])
     }
     #[inline(always)]
     unsafe fn elu(v: Self::V) -> Self::V {
@@ -177,12 +172,8 @@ mod avx2 {
             _mm256_fmadd_ps(a, b, c)
         }
         #[inline(always)]
-        unsafe fn add(a: __m256, b: __m256) -> __m256 {
-            _mm256_add_ps(a, b)
-        }
-        #[inline(always)]
-        unsafe fn mul(a: __m256, b: __m256) -> __m256 {
-            _mm256_mul_ps(a, b)
+        unsafe fn sub(a: __m256, b: __m256) -> __m256 {
+            _mm256_sub_ps(a, b)
         }
         #[inline(always)]
         unsafe fn elu(v: __m256) -> __m256 {
@@ -634,13 +625,23 @@ unsafe fn spmm_impl<S: Simd>(
     add: *const f32,
     elu: bool,
 ) {
+    // Chunk by chunk over all rows, not row by row: a row's neighbours are
+    // within a triangle row or two of it, so one chunk of their values (the
+    // rows of a 16-patch block are 1-2 KB) is still in L1 when the next
+    // output row reads it. Eight vectors per chunk: each is a chain of
+    // dependent FMAs over the row's entries, and with four the FMA
+    // latency, not the throughput, set the pace. The rest of the row is
+    // one chunk.
     let row = |p: *const f32, i: usize| if p.is_null() { p } else { p.add(i * width) };
     for i in 0..m.rows() {
         let (cols, vals) = m.row_parts(i);
         let (o, s, a) = (out.add(i * width), row(sub, i), row(add, i));
         // Eight vectors per chunk: each is a chain of dependent FMAs over
         // the row's entries, and with four the FMA latency, not the
-        // throughput, set the pace. The rest of the row is one chunk.
+        // throughput, set the pace. The rest of the row is one chunk. (Going
+        // chunk by chunk over all rows instead, for L1 reuse of the
+        // neighbours' values, was slower: 37 against 47 GFLOP/s on the top
+        // level's 256-value rows.)
         let mut j = 0;
         while j + 64 <= width {
             spmm_chunk::<S, 8>(cols, vals, x, width, j, 8, scale, s, a, elu, o);
@@ -680,14 +681,14 @@ unsafe fn spmm_chunk<S: Simd, const NV: usize>(
     let part = |v: usize| v + 1 == NV && lanes < 8;
     let load = |p: *const f32, v: usize| if part(v) { S::load_part(p, lanes) } else { S::load(p) };
     let mut acc = [S::zero(); NV];
-    if !sub.is_null() {
-        for (v, a) in acc.iter_mut().enumerate() {
-            *a = S::mul(S::splat(-1.0), load(sub.add(j + 8 * v), v));
-        }
-    }
     if !add.is_null() {
         for (v, a) in acc.iter_mut().enumerate() {
-            *a = S::add(*a, load(add.add(j + 8 * v), v));
+            *a = load(add.add(j + 8 * v), v);
+        }
+    }
+    if !sub.is_null() {
+        for (v, a) in acc.iter_mut().enumerate() {
+            *a = S::sub(*a, load(sub.add(j + 8 * v), v));
         }
     }
     let xp = x.as_ptr();
@@ -936,6 +937,18 @@ mod speed {
                 })
                 .fold(f64::INFINITY, f64::min)
         };
+        for (nodes, width) in [(23usize, 256usize), (23, 48), (12, 512)] {
+            let m = super::super::graph::cheb_laplacian(nodes);
+            let x = vec![0.5f32; m.cols() * width];
+            let mut o = vec![0.5f32; m.rows() * width];
+            let t = best(&mut || spmm(isa, &m, &x, width, &mut o, 2.0, Extra { sub: Sub::InPlace, ..Extra::NONE }));
+            eprintln!(
+                "spmm {} rows x {width}: {:.1} us, {:.1} GFLOP/s",
+                m.rows(),
+                t * 1e6,
+                2.0 * (m.nnz() * width) as f64 / t * 1e-9
+            );
+        }
         for (what, segs, width, rows, n, split) in [
             ("enc1 fwd", 6, 3, 4416, 16, 16),
             ("enc2 fwd", 6, 16, 1248, 32, 32),
