@@ -90,7 +90,9 @@ pub struct FitQuality {
     /// Semi-regular face centres to the input surface: how far the flat
     /// semi-regular faces stand off the surface between their vertices.
     pub face_centres: P2s,
-    /// Input vertices to the semi-regular surface.
+    /// Input vertices to the semi-regular surface: every vertex a face of
+    /// the caller's input uses, before any repair, so that material repair
+    /// removed (a flap, a handle) counts against the fit.
     pub reverse: P2s,
     /// Largest of the distances above (not squared): the vertex-sampled
     /// Hausdorff distance.
@@ -258,7 +260,7 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
     let (semireg, check) = super::subdivide(&base, opts.level)?;
     debug_assert_eq!(check.faces, sr_mesh.faces);
 
-    let quality = measure(mesh, &target, &sr_mesh, &base)?;
+    let quality = measure(mesh, input, &target, &sr_mesh, &base)?;
     if quality.flipped_faces > 0 {
         warnings.push(format!(
             "{} semi-regular faces face against the input surface (folds); try another --base-faces",
@@ -484,7 +486,15 @@ fn angle_range(mesh: &TriMesh) -> [f64; 2] {
     })
 }
 
-fn measure(input: &TriMesh, target: &Target, sr: &TriMesh, base: &TriMesh) -> Result<FitQuality, RemeshError> {
+/// Fit quality of `sr` against the repaired `input` (and, for the reverse
+/// direction, the caller's `original`).
+fn measure(
+    input: &TriMesh,
+    original: &TriMesh,
+    target: &Target,
+    sr: &TriMesh,
+    base: &TriMesh,
+) -> Result<FitQuality, RemeshError> {
     let forward = target.surface.p2s(&sr.positions)?;
     let centres: Vec<Vec3> = sr
         .faces
@@ -495,7 +505,10 @@ fn measure(input: &TriMesh, target: &Target, sr: &TriMesh, base: &TriMesh) -> Re
         })
         .collect();
     let face_centres = target.surface.p2s(&centres)?;
-    let reverse = Surface::new(sr)?.p2s(&input.positions)?;
+    let mut used = vec![false; original.positions.len()];
+    original.faces.iter().flatten().for_each(|&v| used[v as usize] = true);
+    let points: Vec<Vec3> = original.positions.iter().zip(&used).filter(|(_, &u)| u).map(|(&p, _)| p).collect();
+    let reverse = Surface::new(sr)?.p2s(&points)?;
     // A face is flipped when its normal points against the input's smooth
     // (vertex-interpolated) normal where its centre projects: face normals of
     // a scan are too noisy at the scale of one small face.
