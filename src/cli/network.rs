@@ -75,7 +75,7 @@ pub struct TrainArgs {
     /// Learning-rate schedule.
     #[arg(long, value_enum, default_value_t = Schedule::Constant)]
     pub schedule: Schedule,
-    /// Threads (1 is reproducible bit for bit).
+    /// Threads (training gives the same results bit for bit for any count).
     #[arg(long, default_value_t = 2)]
     pub threads: usize,
     /// Train on rotation 0 only (no 120/240-degree augmentation).

@@ -29,6 +29,11 @@
 //!   G_k W_k^T` (one product with inner dimension `K * cout`). Same
 //!   arithmetic, half the sparse work (or less) of the other side.
 //!
+//! And the decoder's unpooling to the top level followed by its output-side
+//! convolution (dec1) does the products before unpooling, on the 78 coarse
+//! nodes rather than the 276 fine ones: unpooling is linear over nodes,
+//! the products mix channels, so they commute (`unpool_conv_forward`).
+//!
 //! Determinism: each block writes its own loss and gradient buffer, and
 //! the blocks are summed in block order after the parallel part, so a
 //! step's result is the same bit for bit for any number of threads.

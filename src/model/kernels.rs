@@ -1,6 +1,6 @@
 //! The dense, sparse and elementwise kernels of the training engine
 //! ([`super::engine`]), written once over a tiny vector abstraction
-//! ([`Simd`]) and compiled twice: for AVX2 with FMA, chosen at run time,
+//! (`Simd`) and compiled twice: for AVX2 with FMA, chosen at run time,
 //! and portably (eight-lane arrays, a multiply and an add) for other CPUs
 //! and for the tests that check the two agree.
 //!

@@ -156,7 +156,8 @@ pub struct TrainConfig {
     pub shuffle: bool,
     /// Learning-rate schedule.
     pub schedule: LrSchedule,
-    /// Threads of the dense products (1 is reproducible bit for bit).
+    /// Threads of the training engine (the results are the same bit for
+    /// bit for any count, see [`super::engine`]).
     pub threads: usize,
 }
 
@@ -518,6 +519,22 @@ mod tests {
         let mut r = Trainer::resume(&path, &card, None).unwrap();
         r.epoch(&data, &data, |_, _, _| {}).unwrap();
         assert_eq!(r.history().last().unwrap().train_loss, t.history().last().unwrap().train_loss);
+    }
+
+    #[test]
+    fn one_and_two_threads_train_the_same() {
+        // The engine sums its blocks in a fixed order, so the thread count
+        // changes nothing, not even rounding.
+        let (data, arch) = tiny_data();
+        let run = |threads| {
+            let cfg = TrainConfig { epochs: 3, lr: 1e-2, batch: 50, seed: 4, threads, ..TrainConfig::default() };
+            let mut t = Trainer::new(arch, cfg).unwrap();
+            (0..3)
+                .map(|_| t.epoch(&data, &data, |_, _, _| {}).unwrap())
+                .map(|s| (s.train_loss, s.val_loss))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(run(1), run(2));
     }
 
     #[test]
