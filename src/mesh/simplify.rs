@@ -198,6 +198,20 @@ fn long_chains(pos: &[Vec3], edges: &[[u32; 2]], min_len: f64) -> Vec<[u32; 2]> 
     keep
 }
 
+/// Side of an equilateral triangle of area `a`.
+fn equilateral_side(a: f64) -> f64 {
+    (4.0 * a / 3f64.sqrt()).sqrt()
+}
+
+/// Target edge length of a base mesh of `faces` faces for `mesh`: the side
+/// of an equilateral triangle with the mean base-face area. [`simplify`]
+/// keeps feature chains and bounds its error in these units.
+pub fn target_edge(mesh: &TriMesh, faces: usize) -> f64 {
+    let p = &mesh.positions;
+    let total: f64 = mesh.faces.iter().map(|t| area(p[t[0] as usize], p[t[1] as usize], p[t[2] as usize])).sum();
+    equilateral_side(total / faces.max(1) as f64)
+}
+
 /// A simplified mesh and where its vertices come from.
 #[derive(Debug, Clone)]
 pub struct Simplified {
@@ -452,8 +466,7 @@ pub fn simplify(mesh: &TriMesh, opts: &SimplifyOptions) -> Result<Simplified, Si
     let total_area: f64 =
         mesh.faces.iter().map(|t| area(pos[t[0] as usize], pos[t[1] as usize], pos[t[2] as usize])).sum();
     let area_target = total_area / opts.target_faces as f64;
-    // Side of an equilateral triangle of the target area.
-    let target_edge = (4.0 * area_target / 3f64.sqrt()).sqrt();
+    let target_edge = equilateral_side(area_target);
     let features = Features::find(mesh, &topo, opts.crease_angle_deg, target_edge);
 
     let n = pos.len();

@@ -37,7 +37,7 @@ use crate::mesh::geometry::{
 };
 use crate::mesh::handles::remove_small_handles;
 use crate::mesh::repair::{repair, RepairError, RepairReport, ADDED_FACE};
-use crate::mesh::simplify::{simplify, SimplifyError, SimplifyOptions};
+use crate::mesh::simplify::{simplify, target_edge, SimplifyError, SimplifyOptions};
 use crate::mesh::{Curves, DistanceError, P2s, Surface, Topology, TriMesh};
 
 /// Parameters of [`remesh`].
@@ -273,18 +273,6 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
     }
     let base_origin = simple.vertex_origin.iter().map(|&v| fixed.vertex_origin[v as usize]).collect();
     Ok(Remeshed { repair: fixed.report, base, base_origin, semireg, mesh: sr_mesh, map, quality, warnings })
-}
-
-/// Side of an equilateral triangle with the mean base face area when
-/// `mesh` is cut into `faces` base faces.
-fn target_edge(mesh: &TriMesh, faces: usize) -> f64 {
-    let p = &mesh.positions;
-    let total: f64 = mesh
-        .faces
-        .iter()
-        .map(|t| crate::mesh::geometry::area(p[t[0] as usize], p[t[1] as usize], p[t[2] as usize]))
-        .sum();
-    (4.0 * total / faces.max(1) as f64 / 3f64.sqrt()).sqrt()
 }
 
 /// Repairs `input`, then drops the pieces too small to be a patch (below
