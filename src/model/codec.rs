@@ -52,6 +52,8 @@ pub struct MeshCodec<'a> {
     scratch: Vec<f32>,
     input: Vec<f32>,
     device: Device,
+    /// The forward pass of [`MeshCodec::reconstruct`], made on first use.
+    engine: Option<super::engine::Engine>,
 }
 
 impl<'a> MeshCodec<'a> {
@@ -67,7 +69,7 @@ impl<'a> MeshCodec<'a> {
             node_of_slot[map[q as usize] as usize] = q as usize;
         }
         let grid_nodes = set.layout().unpadded_slots().iter().map(|&s| node_of_slot[s as usize]).collect();
-        Ok(Self { model, set, grid_nodes, scratch: Vec::new(), input: Vec::new(), device: Device::Cpu })
+        Ok(Self { model, set, grid_nodes, scratch: Vec::new(), input: Vec::new(), device: Device::Cpu, engine: None })
     }
 
     /// Number of patches.
@@ -139,12 +141,20 @@ impl<'a> MeshCodec<'a> {
         self.reassemble(&out, &enc.means)
     }
 
-    /// Encodes and decodes one timestep in one pass.
+    /// Encodes and decodes one timestep in one pass, by the training
+    /// engine's forward pass on the calling thread (a quarter of the time
+    /// of candle's layers on a horse timestep; the same numbers to rounding).
     pub fn reconstruct(&mut self, positions: &[f32]) -> Result<Vec<f32>, CodecError> {
-        let mut means = vec![0f32; self.set.num_patches() * 3];
-        let x = self.network_input(positions, &mut means)?;
-        let out = self.model.forward_patches(&x)?.flatten_all()?.to_vec1::<f32>()?;
-        self.reassemble(&out, &means)
+        let nodes = self.model.input_nodes();
+        let mut data = super::train::PatchData::new(nodes);
+        let mut scratch = std::mem::take(&mut self.scratch);
+        data.push_timestep(&self.set, positions, &mut scratch)?;
+        self.scratch = scratch;
+        if self.engine.is_none() {
+            self.engine = Some(super::engine::Engine::new(self.model, 1)?);
+        }
+        let out = self.engine.as_ref().expect("made above").reconstruct(self.model, &data)?;
+        self.reassemble(&out, data.means())
     }
 
     fn reassemble(&self, out: &[f32], means: &[f32]) -> Result<Vec<f32>, CodecError> {

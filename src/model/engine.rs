@@ -830,6 +830,33 @@ impl Engine {
         Ok(sums.iter().sum::<f64>() / (n * self.plan.nodes[0] * self.plan.cin0) as f64)
     }
 
+    /// `model`'s reconstruction of every patch of `data`, patch-major
+    /// `(patches, nodes, channels)` flat, like the network's input (forward
+    /// passes only; the loss weights are not used).
+    pub fn reconstruct(&self, model: &Cosma, data: &PatchData) -> Result<Vec<f32>> {
+        self.check(data, &[])?;
+        let w = Weights::new(&self.plan, model)?;
+        let cx = Ctx { isa: self.isa, plan: &self.plan, w: &w, data };
+        let (n, n0, c) = (data.len(), self.plan.nodes[0], self.plan.cin0);
+        let mut out = vec![0f32; n * n0 * c];
+        let mut blocks: Vec<&mut [f32]> = out.chunks_mut(BLOCK * n0 * c).collect();
+        self.run(&mut blocks, |bi, dst| {
+            let ids: Vec<usize> = (bi * BLOCK..((bi + 1) * BLOCK).min(n)).collect();
+            let b = ids.len();
+            WORK.with(|wk| {
+                let wk = &mut wk.borrow_mut();
+                forward_block(cx, &ids, wk);
+                // Node-major (node, patch, channel) back to patch-major.
+                for (i, node) in wk.pred[..n0 * b * c].chunks_exact(b * c).enumerate() {
+                    for (p, v) in node.chunks_exact(c).enumerate() {
+                        dst[(p * n0 + i) * c..(p * n0 + i + 1) * c].copy_from_slice(v);
+                    }
+                }
+            });
+        });
+        Ok(out)
+    }
+
     /// The summed gradient buffer as candle tensors of the variables' shapes.
     fn tensors(&self, g: &[f32]) -> Result<HashMap<String, Tensor>> {
         let (plan, dev) = (&self.plan, &Device::Cpu);
