@@ -50,7 +50,6 @@ pub struct MeshCodec<'a> {
     /// network node that carries it.
     grid_nodes: Vec<usize>,
     scratch: Vec<f32>,
-    input: Vec<f32>,
     device: Device,
     /// The forward pass of [`MeshCodec::reconstruct`], made on first use.
     engine: Option<super::engine::Engine>,
@@ -69,7 +68,7 @@ impl<'a> MeshCodec<'a> {
             node_of_slot[map[q as usize] as usize] = q as usize;
         }
         let grid_nodes = set.layout().unpadded_slots().iter().map(|&s| node_of_slot[s as usize]).collect();
-        Ok(Self { model, set, grid_nodes, scratch: Vec::new(), input: Vec::new(), device: Device::Cpu, engine: None })
+        Ok(Self { model, set, grid_nodes, scratch: Vec::new(), device: Device::Cpu, engine: None })
     }
 
     /// Number of patches.
@@ -81,18 +80,6 @@ impl<'a> MeshCodec<'a> {
     /// (`patches * padded_len * 3`); `means` receives the patch means.
     fn gather(&self, positions: &[f32], out: &mut [f32], means: &mut [f32]) -> Result<(), CodecError> {
         Ok(self.set.gather_centred(positions, 3, out, means)?)
-    }
-
-    fn network_input(&mut self, positions: &[f32], means: &mut [f32]) -> Result<Tensor, CodecError> {
-        let (p, l) = (self.set.num_patches(), self.set.padded_len());
-        let mut scratch = std::mem::take(&mut self.scratch);
-        scratch.resize(p * l * 3, 0.0);
-        self.gather(positions, &mut scratch, means)?;
-        self.input.clear();
-        self.set.to_network_order(&scratch, 3, &mut self.input);
-        self.scratch = scratch;
-        let nodes = self.set.layout().network_map().len();
-        Ok(Tensor::from_slice(&self.input, (p, nodes, 3), &self.device)?)
     }
 
     /// Latents of every patch of one timestep (`positions`: vertices x 3).
