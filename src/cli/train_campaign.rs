@@ -154,7 +154,7 @@ pub fn train_campaign(args: &TrainCampaignArgs) -> Result<()> {
     let mut compared = Vec::new();
     for path in &args.compare {
         let (m, _, _) = load_model(path, args.train.threads).with_context(|| format!("loading {}", path.display()))?;
-        let l = loss(&m, &g.val, 200)?;
+        let l = loss(&m, &g.val)?;
         eprintln!("{}: validation loss {l:.4e} before training", path.display());
         compared.push(serde_json::json!({ "model": path, "validation_loss": l }));
     }

@@ -24,7 +24,7 @@
 use std::collections::{BinaryHeap, HashMap, HashSet};
 
 use super::geometry::{dist2, quality};
-use super::repair::{pieces, Repaired, ADDED_FACE};
+use super::repair::{pieces, Repaired, UnionFind, ADDED_FACE};
 use super::{Topology, TriMesh};
 
 /// Most handles cut from one mesh: each cut rebuilds the adjacency, and a
@@ -47,11 +47,16 @@ pub struct HandleReport {
 /// Genus of each connected piece of `mesh` (faces joined across edges), from
 /// `chi = V - E + F = 2 - 2g - b` with `b` boundary loops.
 pub fn genus_per_piece(mesh: &TriMesh, topo: &Topology) -> Vec<usize> {
-    let piece = pieces(mesh);
+    genus_of_pieces(mesh, topo, &pieces(mesh))
+}
+
+/// [`genus_per_piece`] for the piece ids `piece` of every face (as
+/// [`pieces`] numbers them).
+fn genus_of_pieces(mesh: &TriMesh, topo: &Topology, piece: &[u32]) -> Vec<usize> {
     let count = piece.iter().map(|&p| p as usize + 1).max().unwrap_or(0);
     let mut chi = vec![0i64; count];
     let mut vertex_piece = vec![u32::MAX; mesh.positions.len()];
-    for (t, &p) in mesh.faces.iter().zip(&piece) {
+    for (t, &p) in mesh.faces.iter().zip(piece) {
         chi[p as usize] += 1;
         for &v in t {
             vertex_piece[v as usize] = p;
@@ -63,43 +68,21 @@ pub fn genus_per_piece(mesh: &TriMesh, topo: &Topology) -> Vec<usize> {
     for e in 0..topo.edges().len() {
         chi[piece[topo.edge_faces(e)[0] as usize] as usize] -= 1;
     }
+    // Boundary loops: boundary edges joined at their vertices (a vertex on
+    // two loops joins them, so the count is then a lower bound).
+    let mut uf = UnionFind::new(mesh.positions.len());
     let boundary: Vec<[u32; 2]> = topo.boundary_edges().collect();
+    for &[a, b] in &boundary {
+        uf.union(a, b);
+    }
+    let mut roots: Vec<u32> = boundary.iter().map(|&[a, _]| uf.find(a)).collect();
+    roots.sort_unstable();
+    roots.dedup();
     let mut loops = vec![0i64; count];
-    for (p, _) in boundary_loops(&boundary) {
-        loops[vertex_piece[p as usize] as usize] += 1;
+    for r in roots {
+        loops[vertex_piece[r as usize] as usize] += 1;
     }
     chi.iter().zip(&loops).map(|(&c, &b)| ((2 - c - b) / 2).max(0) as usize).collect()
-}
-
-/// Boundary loops of a set of edges whose vertices each have two of them:
-/// one `(vertex, edges)` per loop. Vertices with another number of edges
-/// join the loops they touch (the count is then a lower bound).
-fn boundary_loops(edges: &[[u32; 2]]) -> Vec<(u32, usize)> {
-    let mut parent: HashMap<u32, u32> = HashMap::new();
-    fn find(parent: &mut HashMap<u32, u32>, mut x: u32) -> u32 {
-        loop {
-            let p = *parent.entry(x).or_insert(x);
-            if p == x {
-                return x;
-            }
-            let up = *parent.entry(p).or_insert(p);
-            parent.insert(x, up);
-            x = up;
-        }
-    }
-    for &[a, b] in edges {
-        let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
-        if ra != rb {
-            parent.insert(ra.max(rb), ra.min(rb));
-        }
-    }
-    let mut size: HashMap<u32, usize> = HashMap::new();
-    for &[a, _] in edges {
-        *size.entry(find(&mut parent, a)).or_default() += 1;
-    }
-    let mut loops: Vec<(u32, usize)> = size.into_iter().collect();
-    loops.sort_unstable();
-    loops
 }
 
 #[derive(PartialEq)]
@@ -251,12 +234,12 @@ pub fn remove_small_handles(repaired: Repaired, max_radius: f64) -> (Repaired, H
     let radii = [max_radius / 8.0, max_radius / 4.0, max_radius / 2.0, max_radius];
     'cuts: for _ in 0..MAX_CUTS {
         let topo = mesh.topology();
-        let genus = genus_per_piece(&mesh, &topo);
+        let piece = pieces(&mesh);
+        let genus = genus_of_pieces(&mesh, &topo, &piece);
         report.genus_left = genus.iter().sum();
         if report.genus_left == 0 || max_radius.is_nan() || max_radius <= 0.0 {
             break;
         }
-        let piece = pieces(&mesh);
         let mut candidate = vec![false; mesh.positions.len()];
         for (t, &p) in mesh.faces.iter().zip(&piece) {
             if genus[p as usize] > 0 {

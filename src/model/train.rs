@@ -413,12 +413,9 @@ impl Trainer {
 }
 
 /// Surface-aware loss of `model` over `data`, averaged per patch (NaN for
-/// no patches), by forward passes of the engine on the model's threads.
-/// `chunk` no longer matters: the engine goes by its own blocks of
-/// [`super::engine::BLOCK`] patches, and the result is the same for any
-/// chunking up to rounding.
-pub fn loss(model: &Cosma, data: &PatchData, chunk: usize) -> Result<f64> {
-    let _ = chunk;
+/// no patches), by forward passes of the engine on the model's threads
+/// (it goes by its own blocks of [`super::engine::BLOCK`] patches).
+pub fn loss(model: &Cosma, data: &PatchData) -> Result<f64> {
     Engine::new(model, model.threads)?.loss(model, data)
 }
 
