@@ -26,6 +26,7 @@
 //! edge has more than two faces, "the face across" it is the other face of
 //! lowest index.
 
+mod fit;
 mod ingest;
 pub mod lattice;
 mod patches;

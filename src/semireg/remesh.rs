@@ -144,6 +144,8 @@ struct Target<'a> {
     segments: &'a [[u32; 2]],
     /// The input's vertices, for the reverse pull.
     points: &'a [Vec3],
+    /// The input mesh.
+    input: &'a TriMesh,
 }
 
 impl Target<'_> {
@@ -201,14 +203,24 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
         segments: &simple.features.edges,
         points: &mesh.positions,
         vertex_normals: vertex_normals(&mesh.positions, &mesh.faces),
+        input: mesh,
     };
     let (pos, faces, kinds, feature_edge) = fit(&base, &simple.feature_edges, opts.level, opts.iterations, &target);
 
     // Final placement on the surface, as anchors of the repaired mesh.
     let topo = mesh.topology();
+    let sr_normals = vertex_normals(&pos, &faces);
+    let sr_len = edge_lengths(&pos, &nbrs_all(&Topology::new(pos.len(), &faces), pos.len()));
+    let snap_final = std::env::var("GN_SNAP").map_or(true, |s| s != "0");
     let anchors: Vec<Anchor> = (0..pos.len())
         .into_par_iter()
         .map(|v| match kinds[v] {
+            Kind::Base if pos[v] != base.positions[v] => {
+                let (point, face) = target.snap(pos[v], sr_normals[v], 2.0 * sr_len[v]).expect("fitted positions are finite");
+                let corners = mesh.faces[face];
+                let [a, b, d] = corners.map(|i| mesh.positions[i as usize]);
+                Anchor { face: face as u32, corners, weights: barycentric(point, a, b, d) }
+            }
             Kind::Base => {
                 let o = simple.vertex_origin[v];
                 let f = topo.vertex_faces(o)[0];
@@ -235,10 +247,15 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
                 Anchor { face: f, corners, weights }
             }
             _ => {
-                let c = target.surface.closest_point(pos[v]).expect("fitted positions are finite");
-                let corners = mesh.faces[c.face];
+                let (point, face) = if snap_final {
+                    target.snap(pos[v], sr_normals[v], 2.0 * sr_len[v]).expect("fitted positions are finite")
+                } else {
+                    let c = target.surface.closest_point(pos[v]).expect("fitted positions are finite");
+                    (c.point, c.face)
+                };
+                let corners = mesh.faces[face];
                 let [a, b, d] = corners.map(|i| mesh.positions[i as usize]);
-                Anchor { face: c.face as u32, corners, weights: barycentric(c.point, a, b, d) }
+                Anchor { face: face as u32, corners, weights: barycentric(point, a, b, d) }
             }
         })
         .collect();
@@ -366,6 +383,26 @@ impl Target<'_> {
         best.map(|b| b.0).or_else(|| self.project(p, n, false))
     }
 
+    /// Where a fitted vertex `p` with normal `n` lands on the surface: the
+    /// nearest hit along its normal line within `len` on a face facing the
+    /// same way, else the closest point. Closest-point projection alone
+    /// would squeeze every point of a wedge above a convex input edge onto
+    /// that edge (degenerate faces); the normal line of a smooth mesh does
+    /// not.
+    fn snap(&self, p: Vec3, n: Vec3, len: f64) -> Option<(Vec3, usize)> {
+        let mut best: Option<(Vec3, usize, f64)> = None;
+        if n != [0.0; 3] {
+            for dir in [n, scale(n, -1.0)] {
+                if let Some((q, face, t)) = self.surface.cast_ray(p, dir, len) {
+                    if dot(self.normals[face], n) > 0.0 && best.is_none_or(|b| t < b.2) {
+                        best = Some((q, face, t));
+                    }
+                }
+            }
+        }
+        best.map(|b| (b.0, b.1)).or_else(|| self.surface.closest_point(p).map(|c| (c.point, c.face)))
+    }
+
     /// Pull of every vertex of the current mesh towards the input vertices
     /// that are nearer to it than to any other part of the mesh (the reverse
     /// half of a chamfer distance): covers what closest-point projection of
@@ -403,7 +440,7 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
     let mut pos = base.positions.clone();
     let mut faces = base.faces.clone();
     let mut kind = vec![Kind::Base; pos.len()];
-    for _ in 0..level {
+    for lvl in 0..level {
         let old_len = pos.len();
         let (next, old_topo) = refine(&mut pos, &faces);
         for &[a, b] in old_topo.edges() {
@@ -463,8 +500,74 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
                 *p = target.project(q, n, is_feature(k)).unwrap_or(q);
             });
         }
+        let env = |k: &str, d: f64| std::env::var(k).ok().and_then(|s| s.parse().ok()).unwrap_or(d);
+        let gn_from = env("GN_FROM", 9.0) as u32;
+        if lvl + 1 >= gn_from {
+            let full = env("GN_FULL", 0.0) > 0.0;
+            let mut base_on_feature = vec![false; base.positions.len()];
+            for (e, &[a, b]) in base_topo.edges().iter().enumerate() {
+                if feature_edge[e] {
+                    base_on_feature[a as usize] = true;
+                    base_on_feature[b as usize] = true;
+                }
+            }
+            let free: Vec<bool> = kind
+                .iter()
+                .enumerate()
+                .map(|(v, &k)| !is_feature(k) && if k == Kind::Base { full && !base_on_feature[v] } else { true })
+                .collect();
+            let full_rows: Vec<Vec<u32>>;
+            let rows = if full {
+                full_rows = (0..pos.len() as u32).map(|v| if free[v as usize] { topo.neighbours(v).collect() } else { nbrs[v as usize].clone() }).collect();
+                &full_rows
+            } else {
+                &nbrs
+            };
+            let w = super::fit::FitWeights {
+                smooth: env("GN_SMOOTH", 1.0),
+                tangent: env("GN_TANGENT", 0.01),
+                reverse: env("GN_REVERSE", 1.0),
+                outer: env("GN_OUTER", 6.0) as u32,
+                inner: env("GN_INNER", 100.0) as u32,
+            };
+            let ft = super::fit::FitTarget { surface: &target.surface, mesh: target.input, vertex_normals: &target.vertex_normals };
+            super::fit::fit_global(&mut pos, &faces, rows, &free, &ft, w);
+            if let Ok(path) = std::env::var("GN_DUMP") {
+                let f = std::fs::File::create(format!("{path}{lvl}.obj")).unwrap(); let _ = crate::mesh::io::write_obj(&TriMesh { positions: pos.clone(), faces: faces.clone() }, std::io::BufWriter::new(f));
+            }
+            let mode = env("GN_PROJECT", 2.0);
+            if mode > 0.0 {
+                let normals = vertex_normals(&pos, &faces);
+                let len = edge_lengths(&pos, &nbrs_all(&topo, pos.len()));
+                let moved: Vec<Vec3> = (0..pos.len())
+                    .into_par_iter()
+                    .map(|v| {
+                        if !free[v] {
+                            pos[v]
+                        } else if mode > 1.0 {
+                            target.snap(pos[v], normals[v], 2.0 * len[v]).map_or(pos[v], |s| s.0)
+                        } else {
+                            target.project(pos[v], normals[v], false).unwrap_or(pos[v])
+                        }
+                    })
+                    .collect();
+                pos = moved;
+            }
+        }
     }
     (pos, faces, kind, feature_edge)
+}
+
+fn nbrs_all(topo: &Topology, n: usize) -> Vec<Vec<u32>> {
+    (0..n as u32).map(|v| topo.neighbours(v).collect()).collect()
+}
+
+/// Mean length of each vertex's edges.
+fn edge_lengths(pos: &[Vec3], nbrs: &[Vec<u32>]) -> Vec<f64> {
+    nbrs.iter()
+        .enumerate()
+        .map(|(v, ns)| ns.iter().map(|&w| dist2(pos[v], pos[w as usize]).sqrt()).sum::<f64>() / ns.len().max(1) as f64)
+        .collect()
 }
 
 fn angle_range(mesh: &TriMesh) -> [f64; 2] {

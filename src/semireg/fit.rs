@@ -1,0 +1,310 @@
+//! Global least-squares fit of a semi-regular mesh to a surface.
+//!
+//! Local relaxation (move to the neighbours' mean, project) leaves the
+//! vertices where projection bunched them: a lattice pushed onto a curved
+//! piece of surface crumples, and the crumples are what a patch
+//! autoencoder cannot reproduce. This fit instead minimises, over all free
+//! vertices at once,
+//!
+//! ```text
+//! E(x) = α Σ_v |x_v − mean_{w∈N(v)} x_w|²           (umbrella: even spacing)
+//!      + Σ_v ((x_v − c_v)·n_v)² + β |x_v − c_v|²     (on the surface)
+//!      + γ Σ_r a_r |p_r − y_r(x)|²                   (surface covered)
+//! ```
+//!
+//! - `c_v` is the closest surface point to `x_v` and `n_v` the surface's
+//!   smooth normal there: the plane term lets a vertex slide along the
+//!   surface freely (β is small), so its tangential place is set by the
+//!   umbrella alone, as in a harmonic (Tutte-like) map, which does not fold.
+//! - `p_r` are the input's vertices with area weights `a_r` (mean 1) and
+//!   `y_r` their closest points on the current mesh, linear in the corners
+//!   of the face they fall on: the reverse half of a chamfer distance, which
+//!   pulls the mesh over extremities (a hoof, an ear tip) that projection of
+//!   the mesh alone never reaches.
+//!
+//! With `c`, `n` and `y_r`'s faces frozen, `E` is quadratic; each outer step
+//! refreshes them and solves the normal equations by conjugate gradients
+//! with a block-Jacobi preconditioner (a Gauss–Newton step), matrix-free.
+
+use rayon::prelude::*;
+
+use crate::mesh::geometry::{add, barycentric, dot, interpolate, normalize, scale, sub, Vec3};
+use crate::mesh::{Surface, TriMesh};
+
+/// Weights and iteration counts of [`fit_global`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct FitWeights {
+    /// Umbrella weight α, relative to the plane term's 1 per vertex.
+    pub smooth: f64,
+    /// Tangential stiffness β towards the closest point.
+    pub tangent: f64,
+    /// Total weight of the reverse term relative to the total plane weight.
+    pub reverse: f64,
+    /// Gauss–Newton steps.
+    pub outer: u32,
+    /// Conjugate-gradient iterations per step.
+    pub inner: u32,
+}
+
+/// The surface fitted to.
+pub(crate) struct FitTarget<'a> {
+    /// The input surface.
+    pub surface: &'a Surface,
+    /// The input mesh (for its faces and positions).
+    pub mesh: &'a TriMesh,
+    /// Unit vertex normals of the input.
+    pub vertex_normals: &'a [Vec3],
+}
+
+/// Per free vertex: closest point and unit normal (none when the nearest
+/// surface faces away from the vertex, as on the other side of a thin leg).
+type Anchor = Option<(Vec3, Vec3)>;
+
+/// One reverse residual: input point, its weight, mesh face and weights.
+struct Reverse {
+    point: Vec3,
+    weight: f64,
+    face: [u32; 3],
+    bary: [f64; 3],
+}
+
+struct System<'a> {
+    rows: &'a [Vec<u32>],
+    free: &'a [bool],
+    anchors: Vec<Anchor>,
+    reverse: Vec<Reverse>,
+    w: FitWeights,
+}
+
+impl System<'_> {
+    /// `Jᵀ(J d + r0)` where `r0` is the residual at `x` when `x` is given;
+    /// `JᵀJ d` when it is not.
+    fn normal(&self, d: &[Vec3], x: Option<&[Vec3]>, out: &mut [Vec3]) {
+        out.iter_mut().for_each(|o| *o = [0.0; 3]);
+        let alpha = self.w.smooth;
+        for (v, ns) in self.rows.iter().enumerate() {
+            if ns.is_empty() {
+                continue;
+            }
+            let inv = 1.0 / ns.len() as f64;
+            let mean = scale(ns.iter().fold([0.0; 3], |s, &w| add(s, d[w as usize])), inv);
+            let mut u = sub(d[v], mean);
+            if let Some(x) = x {
+                let m = scale(ns.iter().fold([0.0; 3], |s, &w| add(s, x[w as usize])), inv);
+                u = add(u, sub(x[v], m));
+            }
+            let u = scale(u, alpha);
+            out[v] = add(out[v], u);
+            for &w in ns {
+                out[w as usize] = sub(out[w as usize], scale(u, inv));
+            }
+        }
+        let beta = self.w.tangent;
+        for (v, a) in self.anchors.iter().enumerate() {
+            if let Some((c, n)) = a {
+                let mut e = d[v];
+                if let Some(x) = x {
+                    e = add(e, sub(x[v], *c));
+                }
+                out[v] = add(out[v], add(scale(*n, dot(*n, e)), scale(e, beta)));
+            }
+        }
+        for r in &self.reverse {
+            let at = |p: &[Vec3]| interpolate(r.bary, p[r.face[0] as usize], p[r.face[1] as usize], p[r.face[2] as usize]);
+            let mut y = at(d);
+            if let Some(x) = x {
+                y = add(y, sub(at(x), r.point));
+            }
+            for k in 0..3 {
+                let o = &mut out[r.face[k] as usize];
+                *o = add(*o, scale(y, r.weight * r.bary[k]));
+            }
+        }
+        for (o, &f) in out.iter_mut().zip(self.free) {
+            if !f {
+                *o = [0.0; 3];
+            }
+        }
+    }
+
+    /// Inverse 3×3 diagonal blocks of `JᵀJ` (identity for fixed vertices).
+    fn preconditioner(&self) -> Vec<[[f64; 3]; 3]> {
+        let n = self.free.len();
+        let mut diag = vec![0.0f64; n];
+        for (v, ns) in self.rows.iter().enumerate() {
+            if ns.is_empty() {
+                continue;
+            }
+            let inv = 1.0 / ns.len() as f64;
+            diag[v] += self.w.smooth;
+            for &w in ns {
+                diag[w as usize] += self.w.smooth * inv * inv;
+            }
+        }
+        for r in &self.reverse {
+            for k in 0..3 {
+                diag[r.face[k] as usize] += r.weight * r.bary[k] * r.bary[k];
+            }
+        }
+        (0..n)
+            .map(|v| {
+                let mut m = [[0.0; 3]; 3];
+                for (i, row) in m.iter_mut().enumerate() {
+                    row[i] = diag[v] + self.anchors[v].map_or(0.0, |_| self.w.tangent);
+                }
+                if let Some((_, nv)) = self.anchors[v] {
+                    for (i, row) in m.iter_mut().enumerate() {
+                        for (j, e) in row.iter_mut().enumerate() {
+                            *e += nv[i] * nv[j];
+                        }
+                    }
+                }
+                if !self.free[v] || m[0][0] <= 0.0 {
+                    return [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+                }
+                invert3(m)
+            })
+            .collect()
+    }
+}
+
+fn invert3(m: [[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    let c = |i: usize, j: usize| {
+        let (i1, i2, j1, j2) = ((i + 1) % 3, (i + 2) % 3, (j + 1) % 3, (j + 2) % 3);
+        m[i1][j1] * m[i2][j2] - m[i1][j2] * m[i2][j1]
+    };
+    let det = m[0][0] * c(0, 0) + m[0][1] * c(0, 1) + m[0][2] * c(0, 2);
+    let mut out = [[0.0; 3]; 3];
+    for (i, row) in out.iter_mut().enumerate() {
+        for (j, e) in row.iter_mut().enumerate() {
+            *e = c(j, i) / det;
+        }
+    }
+    out
+}
+
+fn mul3(m: &[[f64; 3]; 3], v: Vec3) -> Vec3 {
+    [dot(m[0], v), dot(m[1], v), dot(m[2], v)]
+}
+
+fn dot_all(a: &[Vec3], b: &[Vec3]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| dot(*x, *y)).sum()
+}
+
+/// Fits `pos` (a mesh with `faces`) to `target`; see the module docs.
+/// `rows[v]` are the umbrella neighbours of `v` (empty: no umbrella term
+/// for `v`); only vertices with `free[v]` move.
+pub(crate) fn fit_global(
+    pos: &mut [Vec3],
+    faces: &[[u32; 3]],
+    rows: &[Vec<u32>],
+    free: &[bool],
+    target: &FitTarget,
+    w: FitWeights,
+) {
+    let n = pos.len();
+    let input = target.mesh;
+    // Area weights of the input's vertices, mean 1, so a densely sampled
+    // region does not pull harder than a coarse one.
+    let mut area = vec![0.0f64; input.positions.len()];
+    for t in &input.faces {
+        let [a, b, c] = t.map(|v| input.positions[v as usize]);
+        let s = crate::mesh::geometry::area(a, b, c) / 3.0;
+        t.iter().for_each(|&v| area[v as usize] += s);
+    }
+    let used: Vec<usize> = (0..area.len()).filter(|&v| area[v] > 0.0).collect();
+    let mean_area = used.iter().map(|&v| area[v]).sum::<f64>() / used.len().max(1) as f64;
+    let free_count = free.iter().filter(|&&f| f).count().max(1);
+    let gamma = w.reverse * free_count as f64 / used.len().max(1) as f64;
+    for _ in 0..w.outer {
+        let normals = crate::mesh::geometry::vertex_normals(pos, faces);
+        let anchors: Vec<Anchor> = (0..n)
+            .into_par_iter()
+            .map(|v| {
+                if !free[v] {
+                    return None;
+                }
+                let c = target.surface.closest_point(pos[v])?;
+                let t = input.faces[c.face];
+                let [a, b, d] = t.map(|i| input.positions[i as usize]);
+                let [na, nb, nd] = t.map(|i| target.vertex_normals[i as usize]);
+                let ns = normalize(interpolate(barycentric(c.point, a, b, d), na, nb, nd));
+                (dot(ns, normals[v]) > 0.0).then_some((c.point, ns))
+            })
+            .collect();
+        let current = Surface::new(&TriMesh { positions: pos.to_vec(), faces: faces.to_vec() });
+        let reverse: Vec<Reverse> = match &current {
+            Ok(s) => used
+                .par_iter()
+                .filter_map(|&r| {
+                    let p = input.positions[r];
+                    let c = s.closest_point(p)?;
+                    let face = faces[c.face];
+                    let [a, b, d] = face.map(|i| pos[i as usize]);
+                    Some(Reverse { point: p, weight: gamma * area[r] / mean_area, face, bary: barycentric(c.point, a, b, d) })
+                })
+                .collect(),
+            Err(_) => Vec::new(),
+        };
+        let sys = System { rows, free, anchors, reverse, w };
+        let pre = sys.preconditioner();
+        // Preconditioned CG on JᵀJ δ = −Jᵀ r.
+        let zero = vec![[0.0; 3]; n];
+        let mut r = vec![[0.0; 3]; n];
+        sys.normal(&zero, Some(pos), &mut r);
+        r.iter_mut().for_each(|e| *e = scale(*e, -1.0));
+        let mut delta = vec![[0.0; 3]; n];
+        let mut z: Vec<Vec3> = r.iter().zip(&pre).map(|(e, m)| mul3(m, *e)).collect();
+        let mut p = z.clone();
+        let mut rz = dot_all(&r, &z);
+        let r0 = rz;
+        let mut ap = vec![[0.0; 3]; n];
+        for _ in 0..w.inner {
+            if rz <= 1e-20 * r0 || rz == 0.0 {
+                break;
+            }
+            sys.normal(&p, None, &mut ap);
+            let pap = dot_all(&p, &ap);
+            if pap <= 0.0 {
+                break;
+            }
+            let a = rz / pap;
+            for v in 0..n {
+                delta[v] = add(delta[v], scale(p[v], a));
+                r[v] = sub(r[v], scale(ap[v], a));
+                z[v] = mul3(&pre[v], r[v]);
+            }
+            let rz_new = dot_all(&r, &z);
+            let b = rz_new / rz;
+            rz = rz_new;
+            for v in 0..n {
+                p[v] = add(z[v], scale(p[v], b));
+            }
+        }
+        if std::env::var("GN_DEBUG").is_ok() {
+            eprintln!("gn: n {n} rz/r0 {:.2e} |delta| max {:.3e}", rz / r0, delta.iter().map(|d| dot(*d, *d)).fold(0.0f64, f64::max).sqrt());
+        }
+        for v in 0..n {
+            if free[v] {
+                pos[v] = add(pos[v], delta[v]);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn inverse_of_a_symmetric_block() {
+        let m = [[2.0, 1.0, 0.0], [1.0, 3.0, 1.0], [0.0, 1.0, 4.0]];
+        let i = invert3(m);
+        for (a, row) in m.iter().enumerate() {
+            for b in 0..3 {
+                let e: f64 = (0..3).map(|k| row[k] * i[k][b]).sum();
+                assert!((e - if a == b { 1.0 } else { 0.0 }).abs() < 1e-12);
+            }
+        }
+    }
+}
