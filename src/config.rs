@@ -234,7 +234,7 @@ pub mod raw {
 
     impl Default for Remesh {
         fn default() -> Self {
-            Self { level: 4, base_faces: 100, crease_angle_deg: 60.0, variant_tolerance: 0.01 }
+            Self { level: 4, base_faces: 100, crease_angle_deg: 80.0, variant_tolerance: 0.01 }
         }
     }
 

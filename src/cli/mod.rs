@@ -177,7 +177,7 @@ pub enum Command {
         base_faces: usize,
         /// Dihedral angle (degrees) above which an edge is a crease to keep;
         /// 180 keeps only boundaries.
-        #[arg(long, default_value_t = 60.0)]
+        #[arg(long, default_value_t = 80.0)]
         crease_angle: f64,
         /// Relaxation steps per level.
         #[arg(long, default_value_t = 8)]

@@ -36,7 +36,7 @@ pub struct TrainCampaignArgs {
     pub base_faces: usize,
     /// Crease angle of the remesher in degrees (the daemon's
     /// `remesh.crease_angle_deg`; 180 turns creases off).
-    #[arg(long, default_value_t = 60.0)]
+    #[arg(long, default_value_t = 80.0)]
     pub crease_angle: f64,
     /// Start from this model's weights instead of random ones (transfer
     /// learning; the architecture must match).

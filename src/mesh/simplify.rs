@@ -66,7 +66,7 @@ impl Default for SimplifyOptions {
     fn default() -> Self {
         Self {
             target_faces: 120,
-            crease_angle_deg: Some(60.0),
+            crease_angle_deg: Some(80.0),
             min_quality: 0.1,
             length_weight: 0.01,
             max_normal_change_deg: 90.0,

@@ -44,6 +44,21 @@ pub(crate) struct FitWeights {
     pub outer: u32,
     /// Conjugate-gradient iterations per step.
     pub inner: u32,
+    /// Longest move of a vertex in one step, in units of its mean edge
+    /// length: the plane and reverse terms are linearised about the
+    /// current closest points, which a longer move leaves behind.
+    pub max_step: f64,
+}
+
+impl Default for FitWeights {
+    /// Measured on the GALLOP references (horse, camel, elephant at level
+    /// 4): an umbrella of 3 keeps the faces as even as the published
+    /// templates' without lifting the mesh off the surface; three short
+    /// steps per level do better than a converged fit, which in a narrow
+    /// pocket (behind an elephant's ear) stretches a patch across the gap.
+    fn default() -> Self {
+        Self { smooth: 3.0, tangent: 0.1, reverse: 1.0, outer: 3, inner: 100, max_step: 0.25 }
+    }
 }
 
 /// The surface fitted to.
@@ -216,8 +231,27 @@ pub(crate) fn fit_global(
     let mean_area = used.iter().map(|&v| area[v]).sum::<f64>() / used.len().max(1) as f64;
     let free_count = free.iter().filter(|&&f| f).count().max(1);
     let gamma = w.reverse * free_count as f64 / used.len().max(1) as f64;
+    // Which side of the surface each vertex belongs to is decided once, by
+    // the normals it starts with: re-deciding it from the current normals
+    // lets a vertex near the rim of a thin sheet (an ear thinner than one
+    // mesh edge) flip to the other side, and the flips feed each other.
+    let normals = crate::mesh::geometry::vertex_normals(pos, faces);
+    // Mean edge length at each vertex: how far a vertex looks along its
+    // normal for its own side (three of them) and moves in one step.
+    let mut edge = vec![0.0f64; n];
+    let mut count = vec![0u32; n];
+    for t in faces {
+        for k in 0..3 {
+            let (a, b) = (t[k] as usize, t[(k + 1) % 3] as usize);
+            let l = crate::mesh::geometry::dist2(pos[a], pos[b]).sqrt();
+            edge[a] += l;
+            edge[b] += l;
+            count[a] += 1;
+            count[b] += 1;
+        }
+    }
+    edge.iter_mut().zip(&count).for_each(|(e, &c)| *e /= c.max(1) as f64);
     for _ in 0..w.outer {
-        let normals = crate::mesh::geometry::vertex_normals(pos, faces);
         let anchors: Vec<Anchor> = (0..n)
             .into_par_iter()
             .map(|v| {
@@ -225,11 +259,28 @@ pub(crate) fn fit_global(
                     return None;
                 }
                 let c = target.surface.closest_point(pos[v])?;
-                let t = input.faces[c.face];
-                let [a, b, d] = t.map(|i| input.positions[i as usize]);
-                let [na, nb, nd] = t.map(|i| target.vertex_normals[i as usize]);
-                let ns = normalize(interpolate(barycentric(c.point, a, b, d), na, nb, nd));
-                (dot(ns, normals[v]) > 0.0).then_some((c.point, ns))
+                let smooth_normal = |face: usize, p: Vec3| {
+                    let t = input.faces[face];
+                    let [a, b, d] = t.map(|i| input.positions[i as usize]);
+                    let [na, nb, nd] = t.map(|i| target.vertex_normals[i as usize]);
+                    normalize(interpolate(barycentric(p, a, b, d), na, nb, nd))
+                };
+                let ns = smooth_normal(c.face, c.point);
+                if dot(ns, normals[v]) > 0.0 {
+                    return Some((c.point, ns));
+                }
+                // The nearest surface faces away (the other side of a thin
+                // sheet): this side is found along the vertex's normal line.
+                let n = normals[v];
+                let mut best: Option<(Vec3, usize, f64)> = None;
+                for dir in [n, scale(n, -1.0)] {
+                    if let Some((q, face, t)) = target.surface.cast_ray(pos[v], dir, 3.0 * edge[v]) {
+                        if dot(smooth_normal(face, q), n) > 0.0 && best.is_none_or(|b| t < b.2) {
+                            best = Some((q, face, t));
+                        }
+                    }
+                }
+                best.map(|(q, face, _)| (q, smooth_normal(face, q)))
             })
             .collect();
         let current = Surface::new(&TriMesh { positions: pos.to_vec(), faces: faces.to_vec() });
@@ -241,6 +292,12 @@ pub(crate) fn fit_global(
                     let c = s.closest_point(p)?;
                     let face = faces[c.face];
                     let [a, b, d] = face.map(|i| pos[i as usize]);
+                    // A point on the far side of a thin sheet (an ear) is not
+                    // this side's to cover: pulled, the sheet would fold.
+                    let fnormal = face.iter().fold([0.0; 3], |s, &i| add(s, normals[i as usize]));
+                    if dot(fnormal, target.vertex_normals[r]) <= 0.0 {
+                        return None;
+                    }
                     Some(Reverse { point: p, weight: gamma * area[r] / mean_area, face, bary: barycentric(c.point, a, b, d) })
                 })
                 .collect(),
@@ -281,12 +338,14 @@ pub(crate) fn fit_global(
                 p[v] = add(z[v], scale(p[v], b));
             }
         }
-        if std::env::var("GN_DEBUG").is_ok() {
-            eprintln!("gn: n {n} rz/r0 {:.2e} |delta| max {:.3e}", rz / r0, delta.iter().map(|d| dot(*d, *d)).fold(0.0f64, f64::max).sqrt());
-        }
         for v in 0..n {
             if free[v] {
-                pos[v] = add(pos[v], delta[v]);
+                let mut d = delta[v];
+                let (l, m) = (dot(d, d).sqrt(), w.max_step * edge[v]);
+                if l > m {
+                    d = scale(d, m / l);
+                }
+                pos[v] = add(pos[v], d);
             }
         }
     }

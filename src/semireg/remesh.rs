@@ -29,6 +29,7 @@
 
 use rayon::prelude::*;
 
+use super::fit::{fit_global, FitTarget, FitWeights};
 use super::subdivide::refine;
 use super::transfer::{Anchor, TransferError, TransferMap};
 use super::{SemiRegError, SemiRegular};
@@ -56,7 +57,7 @@ pub struct RemeshOptions {
 
 impl Default for RemeshOptions {
     fn default() -> Self {
-        Self { level: 4, base_faces: 120, crease_angle_deg: Some(60.0), iterations: 8 }
+        Self { level: 4, base_faces: 120, crease_angle_deg: Some(80.0), iterations: 8 }
     }
 }
 
@@ -211,7 +212,6 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
     let topo = mesh.topology();
     let sr_normals = vertex_normals(&pos, &faces);
     let sr_len = edge_lengths(&pos, &nbrs_all(&Topology::new(pos.len(), &faces), pos.len()));
-    let snap_final = std::env::var("GN_SNAP").map_or(true, |s| s != "0");
     let anchors: Vec<Anchor> = (0..pos.len())
         .into_par_iter()
         .map(|v| match kinds[v] {
@@ -247,12 +247,8 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
                 Anchor { face: f, corners, weights }
             }
             _ => {
-                let (point, face) = if snap_final {
-                    target.snap(pos[v], sr_normals[v], 2.0 * sr_len[v]).expect("fitted positions are finite")
-                } else {
-                    let c = target.surface.closest_point(pos[v]).expect("fitted positions are finite");
-                    (c.point, c.face)
-                };
+                let (point, face) =
+                    target.snap(pos[v], sr_normals[v], 2.0 * sr_len[v]).expect("fitted positions are finite");
                 let corners = mesh.faces[face];
                 let [a, b, d] = corners.map(|i| mesh.positions[i as usize]);
                 Anchor { face: face as u32, corners, weights: barycentric(point, a, b, d) }
@@ -440,6 +436,13 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
     let mut pos = base.positions.clone();
     let mut faces = base.faces.clone();
     let mut kind = vec![Kind::Base; pos.len()];
+    let mut base_on_feature = vec![false; base.positions.len()];
+    for (e, &[a, b]) in base_topo.edges().iter().enumerate() {
+        if feature_edge[e] {
+            base_on_feature[a as usize] = true;
+            base_on_feature[b as usize] = true;
+        }
+    }
     for lvl in 0..level {
         let old_len = pos.len();
         let (next, old_topo) = refine(&mut pos, &faces);
@@ -500,59 +503,32 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
                 *p = target.project(q, n, is_feature(k)).unwrap_or(q);
             });
         }
-        let env = |k: &str, d: f64| std::env::var(k).ok().and_then(|s| s.parse().ok()).unwrap_or(d);
-        let gn_from = env("GN_FROM", 9.0) as u32;
-        if lvl + 1 >= gn_from {
-            let full = env("GN_FULL", 0.0) > 0.0;
-            let mut base_on_feature = vec![false; base.positions.len()];
-            for (e, &[a, b]) in base_topo.edges().iter().enumerate() {
-                if feature_edge[e] {
-                    base_on_feature[a as usize] = true;
-                    base_on_feature[b as usize] = true;
-                }
-            }
+        // From level 2 on, a global fit evens the vertices out over the
+        // whole mesh (see `super::fit`). Base vertices off feature lines
+        // and the vertices on base edges take part with all their
+        // neighbours: patch borders and corners slide along the surface
+        // wherever that makes the faces more even, as in the published
+        // templates; feature lines stay put. Level 1 is left to the local
+        // relaxation: its few vertices cannot follow the surface, and a
+        // global fit there bridges pockets.
+        if lvl >= 1 {
             let free: Vec<bool> = kind
                 .iter()
                 .enumerate()
-                .map(|(v, &k)| !is_feature(k) && if k == Kind::Base { full && !base_on_feature[v] } else { true })
+                .map(|(v, &k)| !is_feature(k) && (k != Kind::Base || !base_on_feature[v]))
                 .collect();
-            let full_rows: Vec<Vec<u32>>;
-            let rows = if full {
-                full_rows = (0..pos.len() as u32).map(|v| if free[v as usize] { topo.neighbours(v).collect() } else { nbrs[v as usize].clone() }).collect();
-                &full_rows
-            } else {
-                &nbrs
-            };
-            let w = super::fit::FitWeights {
-                smooth: env("GN_SMOOTH", 1.0),
-                tangent: env("GN_TANGENT", 0.01),
-                reverse: env("GN_REVERSE", 1.0),
-                outer: env("GN_OUTER", 6.0) as u32,
-                inner: env("GN_INNER", 100.0) as u32,
-            };
-            let ft = super::fit::FitTarget { surface: &target.surface, mesh: target.input, vertex_normals: &target.vertex_normals };
-            super::fit::fit_global(&mut pos, &faces, rows, &free, &ft, w);
-            if let Ok(path) = std::env::var("GN_DUMP") {
-                let f = std::fs::File::create(format!("{path}{lvl}.obj")).unwrap(); let _ = crate::mesh::io::write_obj(&TriMesh { positions: pos.clone(), faces: faces.clone() }, std::io::BufWriter::new(f));
-            }
-            let mode = env("GN_PROJECT", 2.0);
-            if mode > 0.0 {
-                let normals = vertex_normals(&pos, &faces);
-                let len = edge_lengths(&pos, &nbrs_all(&topo, pos.len()));
-                let moved: Vec<Vec3> = (0..pos.len())
-                    .into_par_iter()
-                    .map(|v| {
-                        if !free[v] {
-                            pos[v]
-                        } else if mode > 1.0 {
-                            target.snap(pos[v], normals[v], 2.0 * len[v]).map_or(pos[v], |s| s.0)
-                        } else {
-                            target.project(pos[v], normals[v], false).unwrap_or(pos[v])
-                        }
-                    })
-                    .collect();
-                pos = moved;
-            }
+            let rows: Vec<Vec<u32>> = (0..pos.len() as u32)
+                .map(|v| if free[v as usize] { topo.neighbours(v).collect() } else { nbrs[v as usize].clone() })
+                .collect();
+            let ft = FitTarget { surface: &target.surface, mesh: target.input, vertex_normals: &target.vertex_normals };
+            fit_global(&mut pos, &faces, &rows, &free, &ft, FitWeights::default());
+            let normals = vertex_normals(&pos, &faces);
+            let len = edge_lengths(&pos, &rows);
+            let snapped: Vec<Vec3> = (0..pos.len())
+                .into_par_iter()
+                .map(|v| if free[v] { target.snap(pos[v], normals[v], 2.0 * len[v]).map_or(pos[v], |s| s.0) } else { pos[v] })
+                .collect();
+            pos = snapped;
         }
     }
     (pos, faces, kind, feature_edge)
