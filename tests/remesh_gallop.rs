@@ -82,9 +82,7 @@ fn shipped_model_reconstructs_cosmas_remeshing_like_the_published_one() {
     let (own, _) = subdivide(&r.base, 4).unwrap();
     let own_mse = mse(&mut MeshCodec::new(&model, &own).unwrap(), &normalised(&r.mesh, &dir, animal));
     eprintln!("{animal}: reconstruction MSE on the published template {published_mse:.3e}, on cosma's remeshing {own_mse:.3e} (ratio {:.2})", own_mse / published_mse);
-    // The target is a ratio of at most 1.5; cosma measures 2.26 here
-    // with the shipped model. The error sits in patches where the fit folds
-    // (the published template folds far less), so this bound guards against
-    // regressions until the fit is fixed.
-    assert!(own_mse <= 2.6 * published_mse, "own {own_mse:.3e} vs published {published_mse:.3e}");
+    // Reconstruction quality must not depend on whose remesher made the
+    // mesh: within 1.5 times the published template's (1.40 measured).
+    assert!(own_mse <= 1.5 * published_mse, "own {own_mse:.3e} vs published {published_mse:.3e}");
 }

@@ -125,7 +125,8 @@ impl System<'_> {
             }
         }
         for r in &self.reverse {
-            let at = |p: &[Vec3]| interpolate(r.bary, p[r.face[0] as usize], p[r.face[1] as usize], p[r.face[2] as usize]);
+            let at =
+                |p: &[Vec3]| interpolate(r.bary, p[r.face[0] as usize], p[r.face[1] as usize], p[r.face[2] as usize]);
             let mut y = at(d);
             if let Some(x) = x {
                 y = add(y, sub(at(x), r.point));
@@ -298,7 +299,12 @@ pub(crate) fn fit_global(
                     if dot(fnormal, target.vertex_normals[r]) <= 0.0 {
                         return None;
                     }
-                    Some(Reverse { point: p, weight: gamma * area[r] / mean_area, face, bary: barycentric(c.point, a, b, d) })
+                    Some(Reverse {
+                        point: p,
+                        weight: gamma * area[r] / mean_area,
+                        face,
+                        bary: barycentric(c.point, a, b, d),
+                    })
                 })
                 .collect(),
             Err(_) => Vec::new(),
@@ -355,13 +361,118 @@ pub(crate) fn fit_global(
 mod tests {
     use super::*;
 
+    /// An `n × n`-cell grid on `[x0, x1] × [y0, y1]` at height `z`, its
+    /// faces wound so the normal points along `+z` (or `−z` with `down`).
+    fn grid(n: u32, [x0, x1, y0, y1]: [f64; 4], z: f64, down: bool) -> TriMesh {
+        let mut m = TriMesh::default();
+        for j in 0..=n {
+            for i in 0..=n {
+                let (u, v) = (i as f64 / n as f64, j as f64 / n as f64);
+                m.positions.push([x0 + u * (x1 - x0), y0 + v * (y1 - y0), z]);
+            }
+        }
+        let id = |i: u32, j: u32| j * (n + 1) + i;
+        for j in 0..n {
+            for i in 0..n {
+                let (a, b, c, d) = (id(i, j), id(i + 1, j), id(i + 1, j + 1), id(i, j + 1));
+                if down {
+                    m.faces.extend([[a, c, b], [a, d, c]]);
+                } else {
+                    m.faces.extend([[a, b, c], [a, c, d]]);
+                }
+            }
+        }
+        m
+    }
+
+    fn join(a: &TriMesh, b: &TriMesh) -> TriMesh {
+        let o = a.positions.len() as u32;
+        let mut m = a.clone();
+        m.positions.extend(&b.positions);
+        m.faces.extend(b.faces.iter().map(|t| t.map(|v| v + o)));
+        m
+    }
+
+    fn fit(mesh: &mut TriMesh, input: &TriMesh, free: &[bool], w: FitWeights) {
+        let topo = mesh.topology();
+        let rows: Vec<Vec<u32>> = (0..mesh.positions.len() as u32)
+            .map(|v| if free[v as usize] { topo.neighbours(v).collect() } else { Vec::new() })
+            .collect();
+        let surface = Surface::new(input).unwrap();
+        let normals = crate::mesh::geometry::vertex_normals(&input.positions, &input.faces);
+        let target = FitTarget { surface: &surface, mesh: input, vertex_normals: &normals };
+        fit_global(&mut mesh.positions, &mesh.faces, &rows, free, &target, w);
+    }
+
+    /// With the border held, the umbrella's minimum on a flat regular grid
+    /// is that grid (every interior vertex is the mean of its six
+    /// neighbours), and the plane term puts it on the surface: a grid
+    /// lifted off the plane and shaken sideways comes back exactly. The
+    /// surface below faces away (the underside of a thin sheet) and must
+    /// not attract it.
+    #[test]
+    fn shaken_lifted_grid_returns_to_the_regular_grid_on_the_surface() {
+        let n = 6;
+        let regular = grid(n, [0.0, 1.0, 0.0, 1.0], 0.0, false);
+        let input = join(&grid(4, [-0.5, 1.5, -0.5, 1.5], 0.0, false), &grid(4, [-0.5, 1.5, -0.5, 1.5], -0.02, true));
+        let mut mesh = regular.clone();
+        let border = |p: Vec3| p[0] == 0.0 || p[0] == 1.0 || p[1] == 0.0 || p[1] == 1.0;
+        let free: Vec<bool> = mesh.positions.iter().map(|&p| !border(p)).collect();
+        for (v, p) in mesh.positions.iter_mut().enumerate() {
+            if free[v] {
+                let s = (v as f64 * 12.9898).sin();
+                let c = (v as f64 * 78.233).cos();
+                *p = [p[0] + 0.04 * s, p[1] + 0.04 * c, 0.03];
+            }
+        }
+        let w = FitWeights { smooth: 3.0, tangent: 1e-3, reverse: 0.0, outer: 12, inner: 200, max_step: 10.0 };
+        fit(&mut mesh, &input, &free, w);
+        for (p, q) in mesh.positions.iter().zip(&regular.positions) {
+            assert!(crate::mesh::geometry::dist2(*p, *q).sqrt() < 1e-6, "{p:?} should be {q:?}");
+        }
+    }
+
+    /// The reverse term covers what the mesh does not reach: a free grid
+    /// over `[0, 1]²` on a surface that goes on to `x = 1.5` is pulled out
+    /// towards it; without the term the umbrella alone keeps it within
+    /// `[0, 1]` (it only ever shrinks a free border).
+    #[test]
+    fn reverse_term_pulls_the_mesh_over_uncovered_surface() {
+        let input = grid(12, [0.0, 1.5, 0.0, 1.0], 0.0, false);
+        let start = grid(4, [0.0, 1.0, 0.0, 1.0], 0.0, false);
+        let free = vec![true; start.positions.len()];
+        let reach = |reverse: f64| {
+            let mut mesh = start.clone();
+            let w = FitWeights { reverse, outer: 8, ..FitWeights::default() };
+            fit(&mut mesh, &input, &free, w);
+            mesh.positions.iter().map(|p| p[0]).fold(f64::MIN, f64::max)
+        };
+        assert!(reach(0.0) <= 1.0 + 1e-9, "{}", reach(0.0));
+        assert!(reach(1.0) > 1.2, "{}", reach(1.0));
+    }
+
+    /// Points on the far side of a thin sheet do not pull: a grid lying
+    /// exactly on the top of a sheet 0.02 thick stays there with the
+    /// reverse term on, where the underside's points, were they counted,
+    /// would drag it half-way down.
+    #[test]
+    fn far_side_of_a_thin_sheet_does_not_pull() {
+        let input = join(&grid(8, [0.0, 1.0, 0.0, 1.0], 0.0, false), &grid(8, [0.0, 1.0, 0.0, 1.0], -0.02, true));
+        let mut mesh = grid(8, [0.0, 1.0, 0.0, 1.0], 0.0, false);
+        let free = vec![true; mesh.positions.len()];
+        fit(&mut mesh, &input, &free, FitWeights::default());
+        for p in &mesh.positions {
+            assert!(p[2].abs() < 1e-9, "{p:?}");
+        }
+    }
+
     #[test]
     fn inverse_of_a_symmetric_block() {
         let m = [[2.0, 1.0, 0.0], [1.0, 3.0, 1.0], [0.0, 1.0, 4.0]];
         let i = invert3(m);
         for (a, row) in m.iter().enumerate() {
-            for b in 0..3 {
-                let e: f64 = (0..3).map(|k| row[k] * i[k][b]).sum();
+            let product = mul3(&i, *row);
+            for (b, e) in product.iter().enumerate() {
                 assert!((e - if a == b { 1.0 } else { 0.0 }).abs() < 1e-12);
             }
         }

@@ -10,15 +10,22 @@
 //!    projected onto the input surface, then relaxed a few times (each
 //!    vertex moves half-way to the mean of its neighbours and is projected
 //!    again). A vertex on a base edge only sees its two neighbours along
-//!    that edge, so patch borders become smooth curves on the surface and
-//!    every patch stays a regular grid; a vertex on a boundary or crease
-//!    base edge is projected onto the input's feature lines, not the
-//!    surface, so boundaries and creases are reproduced exactly. Fitting
-//!    level by level keeps each projection short: the coarse level already
-//!    lies on the surface, so a point does not jump to a nearby sheet (the
-//!    other leg). A projection onto a face facing away from the vertex's
-//!    normal is refused for that step (the vertex keeps its smoothed
-//!    position) for the same reason.
+//!    that edge in this relaxation; a vertex on a boundary or crease base
+//!    edge is projected onto the input's feature lines, not the surface, so
+//!    boundaries and creases are reproduced exactly. Fitting level by level
+//!    keeps each projection short: the coarse level already lies on the
+//!    surface, so a point does not jump to a nearby sheet (the other leg).
+//!    A projection onto a face facing away from the vertex's normal is
+//!    refused for that step for the same reason.
+//!
+//!    From level 2 on, a global least-squares fit ([`super::fit`]) follows
+//!    the relaxation: it spaces the vertices evenly over the whole mesh,
+//!    base vertices (off feature lines) and patch borders included, so a
+//!    sliver of the base mesh no longer makes 256 sliver faces, and it pulls
+//!    the mesh over the input's extremities. The fitted vertices are put
+//!    back on the surface along their normal lines. Without it, the shipped
+//!    model reconstructed cosma's horse 2.26 times worse than the published
+//!    template; with it, 1.40 times.
 //! 4. Every semi-regular vertex is finally placed exactly on the input
 //!    surface and recorded as (input face, barycentric weights): the
 //!    [`TransferMap`].
@@ -111,10 +118,11 @@ pub struct FitQuality {
 pub struct Remeshed {
     /// What the input needed repaired.
     pub repair: RepairReport,
-    /// The base mesh (its vertices lie on the input surface).
+    /// The base mesh: the simplified input's connectivity, its vertices
+    /// where the fit put the semi-regular mesh's corners (on the input
+    /// surface; off feature lines they slide away from the input vertices
+    /// the simplification kept).
     pub base: TriMesh,
-    /// For each base vertex, its input vertex id.
-    pub base_origin: Vec<u32>,
     /// The patch structure.
     pub semireg: SemiRegular,
     /// The semi-regular mesh, fitted.
@@ -216,7 +224,8 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
         .into_par_iter()
         .map(|v| match kinds[v] {
             Kind::Base if pos[v] != base.positions[v] => {
-                let (point, face) = target.snap(pos[v], sr_normals[v], 2.0 * sr_len[v]).expect("fitted positions are finite");
+                let (point, face) =
+                    target.snap(pos[v], sr_normals[v], 2.0 * sr_len[v]).expect("fitted positions are finite");
                 let corners = mesh.faces[face];
                 let [a, b, d] = corners.map(|i| mesh.positions[i as usize]);
                 Anchor { face: face as u32, corners, weights: barycentric(point, a, b, d) }
@@ -270,6 +279,9 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
     let mut positions = Vec::new();
     map.apply_positions(&input.positions, &mut positions)?;
     let sr_mesh = TriMesh { positions, faces: map.faces().to_vec() };
+    let mut base = base;
+    let corners = base.positions.len();
+    base.positions.copy_from_slice(&sr_mesh.positions[..corners]);
     let (semireg, check) = super::subdivide(&base, opts.level)?;
     debug_assert_eq!(check.faces, sr_mesh.faces);
 
@@ -284,8 +296,7 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
     if off > 0.05 && simple.reached_target {
         warnings.push(format!("base mesh has {got} faces, {} asked", opts.base_faces));
     }
-    let base_origin = simple.vertex_origin.iter().map(|&v| fixed.vertex_origin[v as usize]).collect();
-    Ok(Remeshed { repair: fixed.report, base, base_origin, semireg, mesh: sr_mesh, map, quality, warnings })
+    Ok(Remeshed { repair: fixed.report, base, semireg, mesh: sr_mesh, map, quality, warnings })
 }
 
 /// Repairs `input`, then drops the pieces too small to be a patch (below
@@ -526,7 +537,13 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
             let len = edge_lengths(&pos, &rows);
             let snapped: Vec<Vec3> = (0..pos.len())
                 .into_par_iter()
-                .map(|v| if free[v] { target.snap(pos[v], normals[v], 2.0 * len[v]).map_or(pos[v], |s| s.0) } else { pos[v] })
+                .map(|v| {
+                    if free[v] {
+                        target.snap(pos[v], normals[v], 2.0 * len[v]).map_or(pos[v], |s| s.0)
+                    } else {
+                        pos[v]
+                    }
+                })
                 .collect();
             pos = snapped;
         }
