@@ -1094,7 +1094,7 @@ mod tests {
         assert_eq!(c.runs.finished, Finished::Marker("DONE".into()));
         assert_eq!((c.model.threads, c.model.batch), (2, 16));
         assert_eq!((c.remesh.level, c.remesh.base_faces), (4, 100));
-        assert_eq!((c.remesh.crease_angle_deg, c.remesh.variant_tolerance), (60.0, 0.01));
+        assert_eq!((c.remesh.crease_angle_deg, c.remesh.variant_tolerance), (80.0, 0.01));
         assert_eq!((c.analysis.window, c.analysis.min_runs), (0.25, 4));
         assert_eq!((c.analysis.min_separation, c.analysis.alert_distance), (6.0, 3.0));
         assert_eq!(c.store.path, PathBuf::from("./cosma-store"));

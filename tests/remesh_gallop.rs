@@ -7,7 +7,7 @@ mod common;
 use cosma::mesh::io::read_obj;
 use cosma::mesh::{p2s, TriMesh};
 use cosma::model::codec::MeshCodec;
-use cosma::semireg::{ingest, remesh, subdivide, RemeshOptions, SemiRegular};
+use cosma::semireg::{flipped_faces, ingest, remesh, subdivide, RemeshOptions, SemiRegular};
 
 /// The published templates measured with `cosma p2s` (README, "Frames"):
 /// template → reference and reference → template.
@@ -30,6 +30,10 @@ fn remeshed_references_fit_as_well_as_the_published_templates() {
             reverse.mean,
             r.warnings
         );
+        let template = read_obj(dir.join(format!("template/{animal}.obj"))).unwrap();
+        let template_folds = flipped_faces(&reference, &template).unwrap();
+        let own_folds = flipped_faces(&reference, &r.mesh).unwrap();
+        eprintln!("{animal}: folded faces {own_folds} of {}, template {template_folds} of {}", r.mesh.faces.len(), template.faces.len());
         let patches = r.base.faces.len() as f64;
         assert!((patches - faces as f64).abs() <= 0.05 * faces as f64, "{animal}: {patches} patches for {faces}");
         assert!(forward.mean <= forward_bound, "{animal}: forward {:.3e}", forward.mean);

@@ -563,6 +563,34 @@ fn edge_lengths(pos: &[Vec3], nbrs: &[Vec<u32>]) -> Vec<f64> {
         .collect()
 }
 
+/// Faces of `mesh` that face against the surface of `input` (folds),
+/// measured as [`remesh`] reports them; for comparing another remesher's
+/// output (a published template) with cosma's.
+pub fn flipped_faces(input: &TriMesh, mesh: &TriMesh) -> Result<usize, RemeshError> {
+    let surface = Surface::new(input)?;
+    Ok(flipped(&surface, input, &vertex_normals(&input.positions, &input.faces), mesh))
+}
+
+/// A face is flipped when its normal points against the input's smooth
+/// (vertex-interpolated) normal where its centre projects: face normals of
+/// a scan are too noisy at the scale of one small face.
+fn flipped(surface: &Surface, input: &TriMesh, input_normals: &[Vec3], sr: &TriMesh) -> usize {
+    sr.faces
+        .par_iter()
+        .filter(|t| {
+            let [p, q, r] = t.map(|v| sr.positions[v as usize]);
+            let c = scale(add(add(p, q), r), 1.0 / 3.0);
+            surface.closest_point(c).is_some_and(|cp| {
+                let f = input.faces[cp.face];
+                let [a, b, d] = f.map(|v| input.positions[v as usize]);
+                let w = barycentric(cp.point, a, b, d);
+                let [na, nb, nd] = f.map(|v| input_normals[v as usize]);
+                dot(area_vector(p, q, r), interpolate(w, na, nb, nd)) < 0.0
+            })
+        })
+        .count()
+}
+
 fn angle_range(mesh: &TriMesh) -> [f64; 2] {
     mesh.faces.iter().fold([180.0f64, 0.0f64], |[lo, hi], t| {
         let a = angles_deg(mesh.positions[t[0] as usize], mesh.positions[t[1] as usize], mesh.positions[t[2] as usize]);
@@ -593,24 +621,7 @@ fn measure(
     original.faces.iter().flatten().for_each(|&v| used[v as usize] = true);
     let points: Vec<Vec3> = original.positions.iter().zip(&used).filter(|(_, &u)| u).map(|(&p, _)| p).collect();
     let reverse = Surface::new(sr)?.p2s(&points)?;
-    // A face is flipped when its normal points against the input's smooth
-    // (vertex-interpolated) normal where its centre projects: face normals of
-    // a scan are too noisy at the scale of one small face.
-    let flipped_faces = sr
-        .faces
-        .par_iter()
-        .zip(centres.par_iter())
-        .filter(|(t, &c)| {
-            let n = area_vector(sr.positions[t[0] as usize], sr.positions[t[1] as usize], sr.positions[t[2] as usize]);
-            target.surface.closest_point(c).is_some_and(|cp| {
-                let f = input.faces[cp.face];
-                let [a, b, d] = f.map(|v| input.positions[v as usize]);
-                let w = barycentric(cp.point, a, b, d);
-                let [na, nb, nd] = f.map(|v| target.vertex_normals[v as usize]);
-                dot(n, interpolate(w, na, nb, nd)) < 0.0
-            })
-        })
-        .count();
+    let flipped_faces = flipped(&target.surface, input, &target.vertex_normals, sr);
     Ok(FitQuality {
         forward,
         face_centres,
