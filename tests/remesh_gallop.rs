@@ -33,7 +33,11 @@ fn remeshed_references_fit_as_well_as_the_published_templates() {
         let template = read_obj(dir.join(format!("template/{animal}.obj"))).unwrap();
         let template_folds = flipped_faces(&reference, &template).unwrap();
         let own_folds = flipped_faces(&reference, &r.mesh).unwrap();
-        eprintln!("{animal}: folded faces {own_folds} of {}, template {template_folds} of {}", r.mesh.faces.len(), template.faces.len());
+        eprintln!(
+            "{animal}: folded faces {own_folds} of {}, template {template_folds} of {}",
+            r.mesh.faces.len(),
+            template.faces.len()
+        );
         let patches = r.base.faces.len() as f64;
         assert!((patches - faces as f64).abs() <= 0.05 * faces as f64, "{animal}: {patches} patches for {faces}");
         assert!(forward.mean <= forward_bound, "{animal}: forward {:.3e}", forward.mean);
