@@ -15,7 +15,8 @@
 //! - `c_v` is the closest surface point to `x_v` and `n_v` the surface's
 //!   smooth normal there: the plane term lets a vertex slide along the
 //!   surface freely (β is small), so its tangential place is set by the
-//!   umbrella alone, as in a harmonic (Tutte-like) map, which does not fold.
+//!   umbrella alone, as in a harmonic (Tutte-like) map of each region,
+//!   which on a flat domain cannot fold and on a surface seldom does.
 //! - `p_r` are the input's vertices with area weights `a_r` (mean 1) and
 //!   `y_r` their closest points on the current mesh, linear in the corners
 //!   of the face they fall on: the reverse half of a chamfer distance, which
@@ -24,7 +25,11 @@
 //!
 //! With `c`, `n` and `y_r`'s faces frozen, `E` is quadratic; each outer step
 //! refreshes them and solves the normal equations by conjugate gradients
-//! with a block-Jacobi preconditioner (a Gauss–Newton step), matrix-free.
+//! with a block-Jacobi preconditioner (a Gauss–Newton step), matrix-free,
+//! and moves each vertex at most [`FitWeights::max_step`] of its edge
+//! length. Which side of a thin sheet a vertex (or a reverse point's mesh
+//! face) belongs to is judged by the mesh's normals at the start, so that
+//! an ear thinner than one edge is not fitted from both sides at once.
 
 use rayon::prelude::*;
 
@@ -71,8 +76,11 @@ pub(crate) struct FitTarget<'a> {
     pub vertex_normals: &'a [Vec3],
 }
 
-/// Per free vertex: closest point and unit normal (none when the nearest
-/// surface faces away from the vertex, as on the other side of a thin leg).
+/// Per free vertex: its surface point and the unit normal there. That is
+/// the closest point when the surface faces the vertex's way there, else
+/// the nearest point along the vertex's normal line that does (the near
+/// side of a thin sheet). It is none when neither exists within three
+/// edges; the vertex then follows the umbrella alone.
 type Anchor = Option<(Vec3, Vec3)>;
 
 /// One reverse residual: input point, its weight, mesh face and weights.

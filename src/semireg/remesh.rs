@@ -18,7 +18,7 @@
 //!    A projection onto a face facing away from the vertex's normal is
 //!    refused for that step for the same reason.
 //!
-//!    From level 2 on, a global least-squares fit ([`super::fit`]) follows
+//!    From level 2 on, a global least-squares fit (`semireg::fit`) follows
 //!    the relaxation: it spaces the vertices evenly over the whole mesh,
 //!    base vertices (off feature lines) and patch borders included, so a
 //!    sliver of the base mesh no longer makes 256 sliver faces, and it pulls
@@ -520,8 +520,9 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
         // neighbours: patch borders and corners slide along the surface
         // wherever that makes the faces more even, as in the published
         // templates; feature lines stay put. Level 1 is left to the local
-        // relaxation: its few vertices cannot follow the surface, and a
-        // global fit there bridges pockets.
+        // relaxation: starting the fit there measured the same on GALLOP
+        // (reconstruction ratios 1.39 / 1.61 / 2.48 against 1.40 / 1.68 /
+        // 2.46), so the coarsest level is spared its cost.
         if lvl >= 1 {
             let free: Vec<bool> = kind
                 .iter()
