@@ -184,6 +184,26 @@ impl Surface {
         Some((array(ray.point_at(hit.time_of_impact)), hit.subshape as usize, hit.time_of_impact))
     }
 
+    /// The nearer of the first hits of the line through `origin` along
+    /// `dir` and `-dir` (within `max_dist`, in units of `|dir|`) that
+    /// `accept(face, point)` takes: the point, its face and its distance
+    /// parameter. How a point off the surface finds "its" side of it (the
+    /// hit whose face agrees with its normal) without jumping sideways.
+    pub fn line_hit(
+        &self,
+        origin: [f64; 3],
+        dir: [f64; 3],
+        max_dist: f64,
+        accept: impl Fn(usize, [f64; 3]) -> bool,
+    ) -> Option<([f64; 3], usize, f64)> {
+        let back = [-dir[0], -dir[1], -dir[2]];
+        [dir, back]
+            .into_iter()
+            .filter_map(|d| self.cast_ray(origin, d, max_dist))
+            .filter(|&(q, face, _)| accept(face, q))
+            .min_by(|a, b| a.2.total_cmp(&b.2))
+    }
+
     /// Squared distance from each point to the surface, in order.
     pub fn squared_distances(&self, points: &[[f64; 3]]) -> Result<Vec<f64>, DistanceError> {
         let mut out = Vec::with_capacity(points.len());

@@ -154,6 +154,17 @@ pub fn face_normals(positions: &[Vec3], faces: &[[u32; 3]]) -> Vec<Vec3> {
         .collect()
 }
 
+/// Mean length of each vertex's edges to `neighbours[v]` (0 for none).
+pub fn mean_edge_lengths(positions: &[Vec3], neighbours: &[Vec<u32>]) -> Vec<f64> {
+    neighbours
+        .iter()
+        .enumerate()
+        .map(|(v, ns)| {
+            ns.iter().map(|&w| dist2(positions[v], positions[w as usize]).sqrt()).sum::<f64>() / ns.len().max(1) as f64
+        })
+        .collect()
+}
+
 /// Unit normal of every vertex: the area-weighted mean of its faces'
 /// normals (zero for an unused vertex).
 pub fn vertex_normals(positions: &[Vec3], faces: &[[u32; 3]]) -> Vec<Vec3> {
@@ -178,6 +189,13 @@ mod tests {
         assert_eq!(quality([0.0; 3], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]), 0.0);
         // Right isosceles: area 1/2, edges 1 + 1 + 2 -> 2√3 / 4.
         assert!((quality([0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]) - 3f64.sqrt() / 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn mean_edge_lengths_of_a_3_4_5_triangle() {
+        let p = [[0.0, 0.0, 0.0], [3.0, 0.0, 0.0], [0.0, 4.0, 0.0]];
+        let l = mean_edge_lengths(&p, &[vec![1, 2], vec![0, 2], vec![]]);
+        assert_eq!(l, [3.5, 4.0, 0.0]);
     }
 
     #[test]

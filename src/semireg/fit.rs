@@ -245,21 +245,10 @@ pub(crate) fn fit_global(
     // lets a vertex near the rim of a thin sheet (an ear thinner than one
     // mesh edge) flip to the other side, and the flips feed each other.
     let normals = crate::mesh::geometry::vertex_normals(pos, faces);
-    // Mean edge length at each vertex: how far a vertex looks along its
-    // normal for its own side (three of them) and moves in one step.
-    let mut edge = vec![0.0f64; n];
-    let mut count = vec![0u32; n];
-    for t in faces {
-        for k in 0..3 {
-            let (a, b) = (t[k] as usize, t[(k + 1) % 3] as usize);
-            let l = crate::mesh::geometry::dist2(pos[a], pos[b]).sqrt();
-            edge[a] += l;
-            edge[b] += l;
-            count[a] += 1;
-            count[b] += 1;
-        }
-    }
-    edge.iter_mut().zip(&count).for_each(|(e, &c)| *e /= c.max(1) as f64);
+    // Mean edge length at each free vertex (its umbrella row is all its
+    // neighbours): how far it looks along its normal for its own side
+    // (three of them) and moves in one step.
+    let edge = crate::mesh::geometry::mean_edge_lengths(pos, rows);
     for _ in 0..w.outer {
         let anchors: Vec<Anchor> = (0..n)
             .into_par_iter()
@@ -281,15 +270,9 @@ pub(crate) fn fit_global(
                 // The nearest surface faces away (the other side of a thin
                 // sheet): this side is found along the vertex's normal line.
                 let n = normals[v];
-                let mut best: Option<(Vec3, usize, f64)> = None;
-                for dir in [n, scale(n, -1.0)] {
-                    if let Some((q, face, t)) = target.surface.cast_ray(pos[v], dir, 3.0 * edge[v]) {
-                        if dot(smooth_normal(face, q), n) > 0.0 && best.is_none_or(|b| t < b.2) {
-                            best = Some((q, face, t));
-                        }
-                    }
-                }
-                best.map(|(q, face, _)| (q, smooth_normal(face, q)))
+                let hit =
+                    target.surface.line_hit(pos[v], n, 3.0 * edge[v], |face, q| dot(smooth_normal(face, q), n) > 0.0);
+                hit.map(|(q, face, _)| (q, smooth_normal(face, q)))
             })
             .collect();
         let current = Surface::new(&TriMesh { positions: pos.to_vec(), faces: faces.to_vec() });

@@ -41,7 +41,8 @@ use super::subdivide::refine;
 use super::transfer::{Anchor, TransferError, TransferMap};
 use super::{SemiRegError, SemiRegular};
 use crate::mesh::geometry::{
-    add, angles_deg, area_vector, barycentric, dist2, dot, face_normals, interpolate, scale, sub, vertex_normals, Vec3,
+    add, angles_deg, area_vector, barycentric, dist2, dot, face_normals, interpolate, mean_edge_lengths, scale, sub,
+    vertex_normals, Vec3,
 };
 use crate::mesh::handles::remove_small_handles;
 use crate::mesh::repair::{repair, RepairError, RepairReport, ADDED_FACE};
@@ -219,7 +220,7 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
     // Final placement on the surface, as anchors of the repaired mesh.
     let topo = mesh.topology();
     let sr_normals = vertex_normals(&pos, &faces);
-    let sr_len = edge_lengths(&pos, &nbrs_all(&Topology::new(pos.len(), &faces), pos.len()));
+    let sr_len = mean_edge_lengths(&pos, &nbrs_all(&Topology::new(pos.len(), &faces), pos.len()));
     let anchors: Vec<Anchor> = (0..pos.len())
         .into_par_iter()
         .map(|v| match kinds[v] {
@@ -379,15 +380,10 @@ impl Target<'_> {
         if on_feature || n == [0.0; 3] {
             return self.project(p, n, on_feature);
         }
-        let mut best: Option<(Vec3, f64)> = None;
-        for dir in [n, scale(n, -1.0)] {
-            if let Some((q, face, t)) = self.surface.cast_ray(p, dir, len) {
-                if dot(self.normals[face], n) > 0.0 && best.is_none_or(|b| t < b.1) {
-                    best = Some((q, t));
-                }
-            }
-        }
-        best.map(|b| b.0).or_else(|| self.project(p, n, false))
+        self.surface
+            .line_hit(p, n, len, |face, _| dot(self.normals[face], n) > 0.0)
+            .map(|h| h.0)
+            .or_else(|| self.project(p, n, false))
     }
 
     /// Where a fitted vertex `p` with normal `n` lands on the surface: the
@@ -397,17 +393,10 @@ impl Target<'_> {
     /// that edge (degenerate faces); the normal line of a smooth mesh does
     /// not.
     fn snap(&self, p: Vec3, n: Vec3, len: f64) -> Option<(Vec3, usize)> {
-        let mut best: Option<(Vec3, usize, f64)> = None;
-        if n != [0.0; 3] {
-            for dir in [n, scale(n, -1.0)] {
-                if let Some((q, face, t)) = self.surface.cast_ray(p, dir, len) {
-                    if dot(self.normals[face], n) > 0.0 && best.is_none_or(|b| t < b.2) {
-                        best = Some((q, face, t));
-                    }
-                }
-            }
-        }
-        best.map(|b| (b.0, b.1)).or_else(|| self.surface.closest_point(p).map(|c| (c.point, c.face)))
+        let hit = (n != [0.0; 3])
+            .then(|| self.surface.line_hit(p, n, len, |face, _| dot(self.normals[face], n) > 0.0))
+            .flatten();
+        hit.map(|h| (h.0, h.1)).or_else(|| self.surface.closest_point(p).map(|c| (c.point, c.face)))
     }
 
     /// Pull of every vertex of the current mesh towards the input vertices
@@ -535,7 +524,7 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
             let ft = FitTarget { surface: &target.surface, mesh: target.input, vertex_normals: &target.vertex_normals };
             fit_global(&mut pos, &faces, &rows, &free, &ft, FitWeights::default());
             let normals = vertex_normals(&pos, &faces);
-            let len = edge_lengths(&pos, &rows);
+            let len = mean_edge_lengths(&pos, &rows);
             let snapped: Vec<Vec3> = (0..pos.len())
                 .into_par_iter()
                 .map(|v| {
@@ -554,14 +543,6 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
 
 fn nbrs_all(topo: &Topology, n: usize) -> Vec<Vec<u32>> {
     (0..n as u32).map(|v| topo.neighbours(v).collect()).collect()
-}
-
-/// Mean length of each vertex's edges.
-fn edge_lengths(pos: &[Vec3], nbrs: &[Vec<u32>]) -> Vec<f64> {
-    nbrs.iter()
-        .enumerate()
-        .map(|(v, ns)| ns.iter().map(|&w| dist2(pos[v], pos[w as usize]).sqrt()).sum::<f64>() / ns.len().max(1) as f64)
-        .collect()
 }
 
 /// Faces of `mesh` that face against the surface of `input` (folds),
