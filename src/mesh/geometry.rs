@@ -154,6 +154,23 @@ pub fn face_normals(positions: &[Vec3], faces: &[[u32; 3]]) -> Vec<Vec3> {
         .collect()
 }
 
+/// The smooth normal of a mesh at point `p` of its face `face`: the
+/// vertex normals interpolated with `p`'s barycentric weights (not unit
+/// length). Face normals of a scan are too noisy at the scale of a small
+/// face; this is the normal a point on the surface is judged by.
+pub fn interpolated_normal(
+    positions: &[Vec3],
+    faces: &[[u32; 3]],
+    vertex_normals: &[Vec3],
+    face: usize,
+    p: Vec3,
+) -> Vec3 {
+    let t = faces[face];
+    let [a, b, c] = t.map(|v| positions[v as usize]);
+    let [na, nb, nc] = t.map(|v| vertex_normals[v as usize]);
+    interpolate(barycentric(p, a, b, c), na, nb, nc)
+}
+
 /// Mean length of each vertex's edges to `neighbours[v]` (0 for none).
 pub fn mean_edge_lengths(positions: &[Vec3], neighbours: &[Vec<u32>]) -> Vec<f64> {
     neighbours
@@ -189,6 +206,16 @@ mod tests {
         assert_eq!(quality([0.0; 3], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]), 0.0);
         // Right isosceles: area 1/2, edges 1 + 1 + 2 -> 2√3 / 4.
         assert!((quality([0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]) - 3f64.sqrt() / 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn interpolated_normal_is_the_corner_normal_at_a_corner_and_the_mean_at_the_centre() {
+        let p = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+        let n = [[0.0, 0.0, 3.0], [3.0, 0.0, 0.0], [0.0, 3.0, 0.0]];
+        let f = [[0u32, 1, 2]];
+        assert_eq!(interpolated_normal(&p, &f, &n, 0, p[1]), n[1]);
+        let c = interpolated_normal(&p, &f, &n, 0, [1.0 / 3.0, 1.0 / 3.0, 0.0]);
+        assert!(c.iter().all(|&x| (x - 1.0).abs() < 1e-12), "{c:?}");
     }
 
     #[test]

@@ -33,7 +33,7 @@
 
 use rayon::prelude::*;
 
-use crate::mesh::geometry::{add, barycentric, dot, interpolate, normalize, scale, sub, Vec3};
+use crate::mesh::geometry::{add, barycentric, dot, interpolate, interpolated_normal, normalize, scale, sub, Vec3};
 use crate::mesh::{Surface, TriMesh};
 
 /// Weights and iteration counts of [`fit_global`].
@@ -258,10 +258,7 @@ pub(crate) fn fit_global(
                 }
                 let c = target.surface.closest_point(pos[v])?;
                 let smooth_normal = |face: usize, p: Vec3| {
-                    let t = input.faces[face];
-                    let [a, b, d] = t.map(|i| input.positions[i as usize]);
-                    let [na, nb, nd] = t.map(|i| target.vertex_normals[i as usize]);
-                    normalize(interpolate(barycentric(p, a, b, d), na, nb, nd))
+                    normalize(interpolated_normal(&input.positions, &input.faces, target.vertex_normals, face, p))
                 };
                 let ns = smooth_normal(c.face, c.point);
                 if dot(ns, normals[v]) > 0.0 {

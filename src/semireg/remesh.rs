@@ -41,8 +41,8 @@ use super::subdivide::refine;
 use super::transfer::{Anchor, TransferError, TransferMap};
 use super::{SemiRegError, SemiRegular};
 use crate::mesh::geometry::{
-    add, angles_deg, area_vector, barycentric, dist2, dot, face_normals, interpolate, mean_edge_lengths, scale, sub,
-    vertex_normals, Vec3,
+    add, angles_deg, area_vector, barycentric, dist2, dot, face_normals, interpolated_normal, mean_edge_lengths, scale,
+    sub, vertex_normals, Vec3,
 };
 use crate::mesh::handles::remove_small_handles;
 use crate::mesh::repair::{repair, RepairError, RepairReport, ADDED_FACE};
@@ -224,14 +224,9 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
     let anchors: Vec<Anchor> = (0..pos.len())
         .into_par_iter()
         .map(|v| match kinds[v] {
-            Kind::Base if pos[v] != base.positions[v] => {
-                let (point, face) =
-                    target.snap(pos[v], sr_normals[v], 2.0 * sr_len[v]).expect("fitted positions are finite");
-                let corners = mesh.faces[face];
-                let [a, b, d] = corners.map(|i| mesh.positions[i as usize]);
-                Anchor { face: face as u32, corners, weights: barycentric(point, a, b, d) }
-            }
-            Kind::Base => {
+            // A base vertex the fit left in place (on a feature line) is its
+            // input vertex; one it moved is snapped like any other vertex.
+            Kind::Base if pos[v] == base.positions[v] => {
                 let o = simple.vertex_origin[v];
                 let f = topo.vertex_faces(o)[0];
                 let t = mesh.faces[f as usize];
@@ -563,11 +558,8 @@ fn flipped(surface: &Surface, input: &TriMesh, input_normals: &[Vec3], sr: &TriM
             let [p, q, r] = t.map(|v| sr.positions[v as usize]);
             let c = scale(add(add(p, q), r), 1.0 / 3.0);
             surface.closest_point(c).is_some_and(|cp| {
-                let f = input.faces[cp.face];
-                let [a, b, d] = f.map(|v| input.positions[v as usize]);
-                let w = barycentric(cp.point, a, b, d);
-                let [na, nb, nd] = f.map(|v| input_normals[v as usize]);
-                dot(area_vector(p, q, r), interpolate(w, na, nb, nd)) < 0.0
+                let n = interpolated_normal(&input.positions, &input.faces, input_normals, cp.face, cp.point);
+                dot(area_vector(p, q, r), n) < 0.0
             })
         })
         .count()
