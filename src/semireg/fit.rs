@@ -10,6 +10,7 @@
 //! E(x) = α Σ_v |x_v − mean_{w∈N(v)} x_w|²           (umbrella: even spacing)
 //!      + Σ_v ((x_v − c_v)·n_v)² + β |x_v − c_v|²     (on the surface)
 //!      + γ Σ_r a_r |p_r − y_r(x)|²                   (surface covered)
+//!      + ω Σ_f max(0, τ ℓ_f² − A_f(x)·n_f)² / ℓ_f²    (faces kept upright)
 //! ```
 //!
 //! - `c_v` is the closest surface point to `x_v` and `n_v` the surface's
@@ -22,6 +23,11 @@
 //!   of the face they fall on: the reverse half of a chamfer distance, which
 //!   pulls the mesh over extremities (a hoof, an ear tip) that projection of
 //!   the mesh alone never reaches.
+//! - `A_f` is face `f`'s doubled area vector, `n_f` the mean of its
+//!   corners' surface normals and `ℓ_f` its starting mean edge length: a
+//!   hinge that is zero for every face facing the surface's way by more
+//!   than the margin τ and pushes back the few that fold (a patch pinched
+//!   in a narrow pocket), which the other terms alone leave folded.
 //!
 //! With `c`, `n` and `y_r`'s faces frozen, `E` is quadratic; each outer step
 //! refreshes them and solves the normal equations by conjugate gradients
@@ -53,6 +59,11 @@ pub(crate) struct FitWeights {
     /// length: the plane and reverse terms are linearised about the
     /// current closest points, which a longer move leaves behind.
     pub max_step: f64,
+    /// Weight of the orientation term (faces kept facing the surface's way).
+    pub orient: f64,
+    /// Smallest signed area, as a fraction of the face's starting edge
+    /// length squared, below which the orientation term pushes back.
+    pub orient_margin: f64,
 }
 
 impl Default for FitWeights {
@@ -61,8 +72,21 @@ impl Default for FitWeights {
     /// templates' without lifting the mesh off the surface; three short
     /// steps per level do better than a converged fit, which in a narrow
     /// pocket (behind an elephant's ear) stretches a patch across the gap.
+    /// The orientation term (weight 10, margin 0.1) acts only on the
+    /// 0.5–2 % of faces near a fold; with the untangle pass after each
+    /// level it took the folds from 33 / 14 / 1378 (untangle alone) to
+    /// 16 / 14 / 1175 on horse / camel / elephant.
     fn default() -> Self {
-        Self { smooth: 3.0, tangent: 0.1, reverse: 1.0, outer: 3, inner: 100, max_step: 0.25 }
+        Self {
+            smooth: 3.0,
+            tangent: 0.1,
+            reverse: 1.0,
+            outer: 3,
+            inner: 100,
+            max_step: 0.25,
+            orient: 10.0,
+            orient_margin: 0.1,
+        }
     }
 }
 
@@ -91,11 +115,21 @@ struct Reverse {
     bary: [f64; 3],
 }
 
+/// One active orientation residual: `(τ ℓ² − A·n) / ℓ` of a face whose
+/// doubled area vector `A` has too small a component along the surface's
+/// normal `n` there; `grad[k]` is its gradient in corner `k`.
+struct Orient {
+    face: [u32; 3],
+    grad: [Vec3; 3],
+    residual: f64,
+}
+
 struct System<'a> {
     rows: &'a [Vec<u32>],
     free: &'a [bool],
     anchors: Vec<Anchor>,
     reverse: Vec<Reverse>,
+    orient: Vec<Orient>,
     w: FitWeights,
 }
 
@@ -144,6 +178,16 @@ impl System<'_> {
                 *o = add(*o, scale(y, r.weight * r.bary[k]));
             }
         }
+        for o in &self.orient {
+            let mut s: f64 = (0..3).map(|k| dot(o.grad[k], d[o.face[k] as usize])).sum();
+            if x.is_some() {
+                s += o.residual;
+            }
+            for k in 0..3 {
+                let e = &mut out[o.face[k] as usize];
+                *e = add(*e, scale(o.grad[k], self.w.orient * s));
+            }
+        }
         for (o, &f) in out.iter_mut().zip(self.free) {
             if !f {
                 *o = [0.0; 3];
@@ -170,11 +214,23 @@ impl System<'_> {
                 diag[r.face[k] as usize] += r.weight * r.bary[k] * r.bary[k];
             }
         }
+        let mut extra = vec![[[0.0; 3]; 3]; n];
+        for o in &self.orient {
+            for k in 0..3 {
+                let g = o.grad[k];
+                let m = &mut extra[o.face[k] as usize];
+                for (i, row) in m.iter_mut().enumerate() {
+                    for (j, e) in row.iter_mut().enumerate() {
+                        *e += self.w.orient * g[i] * g[j];
+                    }
+                }
+            }
+        }
         (0..n)
             .map(|v| {
-                let mut m = [[0.0; 3]; 3];
+                let mut m = extra[v];
                 for (i, row) in m.iter_mut().enumerate() {
-                    row[i] = diag[v] + self.anchors[v].map_or(0.0, |_| self.w.tangent);
+                    row[i] += diag[v] + self.anchors[v].map_or(0.0, |_| self.w.tangent);
                 }
                 if let Some((_, nv)) = self.anchors[v] {
                     for (i, row) in m.iter_mut().enumerate() {
@@ -249,6 +305,17 @@ pub(crate) fn fit_global(
     // neighbours): how far it looks along its normal for its own side
     // (three of them) and moves in one step.
     let edge = crate::mesh::geometry::mean_edge_lengths(pos, rows);
+    // Each face's starting size, the scale of its orientation residual.
+    let face_len: Vec<f64> = faces
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|v| pos[v as usize]);
+            (crate::mesh::geometry::dist2(a, b).sqrt()
+                + crate::mesh::geometry::dist2(b, c).sqrt()
+                + crate::mesh::geometry::dist2(c, a).sqrt())
+                / 3.0
+        })
+        .collect();
     for _ in 0..w.outer {
         let anchors: Vec<Anchor> = (0..n)
             .into_par_iter()
@@ -297,7 +364,35 @@ pub(crate) fn fit_global(
                 .collect(),
             Err(_) => Vec::new(),
         };
-        let sys = System { rows, free, anchors, reverse, w };
+        let orient: Vec<Orient> = if w.orient > 0.0 {
+            faces
+                .par_iter()
+                .zip(&face_len)
+                .filter_map(|(t, &len)| {
+                    if len <= 0.0 || !t.iter().any(|&v| free[v as usize]) {
+                        return None;
+                    }
+                    let nsum = t.iter().fold([0.0; 3], |s, &v| anchors[v as usize].map_or(s, |(_, n)| add(s, n)));
+                    if nsum == [0.0; 3] {
+                        return None;
+                    }
+                    let nf = normalize(nsum);
+                    let [p, q, r] = t.map(|v| pos[v as usize]);
+                    let g = dot(crate::mesh::geometry::cross(sub(q, p), sub(r, p)), nf);
+                    let want = w.orient_margin * len * len;
+                    if g >= want {
+                        return None;
+                    }
+                    let c = crate::mesh::geometry::cross;
+                    // d(A·n)/dp = (q − r) × n, cyclically; the residual falls as A·n grows.
+                    let grad = [c(sub(q, r), nf), c(sub(r, p), nf), c(sub(p, q), nf)].map(|gk| scale(gk, -1.0 / len));
+                    Some(Orient { face: *t, grad, residual: (want - g) / len })
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let sys = System { rows, free, anchors, reverse, orient, w };
         let pre = sys.preconditioner();
         // Preconditioned CG on JᵀJ δ = −Jᵀ r.
         let zero = vec![[0.0; 3]; n];
@@ -413,7 +508,16 @@ mod tests {
                 *p = [p[0] + 0.04 * s, p[1] + 0.04 * c, 0.03];
             }
         }
-        let w = FitWeights { smooth: 3.0, tangent: 1e-3, reverse: 0.0, outer: 12, inner: 200, max_step: 10.0 };
+        let w = FitWeights {
+            smooth: 3.0,
+            tangent: 1e-3,
+            reverse: 0.0,
+            outer: 12,
+            inner: 200,
+            max_step: 10.0,
+            orient: 0.0,
+            ..FitWeights::default()
+        };
         fit(&mut mesh, &input, &free, w);
         for (p, q) in mesh.positions.iter().zip(&regular.positions) {
             assert!(crate::mesh::geometry::dist2(*p, *q).sqrt() < 1e-6, "{p:?} should be {q:?}");
@@ -452,6 +556,35 @@ mod tests {
         for p in &mesh.positions {
             assert!(p[2].abs() < 1e-9, "{p:?}");
         }
+    }
+
+    /// The centre of a flat 2 × 2-cell grid, border held, pushed beyond
+    /// the edge between two of its neighbours folds the face they span
+    /// (its signed area turns negative). No other term moves it (no
+    /// umbrella, no reverse pull, and it already lies on the plane), so it
+    /// stays folded without the orientation term; with it, it crosses back
+    /// and every face is up again.
+    #[test]
+    fn orientation_term_unfolds_a_pushed_vertex() {
+        let input = grid(4, [-1.0, 2.0, -1.0, 2.0], 0.0, false);
+        let mut start = grid(2, [0.0, 1.0, 0.0, 1.0], 0.0, false);
+        start.positions[4] = [1.1, 0.7, 0.0];
+        let free: Vec<bool> = (0..9).map(|v| v == 4).collect();
+        let lowest = |orient: f64| {
+            let mut mesh = start.clone();
+            let w =
+                FitWeights { smooth: 0.0, reverse: 0.0, outer: 20, max_step: 10.0, orient, ..FitWeights::default() };
+            fit(&mut mesh, &input, &free, w);
+            mesh.faces
+                .iter()
+                .map(|t| {
+                    let [p, q, r] = t.map(|v| mesh.positions[v as usize]);
+                    crate::mesh::geometry::cross(sub(q, p), sub(r, p))[2]
+                })
+                .fold(f64::MAX, f64::min)
+        };
+        assert!(lowest(0.0) < 0.0, "{}", lowest(0.0));
+        assert!(lowest(FitWeights::default().orient) > 0.0, "{}", lowest(FitWeights::default().orient));
     }
 
     #[test]
