@@ -91,6 +91,6 @@ fn shipped_model_reconstructs_cosmas_remeshing_like_the_published_one() {
     let own_mse = mse(&mut MeshCodec::new(&model, &own).unwrap(), &normalised(&r.mesh, &dir, animal));
     eprintln!("{animal}: reconstruction MSE on the published template {published_mse:.3e}, on cosma's remeshing {own_mse:.3e} (ratio {:.2})", own_mse / published_mse);
     // Reconstruction quality must not depend on whose remesher made the
-    // mesh: within 1.5 times the published template's (1.40 measured).
+    // mesh: within 1.5 times the published template's (1.41 measured).
     assert!(own_mse <= 1.5 * published_mse, "own {own_mse:.3e} vs published {published_mse:.3e}");
 }

@@ -72,10 +72,11 @@ impl Default for FitWeights {
     /// templates' without lifting the mesh off the surface; three short
     /// steps per level do better than a converged fit, which in a narrow
     /// pocket (behind an elephant's ear) stretches a patch across the gap.
-    /// The orientation term (weight 10, margin 0.1) acts only on the
-    /// 0.5–2 % of faces near a fold; with the untangle pass after each
-    /// level it took the folds from 33 / 14 / 1378 (untangle alone) to
-    /// 16 / 14 / 1175 on horse / camel / elephant.
+    /// The orientation term (weight 10, margin 0.1) acts only on the few
+    /// faces near a fold; with remesh's untangle passes, turning it off
+    /// measured 20 / 2 / 801 folds on horse / camel / elephant against
+    /// 3 / 3 / 647 with it, and reconstruction ratios 1.42 / 1.82 / 2.74
+    /// against 1.41 / 1.76 / 2.55.
     fn default() -> Self {
         Self {
             smooth: 3.0,

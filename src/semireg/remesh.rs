@@ -28,13 +28,14 @@
 //!    template; with it, 1.40 times.
 //!
 //!    Each level ends with an untangle pass: the corners of faces still
-//!    folded slide one at a time towards their neighbours' mean, a move
-//!    kept only when it leaves fewer of the vertex's faces folded. A fold
-//!    left at one level becomes four at the next, so it is removed where it
-//!    is still small. With the fit's orientation term this took the folds
-//!    on horse / camel / elephant from 105 / 73 / 1878 to about
-//!    11 / 6 / 1240; what remains sits where the surface is thinner than
-//!    one semi-regular edge (the tail ribbon's rim, the ears).
+//!    folded move one at a time, towards their neighbours' mean or to the
+//!    centre of their ring's kernel, a move kept only when it leaves fewer
+//!    of the vertex's faces folded. A fold left at one level becomes four
+//!    at the next, so it is removed where it is still small. With the
+//!    fit's orientation term this took the folds on horse / camel /
+//!    elephant from 105 / 73 / 1878 to 3 / 3 / 647; what remains sits where
+//!    the surface is thinner than one semi-regular edge (a hoof's rim, the
+//!    ears). The counts move by tens of percent with rounding alone.
 //! 4. Every semi-regular vertex is finally placed exactly on the input
 //!    surface and recorded as (input face, barycentric weights): the
 //!    [`TransferMap`].
@@ -532,24 +533,31 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
             let rows: Vec<Vec<u32>> = (0..pos.len() as u32)
                 .map(|v| if free[v as usize] { topo.neighbours(v).collect() } else { nbrs[v as usize].clone() })
                 .collect();
-            let ft = FitTarget { surface: &target.surface, mesh: target.input, vertex_normals: &target.vertex_normals };
-            fit_global(&mut pos, &faces, &rows, &free, &ft, FitWeights::default());
-            let normals = vertex_normals(&pos, &faces);
-            let len = mean_edge_lengths(&pos, &rows);
-            let snapped: Vec<Vec3> = (0..pos.len())
-                .into_par_iter()
-                .map(|v| {
-                    if free[v] {
-                        target.snap(pos[v], normals[v], 2.0 * len[v]).map_or(pos[v], |s| s.0)
-                    } else {
-                        pos[v]
-                    }
-                })
-                .collect();
-            pos = snapped;
-            // What the fit left folded (a patch pinched in a narrow pocket,
-            // a ribbon's rim) is untangled before the next level quadruples it.
-            untangle(&mut pos, &faces, &topo, &free, target, UNTANGLE_ROUNDS);
+            // No level follows the last one to pull back what its untangle
+            // gave up (a tail tip it retracted), so there the fit, snap and
+            // untangle run again.
+            let passes = if lvl + 1 == level { FINAL_PASSES } else { 1 };
+            for _ in 0..passes {
+                let ft =
+                    FitTarget { surface: &target.surface, mesh: target.input, vertex_normals: &target.vertex_normals };
+                fit_global(&mut pos, &faces, &rows, &free, &ft, FitWeights::default());
+                let normals = vertex_normals(&pos, &faces);
+                let len = mean_edge_lengths(&pos, &rows);
+                let snapped: Vec<Vec3> = (0..pos.len())
+                    .into_par_iter()
+                    .map(|v| {
+                        if free[v] {
+                            target.snap(pos[v], normals[v], 2.0 * len[v]).map_or(pos[v], |s| s.0)
+                        } else {
+                            pos[v]
+                        }
+                    })
+                    .collect();
+                pos = snapped;
+                // What the fit left folded (a patch pinched in a narrow pocket,
+                // a ribbon's rim) is untangled before the next level quadruples it.
+                untangle(&mut pos, &faces, &topo, &free, target, UNTANGLE_ROUNDS);
+            }
         }
     }
     (pos, faces, kind, feature_edge)
@@ -575,6 +583,12 @@ fn flipped_mask(
         })
         .collect()
 }
+
+/// Fit–snap–untangle passes at the last level. Measured on GALLOP
+/// (horse / camel / elephant): 1 pass left 6 / 0 / 726 folds and the
+/// elephant's reverse P2S at 9.0e-5; 3 passes 3 / 3 / 647 and 4.1e-5, for
+/// 1.1 s more on the elephant.
+const FINAL_PASSES: u32 = 3;
 
 /// Untangle rounds per level; the pass stops early once a round lowers no
 /// count (on GALLOP it stalls after 5–20 rounds).
@@ -634,8 +648,32 @@ fn untangle(pos: &mut [Vec3], faces: &[[u32; 3]], topo: &Topology, free: &[bool]
             let d = sub(m, pos[v]);
             let d = sub(d, scale(n0, dot(d, n0)));
             let mut best: Option<(usize, Vec3)> = None;
-            for step in [1.0, 0.5, 0.25] {
-                let t = add(pos[v], scale(d, step));
+            let mut cands: Vec<Vec3> = [1.0, 0.5, 0.25].iter().map(|&st| add(pos[v], scale(d, st))).collect();
+            // Each incident face's area along the surface normal at its
+            // centre is linear in this corner, zero on the line through the
+            // other two: upright on one side of it. The ring's kernel (where
+            // all are upright) is found in the tangent plane; its centre is
+            // one more candidate, which the umbrella's steps often miss
+            // where the ring itself is skewed (a hoof's rim, a ribbon).
+            let half_planes: Vec<(Vec3, Vec3)> = incident[v]
+                .iter()
+                .filter_map(|&f| {
+                    let t = faces[f as usize];
+                    let k = t.iter().position(|&w| w as usize == v)?;
+                    let [b, c] = [t[(k + 1) % 3], t[(k + 2) % 3]].map(|w| pos[w as usize]);
+                    let centre = scale(add(add(pos[v], b), c), 1.0 / 3.0);
+                    let cp = target.surface.closest_point(centre)?;
+                    let nf =
+                        interpolated_normal(&input.positions, &input.faces, &target.vertex_normals, cp.face, cp.point);
+                    // d(area·nf)/dx = (b − c) × nf, in the tangent plane.
+                    let g = crate::mesh::geometry::cross(sub(b, c), nf);
+                    let g = sub(g, scale(n0, dot(g, n0)));
+                    let gl = dot(g, g).sqrt();
+                    (gl > 0.0).then(|| (scale(g, 1.0 / gl), b))
+                })
+                .collect();
+            cands.extend(chebyshev_centre(pos[v], n0, &half_planes, len));
+            for t in cands {
                 let own_side = |f: usize, q: Vec3| dot(smooth(f, q), n0) > 0.0;
                 // A point already on the surface (a flat region) may give no
                 // ray hit; its closest point is then itself.
@@ -663,6 +701,60 @@ fn untangle(pos: &mut [Vec3], faces: &[[u32; 3]], topo: &Topology, free: &[bool]
             break;
         }
     }
+}
+
+/// The point of the plane through `origin` normal to `n` farthest inside
+/// all half-planes `g·(x − b) ≥ 0` (unit `g` in the plane) and the square
+/// of half-width `reach` around `origin`: the centre of the largest disc in
+/// the kernel of a vertex's ring (kept near the vertex), where every face
+/// around it is upright by the widest margin. The optimum of this 2-D linear programme is where three
+/// constraints (sides, or the reach box) are equally tight, so every triple
+/// is tried; the kernel of a ring has a handful of sides. None when the
+/// half-planes are fewer than three.
+fn chebyshev_centre(origin: Vec3, n: Vec3, half_planes: &[(Vec3, Vec3)], reach: f64) -> Option<Vec3> {
+    let seed = if n[0].abs() < 0.9 { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
+    let e1 = crate::mesh::geometry::normalize(sub(seed, scale(n, dot(seed, n))));
+    let e2 = crate::mesh::geometry::cross(n, e1);
+    // Rows a·u − c ≥ t in plane coordinates u, plus the reach box.
+    let mut rows: Vec<([f64; 2], f64)> =
+        half_planes.iter().map(|(g, b)| ([dot(*g, e1), dot(*g, e2)], dot(*g, sub(*b, origin)))).collect();
+    if rows.len() < 3 {
+        return None;
+    }
+    rows.extend([([1.0, 0.0], -reach), ([-1.0, 0.0], -reach), ([0.0, 1.0], -reach), ([0.0, -1.0], -reach)]);
+    let mut best: Option<(f64, [f64; 2])> = None;
+    for i in 0..rows.len() {
+        for j in i + 1..rows.len() {
+            for k in j + 1..rows.len() {
+                // a_r·u − t = c_r for r in {i, j, k}.
+                let m = [rows[i], rows[j], rows[k]];
+                let det3 = |c: [[f64; 3]; 3]| {
+                    c[0][0] * (c[1][1] * c[2][2] - c[1][2] * c[2][1])
+                        - c[0][1] * (c[1][0] * c[2][2] - c[1][2] * c[2][0])
+                        + c[0][2] * (c[1][0] * c[2][1] - c[1][1] * c[2][0])
+                };
+                let a = m.map(|(g, _)| [g[0], g[1], -1.0]);
+                let rhs = m.map(|(_, c)| c);
+                let d = det3(a);
+                if d.abs() < 1e-12 {
+                    continue;
+                }
+                let col = |q: usize| {
+                    let mut c = a;
+                    for r in 0..3 {
+                        c[r][q] = rhs[r];
+                    }
+                    det3(c) / d
+                };
+                let (u, t) = ([col(0), col(1)], col(2));
+                let feasible = rows.iter().all(|(g, c)| g[0] * u[0] + g[1] * u[1] - c >= t - 1e-12);
+                if feasible && best.is_none_or(|(bt, _)| t > bt) {
+                    best = Some((t, u));
+                }
+            }
+        }
+    }
+    best.map(|(_, u)| add(origin, add(scale(e1, u[0]), scale(e2, u[1]))))
 }
 
 fn nbrs_all(topo: &Topology, n: usize) -> Vec<Vec<u32>> {
@@ -823,6 +915,31 @@ mod tests {
                 assert_eq!(p, q, "vertex {w} moved");
             }
         }
+    }
+
+    /// The largest disc inside the triangle x ≥ 0, y ≥ 0, 3x + 4y ≤ 12
+    /// is its incircle: radius (3 + 4 − 5) / 2 = 1, centre (1, 1). Inside
+    /// the unit square it is the square's centre; with a reach of 0.2 the
+    /// box [−0.2, 0.2]² around the origin is part of the region, whose
+    /// largest disc is then centred at (0.1, 0.1).
+    #[test]
+    fn chebyshev_centre_is_the_centre_of_the_largest_inscribed_disc() {
+        let z = [0.0, 0.0, 1.0];
+        let o = [0.0; 3];
+        let triangle = [([1.0, 0.0, 0.0], o), ([0.0, 1.0, 0.0], o), ([-0.6, -0.8, 0.0], [4.0, 0.0, 0.0])];
+        let c = chebyshev_centre(o, z, &triangle, 10.0).unwrap();
+        assert!(dist2(c, [1.0, 1.0, 0.0]) < 1e-20, "{c:?}");
+        let square = [
+            ([1.0, 0.0, 0.0], o),
+            ([0.0, 1.0, 0.0], o),
+            ([-1.0, 0.0, 0.0], [1.0, 1.0, 0.0]),
+            ([0.0, -1.0, 0.0], [1.0, 1.0, 0.0]),
+        ];
+        let c = chebyshev_centre(o, z, &square, 10.0).unwrap();
+        assert!(dist2(c, [0.5, 0.5, 0.0]) < 1e-20, "{c:?}");
+        let c = chebyshev_centre(o, z, &square, 0.2).unwrap();
+        assert!(dist2(c, [0.1, 0.1, 0.0]) < 1e-20, "{c:?}");
+        assert!(chebyshev_centre(o, z, &square[..2], 10.0).is_none());
     }
 
     fn check_map_reproduces(r: &Remeshed, input: &TriMesh) {
