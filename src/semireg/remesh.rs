@@ -563,7 +563,7 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
     (pos, faces, kind, feature_edge)
 }
 
-/// Per face of `sr`: whether it faces against the input (see [`flipped`]).
+/// Per face: whether it is flipped (see [`folds`]).
 fn flipped_mask(
     surface: &Surface,
     input: &TriMesh,
@@ -571,17 +571,7 @@ fn flipped_mask(
     pos: &[Vec3],
     faces: &[[u32; 3]],
 ) -> Vec<bool> {
-    faces
-        .par_iter()
-        .map(|t| {
-            let [p, q, r] = t.map(|v| pos[v as usize]);
-            let c = scale(add(add(p, q), r), 1.0 / 3.0);
-            surface.closest_point(c).is_some_and(|cp| {
-                let n = interpolated_normal(&input.positions, &input.faces, input_normals, cp.face, cp.point);
-                dot(area_vector(p, q, r), n) < 0.0
-            })
-        })
-        .collect()
+    faces.par_iter().map(|t| folds(surface, input, input_normals, t.map(|v| pos[v as usize]))).collect()
 }
 
 /// Fit–snap–untangle passes at the last level. Measured on GALLOP
@@ -590,18 +580,19 @@ fn flipped_mask(
 /// 1.1 s more on the elephant.
 const FINAL_PASSES: u32 = 3;
 
-/// Untangle rounds per level; the pass stops early once a round lowers no
-/// count (on GALLOP it stalls after 5–20 rounds).
+/// Untangle rounds per pass; a pass stops early once a round lowers no
+/// count (on GALLOP after 1–7 rounds).
 const UNTANGLE_ROUNDS: u32 = 40;
 
-/// Untangles folds left by the fit: each free vertex of a folded face in
-/// turn slides in its tangent plane towards its
-/// neighbours' mean, back onto its own side of the surface, when that
-/// leaves fewer of its faces folded (a full, half or quarter step,
-/// whichever folds fewest). Moves that would not lower the count are
-/// refused, so coverage the fit reached (a hoof, an ear tip) is not given
-/// up to smoothing where nothing folds. Stops when no face folds, nothing
-/// moved, or after `rounds`.
+/// Untangles folds left by the fit. Each free corner of a folded face in
+/// turn tries a full, half and quarter step towards its neighbours' mean
+/// in its tangent plane, and the centre of its ring's kernel (see
+/// [`chebyshev_centre`]), each put back on its own side of the surface;
+/// it takes the one that leaves fewest of its faces folded, if that is
+/// fewer (or, while some still fold, as many). Vertices of no folded face
+/// never move, so coverage the fit reached (a hoof, a tail tip) is not
+/// given up to smoothing where nothing folds. Stops when a round lowers no
+/// count, or after `rounds`.
 fn untangle(pos: &mut [Vec3], faces: &[[u32; 3]], topo: &Topology, free: &[bool], target: &Target, rounds: u32) {
     let input = target.input;
     let smooth = |face: usize, p: Vec3| {
@@ -617,13 +608,10 @@ fn untangle(pos: &mut [Vec3], faces: &[[u32; 3]], topo: &Topology, free: &[bool]
     for (f, t) in faces.iter().enumerate() {
         t.iter().for_each(|&v| incident[v as usize].push(f as u32));
     }
-    let folded = |pos: &[Vec3], f: u32, v: usize, at: Vec3| -> bool {
-        let [p, q, r] = faces[f as usize].map(|w| if w as usize == v { at } else { pos[w as usize] });
-        let c = scale(add(add(p, q), r), 1.0 / 3.0);
-        target.surface.closest_point(c).is_some_and(|cp| {
-            let n = interpolated_normal(&input.positions, &input.faces, &target.vertex_normals, cp.face, cp.point);
-            dot(area_vector(p, q, r), n) < 0.0
-        })
+    // Whether face `f` folds with corner `v` at `at`.
+    let folded = |pos: &[Vec3], f: u32, v: usize, at: Vec3| {
+        let corners = faces[f as usize].map(|w| if w as usize == v { at } else { pos[w as usize] });
+        folds(&target.surface, input, &target.vertex_normals, corners)
     };
     let mut mask = flipped_mask(&target.surface, input, &target.vertex_normals, pos, faces);
     for _ in 0..rounds {
@@ -692,7 +680,7 @@ fn untangle(pos: &mut [Vec3], faces: &[[u32; 3]], topo: &Topology, free: &[bool]
                     pos[v] = at;
                     moved |= after < before;
                     for &f in &incident[v] {
-                        mask[f as usize] = folded(pos, f, usize::MAX, [0.0; 3]);
+                        mask[f as usize] = folded(pos, f, v, at);
                     }
                 }
             }
@@ -707,10 +695,10 @@ fn untangle(pos: &mut [Vec3], faces: &[[u32; 3]], topo: &Topology, free: &[bool]
 /// all half-planes `g·(x − b) ≥ 0` (unit `g` in the plane) and the square
 /// of half-width `reach` around `origin`: the centre of the largest disc in
 /// the kernel of a vertex's ring (kept near the vertex), where every face
-/// around it is upright by the widest margin. The optimum of this 2-D linear programme is where three
-/// constraints (sides, or the reach box) are equally tight, so every triple
-/// is tried; the kernel of a ring has a handful of sides. None when the
-/// half-planes are fewer than three.
+/// around it is upright by the widest margin. The optimum of this 2-D
+/// linear programme is where three constraints (sides, or the reach box)
+/// are equally tight, so every triple is tried; the kernel of a ring has a
+/// handful of sides. None when the half-planes are fewer than three.
 fn chebyshev_centre(origin: Vec3, n: Vec3, half_planes: &[(Vec3, Vec3)], reach: f64) -> Option<Vec3> {
     let seed = if n[0].abs() < 0.9 { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
     let e1 = crate::mesh::geometry::normalize(sub(seed, scale(n, dot(seed, n))));
@@ -772,18 +760,17 @@ pub fn flipped_faces(input: &TriMesh, mesh: &TriMesh) -> Result<usize, RemeshErr
 /// A face is flipped when its normal points against the input's smooth
 /// (vertex-interpolated) normal where its centre projects: face normals of
 /// a scan are too noisy at the scale of one small face.
+fn folds(surface: &Surface, input: &TriMesh, input_normals: &[Vec3], [p, q, r]: [Vec3; 3]) -> bool {
+    let c = scale(add(add(p, q), r), 1.0 / 3.0);
+    surface.closest_point(c).is_some_and(|cp| {
+        let n = interpolated_normal(&input.positions, &input.faces, input_normals, cp.face, cp.point);
+        dot(area_vector(p, q, r), n) < 0.0
+    })
+}
+
+/// How many faces of `sr` are flipped (see [`folds`]).
 fn flipped(surface: &Surface, input: &TriMesh, input_normals: &[Vec3], sr: &TriMesh) -> usize {
-    sr.faces
-        .par_iter()
-        .filter(|t| {
-            let [p, q, r] = t.map(|v| sr.positions[v as usize]);
-            let c = scale(add(add(p, q), r), 1.0 / 3.0);
-            surface.closest_point(c).is_some_and(|cp| {
-                let n = interpolated_normal(&input.positions, &input.faces, input_normals, cp.face, cp.point);
-                dot(area_vector(p, q, r), n) < 0.0
-            })
-        })
-        .count()
+    flipped_mask(surface, input, input_normals, &sr.positions, &sr.faces).into_iter().filter(|&m| m).count()
 }
 
 fn angle_range(mesh: &TriMesh) -> [f64; 2] {
@@ -817,7 +804,6 @@ fn measure(
     let points: Vec<Vec3> = original.positions.iter().zip(&used).filter(|(_, &u)| u).map(|(&p, _)| p).collect();
     let reverse = Surface::new(sr)?.p2s(&points)?;
     let flipped_faces = flipped(&target.surface, input, &target.vertex_normals, sr);
-
     Ok(FitQuality {
         forward,
         face_centres,
