@@ -39,7 +39,9 @@
 
 use rayon::prelude::*;
 
-use crate::mesh::geometry::{add, barycentric, dot, interpolate, interpolated_normal, normalize, scale, sub, Vec3};
+use crate::mesh::geometry::{
+    add, area_vector, barycentric, dist2, dot, interpolate, interpolated_normal, normalize, scale, sub, Vec3,
+};
 use crate::mesh::{Surface, TriMesh};
 
 /// Weights and iteration counts of [`fit_global`].
@@ -311,10 +313,7 @@ pub(crate) fn fit_global(
         .iter()
         .map(|t| {
             let [a, b, c] = t.map(|v| pos[v as usize]);
-            (crate::mesh::geometry::dist2(a, b).sqrt()
-                + crate::mesh::geometry::dist2(b, c).sqrt()
-                + crate::mesh::geometry::dist2(c, a).sqrt())
-                / 3.0
+            [(a, b), (b, c), (c, a)].iter().map(|&(x, y)| dist2(x, y).sqrt()).sum::<f64>() / 3.0
         })
         .collect();
     for _ in 0..w.outer {
@@ -379,7 +378,7 @@ pub(crate) fn fit_global(
                     }
                     let nf = normalize(nsum);
                     let [p, q, r] = t.map(|v| pos[v as usize]);
-                    let g = dot(crate::mesh::geometry::cross(sub(q, p), sub(r, p)), nf);
+                    let g = dot(area_vector(p, q, r), nf);
                     let want = w.orient_margin * len * len;
                     if g >= want {
                         return None;
@@ -580,7 +579,7 @@ mod tests {
                 .iter()
                 .map(|t| {
                     let [p, q, r] = t.map(|v| mesh.positions[v as usize]);
-                    crate::mesh::geometry::cross(sub(q, p), sub(r, p))[2]
+                    area_vector(p, q, r)[2]
                 })
                 .fold(f64::MAX, f64::min)
         };

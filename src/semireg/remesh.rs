@@ -262,15 +262,8 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
                 Anchor { face: f, corners, weights }
             }
             _ => {
-                // The fit leaves its vertices on the surface; casting a ray
-                // from a point already on a thin sheet can hit the far side.
-                let on = target
-                    .surface
-                    .closest_point(pos[v])
-                    .filter(|c| c.squared_distance <= 1e-18 * sr_len[v] * sr_len[v]);
-                let (point, face) = on.map(|c| (c.point, c.face)).unwrap_or_else(|| {
-                    target.snap(pos[v], sr_normals[v], 2.0 * sr_len[v]).expect("fitted positions are finite")
-                });
+                let (point, face) =
+                    target.snap(pos[v], sr_normals[v], 2.0 * sr_len[v]).expect("fitted positions are finite");
                 let corners = mesh.faces[face];
                 let [a, b, d] = corners.map(|i| mesh.positions[i as usize]);
                 Anchor { face: face as u32, corners, weights: barycentric(point, a, b, d) }
@@ -404,7 +397,13 @@ impl Target<'_> {
     /// would squeeze every point of a wedge above a convex input edge onto
     /// that edge (degenerate faces); the normal line of a smooth mesh does
     /// not.
+    ///
+    /// A point already on the surface stays where it is: a ray cast from a
+    /// point on a thin sheet can hit the sheet's far side.
     fn snap(&self, p: Vec3, n: Vec3, len: f64) -> Option<(Vec3, usize)> {
+        if let Some(c) = self.surface.closest_point(p).filter(|c| c.squared_distance <= 1e-18 * len * len) {
+            return Some((c.point, c.face));
+        }
         let hit = (n != [0.0; 3])
             .then(|| self.surface.line_hit(p, n, len, |face, _| dot(self.normals[face], n) > 0.0))
             .flatten();
@@ -537,9 +536,8 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
             // gave up (a tail tip it retracted), so there the fit, snap and
             // untangle run again.
             let passes = if lvl + 1 == level { FINAL_PASSES } else { 1 };
+            let ft = FitTarget { surface: &target.surface, mesh: target.input, vertex_normals: &target.vertex_normals };
             for _ in 0..passes {
-                let ft =
-                    FitTarget { surface: &target.surface, mesh: target.input, vertex_normals: &target.vertex_normals };
                 fit_global(&mut pos, &faces, &rows, &free, &ft, FitWeights::default());
                 let normals = vertex_normals(&pos, &faces);
                 let len = mean_edge_lengths(&pos, &rows);
@@ -710,17 +708,16 @@ fn chebyshev_centre(origin: Vec3, n: Vec3, half_planes: &[(Vec3, Vec3)], reach: 
         return None;
     }
     rows.extend([([1.0, 0.0], -reach), ([-1.0, 0.0], -reach), ([0.0, 1.0], -reach), ([0.0, -1.0], -reach)]);
+    let det3 = |c: [[f64; 3]; 3]| {
+        c[0][0] * (c[1][1] * c[2][2] - c[1][2] * c[2][1]) - c[0][1] * (c[1][0] * c[2][2] - c[1][2] * c[2][0])
+            + c[0][2] * (c[1][0] * c[2][1] - c[1][1] * c[2][0])
+    };
     let mut best: Option<(f64, [f64; 2])> = None;
     for i in 0..rows.len() {
         for j in i + 1..rows.len() {
             for k in j + 1..rows.len() {
-                // a_r·u − t = c_r for r in {i, j, k}.
+                // a_r·u − t = c_r for r in {i, j, k}, by Cramer's rule.
                 let m = [rows[i], rows[j], rows[k]];
-                let det3 = |c: [[f64; 3]; 3]| {
-                    c[0][0] * (c[1][1] * c[2][2] - c[1][2] * c[2][1])
-                        - c[0][1] * (c[1][0] * c[2][2] - c[1][2] * c[2][0])
-                        + c[0][2] * (c[1][0] * c[2][1] - c[1][1] * c[2][0])
-                };
                 let a = m.map(|(g, _)| [g[0], g[1], -1.0]);
                 let rhs = m.map(|(_, c)| c);
                 let d = det3(a);
