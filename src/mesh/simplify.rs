@@ -29,7 +29,9 @@
 //!
 //! Creases are edges whose faces meet at more than `crease_angle_deg`
 //! (dihedral angle between normals); chains of crease edges shorter than the
-//! target edge length are ignored, so that scan noise does not pin vertices.
+//! target edge length are ignored, so that scan noise does not pin vertices,
+//! unless such a chain is the shortest joining two ends of longer ones (a
+//! crease split for a few edges by noise stays one line).
 
 use std::cmp::Ordering;
 use std::collections::{BinaryHeap, HashSet};
@@ -143,7 +145,9 @@ impl Features {
 }
 
 /// The edges of the chains (maximal paths through vertices of degree 2, or
-/// closed loops) of `edges` whose total length is at least `min_len`.
+/// closed loops) of `edges` whose total length is at least `min_len`, and
+/// of the shortest short chain between two ends of such chains (a bridge),
+/// where those ends have no bridge yet.
 fn long_chains(pos: &[Vec3], edges: &[[u32; 2]], min_len: f64) -> Vec<[u32; 2]> {
     if edges.is_empty() {
         return Vec::new();
@@ -189,9 +193,35 @@ fn long_chains(pos: &[Vec3], edges: &[[u32; 2]], min_len: f64) -> Vec<[u32; 2]> 
             chains.push(walk(i, edges[i][0], &mut used));
         }
     }
-    for chain in chains {
-        let len: f64 = chain.iter().map(|&i| dist2(pos[edges[i][0] as usize], pos[edges[i][1] as usize]).sqrt()).sum();
-        if len >= min_len {
+    let length = |chain: &[usize]| -> f64 {
+        chain.iter().map(|&i| dist2(pos[edges[i][0] as usize], pos[edges[i][1] as usize]).sqrt()).sum()
+    };
+    let (long, short): (Vec<_>, Vec<_>) = chains.into_iter().partition(|c| length(c) >= min_len);
+    let mut degree: std::collections::HashMap<u32, u32> = std::collections::HashMap::new();
+    for &i in long.iter().flatten() {
+        edges[i].iter().for_each(|&v| *degree.entry(v).or_default() += 1);
+    }
+    keep.extend(long.iter().flatten().map(|&i| edges[i]));
+    // A crease that splits for a few edges around a scan's noise is two
+    // long chains joined by short ones. Dropping those too would break one
+    // line into two whose (locked) ends sit a few input edges apart, and
+    // each end becomes a base vertex: a sliver patch (the GALLOP elephant's
+    // ear rims). So the shortest short chain joining two ends of long
+    // chains is kept, making one line of them again.
+    let mut bridges: Vec<(f64, [u32; 2], &Vec<usize>)> = short
+        .iter()
+        .filter_map(|chain| {
+            let mut ends: Vec<u32> = chain.iter().flat_map(|&i| edges[i]).collect();
+            ends.sort_unstable();
+            let mut once = ends.chunk_by(|a, b| a == b).filter(|r| r.len() == 1).map(|r| r[0]);
+            let (a, b) = (once.next()?, once.next()?);
+            Some((length(chain), [a, b], chain))
+        })
+        .collect();
+    bridges.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
+    for (_, ends, chain) in bridges {
+        if ends.iter().all(|v| degree.get(v) == Some(&1)) {
+            ends.iter().for_each(|v| *degree.get_mut(v).expect("an end of a long chain") += 1);
             keep.extend(chain.iter().map(|&i| edges[i]));
         }
     }
@@ -631,6 +661,27 @@ mod tests {
         for (v, &o) in s.vertex_origin.iter().enumerate() {
             assert_eq!(s.mesh.positions[v], m.positions[o as usize]);
         }
+    }
+
+    #[test]
+    fn a_crease_split_by_noise_is_joined_by_its_shortest_bridge() {
+        // Two long chains along x (0..=5 and 6..=11) whose ends 5 and 6 are
+        // joined twice: directly (length 1) and over vertex 12 (length 2.2).
+        // A short chain far away (13-14) joins nothing.
+        let mut pos: Vec<Vec3> = (0..12).map(|i| [i as f64, 0.0, 0.0]).collect();
+        pos.push([5.5, 1.0, 0.0]);
+        pos.push([0.0, 9.0, 0.0]);
+        pos.push([1.0, 9.0, 0.0]);
+        let mut edges: Vec<[u32; 2]> = (0..11).filter(|&i| i != 5).map(|i| [i, i + 1]).collect();
+        edges.extend([[5, 6], [5, 12], [6, 12], [13, 14]]);
+        let mut kept = long_chains(&pos, &edges, 3.0);
+        kept.sort_unstable();
+        let mut want: Vec<[u32; 2]> = (0..11).map(|i| [i, i + 1]).collect();
+        want.sort_unstable();
+        assert_eq!(kept, want);
+        // Without the split, the two chains are left as they are.
+        let apart: Vec<[u32; 2]> = (0..11).filter(|&i| i != 5).map(|i| [i, i + 1]).collect();
+        assert_eq!(long_chains(&pos, &apart, 3.0).len(), 10);
     }
 
     #[test]
