@@ -19,6 +19,8 @@ pub const SEMIREG_FILE: &str = "semireg.obj";
 pub const MAP_FILE: &str = "transfer.map";
 /// The JSON report.
 pub const REPORT_FILE: &str = "remesh.json";
+/// Fold sites printed (all of them are in the report).
+const FOLD_SITES_SHOWN: usize = 5;
 
 #[derive(Debug, Serialize)]
 struct Report<'a> {
@@ -96,6 +98,12 @@ pub fn remesh(input: &Path, opts: &RemeshOptions, out: &Path, json: bool) -> Res
         "  angles: semi-regular {:.1}..{:.1} deg, base {:.1}..{:.1} deg; flipped faces {}",
         q.angles_deg[0], q.angles_deg[1], q.base_angles_deg[0], q.base_angles_deg[1], q.flipped_faces
     );
+    for site in q.fold_sites.iter().take(FOLD_SITES_SHOWN) {
+        println!("  folds: {}", site.describe());
+    }
+    if q.fold_sites.len() > FOLD_SITES_SHOWN {
+        println!("  folds: {} more site(s) in {}", q.fold_sites.len() - FOLD_SITES_SHOWN, REPORT_FILE);
+    }
     for w in &r.warnings {
         println!("  warning: {w}");
     }

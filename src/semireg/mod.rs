@@ -38,7 +38,7 @@ pub mod variant;
 pub use ingest::ingest;
 pub use lattice::PaddedLayout;
 pub use patches::{multiplicity, PadSource, PatchSet, Rotation};
-pub use remesh::{flipped_faces, remesh, FitQuality, RemeshError, RemeshOptions, Remeshed};
+pub use remesh::{flipped_faces, remesh, FitQuality, FoldSite, RemeshError, RemeshOptions, Remeshed};
 pub use subdivide::subdivide;
 pub use transfer::{Anchor, Fingerprint, TransferError, TransferMap};
 pub use variant::{map_variant, Agreement, Variant, VariantError};

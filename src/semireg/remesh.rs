@@ -122,6 +122,32 @@ pub struct FitQuality {
     pub base_angles_deg: [f64; 2],
     /// Semi-regular faces whose normal points against the input surface's.
     pub flipped_faces: usize,
+    /// Where they are: the folded faces in groups that share vertices,
+    /// largest first, so that a user sees which part of the input folds
+    /// (a thin ear, a hoof's rim) and which patches it spoils.
+    pub fold_sites: Vec<FoldSite>,
+}
+
+/// One group of folded semi-regular faces that share vertices.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct FoldSite {
+    /// Folded faces in the group.
+    pub faces: usize,
+    /// Mean of their centres.
+    pub centre: Vec3,
+    /// The patches (base faces) they lie in, ascending.
+    pub patches: Vec<u32>,
+}
+
+impl FoldSite {
+    /// "12 faces around (x, y, z) in patches 3, 7".
+    pub fn describe(&self) -> String {
+        let [x, y, z] = self.centre;
+        let ids: Vec<String> = self.patches.iter().map(u32::to_string).collect();
+        let face = if self.faces == 1 { "face" } else { "faces" };
+        let patch = if self.patches.len() == 1 { "patch" } else { "patches" };
+        format!("{} {face} around ({x:.3}, {y:.3}, {z:.3}) in {patch} {}", self.faces, ids.join(", "))
+    }
 }
 
 /// The result of [`remesh`].
@@ -294,8 +320,10 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
     let quality = measure(mesh, input, &target, &sr_mesh, &base)?;
     if quality.flipped_faces > 0 {
         warnings.push(format!(
-            "{} semi-regular faces face against the input surface (folds); try another --base-faces",
-            quality.flipped_faces
+            "{} semi-regular faces face against the input surface (folds) at {} site(s), the largest {}; try another --base-faces",
+            quality.flipped_faces,
+            quality.fold_sites.len(),
+            quality.fold_sites.first().map_or_else(String::new, FoldSite::describe)
         ));
     }
     let off = (got as f64 - opts.base_faces as f64).abs() / opts.base_faces as f64;
@@ -800,7 +828,9 @@ fn measure(
     original.faces.iter().flatten().for_each(|&v| used[v as usize] = true);
     let points: Vec<Vec3> = original.positions.iter().zip(&used).filter(|(_, &u)| u).map(|(&p, _)| p).collect();
     let reverse = Surface::new(sr)?.p2s(&points)?;
-    let flipped_faces = flipped(&target.surface, input, &target.vertex_normals, sr);
+    let mask = flipped_mask(&target.surface, input, &target.vertex_normals, &sr.positions, &sr.faces);
+    let flipped_faces = mask.iter().filter(|&&m| m).count();
+    let fold_sites = fold_sites(&sr.positions, &sr.faces, &mask, base.faces.len());
     Ok(FitQuality {
         forward,
         face_centres,
@@ -809,13 +839,79 @@ fn measure(
         angles_deg: angle_range(sr),
         base_angles_deg: angle_range(base),
         flipped_faces,
+        fold_sites,
     })
+}
+
+/// The faces of `mask` grouped by shared vertices, largest group first (ties
+/// by lowest face id). `faces` are in [`refine`]'s order over `base_faces`
+/// base faces, which gives each face's patch.
+fn fold_sites(positions: &[Vec3], faces: &[[u32; 3]], mask: &[bool], base_faces: usize) -> Vec<FoldSite> {
+    let folded: Vec<usize> = (0..faces.len()).filter(|&f| mask[f]).collect();
+    // Union–find over the folded faces, joined through the first folded
+    // face seen at each vertex.
+    let mut parent: Vec<usize> = (0..folded.len()).collect();
+    fn root(parent: &mut [usize], mut i: usize) -> usize {
+        while parent[i] != i {
+            parent[i] = parent[parent[i]];
+            i = parent[i];
+        }
+        i
+    }
+    let mut first_at: std::collections::HashMap<u32, usize> = std::collections::HashMap::new();
+    for (i, &f) in folded.iter().enumerate() {
+        for v in faces[f] {
+            let j = *first_at.entry(v).or_insert(i);
+            let (a, b) = (root(&mut parent, i), root(&mut parent, j));
+            parent[a.max(b)] = a.min(b);
+        }
+    }
+    let mut groups: std::collections::BTreeMap<usize, Vec<usize>> = std::collections::BTreeMap::new();
+    for (i, &f) in folded.iter().enumerate() {
+        let r = root(&mut parent, i);
+        groups.entry(r).or_default().push(f);
+    }
+    let mut sites: Vec<(usize, FoldSite)> = groups
+        .into_values()
+        .map(|group| {
+            let sum = group.iter().fold([0.0; 3], |s, &f| {
+                let [a, b, c] = faces[f].map(|v| positions[v as usize]);
+                add(s, scale(add(add(a, b), c), 1.0 / 3.0))
+            });
+            let mut patches: Vec<u32> =
+                group.iter().map(|&f| super::subdivide::patch_of_refined(f, base_faces)).collect();
+            patches.sort_unstable();
+            patches.dedup();
+            (group[0], FoldSite { faces: group.len(), centre: scale(sum, 1.0 / group.len() as f64), patches })
+        })
+        .collect();
+    sites.sort_by(|a, b| b.1.faces.cmp(&a.1.faces).then(a.0.cmp(&b.0)));
+    sites.into_iter().map(|(_, s)| s).collect()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::example::icosphere;
+
+    #[test]
+    fn fold_sites_group_folded_faces_by_shared_vertices() {
+        // A strip: face i is (i, i+1, i+2), vertex i at (i, i mod 2, 0); 3
+        // base faces, so face f lies in patch f mod 3. Faces 0 and 1 share
+        // an edge; 4 and 7 touch nothing folded.
+        let positions: Vec<Vec3> = (0..10).map(|i| [i as f64, (i % 2) as f64, 0.0]).collect();
+        let faces: Vec<[u32; 3]> = (0..8).map(|i| [i, i + 1, i + 2]).collect();
+        let mut mask = vec![false; 8];
+        [0, 1, 4, 7].iter().for_each(|&f| mask[f] = true);
+        let sites = fold_sites(&positions, &faces, &mask, 3);
+        let got: Vec<(usize, Vec<u32>)> = sites.iter().map(|s| (s.faces, s.patches.clone())).collect();
+        assert_eq!(got, vec![(2, vec![0, 1]), (1, vec![1]), (1, vec![1])]);
+        // Face centres (1, 1/3, 0) and (2, 2/3, 0); then (5, 1/3, 0), (8, 2/3, 0).
+        assert_eq!(sites[0].describe(), "2 faces around (1.500, 0.500, 0.000) in patches 0, 1");
+        assert_eq!(sites[1].describe(), "1 face around (5.000, 0.333, 0.000) in patch 1");
+        assert_eq!(sites[2].centre[0], 8.0);
+        assert!(fold_sites(&positions, &faces, &[false; 8], 3).is_empty());
+    }
 
     /// A grid of `n × n` cells on the square `[-1, 1]²` mapped by `f`,
     /// appended to `m`.
@@ -967,6 +1063,7 @@ mod tests {
         }
         assert!(r.quality.reverse.mean < 1e-4, "{:?}", r.quality.reverse);
         assert_eq!(r.quality.flipped_faces, 0);
+        assert!(r.quality.fold_sites.is_empty());
         check_map_reproduces(&r, &m);
     }
 

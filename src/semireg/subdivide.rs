@@ -56,6 +56,13 @@ pub(crate) fn refine(positions: &mut Vec<[f64; 3]>, faces: &[[u32; 3]]) -> (Vec<
     (next, topo)
 }
 
+/// The base face (patch) of face `face` of a mesh refined from
+/// `base_faces` faces by [`refine`]: each step puts the children of face
+/// `j` of `nf` at `j`, `nf + j`, `2 nf + j` and `3 nf + j`.
+pub(crate) fn patch_of_refined(face: usize, base_faces: usize) -> u32 {
+    (face % base_faces.max(1)) as u32
+}
+
 /// Grids with `2n` edges per side from grids with `n`: even nodes are the
 /// old nodes, odd ones the midpoint vertex of the old edge they split.
 fn refine_grids(old: &[u32], n: usize, mid: &impl Fn(u32, u32) -> u32) -> Vec<u32> {
