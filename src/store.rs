@@ -207,6 +207,30 @@ pub fn now_secs() -> u64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs())
 }
 
+/// How long [`Store::open`] waits for the file lock of a store that was
+/// just closed.
+const LOCK_WAIT: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// `sled::open`, retried while the store's file lock is held, for at most
+/// `wait`. sled 0.34 releases the lock from its flusher thread after the
+/// last handle is dropped (spacejam/sled#1289), so reopening a store the
+/// same process just closed (a restart of the service, a test) can find
+/// it still locked for a few milliseconds. Another process holding the
+/// store keeps it locked and the error comes back after `wait`.
+fn open_waiting_for_lock(path: &Path, wait: std::time::Duration) -> Result<sled::Db, sled::Error> {
+    let start = std::time::Instant::now();
+    loop {
+        match sled::open(path) {
+            // sled words it "could not acquire lock on …" (an io::Error of
+            // kind Other wrapping the WouldBlock of flock).
+            Err(sled::Error::Io(e)) if e.to_string().contains("could not acquire lock") && start.elapsed() < wait => {
+                std::thread::sleep(std::time::Duration::from_millis(10));
+            }
+            other => return other,
+        }
+    }
+}
+
 fn show(key: &[u8]) -> String {
     String::from_utf8_lossy(key).replace('\0', "/")
 }
@@ -216,7 +240,7 @@ impl Store {
     pub fn open(path: impl AsRef<Path>) -> Result<Self, StoreError> {
         let path = path.as_ref().to_path_buf();
         let err = |source| StoreError::Sled { path: path.clone(), source };
-        let db = sled::open(&path).map_err(err)?;
+        let db = open_waiting_for_lock(&path, LOCK_WAIT).map_err(err)?;
         let tree = |name: &str| db.open_tree(name).map_err(err);
         Ok(Store {
             components: tree("components")?,
@@ -508,6 +532,25 @@ mod tests {
             frame: Frame { centre: [0.5, 0.5, 0.0], scale: 2.0 },
             created: 1,
         }
+    }
+
+    #[test]
+    fn a_store_closed_by_another_thread_opens_once_its_lock_is_free() {
+        let dir = tempfile::tempdir().unwrap();
+        let held = Store::open(dir.path()).unwrap();
+        // Open while held: it fails, and only after waiting.
+        let t = std::time::Instant::now();
+        let e = open_waiting_for_lock(dir.path(), std::time::Duration::from_millis(100)).unwrap_err();
+        assert!(t.elapsed() >= std::time::Duration::from_millis(100));
+        assert!(e.to_string().contains("could not acquire lock"), "{e}");
+        // Released 50 ms into the wait: the open succeeds.
+        let closer = std::thread::spawn(move || {
+            std::thread::sleep(std::time::Duration::from_millis(50));
+            drop(held);
+        });
+        let s = Store::open(dir.path()).unwrap();
+        closer.join().unwrap();
+        assert!(s.component("rail").unwrap().is_none());
     }
 
     #[test]
