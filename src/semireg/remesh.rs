@@ -848,28 +848,18 @@ fn measure(
 /// base faces, which gives each face's patch.
 fn fold_sites(positions: &[Vec3], faces: &[[u32; 3]], mask: &[bool], base_faces: usize) -> Vec<FoldSite> {
     let folded: Vec<usize> = (0..faces.len()).filter(|&f| mask[f]).collect();
-    // Union–find over the folded faces, joined through the first folded
-    // face seen at each vertex.
-    let mut parent: Vec<usize> = (0..folded.len()).collect();
-    fn root(parent: &mut [usize], mut i: usize) -> usize {
-        while parent[i] != i {
-            parent[i] = parent[parent[i]];
-            i = parent[i];
-        }
-        i
-    }
-    let mut first_at: std::collections::HashMap<u32, usize> = std::collections::HashMap::new();
+    // Folded faces joined through the first folded face seen at each vertex.
+    let mut uf = crate::mesh::repair::UnionFind::new(folded.len());
+    let mut first_at: std::collections::HashMap<u32, u32> = std::collections::HashMap::new();
     for (i, &f) in folded.iter().enumerate() {
         for v in faces[f] {
-            let j = *first_at.entry(v).or_insert(i);
-            let (a, b) = (root(&mut parent, i), root(&mut parent, j));
-            parent[a.max(b)] = a.min(b);
+            let j = *first_at.entry(v).or_insert(i as u32);
+            uf.union(i as u32, j);
         }
     }
-    let mut groups: std::collections::BTreeMap<usize, Vec<usize>> = std::collections::BTreeMap::new();
+    let mut groups: std::collections::BTreeMap<u32, Vec<usize>> = std::collections::BTreeMap::new();
     for (i, &f) in folded.iter().enumerate() {
-        let r = root(&mut parent, i);
-        groups.entry(r).or_default().push(f);
+        groups.entry(uf.find(i as u32)).or_default().push(f);
     }
     let mut sites: Vec<(usize, FoldSite)> = groups
         .into_values()
