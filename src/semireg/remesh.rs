@@ -33,9 +33,11 @@
 //!    of the vertex's faces folded. A fold left at one level becomes four
 //!    at the next, so it is removed where it is still small. With the
 //!    fit's orientation term this took the folds on horse / camel /
-//!    elephant from 105 / 73 / 1878 to 3 / 3 / 647; what remains sits where
-//!    the surface is thinner than one semi-regular edge (a hoof's rim, the
-//!    ears). The counts move by tens of percent with rounding alone.
+//!    elephant from 105 / 73 / 1878 to 3 / 3 / 647 (3 / 3 / 331 once
+//!    `mesh::simplify` kept the elephant's ear rims whole); what remains
+//!    sits where the surface is thinner than one semi-regular edge (a
+//!    hoof's rim, the ears). The counts move by tens of percent with
+//!    rounding alone.
 //! 4. Every semi-regular vertex is finally placed exactly on the input
 //!    surface and recorded as (input face, barycentric weights): the
 //!    [`TransferMap`].
@@ -861,7 +863,9 @@ fn fold_sites(positions: &[Vec3], faces: &[[u32; 3]], mask: &[bool], base_faces:
     for (i, &f) in folded.iter().enumerate() {
         groups.entry(uf.find(i as u32)).or_default().push(f);
     }
-    let mut sites: Vec<(usize, FoldSite)> = groups
+    // Groups come in order of their lowest face (the union-find's root is
+    // the smallest id), and the stable sort keeps that order among ties.
+    let mut sites: Vec<FoldSite> = groups
         .into_values()
         .map(|group| {
             let sum = group.iter().fold([0.0; 3], |s, &f| {
@@ -872,11 +876,11 @@ fn fold_sites(positions: &[Vec3], faces: &[[u32; 3]], mask: &[bool], base_faces:
                 group.iter().map(|&f| super::subdivide::patch_of_refined(f, base_faces)).collect();
             patches.sort_unstable();
             patches.dedup();
-            (group[0], FoldSite { faces: group.len(), centre: scale(sum, 1.0 / group.len() as f64), patches })
+            FoldSite { faces: group.len(), centre: scale(sum, 1.0 / group.len() as f64), patches }
         })
         .collect();
-    sites.sort_by(|a, b| b.1.faces.cmp(&a.1.faces).then(a.0.cmp(&b.0)));
-    sites.into_iter().map(|(_, s)| s).collect()
+    sites.sort_by_key(|s| std::cmp::Reverse(s.faces));
+    sites
 }
 
 #[cfg(test)]
