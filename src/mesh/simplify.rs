@@ -27,6 +27,13 @@
 //! moves. Each connected piece therefore survives (a closed piece keeps at
 //! least a tetrahedron, a boundary keeps at least its corners).
 //!
+//! A feature line is also locked where it turns by more than the crease
+//! angle (the corners of a tube's open end); of two such corners closer
+//! than a twentieth of the target edge along the line, only the sharper:
+//! two turns within a few input edges are noise (the ends of a slit-shaped
+//! hole in a hoof's scan), and both kept they make a base edge of a
+//! hundredth of the target length.
+//!
 //! Creases are edges whose faces meet at more than `crease_angle_deg`
 //! (dihedral angle between normals); chains of crease edges shorter than the
 //! target edge length are ignored, so that scan noise does not pin vertices,
@@ -480,6 +487,37 @@ impl State<'_> {
     }
 }
 
+/// Of two corners of a feature line (where it turns by more than the crease
+/// angle) closer than `reach` along it, only the sharper stays locked: scan
+/// noise turns a line twice within a few input edges (the two ends of a
+/// slit-shaped hole in a hoof), and two locked corners that close make a
+/// base edge of a hundredth of the target length, with a sliver face on it.
+/// `turns` are the corners, each with the cosine of its turn.
+fn unlock_noise_corners(pos: &[Vec3], ends: &[Vec<u32>], locked: &mut [bool], mut turns: Vec<(f64, u32)>, reach: f64) {
+    turns.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    let corner: HashSet<u32> = turns.iter().map(|t| t.1).collect();
+    for &(_, v) in &turns {
+        if !locked[v as usize] {
+            continue;
+        }
+        for &first in &ends[v as usize] {
+            let (mut prev, mut at, mut walked) = (v, first, dist2(pos[v as usize], pos[first as usize]).sqrt());
+            while walked <= reach && at != v {
+                if corner.contains(&at) {
+                    locked[at as usize] = false;
+                }
+                let [a, b] = match ends[at as usize][..] {
+                    [a, b] => [a, b],
+                    _ => break,
+                };
+                let next = if a == prev { b } else { a };
+                walked += dist2(pos[at as usize], pos[next as usize]).sqrt();
+                (prev, at) = (at, next);
+            }
+        }
+    }
+}
+
 /// Simplifies `mesh` (manifold: every edge with one or two faces; see
 /// [`super::repair::repair`]) towards `opts.target_faces` faces.
 pub fn simplify(mesh: &TriMesh, opts: &SimplifyOptions) -> Result<Simplified, SimplifyError> {
@@ -545,12 +583,18 @@ pub fn simplify(mesh: &TriMesh, opts: &SimplifyOptions) -> Result<Simplified, Si
         ends[a as usize].push(b);
         ends[b as usize].push(a);
     }
+    let mut turns: Vec<(f64, u32)> = Vec::new();
     for v in 0..n {
         if let [a, b] = ends[v][..] {
             let (d1, d2) = (normalize(sub(pos[v], pos[a as usize])), normalize(sub(pos[b as usize], pos[v])));
-            locked[v] |= dot(d1, d2) < cos_turn;
+            let c = dot(d1, d2);
+            if c < cos_turn && !locked[v] {
+                locked[v] = true;
+                turns.push((c, v as u32));
+            }
         }
     }
+    unlock_noise_corners(pos, &ends, &mut locked, turns, 0.05 * target_edge);
     let input_normals = vertex_normals(pos, &mesh.faces);
     let mut st = State {
         pos,
@@ -682,6 +726,23 @@ mod tests {
         // Without the split, the two chains are left as they are.
         let apart: Vec<[u32; 2]> = (0..11).filter(|&i| i != 5).map(|i| [i, i + 1]).collect();
         assert_eq!(long_chains(&pos, &apart, 3.0).len(), 10);
+    }
+
+    #[test]
+    fn of_two_corners_closer_than_the_reach_only_one_stays_locked() {
+        // A line with a step of 0.01 at x = 2 (two right-angle turns, noise)
+        // and a real step of 1 at x = 3 (two corners 1 apart).
+        let pos: Vec<Vec3> = [[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [2.0, 0.01], [3.0, 0.01], [3.0, 1.01], [4.0, 1.01]]
+            .iter()
+            .map(|&[x, y]| [x, y, 0.0])
+            .collect();
+        let ends: Vec<Vec<u32>> =
+            (0..7u32).map(|v| [v.wrapping_sub(1), v + 1].into_iter().filter(|&w| w < 7).collect()).collect();
+        let mut locked = vec![true, false, true, true, true, true, true];
+        // Every corner turns by 90 degrees: equal sharpness, the lower id wins.
+        let turns = vec![(0.0, 2), (0.0, 3), (0.0, 4), (0.0, 5)];
+        unlock_noise_corners(&pos, &ends, &mut locked, turns, 0.05);
+        assert_eq!(locked, vec![true, false, true, false, true, true, true]);
     }
 
     #[test]
