@@ -20,7 +20,7 @@
 //!   the padded patches the network reads.
 //! - [`example`]: meshes cosma generates itself (demo, tests, benchmarks).
 //! - [`gallop`]: the GALLOP data set and the published protocol on it.
-//! - [`bench`]: timing of the hot paths, printed by `cosma bench`.
+//! - [`mod@bench`]: timing of the hot paths, printed by `cosma bench`.
 //! - [`cli`]: the commands of the `cosma` binary (argument types and their
 //!   execution; `main.rs` only parses and calls).
 

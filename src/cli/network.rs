@@ -23,7 +23,7 @@ pub enum Schedule {
 /// Which data and which split, shared by `train` and `eval gallop`.
 #[derive(Debug, Clone, Args)]
 pub struct DataArgs {
-    /// Data directory in the GALLOP layout (base/<c>.obj, runs/version_0/<c>/*.obj).
+    /// Data directory in the GALLOP layout (`base/<c>.obj`, `runs/version_0/<c>/*.obj`).
     #[arg(long, default_value = "../shared/data/gallop")]
     pub data: std::path::PathBuf,
     /// Components to load.

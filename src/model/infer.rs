@@ -1,7 +1,7 @@
 //! The encoder for inference only: the same network as [`super::Cosma::encode`]
 //! without autograd and without candle tensors between the layers.
 //!
-//! Patches are independent, so a batch goes by blocks of [`BLOCK`] patches,
+//! Patches are independent, so a batch goes by blocks of 16 patches (`BLOCK`),
 //! each block through the whole encoder (ChebConv, ELU, pool, ChebConv, ELU,
 //! pool, linear) on one thread, in per-thread buffers that stay in L2.
 //! The layer-by-layer path streams every intermediate of the whole batch

@@ -7,7 +7,7 @@
 //!   alone, and says where it is not.
 //! - [`SemiRegular`] holds the structure: for every base face the mesh vertex
 //!   id at each node of its patch grid (grid order: see [`lattice`]).
-//! - [`remesh`] makes a semi-regular mesh of an irregular one (a solver's
+//! - [`remesh()`] makes a semi-regular mesh of an irregular one (a solver's
 //!   component), with the [`TransferMap`] that carries its later timesteps;
 //!   [`variant`] maps a mesh of the same part with other connectivity onto
 //!   that semi-regular mesh by closest points, if the shapes agree.

@@ -1,9 +1,9 @@
 //! Remeshing an irregular surface into a semi-regular mesh, once per
 //! component, with the map that carries every later timestep over.
 //!
-//! 1. [`repair`](crate::mesh::repair::repair) the input (welds, duplicate
+//! 1. [`repair`] the input (welds, duplicate
 //!    and degenerate faces, non-manifold edges, orientation), reported.
-//! 2. [`simplify`](crate::mesh::simplify::simplify) it to the base mesh:
+//! 2. [`simplify`] it to the base mesh:
 //!    quadric-error half-edge collapses, so base vertices are input vertices
 //!    and lie on the surface; boundaries and creases are kept as base edges.
 //! 3. Subdivide and fit, one level at a time: the new midpoints are
