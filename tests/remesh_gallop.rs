@@ -7,7 +7,7 @@ mod common;
 use cosma::mesh::io::read_obj;
 use cosma::mesh::{p2s, TriMesh};
 use cosma::model::codec::MeshCodec;
-use cosma::semireg::{flipped_faces, ingest, remesh, subdivide, RemeshOptions, SemiRegular};
+use cosma::semireg::{flipped_at_corners, flipped_faces, ingest, remesh, subdivide, RemeshOptions, SemiRegular};
 
 /// The published templates measured with `cosma p2s` (README, "Frames"):
 /// template → reference and reference → template.
@@ -33,8 +33,10 @@ fn remeshed_references_fit_as_well_as_the_published_templates() {
         let template = read_obj(dir.join(format!("template/{animal}.obj"))).unwrap();
         let template_folds = flipped_faces(&reference, &template).unwrap();
         let own_folds = flipped_faces(&reference, &r.mesh).unwrap();
+        let template_corners = flipped_at_corners(&reference, &template).unwrap();
+        let own_corners = flipped_at_corners(&reference, &r.mesh).unwrap();
         eprintln!(
-            "{animal}: folded faces {own_folds} of {}, template {template_folds} of {}",
+            "{animal}: folded faces {own_folds} ({own_corners} at corners) of {}, template {template_folds} ({template_corners}) of {}",
             r.mesh.faces.len(),
             template.faces.len()
         );

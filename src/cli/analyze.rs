@@ -269,6 +269,7 @@ fn analyze_component(
                 "p2s_input_to_semireg": r.quality.reverse.mean,
                 "hausdorff": r.quality.hausdorff,
                 "flipped_faces": r.quality.flipped_faces,
+                "flipped_at_corners": r.quality.flipped_at_corners,
                 "fold_sites": r.quality.fold_sites,
                 "warnings": r.warnings,
                 "seconds": timing.remesh_s,

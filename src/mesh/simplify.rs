@@ -44,7 +44,8 @@ use std::cmp::Ordering;
 use std::collections::{BinaryHeap, HashSet};
 
 use super::geometry::{
-    area, area_vector, cross, dist2, dot, face_normals, norm, normalize, quality, sub, vertex_normals, Vec3,
+    area, area_vector, barycentric, cross, dist2, dot, face_normals, interpolate, norm, normalize, quality, sub,
+    vertex_normals, Vec3,
 };
 use super::{Topology, TriMesh};
 
@@ -265,6 +266,12 @@ pub struct Simplified {
     /// Whether the target face count was reached (otherwise no allowed
     /// collapse was left).
     pub reached_target: bool,
+    /// For each input face, the face of `mesh` that stands for it, so the
+    /// region of the input each base face covers. Carried collapse by
+    /// collapse: the input faces of the faces a collapse changes go to the
+    /// nearest face around it that faces their way. `u32::MAX` where no
+    /// face was left to take them.
+    pub face_owner: Vec<u32>,
 }
 
 /// Symmetric 4×4 quadric `[a², ab, ac, ad, b², bc, bd, c², cd, d²]`.
@@ -343,6 +350,11 @@ struct State<'a> {
     /// must keep with those of its corners.
     input_normals: Vec<Vec3>,
     cos_surface: f64,
+    /// Input faces each current face stands for, with their centres and
+    /// (unnormalised) smooth normals.
+    owned: Vec<Vec<u32>>,
+    item_centre: Vec<Vec3>,
+    item_normal: Vec<Vec3>,
 }
 
 fn key(a: u32, b: u32) -> [u32; 2] {
@@ -453,6 +465,8 @@ impl State<'_> {
     }
 
     fn collapse(&mut self, u: u32, v: u32) -> usize {
+        let ring = self.vf[u as usize].clone();
+        let items: Vec<u32> = ring.iter().flat_map(|&f| std::mem::take(&mut self.owned[f as usize])).collect();
         let qu = self.quadric[u as usize];
         self.quadric[v as usize].add(&qu);
         self.weight[v as usize] += self.weight[u as usize];
@@ -483,7 +497,46 @@ impl State<'_> {
                 self.fdeg[w as usize] += 1;
             }
         }
+        self.reassign(&ring, v, items);
         removed
+    }
+
+    /// Hands the input faces `items` of a collapsed ring to the ring's
+    /// surviving faces: each to the nearest one that faces its way (else
+    /// the nearest). Only the ring changed, so the region a base face stands
+    /// for grows by local steps and never jumps to another sheet (the far
+    /// side of an ear) the way a global closest-face assignment does.
+    fn reassign(&mut self, ring: &[u32], v: u32, items: Vec<u32>) {
+        let mut alive: Vec<u32> = ring.iter().copied().filter(|&f| self.alive[f as usize]).collect();
+        if alive.is_empty() {
+            // Every face of the ring went (u had faces only on the edge
+            // collapsed): the faces now around v take them.
+            alive = self.vf[v as usize].clone();
+        }
+        let faces: Vec<(u32, [Vec3; 3], Vec3)> = alive
+            .iter()
+            .map(|&f| {
+                let t = self.faces[f as usize].map(|w| self.pos[w as usize]);
+                (f, t, area_vector(t[0], t[1], t[2]))
+            })
+            .collect();
+        if faces.is_empty() {
+            // v has no face left either: nothing stands for these any more;
+            // they keep no owner (`u32::MAX` in `face_owner`).
+            return;
+        }
+        for i in items {
+            let (c, n) = (self.item_centre[i as usize], self.item_normal[i as usize]);
+            let mut best = (false, f64::INFINITY, faces[0].0);
+            for &(f, [a, b, d], nf) in &faces {
+                let q = interpolate(barycentric(c, a, b, d), a, b, d);
+                let cand = (dot(nf, n) > 0.0, dist2(c, q), f);
+                if (cand.0 && !best.0) || (cand.0 == best.0 && cand.1 < best.1) {
+                    best = cand;
+                }
+            }
+            self.owned[best.2 as usize].push(i);
+        }
     }
 }
 
@@ -596,6 +649,16 @@ pub fn simplify(mesh: &TriMesh, opts: &SimplifyOptions) -> Result<Simplified, Si
     }
     unlock_noise_corners(pos, &ends, &mut locked, turns, 0.05 * target_edge);
     let input_normals = vertex_normals(pos, &mesh.faces);
+    let item_centre: Vec<Vec3> = mesh
+        .faces
+        .iter()
+        .map(|t| interpolate([1.0 / 3.0; 3], pos[t[0] as usize], pos[t[1] as usize], pos[t[2] as usize]))
+        .collect();
+    let item_normal: Vec<Vec3> = mesh
+        .faces
+        .iter()
+        .map(|t| t.iter().fold([0.0; 3], |s, &v| super::geometry::add(s, input_normals[v as usize])))
+        .collect();
     let mut st = State {
         pos,
         faces: mesh.faces.clone(),
@@ -613,6 +676,9 @@ pub fn simplify(mesh: &TriMesh, opts: &SimplifyOptions) -> Result<Simplified, Si
         cos_normal: opts.max_normal_change_deg.to_radians().cos(),
         input_normals,
         cos_surface: opts.max_surface_deviation_deg.to_radians().cos(),
+        owned: (0..mesh.faces.len() as u32).map(|f| vec![f]).collect(),
+        item_centre,
+        item_normal,
     };
     let mut heap: BinaryHeap<Candidate> = (0..n as u32).filter_map(|u| st.best(u)).collect();
     let mut faces_left = mesh.faces.len();
@@ -657,6 +723,10 @@ pub fn simplify(mesh: &TriMesh, opts: &SimplifyOptions) -> Result<Simplified, Si
     }
     let faces: Vec<[u32; 3]> =
         st.faces.iter().zip(&st.alive).filter(|(_, &a)| a).map(|(t, _)| t.map(|v| new_id[v as usize])).collect();
+    let mut face_owner = vec![u32::MAX; mesh.faces.len()];
+    for (k, f) in (0..st.faces.len()).filter(|&f| st.alive[f]).enumerate() {
+        st.owned[f].iter().for_each(|&i| face_owner[i as usize] = k as u32);
+    }
     let mut feature_edges: Vec<[u32; 2]> =
         st.feature.iter().map(|&[a, b]| key(new_id[a as usize], new_id[b as usize])).collect();
     feature_edges.sort_unstable();
@@ -667,6 +737,7 @@ pub fn simplify(mesh: &TriMesh, opts: &SimplifyOptions) -> Result<Simplified, Si
         feature_edges,
         features,
         reached_target: faces_left <= opts.target_faces,
+        face_owner,
     })
 }
 
@@ -705,6 +776,41 @@ mod tests {
         for (v, &o) in s.vertex_origin.iter().enumerate() {
             assert_eq!(s.mesh.positions[v], m.positions[o as usize]);
         }
+    }
+
+    #[test]
+    fn each_input_face_is_owned_by_the_base_face_over_it_or_one_next_to_it() {
+        let m = icosphere(3);
+        let s = simplify(&m, &opts(80)).unwrap();
+        let base = &s.mesh;
+        // The base face a ray from the centre through `p` crosses.
+        let under = |p: Vec3| {
+            (0..base.faces.len())
+                .find(|&f| {
+                    let [a, b, c] = base.faces[f].map(|v| base.positions[v as usize]);
+                    // Inside the cone over the face: on the inner side of
+                    // the three planes through the centre and an edge.
+                    [(a, b), (b, c), (c, a)].iter().all(|&(x, y)| dot(cross(x, y), p) >= 0.0)
+                })
+                .unwrap()
+        };
+        let mut owned = vec![0; base.faces.len()];
+        let (mut exact, mut next) = (0, 0);
+        for (f, t) in m.faces.iter().enumerate() {
+            let o = s.face_owner[f] as usize;
+            owned[o] += 1;
+            let [a, b, c] = t.map(|v| m.positions[v as usize]);
+            let u = under(interpolate([1.0 / 3.0; 3], a, b, c));
+            if u == o {
+                exact += 1;
+            } else {
+                assert!(base.faces[u].iter().any(|v| base.faces[o].contains(v)), "face {f}: owner {o}, under {u}");
+                next += 1;
+            }
+        }
+        assert!(owned.iter().all(|&n| n > 0), "{owned:?}");
+        eprintln!("{exact} input faces owned by the base face over them, {next} by one next to it");
+        assert!(exact > 9 * next, "{exact} / {next}");
     }
 
     #[test]

@@ -39,6 +39,7 @@
 
 use rayon::prelude::*;
 
+use super::regions::{Regions, View};
 use crate::mesh::geometry::{
     add, area_vector, barycentric, dist2, dot, interpolate, interpolated_normal, normalize, scale, sub, Vec3,
 };
@@ -101,6 +102,16 @@ pub(crate) struct FitTarget<'a> {
     pub mesh: &'a TriMesh,
     /// Unit vertex normals of the input.
     pub vertex_normals: &'a [Vec3],
+    /// The regions of the input each patch is fitted to, with each mesh
+    /// vertex's patch (see [`super::regions`]); `None`: the whole surface.
+    pub regions: Option<(&'a Regions, &'a [u32])>,
+}
+
+impl FitTarget<'_> {
+    /// The surface mesh vertex `v` is fitted to.
+    fn view(&self, v: usize) -> View<'_> {
+        self.regions.and_then(|(r, patch)| r.part(patch[v])).unwrap_or(View::All(self.surface))
+    }
 }
 
 /// Per free vertex: its surface point and the unit normal there. That is
@@ -323,7 +334,8 @@ pub(crate) fn fit_global(
                 if !free[v] {
                     return None;
                 }
-                let c = target.surface.closest_point(pos[v])?;
+                let view = target.view(v);
+                let c = view.closest_point(pos[v])?;
                 let smooth_normal = |face: usize, p: Vec3| {
                     normalize(interpolated_normal(&input.positions, &input.faces, target.vertex_normals, face, p))
                 };
@@ -334,8 +346,7 @@ pub(crate) fn fit_global(
                 // The nearest surface faces away (the other side of a thin
                 // sheet): this side is found along the vertex's normal line.
                 let n = normals[v];
-                let hit =
-                    target.surface.line_hit(pos[v], n, 3.0 * edge[v], |face, q| dot(smooth_normal(face, q), n) > 0.0);
+                let hit = view.line_hit(pos[v], n, 3.0 * edge[v], |face, q| dot(smooth_normal(face, q), n) > 0.0);
                 hit.map(|(q, face, _)| (q, smooth_normal(face, q)))
             })
             .collect();
@@ -483,7 +494,7 @@ mod tests {
             .collect();
         let surface = Surface::new(input).unwrap();
         let normals = crate::mesh::geometry::vertex_normals(&input.positions, &input.faces);
-        let target = FitTarget { surface: &surface, mesh: input, vertex_normals: &normals };
+        let target = FitTarget { surface: &surface, mesh: input, vertex_normals: &normals, regions: None };
         fit_global(&mut mesh.positions, &mesh.faces, &rows, free, &target, w);
     }
 

@@ -30,6 +30,7 @@ mod fit;
 mod ingest;
 pub mod lattice;
 mod patches;
+mod regions;
 pub mod remesh;
 mod subdivide;
 pub mod transfer;
@@ -38,7 +39,9 @@ pub mod variant;
 pub use ingest::ingest;
 pub use lattice::PaddedLayout;
 pub use patches::{multiplicity, PadSource, PatchSet, Rotation};
-pub use remesh::{flipped_faces, remesh, FitQuality, FoldSite, RemeshError, RemeshOptions, Remeshed};
+pub use remesh::{
+    flipped_at_corners, flipped_faces, remesh, FitQuality, FoldSite, RemeshError, RemeshOptions, Remeshed,
+};
 pub use subdivide::subdivide;
 pub use transfer::{Anchor, Fingerprint, TransferError, TransferMap};
 pub use variant::{map_variant, Agreement, Variant, VariantError};

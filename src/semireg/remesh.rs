@@ -16,7 +16,13 @@
 //!    keeps each projection short: the coarse level already lies on the
 //!    surface, so a point does not jump to a nearby sheet (the other leg).
 //!    A projection onto a face facing away from the vertex's normal is
-//!    refused for that step for the same reason.
+//!    refused for that step for the same reason. Every projection (here,
+//!    in the fit, the untangle and the final placement) looks only at the
+//!    part of the input its patch stands for and the parts around it
+//!    (`semireg::regions`, from the simplification's record of which base
+//!    face each input face went to): the patch meant for the outside of an
+//!    elephant's ear otherwise landed on the head behind the ear, and the
+//!    ear's outside was left to the back of the patch on its inside.
 //!
 //!    From level 2 on, a global least-squares fit (`semireg::fit`) follows
 //!    the relaxation: it spaces the vertices evenly over the whole mesh,
@@ -34,10 +40,13 @@
 //!    at the next, so it is removed where it is still small. With the
 //!    fit's orientation term this took the folds on horse / camel /
 //!    elephant from 105 / 73 / 1878 to 3 / 3 / 647 (3 / 3 / 331 once
-//!    `mesh::simplify` kept the elephant's ear rims whole); what remains
-//!    sits where the surface is thinner than one semi-regular edge (a
-//!    hoof's rim, the ears). The counts move by tens of percent with
-//!    rounding alone.
+//!    `mesh::simplify` kept the elephant's ear rims whole). With the
+//!    regions they are 2 / 1 / 407 by face centres and 8 / 10 / 337 by
+//!    corners (without: 3 / 3 / 331 and 8 / 12 / 475; see
+//!    [`flipped_at_corners`] for why the two differ on a thin ear); what
+//!    remains sits where the surface is thinner than one semi-regular edge
+//!    (a hoof's slit, the ears' rims). The counts move by tens of percent
+//!    with rounding alone.
 //! 4. Every semi-regular vertex is finally placed exactly on the input
 //!    surface and recorded as (input face, barycentric weights): the
 //!    [`TransferMap`].
@@ -49,6 +58,7 @@
 use rayon::prelude::*;
 
 use super::fit::{fit_global, FitTarget, FitWeights};
+use super::regions::{vertex_patches, Regions, View};
 use super::subdivide::refine;
 use super::transfer::{Anchor, TransferError, TransferMap};
 use super::{SemiRegError, SemiRegular};
@@ -122,8 +132,12 @@ pub struct FitQuality {
     pub angles_deg: [f64; 2],
     /// Smallest and largest interior angle of the base faces, degrees.
     pub base_angles_deg: [f64; 2],
-    /// Semi-regular faces whose normal points against the input surface's.
+    /// Semi-regular faces whose normal points against the input surface's
+    /// where the face's centre projects (see [`flipped_faces`]).
     pub flipped_faces: usize,
+    /// Semi-regular faces whose normal points against the input surface's
+    /// at their corners (see [`flipped_at_corners`]).
+    pub flipped_at_corners: usize,
     /// Where they are: the folded faces in groups that share vertices,
     /// largest first, so that a user sees which part of the input folds
     /// (a thin ear, a hoof's rim) and which patches it spoils.
@@ -194,18 +208,28 @@ struct Target<'a> {
     points: &'a [Vec3],
     /// The input mesh.
     input: &'a TriMesh,
+    /// Per base face, the input its vertices are fitted to (`None`: the
+    /// whole surface for all).
+    regions: Option<Regions>,
+    /// Faces of the base mesh (patches).
+    base_faces: usize,
 }
 
 impl Target<'_> {
-    /// Projection of `p` for a vertex with normal `n`, `None` when it would
-    /// land on a face that faces away.
-    fn project(&self, p: Vec3, n: Vec3, on_feature: bool) -> Option<Vec3> {
+    /// The surface a vertex of `patch` is fitted to (see [`Regions`]).
+    fn view(&self, patch: u32) -> View<'_> {
+        self.regions.as_ref().and_then(|r| r.part(patch)).unwrap_or(View::All(&self.surface))
+    }
+
+    /// Projection of `p` for a vertex of `patch` with normal `n`, `None`
+    /// when it would land on a face that faces away.
+    fn project(&self, p: Vec3, n: Vec3, on_feature: bool, patch: u32) -> Option<Vec3> {
         if on_feature {
             if let Some(c) = &self.curves {
                 return Some(c.closest_point(p).0);
             }
         }
-        let c = self.surface.closest_point(p)?;
+        let c = self.view(patch).closest_point(p)?;
         (n == [0.0; 3] || dot(self.normals[c.face], n) >= 0.0).then_some(c.point)
     }
 }
@@ -245,6 +269,8 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
     }
     let base = simple.mesh.clone();
     let target = Target {
+        regions: Some(Regions::new(mesh, &simple.face_owner, &simple.mesh.faces, &simple.feature_edges)?),
+        base_faces: simple.mesh.faces.len(),
         surface: Surface::new(mesh)?,
         normals: face_normals(&mesh.positions, &mesh.faces),
         curves: Curves::new(&mesh.positions, &simple.features.edges),
@@ -258,6 +284,7 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
     // Final placement on the surface, as anchors of the repaired mesh.
     let topo = mesh.topology();
     let sr_normals = vertex_normals(&pos, &faces);
+    let sr_patch = vertex_patches(pos.len(), &faces, base.faces.len());
     let sr_len = mean_edge_lengths(&pos, &nbrs_all(&Topology::new(pos.len(), &faces), pos.len()));
     let anchors: Vec<Anchor> = (0..pos.len())
         .into_par_iter()
@@ -290,8 +317,9 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
                 Anchor { face: f, corners, weights }
             }
             _ => {
-                let (point, face) =
-                    target.snap(pos[v], sr_normals[v], 2.0 * sr_len[v]).expect("fitted positions are finite");
+                let (point, face) = target
+                    .snap(pos[v], sr_normals[v], 2.0 * sr_len[v], sr_patch[v])
+                    .expect("fitted positions are finite");
                 let corners = mesh.faces[face];
                 let [a, b, d] = corners.map(|i| mesh.positions[i as usize]);
                 Anchor { face: face as u32, corners, weights: barycentric(point, a, b, d) }
@@ -411,14 +439,14 @@ impl Target<'_> {
     /// first lands: the nearest surface point along its normal line that
     /// faces the same way (the chord of a convex or concave region is
     /// crossed straight, with no sideways slide), else the closest point.
-    fn place(&self, p: Vec3, n: Vec3, len: f64, on_feature: bool) -> Option<Vec3> {
+    fn place(&self, p: Vec3, n: Vec3, len: f64, on_feature: bool, patch: u32) -> Option<Vec3> {
         if on_feature || n == [0.0; 3] {
-            return self.project(p, n, on_feature);
+            return self.project(p, n, on_feature, patch);
         }
-        self.surface
+        self.view(patch)
             .line_hit(p, n, len, |face, _| dot(self.normals[face], n) > 0.0)
             .map(|h| h.0)
-            .or_else(|| self.project(p, n, false))
+            .or_else(|| self.project(p, n, false, patch))
     }
 
     /// Where a fitted vertex `p` with normal `n` lands on the surface: the
@@ -430,14 +458,14 @@ impl Target<'_> {
     ///
     /// A point already on the surface stays where it is: a ray cast from a
     /// point on a thin sheet can hit the sheet's far side.
-    fn snap(&self, p: Vec3, n: Vec3, len: f64) -> Option<(Vec3, usize)> {
-        if let Some(c) = self.surface.closest_point(p).filter(|c| c.squared_distance <= 1e-18 * len * len) {
+    fn snap(&self, p: Vec3, n: Vec3, len: f64, patch: u32) -> Option<(Vec3, usize)> {
+        let view = self.view(patch);
+        if let Some(c) = view.closest_point(p).filter(|c| c.squared_distance <= 1e-18 * len * len) {
             return Some((c.point, c.face));
         }
-        let hit = (n != [0.0; 3])
-            .then(|| self.surface.line_hit(p, n, len, |face, _| dot(self.normals[face], n) > 0.0))
-            .flatten();
-        hit.map(|h| (h.0, h.1)).or_else(|| self.surface.closest_point(p).map(|c| (c.point, c.face)))
+        let hit =
+            (n != [0.0; 3]).then(|| view.line_hit(p, n, len, |face, _| dot(self.normals[face], n) > 0.0)).flatten();
+        hit.map(|h| (h.0, h.1)).or_else(|| view.closest_point(p).map(|c| (c.point, c.face)))
     }
 
     /// Pull of every vertex of the current mesh towards the input vertices
@@ -494,6 +522,7 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
         faces = next;
         let topo = Topology::new(pos.len(), &faces);
         let is_feature = |k: Kind| matches!(k, Kind::Edge(e) if feature_edge[e as usize]);
+        let patch = vertex_patches(pos.len(), &faces, target.base_faces);
         // First placement of the new midpoints.
         let normals = vertex_normals(&pos, &faces);
         let placed: Vec<Vec3> = (old_len..pos.len())
@@ -501,7 +530,7 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
             .map(|v| {
                 let [a, b] = old_topo.edges()[v - old_len];
                 let len = dist2(pos[a as usize], pos[b as usize]).sqrt();
-                target.place(pos[v], normals[v], len, is_feature(kind[v])).unwrap_or(pos[v])
+                target.place(pos[v], normals[v], len, is_feature(kind[v]), patch[v]).unwrap_or(pos[v])
             })
             .collect();
         pos[old_len..].copy_from_slice(&placed);
@@ -541,7 +570,7 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
                     // a few steps, gentle enough not to bunch vertices.
                     q = add(q, scale(pv, 0.25 / w.max(1.0)));
                 }
-                *p = target.project(q, n, is_feature(k)).unwrap_or(q);
+                *p = target.project(q, n, is_feature(k), patch[v]).unwrap_or(q);
             });
         }
         // From level 2 on, a global fit evens the vertices out over the
@@ -566,7 +595,12 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
             // gave up (a tail tip it retracted), so there the fit, snap and
             // untangle run again.
             let passes = if lvl + 1 == level { FINAL_PASSES } else { 1 };
-            let ft = FitTarget { surface: &target.surface, mesh: target.input, vertex_normals: &target.vertex_normals };
+            let ft = FitTarget {
+                surface: &target.surface,
+                mesh: target.input,
+                vertex_normals: &target.vertex_normals,
+                regions: target.regions.as_ref().map(|r| (r, &patch[..])),
+            };
             for _ in 0..passes {
                 fit_global(&mut pos, &faces, &rows, &free, &ft, FitWeights::default());
                 let normals = vertex_normals(&pos, &faces);
@@ -575,7 +609,7 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
                     .into_par_iter()
                     .map(|v| {
                         if free[v] {
-                            target.snap(pos[v], normals[v], 2.0 * len[v]).map_or(pos[v], |s| s.0)
+                            target.snap(pos[v], normals[v], 2.0 * len[v], patch[v]).map_or(pos[v], |s| s.0)
                         } else {
                             pos[v]
                         }
@@ -623,6 +657,7 @@ const UNTANGLE_ROUNDS: u32 = 40;
 /// count, or after `rounds`.
 fn untangle(pos: &mut [Vec3], faces: &[[u32; 3]], topo: &Topology, free: &[bool], target: &Target, rounds: u32) {
     let input = target.input;
+    let patch = vertex_patches(pos.len(), faces, target.base_faces);
     let smooth = |face: usize, p: Vec3| {
         crate::mesh::geometry::normalize(interpolated_normal(
             &input.positions,
@@ -657,7 +692,8 @@ fn untangle(pos: &mut [Vec3], faces: &[[u32; 3]], topo: &Topology, free: &[bool]
                 continue;
             }
             let ns: Vec<u32> = topo.neighbours(v as u32).collect();
-            let Some(c0) = target.surface.closest_point(pos[v]) else { continue };
+            let view = target.view(patch[v]);
+            let Some(c0) = view.closest_point(pos[v]) else { continue };
             let n0 = smooth(c0.face, c0.point);
             let m = scale(ns.iter().fold([0.0; 3], |s, &w| add(s, pos[w as usize])), 1.0 / ns.len().max(1) as f64);
             let len = ns.iter().map(|&w| dist2(pos[w as usize], pos[v]).sqrt()).sum::<f64>() / ns.len().max(1) as f64;
@@ -693,10 +729,10 @@ fn untangle(pos: &mut [Vec3], faces: &[[u32; 3]], topo: &Topology, free: &[bool]
                 let own_side = |f: usize, q: Vec3| dot(smooth(f, q), n0) > 0.0;
                 // A point already on the surface (a flat region) may give no
                 // ray hit; its closest point is then itself.
-                let hit =
-                    target.surface.line_hit(t, n0, 2.0 * len, own_side).map(|h| h.0).or_else(|| {
-                        target.surface.closest_point(t).filter(|c| own_side(c.face, c.point)).map(|c| c.point)
-                    });
+                let hit = view
+                    .line_hit(t, n0, 2.0 * len, own_side)
+                    .map(|h| h.0)
+                    .or_else(|| view.closest_point(t).filter(|c| own_side(c.face, c.point)).map(|c| c.point));
                 let Some(h) = hit else { continue };
                 let after = incident[v].iter().filter(|&&f| folded(pos, f, v, h)).count();
                 if best.is_none_or(|(b, _)| after < b) {
@@ -787,12 +823,62 @@ pub fn flipped_faces(input: &TriMesh, mesh: &TriMesh) -> Result<usize, RemeshErr
 /// A face is flipped when its normal points against the input's smooth
 /// (vertex-interpolated) normal where its centre projects: face normals of
 /// a scan are too noisy at the scale of one small face.
+///
+/// The centre of a flat face lies off a curved surface, and where the
+/// surface is a sheet thinner than that offset (an elephant's ear, 0.003
+/// thick under faces 0.02 wide) the centre's nearest point can be on the
+/// sheet's far side: a face lying on the near side, facing its way, counts
+/// as flipped. [`flipped_at_corners`] has no such blind spot for a mesh
+/// whose vertices lie on the surface; both are reported.
 fn folds(surface: &Surface, input: &TriMesh, input_normals: &[Vec3], [p, q, r]: [Vec3; 3]) -> bool {
     let c = scale(add(add(p, q), r), 1.0 / 3.0);
     surface.closest_point(c).is_some_and(|cp| {
         let n = interpolated_normal(&input.positions, &input.faces, input_normals, cp.face, cp.point);
         dot(area_vector(p, q, r), n) < 0.0
     })
+}
+
+/// How many faces of `mesh` point against the input's smooth normals at
+/// their corners (the sum of the normals where the corners' closest points
+/// are). For a mesh whose vertices lie on the input, as cosma's do, this
+/// judges each face by the sheet its corners are on; [`flipped_faces`]
+/// tests by face centres.
+pub fn flipped_at_corners(input: &TriMesh, mesh: &TriMesh) -> Result<usize, RemeshError> {
+    let surface = Surface::new(input)?;
+    let normals = vertex_normals(&input.positions, &input.faces);
+    Ok(corner_mask(&surface, input, &normals, &mesh.positions, &mesh.faces).into_iter().filter(|&m| m).count())
+}
+
+/// Per face: whether it points against the input's normals at its corners.
+fn corner_mask(
+    surface: &Surface,
+    input: &TriMesh,
+    input_normals: &[Vec3],
+    pos: &[Vec3],
+    faces: &[[u32; 3]],
+) -> Vec<bool> {
+    let at: Vec<Vec3> = pos
+        .par_iter()
+        .map(|&p| {
+            surface.closest_point(p).map_or([0.0; 3], |c| {
+                crate::mesh::geometry::normalize(interpolated_normal(
+                    &input.positions,
+                    &input.faces,
+                    input_normals,
+                    c.face,
+                    c.point,
+                ))
+            })
+        })
+        .collect();
+    faces
+        .iter()
+        .map(|t| {
+            let [p, q, r] = t.map(|v| pos[v as usize]);
+            let n = t.iter().fold([0.0; 3], |s, &v| add(s, at[v as usize]));
+            dot(area_vector(p, q, r), n) < 0.0
+        })
+        .collect()
 }
 
 /// How many faces of `sr` are flipped (see [`folds`]).
@@ -832,6 +918,10 @@ fn measure(
     let reverse = Surface::new(sr)?.p2s(&points)?;
     let mask = flipped_mask(&target.surface, input, &target.vertex_normals, &sr.positions, &sr.faces);
     let flipped_faces = mask.iter().filter(|&&m| m).count();
+    let flipped_at_corners = corner_mask(&target.surface, input, &target.vertex_normals, &sr.positions, &sr.faces)
+        .into_iter()
+        .filter(|&m| m)
+        .count();
     let fold_sites = fold_sites(&sr.positions, &sr.faces, &mask, base.faces.len());
     Ok(FitQuality {
         forward,
@@ -841,6 +931,7 @@ fn measure(
         angles_deg: angle_range(sr),
         base_angles_deg: angle_range(base),
         flipped_faces,
+        flipped_at_corners,
         fold_sites,
     })
 }
@@ -964,6 +1055,8 @@ mod tests {
             points: &input.positions,
             vertex_normals: vertex_normals(&input.positions, &input.faces),
             input: &input,
+            regions: None,
+            base_faces: grid.faces.len(),
         };
         let folds = |m: &TriMesh| flipped(&target.surface, &input, &target.vertex_normals, m);
         assert!(folds(&grid) >= 2, "the push folds faces: {}", folds(&grid));
