@@ -136,27 +136,19 @@ impl Regions {
 /// Per base face, itself and the faces sharing a corner with it, less
 /// those across one of its feature edges.
 fn neighbourhoods(faces: &[[u32; 3]], features: &[[u32; 2]]) -> Vec<Vec<u32>> {
-    let key = |a: u32, b: u32| [a.min(b), a.max(b)];
-    let mut on_edge: HashMap<[u32; 2], Vec<u32>> = HashMap::new();
     let vertices = faces.iter().flatten().map(|&v| v as usize + 1).max().unwrap_or(0);
-    let mut at: Vec<Vec<u32>> = vec![Vec::new(); vertices];
-    for (f, t) in faces.iter().enumerate() {
-        for k in 0..3 {
-            on_edge.entry(key(t[k], t[(k + 1) % 3])).or_default().push(f as u32);
-            at[t[k] as usize].push(f as u32);
-        }
-    }
+    let topo = Topology::new(vertices, faces);
     faces
         .iter()
         .enumerate()
         .map(|(f, t)| {
             let across: Vec<u32> = (0..3)
-                .map(|k| key(t[k], t[(k + 1) % 3]))
+                .map(|k| [t[k].min(t[(k + 1) % 3]), t[k].max(t[(k + 1) % 3])])
                 .filter(|e| features.binary_search(e).is_ok())
-                .flat_map(|e| on_edge[&e].iter().copied().filter(|&g| g as usize != f))
+                .flat_map(|[a, b]| topo.faces_on_edge(a, b).iter().copied().filter(|&g| g as usize != f))
                 .collect();
             let mut a: Vec<u32> =
-                t.iter().flat_map(|&v| at[v as usize].iter().copied()).filter(|g| !across.contains(g)).collect();
+                t.iter().flat_map(|&v| topo.vertex_faces(v).iter().copied()).filter(|g| !across.contains(g)).collect();
             a.sort_unstable();
             a.dedup();
             a
