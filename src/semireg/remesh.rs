@@ -41,12 +41,14 @@
 //!    fit's orientation term this took the folds on horse / camel /
 //!    elephant from 105 / 73 / 1878 to 3 / 3 / 647 (3 / 3 / 331 once
 //!    `mesh::simplify` kept the elephant's ear rims whole). With the
-//!    regions they are 2 / 1 / 407 by face centres and 8 / 10 / 337 by
-//!    corners (without: 3 / 3 / 331 and 8 / 12 / 475; see
-//!    [`flipped_at_corners`] for why the two differ on a thin ear); what
-//!    remains sits where the surface is thinner than one semi-regular edge
-//!    (a hoof's slit, the ears' rims). The counts move by tens of percent
-//!    with rounding alone.
+//!    regions below they were 2 / 1 / 407 by face centres and 8 / 10 / 337
+//!    by corners (without: 3 / 3 / 331 and 8 / 12 / 475; see
+//!    [`flipped_at_corners`] for why the two differ on a thin ear); with
+//!    the untangle judging by both tests, 3 / 1 / 535 and 2 / 0 / 251.
+//!    What remains sits where the surface is thinner than one semi-regular
+//!    edge (a hoof's slit, the ears' rims) or folds into a narrow groove
+//!    (between the elephant's hind legs). The counts move by tens of
+//!    percent with rounding alone.
 //! 4. Every semi-regular vertex is finally placed exactly on the input
 //!    surface and recorded as (input face, barycentric weights): the
 //!    [`TransferMap`].
@@ -646,7 +648,8 @@ const FINAL_PASSES: u32 = 3;
 /// count (on GALLOP after 1–7 rounds).
 const UNTANGLE_ROUNDS: u32 = 40;
 
-/// Untangles folds left by the fit. Each free corner of a folded face in
+/// Untangles folds left by the fit (faces folded at their centre or at
+/// their corners, see [`flipped_at_corners`]). Each free corner of a folded face in
 /// turn tries a full, half and quarter step towards its neighbours' mean
 /// in its tangent plane, and the centre of its ring's kernel (see
 /// [`chebyshev_centre`]), each put back on its own side of the surface;
@@ -671,12 +674,27 @@ fn untangle(pos: &mut [Vec3], faces: &[[u32; 3]], topo: &Topology, free: &[bool]
     for (f, t) in faces.iter().enumerate() {
         t.iter().for_each(|&v| incident[v as usize].push(f as u32));
     }
-    // Whether face `f` folds with corner `v` at `at`.
-    let folded = |pos: &[Vec3], f: u32, v: usize, at: Vec3| {
-        let corners = faces[f as usize].map(|w| if w as usize == v { at } else { pos[w as usize] });
-        folds(&target.surface, input, &target.vertex_normals, corners)
+    // The input's smooth normal where a point's closest point is, kept
+    // per vertex for the test at corners.
+    let normal_at = |p: Vec3| target.surface.closest_point(p).map_or([0.0; 3], |c| smooth(c.face, c.point));
+    let mut corner_normal: Vec<Vec3> = pos.par_iter().map(|&p| normal_at(p)).collect();
+    // Whether face `f` folds with corner `v` at `at` (input normal there
+    // `n_at`) by either test that remesh reports: at its centre or at its
+    // corners. Each has faces the other misses (a thin sheet, a face
+    // across a crease), and untangling for one alone moves faces into the
+    // other's count: on GALLOP at five base sizes each, faces folded by
+    // either test fell from 63 / 73 / 2973 (horse / camel / elephant) when
+    // only the centre test was untangled to 35 / 21 / 2946.
+    let folded = |pos: &[Vec3], corner_normal: &[Vec3], f: u32, v: usize, at: Vec3, n_at: Vec3| {
+        let t = faces[f as usize];
+        let corners = t.map(|w| if w as usize == v { at } else { pos[w as usize] });
+        let n = t.iter().fold([0.0; 3], |s, &w| add(s, if w as usize == v { n_at } else { corner_normal[w as usize] }));
+        dot(area_vector(corners[0], corners[1], corners[2]), n) < 0.0
+            || folds(&target.surface, input, &target.vertex_normals, corners)
     };
     let mut mask = flipped_mask(&target.surface, input, &target.vertex_normals, pos, faces);
+    let at_corners = corner_mask(&target.surface, input, &target.vertex_normals, pos, faces);
+    mask.iter_mut().zip(at_corners).for_each(|(m, c)| *m |= c);
     for _ in 0..rounds {
         let mut hot: Vec<u32> = faces.iter().zip(&mask).filter(|(_, &m)| m).flat_map(|(t, _)| *t).collect();
         hot.retain(|&v| free[v as usize]);
@@ -699,7 +717,7 @@ fn untangle(pos: &mut [Vec3], faces: &[[u32; 3]], topo: &Topology, free: &[bool]
             let len = ns.iter().map(|&w| dist2(pos[w as usize], pos[v]).sqrt()).sum::<f64>() / ns.len().max(1) as f64;
             let d = sub(m, pos[v]);
             let d = sub(d, scale(n0, dot(d, n0)));
-            let mut best: Option<(usize, Vec3)> = None;
+            let mut best: Option<(usize, Vec3, Vec3)> = None;
             let mut cands: Vec<Vec3> = [1.0, 0.5, 0.25].iter().map(|&st| add(pos[v], scale(d, st))).collect();
             // Each incident face's area along the surface normal at its
             // centre is linear in this corner, zero on the line through the
@@ -734,17 +752,19 @@ fn untangle(pos: &mut [Vec3], faces: &[[u32; 3]], topo: &Topology, free: &[bool]
                     .map(|h| h.0)
                     .or_else(|| view.closest_point(t).filter(|c| own_side(c.face, c.point)).map(|c| c.point));
                 let Some(h) = hit else { continue };
-                let after = incident[v].iter().filter(|&&f| folded(pos, f, v, h)).count();
-                if best.is_none_or(|(b, _)| after < b) {
-                    best = Some((after, h));
+                let nh = normal_at(h);
+                let after = incident[v].iter().filter(|&&f| folded(pos, &corner_normal, f, v, h, nh)).count();
+                if best.is_none_or(|(b, _, _)| after < b) {
+                    best = Some((after, h, nh));
                 }
             }
-            if let Some((after, at)) = best {
+            if let Some((after, at, nh)) = best {
                 if after < before || (after == before && before > 0) {
                     pos[v] = at;
+                    corner_normal[v] = nh;
                     moved |= after < before;
                     for &f in &incident[v] {
-                        mask[f as usize] = folded(pos, f, v, at);
+                        mask[f as usize] = folded(pos, &corner_normal, f, v, at, nh);
                     }
                 }
             }
