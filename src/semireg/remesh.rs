@@ -676,7 +676,7 @@ fn untangle(pos: &mut [Vec3], faces: &[[u32; 3]], topo: &Topology, free: &[bool]
     }
     // The input's smooth normal where a point's closest point is, kept
     // per vertex for the test at corners.
-    let normal_at = |p: Vec3| target.surface.closest_point(p).map_or([0.0; 3], |c| smooth(c.face, c.point));
+    let normal_at = |p: Vec3| normal_at(&target.surface, input, &target.vertex_normals, p);
     let mut corner_normal: Vec<Vec3> = pos.par_iter().map(|&p| normal_at(p)).collect();
     // Whether face `f` folds with corner `v` at `at` (input normal there
     // `n_at`) by either test that remesh reports: at its centre or at its
@@ -688,13 +688,13 @@ fn untangle(pos: &mut [Vec3], faces: &[[u32; 3]], topo: &Topology, free: &[bool]
     let folded = |pos: &[Vec3], corner_normal: &[Vec3], f: u32, v: usize, at: Vec3, n_at: Vec3| {
         let t = faces[f as usize];
         let corners = t.map(|w| if w as usize == v { at } else { pos[w as usize] });
-        let n = t.iter().fold([0.0; 3], |s, &w| add(s, if w as usize == v { n_at } else { corner_normal[w as usize] }));
-        dot(area_vector(corners[0], corners[1], corners[2]), n) < 0.0
-            || folds(&target.surface, input, &target.vertex_normals, corners)
+        let normals = t.map(|w| if w as usize == v { n_at } else { corner_normal[w as usize] });
+        folds_at_corners(corners, normals) || folds(&target.surface, input, &target.vertex_normals, corners)
     };
     let mut mask = flipped_mask(&target.surface, input, &target.vertex_normals, pos, faces);
-    let at_corners = corner_mask(&target.surface, input, &target.vertex_normals, pos, faces);
-    mask.iter_mut().zip(at_corners).for_each(|(m, c)| *m |= c);
+    for (m, t) in mask.iter_mut().zip(faces) {
+        *m |= folds_at_corners(t.map(|v| pos[v as usize]), t.map(|v| corner_normal[v as usize]));
+    }
     for _ in 0..rounds {
         let mut hot: Vec<u32> = faces.iter().zip(&mask).filter(|(_, &m)| m).flat_map(|(t, _)| *t).collect();
         hot.retain(|&v| free[v as usize]);
@@ -877,28 +877,28 @@ fn corner_mask(
     pos: &[Vec3],
     faces: &[[u32; 3]],
 ) -> Vec<bool> {
-    let at: Vec<Vec3> = pos
-        .par_iter()
-        .map(|&p| {
-            surface.closest_point(p).map_or([0.0; 3], |c| {
-                crate::mesh::geometry::normalize(interpolated_normal(
-                    &input.positions,
-                    &input.faces,
-                    input_normals,
-                    c.face,
-                    c.point,
-                ))
-            })
-        })
-        .collect();
-    faces
-        .iter()
-        .map(|t| {
-            let [p, q, r] = t.map(|v| pos[v as usize]);
-            let n = t.iter().fold([0.0; 3], |s, &v| add(s, at[v as usize]));
-            dot(area_vector(p, q, r), n) < 0.0
-        })
-        .collect()
+    let at: Vec<Vec3> = pos.par_iter().map(|&p| normal_at(surface, input, input_normals, p)).collect();
+    faces.iter().map(|t| folds_at_corners(t.map(|v| pos[v as usize]), t.map(|v| at[v as usize]))).collect()
+}
+
+/// The input's unit smooth normal at the closest point to `p` (zero when
+/// `p` is not finite).
+fn normal_at(surface: &Surface, input: &TriMesh, input_normals: &[Vec3], p: Vec3) -> Vec3 {
+    surface.closest_point(p).map_or([0.0; 3], |c| {
+        crate::mesh::geometry::normalize(interpolated_normal(
+            &input.positions,
+            &input.faces,
+            input_normals,
+            c.face,
+            c.point,
+        ))
+    })
+}
+
+/// Whether the triangle `corners` points against the sum of the input
+/// normals `normals` at them.
+fn folds_at_corners([p, q, r]: [Vec3; 3], [a, b, c]: [Vec3; 3]) -> bool {
+    dot(area_vector(p, q, r), add(add(a, b), c)) < 0.0
 }
 
 /// How many faces of `sr` are flipped (see [`folds`]).
