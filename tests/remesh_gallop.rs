@@ -7,7 +7,9 @@ mod common;
 use cosma::mesh::io::read_obj;
 use cosma::mesh::{p2s, TriMesh};
 use cosma::model::codec::MeshCodec;
-use cosma::semireg::{flipped_at_corners, flipped_faces, ingest, remesh, subdivide, RemeshOptions, SemiRegular};
+use cosma::semireg::{
+    flipped_at_corners, flipped_faces, ingest, remesh, sliver_faces, subdivide, RemeshOptions, SemiRegular, SLIVER_DEG,
+};
 
 /// The published templates measured with `cosma p2s` (README, "Frames"):
 /// template → reference and reference → template.
@@ -39,6 +41,11 @@ fn remeshed_references_fit_as_well_as_the_published_templates() {
             "{animal}: folded faces {own_folds} ({own_corners} at corners) of {}, template {template_folds} ({template_corners}) of {}",
             r.mesh.faces.len(),
             template.faces.len()
+        );
+        eprintln!(
+            "{animal}: faces with an angle under {SLIVER_DEG} deg: {} (template {})",
+            r.quality.sliver_faces,
+            sliver_faces(&template)
         );
         let patches = r.base.faces.len() as f64;
         assert!((patches - faces as f64).abs() <= 0.05 * faces as f64, "{animal}: {patches} patches for {faces}");

@@ -270,6 +270,7 @@ fn analyze_component(
                 "hausdorff": r.quality.hausdorff,
                 "flipped_faces": r.quality.flipped_faces,
                 "flipped_at_corners": r.quality.flipped_at_corners,
+                "sliver_faces": r.quality.sliver_faces,
                 "fold_sites": r.quality.fold_sites,
                 "warnings": r.warnings,
                 "seconds": timing.remesh_s,

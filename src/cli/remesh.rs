@@ -95,9 +95,11 @@ pub fn remesh(input: &Path, opts: &RemeshOptions, out: &Path, json: bool) -> Res
     println!("  P2S input vertices -> semi-regular:      mean {:.3e}  max {:.3e}", q.reverse.mean, q.reverse.max);
     println!("  Hausdorff (vertex-sampled):              {:.3e}", q.hausdorff);
     println!(
-        "  angles: semi-regular {:.1}..{:.1} deg, base {:.1}..{:.1} deg; flipped faces {} ({} at their corners)",
+        "  angles: semi-regular {:.1}..{:.1} deg ({} faces under {} deg), base {:.1}..{:.1} deg; flipped faces {} ({} at their corners)",
         q.angles_deg[0],
         q.angles_deg[1],
+        q.sliver_faces,
+        crate::semireg::SLIVER_DEG,
         q.base_angles_deg[0],
         q.base_angles_deg[1],
         q.flipped_faces,

@@ -40,7 +40,8 @@ pub use ingest::ingest;
 pub use lattice::PaddedLayout;
 pub use patches::{multiplicity, PadSource, PatchSet, Rotation};
 pub use remesh::{
-    flipped_at_corners, flipped_faces, remesh, FitQuality, FoldSite, RemeshError, RemeshOptions, Remeshed,
+    flipped_at_corners, flipped_faces, remesh, sliver_faces, FitQuality, FoldSite, RemeshError, RemeshOptions,
+    Remeshed, SLIVER_DEG,
 };
 pub use subdivide::subdivide;
 pub use transfer::{Anchor, Fingerprint, TransferError, TransferMap};

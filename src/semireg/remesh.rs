@@ -134,6 +134,9 @@ pub struct FitQuality {
     pub angles_deg: [f64; 2],
     /// Smallest and largest interior angle of the base faces, degrees.
     pub base_angles_deg: [f64; 2],
+    /// Semi-regular faces with an angle under [`SLIVER_DEG`]: the worst
+    /// angle alone does not say whether one face or a thousand are slivers.
+    pub sliver_faces: usize,
     /// Semi-regular faces whose normal points against the input surface's
     /// where the face's centre projects (see [`flipped_faces`]).
     pub flipped_faces: usize,
@@ -906,6 +909,24 @@ fn flipped(surface: &Surface, input: &TriMesh, input_normals: &[Vec3], sr: &TriM
     flipped_mask(surface, input, input_normals, &sr.positions, &sr.faces).into_iter().filter(|&m| m).count()
 }
 
+/// Smallest angle, in degrees, of a face that [`sliver_faces`] does not
+/// count. The published GALLOP templates have 33 / 157 / 19 faces under it
+/// (horse / camel / elephant).
+pub const SLIVER_DEG: f64 = 5.0;
+
+/// How many faces of `mesh` have an interior angle under [`SLIVER_DEG`]
+/// (a zero-area face counts).
+pub fn sliver_faces(mesh: &TriMesh) -> usize {
+    mesh.faces
+        .iter()
+        .filter(|t| {
+            let a =
+                angles_deg(mesh.positions[t[0] as usize], mesh.positions[t[1] as usize], mesh.positions[t[2] as usize]);
+            !(a[0].min(a[1]).min(a[2]) >= SLIVER_DEG)
+        })
+        .count()
+}
+
 fn angle_range(mesh: &TriMesh) -> [f64; 2] {
     mesh.faces.iter().fold([180.0f64, 0.0f64], |[lo, hi], t| {
         let a = angles_deg(mesh.positions[t[0] as usize], mesh.positions[t[1] as usize], mesh.positions[t[2] as usize]);
@@ -950,6 +971,7 @@ fn measure(
         hausdorff: forward.max.max(reverse.max).max(face_centres.max).sqrt(),
         angles_deg: angle_range(sr),
         base_angles_deg: angle_range(base),
+        sliver_faces: sliver_faces(sr),
         flipped_faces,
         flipped_at_corners,
         fold_sites,
@@ -1267,6 +1289,24 @@ mod tests {
     }
 
     #[test]
+    fn slivers_are_faces_with_an_angle_under_five_degrees() {
+        // Apex angles: 90 degrees, atan(0.1 / 1) = 5.71 (kept), atan(0.08)
+        // = 4.57 (a sliver), and a zero-area face.
+        let mesh = TriMesh {
+            positions: vec![
+                [0.0, 0.0, 0.0],
+                [1.0, 0.0, 0.0],
+                [0.0, 1.0, 0.0],
+                [1.0, 0.1, 0.0],
+                [1.0, 0.08, 0.0],
+                [2.0, 0.0, 0.0],
+            ],
+            faces: vec![[0, 1, 2], [0, 1, 3], [0, 1, 4], [0, 1, 5]],
+        };
+        assert_eq!(sliver_faces(&mesh), 2);
+    }
+
+    #[test]
     fn sphere_remeshes_to_a_sphere() {
         let input = icosphere(4);
         let opts = RemeshOptions { level: 3, base_faces: 40, ..Default::default() };
@@ -1281,6 +1321,7 @@ mod tests {
         assert!(r.quality.reverse.mean < 1e-5, "{:?}", r.quality.reverse);
         assert_eq!(r.quality.flipped_faces, 0);
         assert!(r.quality.angles_deg[0] > 15.0, "{:?}", r.quality.angles_deg);
+        assert_eq!(r.quality.sliver_faces, 0);
         // The map reproduces the fitted mesh on the input itself.
         let again = r.map.apply(&input).unwrap();
         assert_eq!(again, r.mesh);
