@@ -922,7 +922,7 @@ pub fn sliver_faces(mesh: &TriMesh) -> usize {
         .filter(|t| {
             let a =
                 angles_deg(mesh.positions[t[0] as usize], mesh.positions[t[1] as usize], mesh.positions[t[2] as usize]);
-            !(a[0].min(a[1]).min(a[2]) >= SLIVER_DEG)
+            a.iter().any(|&x| x < SLIVER_DEG || x.is_nan())
         })
         .count()
 }
