@@ -48,7 +48,11 @@
 //!    What remains sits where the surface is thinner than one semi-regular
 //!    edge (a hoof's slit, the ears' rims) or folds into a narrow groove
 //!    (between the elephant's hind legs). The counts move by tens of
-//!    percent with rounding alone.
+//!    percent with rounding alone. The untangle leaves such faces barely
+//!    upright, often as slivers; after the last pass the same moves widen
+//!    them where that folds nothing and keeps the coverage.
+//!    ([`sliver_faces`]: 88 / 89 / 1077 -> 44 / 59 / 904 faces under 5
+//!    degrees, the templates have 33 / 157 / 19.)
 //! 4. Every semi-regular vertex is finally placed exactly on the input
 //!    surface and recorded as (input face, barycentric weights): the
 //!    [`TransferMap`].
@@ -606,7 +610,7 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
                 vertex_normals: &target.vertex_normals,
                 regions: target.regions.as_ref().map(|r| (r, &patch[..])),
             };
-            for _ in 0..passes {
+            for pass in 0..passes {
                 fit_global(&mut pos, &faces, &rows, &free, &ft, FitWeights::default());
                 let normals = vertex_normals(&pos, &faces);
                 let len = mean_edge_lengths(&pos, &rows);
@@ -623,7 +627,17 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
                 pos = snapped;
                 // What the fit left folded (a patch pinched in a narrow pocket,
                 // a ribbon's rim) is untangled before the next level quadruples it.
-                untangle(&mut pos, &faces, &topo, &free, target, UNTANGLE_ROUNDS);
+                untangle(&mut pos, &faces, &topo, &free, target, UNTANGLE_ROUNDS, false);
+                // The untangle leaves faces barely upright, many of them
+                // slivers; once nothing follows to undo it, the same moves
+                // widen their angles. Measured on GALLOP (horse / camel /
+                // elephant), faces under 5 degrees 88 / 89 / 1077 -> 44 /
+                // 59 / 904, folds 3 / 1 / 535 -> 2 / 1 / 519, coverage as
+                // before; reshaping after every pass lost the camel's and the
+                // elephant's tips to the passes after it, or added folds.
+                if lvl + 1 == level && pass + 1 == passes {
+                    untangle(&mut pos, &faces, &topo, &free, target, RESHAPE_ROUNDS, true);
+                }
             }
         }
     }
@@ -651,6 +665,11 @@ const FINAL_PASSES: u32 = 3;
 /// count (on GALLOP after 1–7 rounds).
 const UNTANGLE_ROUNDS: u32 = 40;
 
+/// Reshaping rounds after the last pass. On the elephant: 3 rounds left
+/// 935 faces under 5 degrees, 8 rounds 904, 40 rounds 896 for 0.6 s more
+/// than 8.
+const RESHAPE_ROUNDS: u32 = 8;
+
 /// Untangles folds left by the fit (faces folded at their centre or at
 /// their corners, see [`flipped_at_corners`]). Each free corner of a folded face in
 /// turn tries a full, half and quarter step towards its neighbours' mean
@@ -661,7 +680,21 @@ const UNTANGLE_ROUNDS: u32 = 40;
 /// never move, so coverage the fit reached (a hoof, a tail tip) is not
 /// given up to smoothing where nothing folds. Stops when a round lowers no
 /// count, or after `rounds`.
-fn untangle(pos: &mut [Vec3], faces: &[[u32; 3]], topo: &Topology, free: &[bool], target: &Target, rounds: u32) {
+///
+/// With `shape`, it reshapes instead: the corners of folded faces and of
+/// faces with an angle under [`SLIVER_DEG`] try the same moves, and one is
+/// taken when it leaves fewer folds around the vertex, or as many and a
+/// wider worst angle (by 0.1 degree at least), and when no input point its
+/// faces covered ends farther than a fiftieth of an edge from them.
+fn untangle(
+    pos: &mut [Vec3],
+    faces: &[[u32; 3]],
+    topo: &Topology,
+    free: &[bool],
+    target: &Target,
+    rounds: u32,
+    shape: bool,
+) {
     let input = target.input;
     let patch = vertex_patches(pos.len(), faces, target.base_faces);
     let smooth = |face: usize, p: Vec3| {
@@ -698,8 +731,51 @@ fn untangle(pos: &mut [Vec3], faces: &[[u32; 3]], topo: &Topology, free: &[bool]
     for (m, t) in mask.iter_mut().zip(faces) {
         *m |= folds_at_corners(t.map(|v| pos[v as usize]), t.map(|v| corner_normal[v as usize]));
     }
+    let min_angle = |pos: &[Vec3], f: u32, v: usize, at: Vec3| {
+        let [a, b, c] = faces[f as usize].map(|w| if w as usize == v { at } else { pos[w as usize] });
+        let x = angles_deg(a, b, c);
+        x[0].min(x[1]).min(x[2])
+    };
+    // Reshaping, the input points each face covers (nearest to it): a move
+    // that leaves them farther from the vertex's faces gives up coverage
+    // the fit reached (a trunk's tip), which no later pass wins back.
+    let mut covered: Vec<Vec<u32>> = vec![Vec::new(); if shape { faces.len() } else { 0 }];
+    if shape {
+        if let Ok(current) = Surface::new(&TriMesh { positions: pos.to_vec(), faces: faces.to_vec() }) {
+            let hits: Vec<Option<usize>> =
+                target.points.par_iter().map(|&r| current.closest_point(r).map(|c| c.face)).collect();
+            for (i, h) in hits.into_iter().enumerate() {
+                if let Some(f) = h {
+                    covered[f].push(i as u32);
+                }
+            }
+        }
+    }
+    let gap = |pos: &[Vec3], v: usize, at: Vec3| {
+        let mut worst = 0.0f64;
+        for &f in &incident[v] {
+            for &i in &covered[f as usize] {
+                let r = target.points[i as usize];
+                let d = incident[v]
+                    .iter()
+                    .map(|&g| {
+                        let [a, b, c] = faces[g as usize].map(|w| if w as usize == v { at } else { pos[w as usize] });
+                        dist2(r, crate::mesh::geometry::interpolate(barycentric(r, a, b, c), a, b, c))
+                    })
+                    .fold(f64::INFINITY, f64::min);
+                worst = worst.max(d);
+            }
+        }
+        worst.sqrt()
+    };
+    let mut sliver: Vec<bool> = if shape {
+        (0..faces.len() as u32).map(|f| min_angle(pos, f, usize::MAX, [0.0; 3]) < SLIVER_DEG).collect()
+    } else {
+        vec![false; faces.len()]
+    };
     for _ in 0..rounds {
-        let mut hot: Vec<u32> = faces.iter().zip(&mask).filter(|(_, &m)| m).flat_map(|(t, _)| *t).collect();
+        let mut hot: Vec<u32> =
+            faces.iter().enumerate().filter(|&(f, _)| mask[f] || sliver[f]).flat_map(|(_, t)| *t).collect();
         hot.retain(|&v| free[v as usize]);
         hot.sort_unstable();
         hot.dedup();
@@ -709,7 +785,10 @@ fn untangle(pos: &mut [Vec3], faces: &[[u32; 3]], topo: &Topology, free: &[bool]
         for &v in &hot {
             let v = v as usize;
             let before = incident[v].iter().filter(|&&f| mask[f as usize]).count();
-            if before == 0 {
+            let worst = |at: Vec3| incident[v].iter().map(|&f| min_angle(pos, f, v, at)).fold(180.0, f64::min);
+            let before_angle = if shape { worst(pos[v]) } else { 0.0 };
+            let before_gap = if shape { gap(pos, v, pos[v]) } else { 0.0 };
+            if before == 0 && !(shape && before_angle < SLIVER_DEG) {
                 continue;
             }
             let ns: Vec<u32> = topo.neighbours(v as u32).collect();
@@ -720,7 +799,7 @@ fn untangle(pos: &mut [Vec3], faces: &[[u32; 3]], topo: &Topology, free: &[bool]
             let len = ns.iter().map(|&w| dist2(pos[w as usize], pos[v]).sqrt()).sum::<f64>() / ns.len().max(1) as f64;
             let d = sub(m, pos[v]);
             let d = sub(d, scale(n0, dot(d, n0)));
-            let mut best: Option<(usize, Vec3, Vec3)> = None;
+            let mut best: Option<(usize, f64, Vec3, Vec3)> = None;
             let mut cands: Vec<Vec3> = [1.0, 0.5, 0.25].iter().map(|&st| add(pos[v], scale(d, st))).collect();
             // Each incident face's area along the surface normal at its
             // centre is linear in this corner, zero on the line through the
@@ -757,17 +836,32 @@ fn untangle(pos: &mut [Vec3], faces: &[[u32; 3]], topo: &Topology, free: &[bool]
                 let Some(h) = hit else { continue };
                 let nh = normal_at(h);
                 let after = incident[v].iter().filter(|&&f| folded(pos, &corner_normal, f, v, h, nh)).count();
-                if best.is_none_or(|(b, _, _)| after < b) {
-                    best = Some((after, h, nh));
+                let angle = if shape { worst(h) } else { 0.0 };
+                if shape && gap(pos, v, h) > before_gap + 0.02 * len {
+                    continue;
+                }
+                if best.is_none_or(|(b, a, _, _)| after < b || (after == b && angle > a)) {
+                    best = Some((after, angle, h, nh));
                 }
             }
-            if let Some((after, at, nh)) = best {
-                if after < before || (after == before && before > 0) {
+            if let Some((after, angle, at, nh)) = best {
+                // Untangling, a move that keeps as many folds is taken too
+                // (it may open the way to the next); reshaping, a move must
+                // widen the worst angle around the vertex.
+                let take = if shape {
+                    after < before || (after == before && angle > before_angle + 0.1)
+                } else {
+                    after < before || (after == before && before > 0)
+                };
+                if take {
                     pos[v] = at;
                     corner_normal[v] = nh;
-                    moved |= after < before;
+                    moved |= after < before || shape;
                     for &f in &incident[v] {
                         mask[f as usize] = folded(pos, &corner_normal, f, v, at, nh);
+                        if shape {
+                            sliver[f as usize] = min_angle(pos, f, usize::MAX, [0.0; 3]) < SLIVER_DEG;
+                        }
                     }
                 }
             }
@@ -1112,7 +1206,7 @@ mod tests {
         let before = grid.positions.clone();
         let topo = grid.topology();
         let free: Vec<bool> = (0..grid.positions.len() as u32).map(|w| !topo.is_boundary_vertex(w)).collect();
-        untangle(&mut grid.positions, &grid.faces, &topo, &free, &target, UNTANGLE_ROUNDS);
+        untangle(&mut grid.positions, &grid.faces, &topo, &free, &target, UNTANGLE_ROUNDS, false);
         assert_eq!(folds(&grid), 0);
         // Back inside its ring (the grid spacing is 0.25), on the plane.
         assert!(dist2(grid.positions[v], home) < 0.05f64.powi(2), "{:?}", grid.positions[v]);
@@ -1120,6 +1214,50 @@ mod tests {
         // Vertices of no folded face are left where they were.
         for (w, (p, q)) in grid.positions.iter().zip(&before).enumerate() {
             if !near_fold[w] {
+                assert_eq!(p, q, "vertex {w} moved");
+            }
+        }
+    }
+
+    /// A vertex of a flat grid moved next to the far side of its ring
+    /// folds nothing but makes a sliver (an angle of 1.9 degrees); the
+    /// reshaping pass moves it back towards its neighbours' mean, and
+    /// leaves every vertex of no sliver face where it was.
+    #[test]
+    fn reshaping_widens_a_sliver_without_folding() {
+        let input = flat(8);
+        let mut grid = flat(4);
+        let v = grid.positions.iter().position(|p| p[0] == 0.5 && p[1] == 0.5).unwrap();
+        let home = grid.positions[v];
+        grid.positions[v] = [0.6, 0.745, 0.0];
+        let target = Target {
+            surface: Surface::new(&input).unwrap(),
+            normals: face_normals(&input.positions, &input.faces),
+            curves: None,
+            segments: &[],
+            points: &input.positions,
+            vertex_normals: vertex_normals(&input.positions, &input.faces),
+            input: &input,
+            regions: None,
+            base_faces: grid.faces.len(),
+        };
+        let folds = |m: &TriMesh| flipped(&target.surface, &input, &target.vertex_normals, m);
+        assert_eq!(folds(&grid), 0);
+        assert!(sliver_faces(&grid) >= 1);
+        let before = grid.positions.clone();
+        let topo = grid.topology();
+        let free: Vec<bool> = (0..grid.positions.len() as u32).map(|w| !topo.is_boundary_vertex(w)).collect();
+        // The untangle alone leaves it: nothing folds.
+        untangle(&mut grid.positions, &grid.faces, &topo, &free, &target, UNTANGLE_ROUNDS, false);
+        assert_eq!(grid.positions, before);
+        untangle(&mut grid.positions, &grid.faces, &topo, &free, &target, UNTANGLE_ROUNDS, true);
+        assert_eq!(folds(&grid), 0);
+        assert_eq!(sliver_faces(&grid), 0);
+        assert!(dist2(grid.positions[v], home) < 0.1f64.powi(2), "{:?}", grid.positions[v]);
+        assert!(grid.positions.iter().all(|p| p[2].abs() < 1e-12));
+        let ring: Vec<u32> = topo.neighbours(v as u32).collect();
+        for (w, (p, q)) in grid.positions.iter().zip(&before).enumerate() {
+            if w != v && !ring.contains(&(w as u32)) {
                 assert_eq!(p, q, "vertex {w} moved");
             }
         }
