@@ -372,28 +372,41 @@ impl State<'_> {
 
     /// Cost of moving `u` onto `v`, or `None` when the collapse is refused.
     fn evaluate(&self, u: u32, v: u32) -> Option<f64> {
+        self.evaluate_with(u, v, &self.neighbours(u))
+    }
+
+    /// [`Self::evaluate`] with `u`'s neighbours (sorted) given: [`Self::best`]
+    /// tries every neighbour of `u` and lists them once.
+    fn evaluate_with(&self, u: u32, v: u32, nu: &[u32]) -> Option<f64> {
         let fd = self.fdeg[u as usize];
         if self.locked[u as usize] || fd != 0 && (fd != 2 || !self.feature.contains(&key(u, v))) {
             return None;
         }
         let fu = &self.vf[u as usize];
-        let mut opposite: Vec<u32> = Vec::with_capacity(2);
+        // The corners opposite the edge: two on a manifold edge, one on a
+        // boundary; more would be a non-manifold edge, which repair removed.
+        let mut opposite = [u32::MAX; 2];
+        let mut n_opposite = 0;
         for &f in fu {
             let t = self.faces[f as usize];
             if t.contains(&v) {
-                opposite.push(t.into_iter().find(|&w| w != u && w != v).unwrap());
+                if n_opposite == 2 {
+                    return None;
+                }
+                opposite[n_opposite] = t.into_iter().find(|&w| w != u && w != v).unwrap();
+                n_opposite += 1;
             }
         }
-        if opposite.is_empty() {
+        if n_opposite == 0 {
             return None;
         }
+        let opposite = &mut opposite[..n_opposite];
+        opposite.sort_unstable();
         // Link condition: the only common neighbours are the opposite corners
         // of the faces on the edge, else the collapse pinches the surface.
-        let nu = self.neighbours(u);
         let nv = self.neighbours(v);
-        opposite.sort_unstable();
-        let common: Vec<u32> = nu.iter().copied().filter(|w| nv.binary_search(w).is_ok()).collect();
-        if common != opposite {
+        let mut common = nu.iter().copied().filter(|w| nv.binary_search(w).is_ok());
+        if !opposite.iter().all(|&o| common.next() == Some(o)) || common.next().is_some() {
             return None;
         }
         let (pu, pv) = (self.pos[u as usize], self.pos[v as usize]);
@@ -453,8 +466,9 @@ impl State<'_> {
 
     fn best(&self, u: u32) -> Option<Candidate> {
         let mut best: Option<Candidate> = None;
-        for v in self.neighbours(u) {
-            if let Some(cost) = self.evaluate(u, v) {
+        let nu = self.neighbours(u);
+        for &v in &nu {
+            if let Some(cost) = self.evaluate_with(u, v, &nu) {
                 let c = Candidate { cost, u, v, stamp: self.stamp[u as usize] };
                 if best.is_none_or(|b| c > b) {
                     best = Some(c);
