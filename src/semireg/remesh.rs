@@ -50,9 +50,10 @@
 //!    (between the elephant's hind legs). The counts move by tens of
 //!    percent with rounding alone. The untangle leaves such faces barely
 //!    upright, often as slivers; after the last pass the same moves widen
-//!    them where that folds nothing and keeps the coverage.
-//!    ([`sliver_faces`]: 88 / 89 / 1077 -> 44 / 59 / 904 faces under 5
-//!    degrees, the templates have 33 / 157 / 19.)
+//!    them where that folds nothing and keeps the coverage, and one more
+//!    untangle and reshape follow: faces under 5 degrees ([`sliver_faces`])
+//!    88 / 89 / 1077 -> 44 / 59 / 905 (the templates have 33 / 157 / 19),
+//!    folds 2 / 1 / 506, 2 / 0 / 221 by corners.
 //! 4. Every semi-regular vertex is finally placed exactly on the input
 //!    surface and recorded as (input face, barycentric weights): the
 //!    [`TransferMap`].
@@ -635,7 +636,13 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
                 // 59 / 904, folds 3 / 1 / 535 -> 2 / 1 / 519, coverage as
                 // before; reshaping after every pass lost the camel's and the
                 // elephant's tips to the passes after it, or added folds.
+                // The reshaped faces give the untangle new room: one more
+                // untangle and reshape took the folds, summed over five base
+                // sizes each, from 15 / 2594 to 8 / 2543 (camel / elephant)
+                // for 0.5 s on the elephant; a third pair gained 11 more there.
                 if lvl + 1 == level && pass + 1 == passes {
+                    untangle(&mut pos, &faces, &topo, &free, target, RESHAPE_ROUNDS, true);
+                    untangle(&mut pos, &faces, &topo, &free, target, UNTANGLE_ROUNDS, false);
                     untangle(&mut pos, &faces, &topo, &free, target, RESHAPE_ROUNDS, true);
                 }
             }
