@@ -1179,6 +1179,22 @@ mod tests {
         m
     }
 
+    /// A target that fits to the whole of `input` (no regions, no feature
+    /// lines), for a mesh of `base_faces` patches.
+    fn whole_surface(input: &TriMesh, base_faces: usize) -> Target<'_> {
+        Target {
+            surface: Surface::new(input).unwrap(),
+            normals: face_normals(&input.positions, &input.faces),
+            curves: None,
+            segments: &[],
+            points: &input.positions,
+            vertex_normals: vertex_normals(&input.positions, &input.faces),
+            input,
+            regions: None,
+            base_faces,
+        }
+    }
+
     /// A vertex of a flat regular grid pushed past its neighbours folds
     /// faces; the untangle pass slides it (and the other corners of the
     /// folded faces) back towards their neighbours' means, which on a
@@ -1190,17 +1206,7 @@ mod tests {
         let v = grid.positions.iter().position(|p| p[0] == 0.5 && p[1] == 0.5).unwrap();
         let home = grid.positions[v];
         grid.positions[v] = [0.85, 0.55, 0.0];
-        let target = Target {
-            surface: Surface::new(&input).unwrap(),
-            normals: face_normals(&input.positions, &input.faces),
-            curves: None,
-            segments: &[],
-            points: &input.positions,
-            vertex_normals: vertex_normals(&input.positions, &input.faces),
-            input: &input,
-            regions: None,
-            base_faces: grid.faces.len(),
-        };
+        let target = whole_surface(&input, grid.faces.len());
         let folds = |m: &TriMesh| flipped(&target.surface, &input, &target.vertex_normals, m);
         assert!(folds(&grid) >= 2, "the push folds faces: {}", folds(&grid));
         let mask = flipped_mask(&target.surface, &input, &target.vertex_normals, &grid.positions, &grid.faces);
@@ -1237,17 +1243,7 @@ mod tests {
         let v = grid.positions.iter().position(|p| p[0] == 0.5 && p[1] == 0.5).unwrap();
         let home = grid.positions[v];
         grid.positions[v] = [0.6, 0.745, 0.0];
-        let target = Target {
-            surface: Surface::new(&input).unwrap(),
-            normals: face_normals(&input.positions, &input.faces),
-            curves: None,
-            segments: &[],
-            points: &input.positions,
-            vertex_normals: vertex_normals(&input.positions, &input.faces),
-            input: &input,
-            regions: None,
-            base_faces: grid.faces.len(),
-        };
+        let target = whole_surface(&input, grid.faces.len());
         let folds = |m: &TriMesh| flipped(&target.surface, &input, &target.vertex_normals, m);
         assert_eq!(folds(&grid), 0);
         assert!(sliver_faces(&grid) >= 1);
