@@ -628,7 +628,7 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
                 pos = snapped;
                 // What the fit left folded (a patch pinched in a narrow pocket,
                 // a ribbon's rim) is untangled before the next level quadruples it.
-                untangle(&mut pos, &faces, &topo, &free, target, UNTANGLE_ROUNDS, false);
+                untangle(&mut pos, &faces, &topo, &free, target, UNTANGLE_ROUNDS, Aim::Untangle);
                 // The untangle leaves faces barely upright, many of them
                 // slivers; once nothing follows to undo it, the same moves
                 // widen their angles. Measured on GALLOP (horse / camel /
@@ -641,9 +641,9 @@ fn fit(base: &TriMesh, feature_edges: &[[u32; 2]], level: u32, iterations: u32, 
                 // sizes each, from 15 / 2594 to 8 / 2543 (camel / elephant)
                 // for 0.5 s on the elephant; a third pair gained 11 more there.
                 if lvl + 1 == level && pass + 1 == passes {
-                    untangle(&mut pos, &faces, &topo, &free, target, RESHAPE_ROUNDS, true);
-                    untangle(&mut pos, &faces, &topo, &free, target, UNTANGLE_ROUNDS, false);
-                    untangle(&mut pos, &faces, &topo, &free, target, RESHAPE_ROUNDS, true);
+                    untangle(&mut pos, &faces, &topo, &free, target, RESHAPE_ROUNDS, Aim::Reshape);
+                    untangle(&mut pos, &faces, &topo, &free, target, UNTANGLE_ROUNDS, Aim::Untangle);
+                    untangle(&mut pos, &faces, &topo, &free, target, RESHAPE_ROUNDS, Aim::Reshape);
                 }
             }
         }
@@ -677,6 +677,15 @@ const UNTANGLE_ROUNDS: u32 = 40;
 /// than 8.
 const RESHAPE_ROUNDS: u32 = 8;
 
+/// What [`untangle`] works for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Aim {
+    /// Fewer folded faces.
+    Untangle,
+    /// Wider angles where no fold is added (after the last pass).
+    Reshape,
+}
+
 /// Untangles folds left by the fit (faces folded at their centre or at
 /// their corners, see [`flipped_at_corners`]). Each free corner of a folded face in
 /// turn tries a full, half and quarter step towards its neighbours' mean
@@ -688,7 +697,7 @@ const RESHAPE_ROUNDS: u32 = 8;
 /// given up to smoothing where nothing folds. Stops when a round lowers no
 /// count, or after `rounds`.
 ///
-/// With `shape`, it reshapes instead: the corners of folded faces and of
+/// With [`Aim::Reshape`], it reshapes instead: the corners of folded faces and of
 /// faces with an angle under [`SLIVER_DEG`] try the same moves, and one is
 /// taken when it leaves fewer folds around the vertex, or as many and a
 /// wider worst angle (by 0.1 degree at least), and when no input point its
@@ -700,8 +709,9 @@ fn untangle(
     free: &[bool],
     target: &Target,
     rounds: u32,
-    shape: bool,
+    aim: Aim,
 ) {
+    let shape = aim == Aim::Reshape;
     let input = target.input;
     let patch = vertex_patches(pos.len(), faces, target.base_faces);
     let smooth = |face: usize, p: Vec3| {
@@ -739,9 +749,7 @@ fn untangle(
         *m |= folds_at_corners(t.map(|v| pos[v as usize]), t.map(|v| corner_normal[v as usize]));
     }
     let min_angle = |pos: &[Vec3], f: u32, v: usize, at: Vec3| {
-        let [a, b, c] = faces[f as usize].map(|w| if w as usize == v { at } else { pos[w as usize] });
-        let x = angles_deg(a, b, c);
-        x[0].min(x[1]).min(x[2])
+        smallest_angle(faces[f as usize].map(|w| if w as usize == v { at } else { pos[w as usize] }))
     };
     // Reshaping, the input points each face covers (nearest to it): a move
     // that leaves them farther from the vertex's faces gives up coverage
@@ -1021,11 +1029,16 @@ pub fn sliver_faces(mesh: &TriMesh) -> usize {
     mesh.faces
         .iter()
         .filter(|t| {
-            let a =
-                angles_deg(mesh.positions[t[0] as usize], mesh.positions[t[1] as usize], mesh.positions[t[2] as usize]);
-            a.iter().any(|&x| x < SLIVER_DEG || x.is_nan())
+            let a = smallest_angle(t.map(|v| mesh.positions[v as usize]));
+            a < SLIVER_DEG || a.is_nan()
         })
         .count()
+}
+
+/// The smallest interior angle of a triangle, in degrees.
+fn smallest_angle([a, b, c]: [Vec3; 3]) -> f64 {
+    let x = angles_deg(a, b, c);
+    x[0].min(x[1]).min(x[2])
 }
 
 fn angle_range(mesh: &TriMesh) -> [f64; 2] {
@@ -1219,7 +1232,7 @@ mod tests {
         let before = grid.positions.clone();
         let topo = grid.topology();
         let free: Vec<bool> = (0..grid.positions.len() as u32).map(|w| !topo.is_boundary_vertex(w)).collect();
-        untangle(&mut grid.positions, &grid.faces, &topo, &free, &target, UNTANGLE_ROUNDS, false);
+        untangle(&mut grid.positions, &grid.faces, &topo, &free, &target, UNTANGLE_ROUNDS, Aim::Untangle);
         assert_eq!(folds(&grid), 0);
         // Back inside its ring (the grid spacing is 0.25), on the plane.
         assert!(dist2(grid.positions[v], home) < 0.05f64.powi(2), "{:?}", grid.positions[v]);
@@ -1251,9 +1264,9 @@ mod tests {
         let topo = grid.topology();
         let free: Vec<bool> = (0..grid.positions.len() as u32).map(|w| !topo.is_boundary_vertex(w)).collect();
         // The untangle alone leaves it: nothing folds.
-        untangle(&mut grid.positions, &grid.faces, &topo, &free, &target, UNTANGLE_ROUNDS, false);
+        untangle(&mut grid.positions, &grid.faces, &topo, &free, &target, UNTANGLE_ROUNDS, Aim::Untangle);
         assert_eq!(grid.positions, before);
-        untangle(&mut grid.positions, &grid.faces, &topo, &free, &target, UNTANGLE_ROUNDS, true);
+        untangle(&mut grid.positions, &grid.faces, &topo, &free, &target, UNTANGLE_ROUNDS, Aim::Reshape);
         assert_eq!(folds(&grid), 0);
         assert_eq!(sliver_faces(&grid), 0);
         assert!(dist2(grid.positions[v], home) < 0.1f64.powi(2), "{:?}", grid.positions[v]);
