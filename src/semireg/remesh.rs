@@ -1208,6 +1208,21 @@ mod tests {
         }
     }
 
+    /// The flat 4 × 4 grid with its centre vertex (0.5, 0.5) moved to `to`:
+    /// the grid, that vertex and its grid place.
+    fn grid_with_centre_at(to: Vec3) -> (TriMesh, usize, Vec3) {
+        let mut grid = flat(4);
+        let v = grid.positions.iter().position(|p| p[0] == 0.5 && p[1] == 0.5).unwrap();
+        let home = grid.positions[v];
+        grid.positions[v] = to;
+        (grid, v, home)
+    }
+
+    /// Every vertex off the boundary is free to move.
+    fn interior(topo: &Topology, vertices: usize) -> Vec<bool> {
+        (0..vertices as u32).map(|w| !topo.is_boundary_vertex(w)).collect()
+    }
+
     /// A vertex of a flat regular grid pushed past its neighbours folds
     /// faces; the untangle pass slides it (and the other corners of the
     /// folded faces) back towards their neighbours' means, which on a
@@ -1215,10 +1230,7 @@ mod tests {
     #[test]
     fn untangle_slides_a_pushed_vertex_back_into_its_ring() {
         let input = flat(8);
-        let mut grid = flat(4);
-        let v = grid.positions.iter().position(|p| p[0] == 0.5 && p[1] == 0.5).unwrap();
-        let home = grid.positions[v];
-        grid.positions[v] = [0.85, 0.55, 0.0];
+        let (mut grid, v, home) = grid_with_centre_at([0.85, 0.55, 0.0]);
         let target = whole_surface(&input, grid.faces.len());
         let folds = |m: &TriMesh| flipped(&target.surface, &input, &target.vertex_normals, m);
         assert!(folds(&grid) >= 2, "the push folds faces: {}", folds(&grid));
@@ -1231,7 +1243,7 @@ mod tests {
             .for_each(|(t, _)| t.iter().for_each(|&w| near_fold[w as usize] = true));
         let before = grid.positions.clone();
         let topo = grid.topology();
-        let free: Vec<bool> = (0..grid.positions.len() as u32).map(|w| !topo.is_boundary_vertex(w)).collect();
+        let free = interior(&topo, grid.positions.len());
         untangle(&mut grid.positions, &grid.faces, &topo, &free, &target, UNTANGLE_ROUNDS, Aim::Untangle);
         assert_eq!(folds(&grid), 0);
         // Back inside its ring (the grid spacing is 0.25), on the plane.
@@ -1252,17 +1264,14 @@ mod tests {
     #[test]
     fn reshaping_widens_a_sliver_without_folding() {
         let input = flat(8);
-        let mut grid = flat(4);
-        let v = grid.positions.iter().position(|p| p[0] == 0.5 && p[1] == 0.5).unwrap();
-        let home = grid.positions[v];
-        grid.positions[v] = [0.6, 0.745, 0.0];
+        let (mut grid, v, home) = grid_with_centre_at([0.6, 0.745, 0.0]);
         let target = whole_surface(&input, grid.faces.len());
         let folds = |m: &TriMesh| flipped(&target.surface, &input, &target.vertex_normals, m);
         assert_eq!(folds(&grid), 0);
         assert!(sliver_faces(&grid) >= 1);
         let before = grid.positions.clone();
         let topo = grid.topology();
-        let free: Vec<bool> = (0..grid.positions.len() as u32).map(|w| !topo.is_boundary_vertex(w)).collect();
+        let free = interior(&topo, grid.positions.len());
         // The untangle alone leaves it: nothing folds.
         untangle(&mut grid.positions, &grid.faces, &topo, &free, &target, UNTANGLE_ROUNDS, Aim::Untangle);
         assert_eq!(grid.positions, before);
