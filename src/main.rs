@@ -12,7 +12,7 @@ fn main() -> std::process::ExitCode {
     }
     tune_allocator();
     let cli = cosma::cli::Cli::parse();
-    if !matches!(cli.command, cosma::cli::Command::Serve { .. } | cosma::cli::Command::Demo { .. }) {
+    if !matches!(cli.command, cosma::cli::Command::Serve(_) | cosma::cli::Command::Demo(_)) {
         restore_sigpipe();
     }
     match cosma::cli::run(cli) {

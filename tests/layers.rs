@@ -199,7 +199,7 @@ fn imports(files: &[Source]) -> Vec<(usize, usize, ModPath)> {
         let mut pos = 0;
         while let Some(at) = joined[pos..].find("super::").map(|a| a + pos) {
             let prev = joined[..at].chars().last();
-            if !prev.is_some_and(|c| c == ':') {
+            if prev.is_none_or(|c| c != ':') {
                 let end = at + 7 + span(&joined[at + 7..]);
                 // `super` inside `mod tests { .. }` is the file's module.
                 let mut module = s.module.clone();

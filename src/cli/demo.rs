@@ -72,6 +72,38 @@ fn solve(root: &Path, name: &str, campaign: &Campaign, run: usize) -> Result<()>
     Ok(())
 }
 
+/// Which demo `cosma demo` runs, and where.
+#[derive(Debug, clap::Args)]
+pub struct DemoArgs {
+    /// Output directory (default: cosma-demo in the system temp dir).
+    #[arg(long)]
+    pub out: Option<std::path::PathBuf>,
+    /// Refinement level of the basic demos.
+    #[arg(long, default_value_t = 4)]
+    pub level: u32,
+    /// Stop when the simulated campaign is through (else the API stays
+    /// up until Ctrl-C).
+    #[arg(long)]
+    pub once: bool,
+    /// The simulated solver writes one OBJ file per step instead of
+    /// d3plot families.
+    #[arg(long)]
+    pub obj: bool,
+    /// Instead, the basic demos: example meshes refined and encoded, a
+    /// fine rail remeshed, a generated campaign analysed.
+    #[arg(long)]
+    pub basics: bool,
+}
+
+/// Runs the live demo, or with `--basics` the basic demos.
+pub fn run_args(args: &DemoArgs) -> Result<()> {
+    if args.basics {
+        return super::demo_basics::run(args.out.clone(), args.level);
+    }
+    let dir = args.out.clone().unwrap_or_else(|| std::env::temp_dir().join("cosma-demo"));
+    run(&dir, args.once, args.obj)
+}
+
 /// `cosma demo`: see the module doc. With `once` it stops when the
 /// campaign is through; without, the API stays up until Ctrl-C. With `obj`
 /// the solver writes mesh files instead of d3plot families.

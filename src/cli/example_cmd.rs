@@ -56,16 +56,24 @@ pub enum Format {
     Obj,
 }
 
+/// Which example `cosma example` generates.
+#[derive(Debug, clap::Args)]
+pub struct ExampleArgs {
+    /// Which example.
+    #[command(subcommand)]
+    pub what: ExampleCommand,
+}
+
 /// Runs one `cosma example` command.
-pub(super) fn run(cmd: ExampleCommand) -> Result<()> {
-    match cmd {
-        ExampleCommand::Crash { runs, steps, seed, branches, vertices, format, out } => {
+pub(super) fn run(args: &ExampleArgs) -> Result<()> {
+    match &args.what {
+        &ExampleCommand::Crash { runs, steps, seed, branches, vertices, format, ref out } => {
             let start = Instant::now();
             let spec = CampaignSpec { runs, steps, seed, branches, vertices };
             let campaign = Campaign::new(&spec)?;
             let summary = match format {
-                Format::D3plot => campaign.write_d3plot(&out, &WriteOptions::default()),
-                Format::Obj => campaign.write(&out),
+                Format::D3plot => campaign.write_d3plot(out, &WriteOptions::default()),
+                Format::Obj => campaign.write(out),
             }
             .with_context(|| format!("writing the campaign to {}", out.display()))?;
             let seconds = start.elapsed().as_secs_f64();

@@ -1,7 +1,7 @@
 //! `cosma remesh` and `cosma transfer`: remesh a solver mesh once, carry its
 //! timesteps over with the saved map.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
@@ -38,6 +38,55 @@ struct Report<'a> {
     repair: &'a RepairReport,
     quality: &'a FitQuality,
     warnings: &'a [String],
+}
+
+/// The input, options and output directory of `cosma remesh`.
+#[derive(Debug, clap::Args)]
+pub struct RemeshArgs {
+    /// Input mesh (.obj, .ply or .vtk).
+    pub input: PathBuf,
+    /// Refinement level of the semi-regular mesh.
+    #[arg(long, default_value_t = 4)]
+    pub level: u32,
+    /// Base faces (patches) asked for.
+    #[arg(long, default_value_t = 120)]
+    pub base_faces: usize,
+    /// Dihedral angle (degrees) above which an edge is a crease to keep;
+    /// 180 keeps only boundaries.
+    #[arg(long, default_value_t = 80.0)]
+    pub crease_angle: f64,
+    /// Relaxation steps per level.
+    #[arg(long, default_value_t = 8)]
+    pub iterations: u32,
+    /// Output directory.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Print the JSON report instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Remeshes `args.input` into `args.out` with the flags' options.
+pub fn run(args: &RemeshArgs) -> Result<()> {
+    let opts = options(args.level, args.base_faces, args.crease_angle, args.iterations)?;
+    remesh(&args.input, &opts, &args.out, args.json)
+}
+
+/// The remesh directory and timestep `cosma transfer` carries over.
+#[derive(Debug, clap::Args)]
+pub struct TransferArgs {
+    /// Directory written by `cosma remesh`.
+    pub dir: PathBuf,
+    /// The timestep (same connectivity as the remeshed input).
+    pub step: PathBuf,
+    /// Output semi-regular mesh.
+    #[arg(short, long)]
+    pub out: PathBuf,
+}
+
+/// Carries `args.step` over with the map in `args.dir`.
+pub fn run_transfer(args: &TransferArgs) -> Result<()> {
+    transfer(&args.dir, &args.step, &args.out)
 }
 
 /// The remesh options from `cosma remesh`'s flags, checked by the same

@@ -14,6 +14,16 @@ pub const DEFAULT_CONFIG: &str = "config/default.toml";
 /// to `Config::default()` (tested in `config.rs`).
 pub const BUILTIN_CONFIG: &str = include_str!("../../config/default.toml");
 
+/// Where `cosma serve` takes its configuration from.
+#[derive(Debug, clap::Args)]
+pub struct ServeArgs {
+    /// Configuration file (default: `config/default.toml` where the
+    /// current directory has one, else the same defaults built into
+    /// the binary).
+    #[arg(long)]
+    pub config: Option<std::path::PathBuf>,
+}
+
 /// The configuration `cosma serve` runs with and where it came from: the
 /// file given; without one, `config/default.toml` where the current
 /// directory has one, else the built-in defaults.

@@ -3,12 +3,27 @@
 
 use crate::config::{Completion, Config, Finished, TOKEN_ENV};
 use anyhow::Result;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// The configuration file `cosma validate` checks.
+#[derive(Debug, clap::Args)]
+pub struct ValidateArgs {
+    /// Configuration file (TOML).
+    pub config: PathBuf,
+    /// Print the effective configuration (defaults filled in) as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Checks `args.config` ([`check`]).
+pub fn run(args: &ValidateArgs) -> Result<()> {
+    check(&args.config, args.json)
+}
 
 /// Loads and validates `path`; prints `PATH: ok`, the warnings and a summary
 /// (or, with `json`, the effective configuration as JSON, warnings on
 /// stderr). An invalid file is an error listing every problem.
-pub fn run(path: &Path, json: bool) -> Result<()> {
+pub fn check(path: &Path, json: bool) -> Result<()> {
     let config = Config::load(path)?;
     if json {
         let mut raw = config.to_raw();

@@ -1,0 +1,185 @@
+//! `cosma bench`: times the hot paths and prints the figures (the
+//! library's [`crate::bench`] measures; this module picks the inputs).
+
+use super::{bench_d3plot, bench_ingest, network, read};
+use crate::bench;
+use anyhow::{bail, Context, Result};
+use clap::Subcommand;
+use std::path::{Path, PathBuf};
+
+/// What `cosma bench` times.
+#[derive(Debug, clap::Args)]
+pub struct BenchArgs {
+    /// What to time.
+    #[command(subcommand)]
+    pub what: BenchCommand,
+}
+
+/// What `cosma bench` times.
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// The daemon's ingest from outside: timesteps/s of ~1 MB OBJ files
+    /// published all at once, and rename-to-stored latency one at a time.
+    Ingest(bench_ingest::BenchIngestArgs),
+    /// Reading d3plot families: cosma against lasso-python on a generated
+    /// family (open and every state's coordinates), and one part of one
+    /// state of a large model by byte ranges.
+    D3plot(bench_d3plot::BenchD3plotArgs),
+    /// Remeshing one irregular mesh and transferring a timestep with its map.
+    Remesh {
+        /// Irregular input mesh (default: the GALLOP elephant reference, under --data).
+        input: Option<PathBuf>,
+        /// GALLOP data directory.
+        #[arg(long, default_value_os_t = crate::gallop::default_dir())]
+        data: PathBuf,
+        /// Refinement level.
+        #[arg(long, default_value_t = 4)]
+        level: u32,
+        /// Base faces asked for.
+        #[arg(long, default_value_t = 120)]
+        base_faces: usize,
+        /// Timed repetitions of the transfer.
+        #[arg(long, default_value_t = 200)]
+        iterations: usize,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Extraction of all padded patches of one timestep (3 rotations).
+    Patches {
+        /// Semi-regular mesh (default: the GALLOP horse, step 0, under --data).
+        #[arg(long, requires = "base")]
+        mesh: Option<PathBuf>,
+        /// Its base mesh.
+        #[arg(long)]
+        base: Option<PathBuf>,
+        /// GALLOP data directory.
+        #[arg(long, default_value_os_t = crate::gallop::default_dir())]
+        data: PathBuf,
+        /// Timed repetitions.
+        #[arg(long, default_value_t = 200)]
+        iterations: usize,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// One Chebyshev layer, forward and backward: the fused custom op
+    /// against dense and index-based candle ops.
+    Cheb {
+        /// Patches per batch.
+        #[arg(long, default_value_t = 100)]
+        batch: usize,
+        /// Input channels.
+        #[arg(long, default_value_t = 32)]
+        cin: usize,
+        /// Output channels.
+        #[arg(long, default_value_t = 32)]
+        cout: usize,
+        /// Timed repetitions.
+        #[arg(long, default_value_t = 10)]
+        iterations: usize,
+        /// Threads.
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+    },
+    /// Encoding one timestep of a semi-regular mesh with a model.
+    Encode {
+        /// Model file.
+        #[arg(long, default_value = "models/gallop-r4.safetensors")]
+        model: PathBuf,
+        /// GALLOP data directory (the horse, step 0, is encoded).
+        #[arg(long, default_value_os_t = crate::gallop::default_dir())]
+        data: PathBuf,
+        /// Timed repetitions.
+        #[arg(long, default_value_t = 50)]
+        iterations: usize,
+        /// Threads.
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+    },
+    /// Training epochs of the paper's network on the GALLOP protocol.
+    Train {
+        /// GALLOP data directory.
+        #[arg(long, default_value_os_t = crate::gallop::default_dir())]
+        data: PathBuf,
+        /// Epochs to time.
+        #[arg(long, default_value_t = 1)]
+        epochs: usize,
+        /// Threads of the dense products.
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Runs one `cosma bench` command.
+pub fn run(args: &BenchArgs) -> Result<()> {
+    match &args.what {
+        BenchCommand::Ingest(args) => bench_ingest::bench_ingest(args),
+        BenchCommand::D3plot(args) => bench_d3plot::bench_d3plot(args),
+        BenchCommand::Patches { mesh, base, data, iterations, json } => {
+            patches(mesh.clone(), base.clone(), data, *iterations, *json)
+        }
+        BenchCommand::Train { data, epochs, threads, json } => {
+            let gallop = crate::gallop::Gallop::load(data)
+                .with_context(|| format!("loading the GALLOP data from {}", data.display()))?;
+            let b = bench::train(&gallop, *epochs, *threads)?;
+            if *json {
+                println!("{}", serde_json::to_string_pretty(&b)?);
+            } else {
+                println!("{b}");
+            }
+            Ok(())
+        }
+        BenchCommand::Remesh { input, data, level, base_faces, iterations, json } => {
+            let path = input.clone().unwrap_or_else(|| data.join("reference/elephant.obj"));
+            let mesh = read(&path)?;
+            let opts = crate::semireg::RemeshOptions { level: *level, base_faces: *base_faces, ..Default::default() };
+            let b = bench::remesh(&mesh, &opts, *iterations).with_context(|| format!("remeshing {}", path.display()))?;
+            if *json {
+                println!("{}", serde_json::to_string_pretty(&b)?);
+            } else {
+                println!("{}: {b}", path.display());
+            }
+            Ok(())
+        }
+        BenchCommand::Cheb { batch, cin, cout, iterations, threads } => {
+            println!("{}", bench::cheb(*batch, *cin, *cout, 6, *iterations, *threads)?);
+            Ok(())
+        }
+        BenchCommand::Encode { model, data, iterations, threads } => {
+            network::bench_encode(model, data, *iterations, *threads)
+        }
+    }
+}
+
+fn patches(
+    mesh: Option<PathBuf>,
+    base: Option<PathBuf>,
+    data: &Path,
+    iterations: usize,
+    json: bool,
+) -> Result<()> {
+    let (mesh_path, base_path) = match (mesh, base) {
+        (Some(m), Some(b)) => (m, b),
+        (None, None) => (data.join("runs/version_0/horse/gallop-00.obj"), data.join("base/horse.obj")),
+        _ => bail!("give both --mesh and --base, or neither (then the GALLOP horse under --data is used)"),
+    };
+    if !mesh_path.exists() {
+        bail!("{} does not exist: pass --data DIR (the GALLOP directory) or --mesh and --base", mesh_path.display());
+    }
+    let mesh = read(&mesh_path)?;
+    let base = read(&base_path)?;
+    let b = bench::patches(&mesh, &base, iterations)
+        .with_context(|| format!("{} is not semi-regular over {}", mesh_path.display(), base_path.display()))?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&b)?);
+    } else {
+        println!("bench patches: {}", mesh_path.display());
+        println!("{b}");
+    }
+    Ok(())
+}
+
