@@ -10,6 +10,8 @@
 //!   their pictures.
 //! - [`config`]: the daemon's configuration file, its defaults and validation.
 //! - [`component`]: one component prepared for encoding (remesh once, frame).
+//! - [`decisions`]: the daemon's decisions over stored records (a finished
+//!   run's alert, a component's branches and scores), as pure functions.
 //! - [`daemon`]: the long-running service: watching solver output, ingest,
 //!   store and HTTP API.
 //! - [`mesh`]: triangle meshes, their adjacency, OBJ / PLY / VTK files.
@@ -34,6 +36,7 @@ pub mod cli;
 pub mod component;
 pub mod config;
 pub mod daemon;
+pub mod decisions;
 pub mod example;
 pub mod gallop;
 pub mod mesh;

@@ -6,8 +6,8 @@
 
 use cosma::api::{serve, ApiState};
 use cosma::component::Frame;
-use cosma::daemon::service::Counters;
-use cosma::store::{Alert, ComponentRecord, RunRecord, StepRecord, Store};
+use cosma::api::metrics::Counters;
+use cosma::store::{Alert, AnalysisRecord, ComponentRecord, RunRecord, StepRecord, Store};
 use rand::{rngs::StdRng, Rng, SeedableRng};
 use serde_json::{json, Value};
 use std::net::SocketAddr;
@@ -87,12 +87,12 @@ fn fill(store: &Store) {
     store
         .put_analysis(
             COMPONENT,
-            &json!({
+            &analysis(json!({
                 "runs": ["run-a", "run-b"],
-                "branches": {"count": 2, "labels": [0, 1], "distance": [0.5, 0.5]},
-                "scores": {"pairs": [{"positive": [0], "negative": [1], "scores": headline}], "one_vs_rest": [], "folds": 2, "samples": 9},
+                "branches": {"count": 2, "labels": [0, 1], "distance": [0.5, 0.5], "nearest_other": [9.0, 9.0], "radius": [1.0, 1.0], "candidates": [], "silhouette": 0.8, "dims": 1, "explained": 1.0},
+                "scores": {"pairs": [{"positive": [0], "negative": [1], "scores": headline, "accuracy": headline, "p_value": []}], "one_vs_rest": [], "folds": 2, "samples": 9},
                 "headline": headline,
-            }),
+            })),
         )
         .unwrap();
     store.push_alert(&alert(0, "run-b")).unwrap();
@@ -285,7 +285,10 @@ async fn without_a_token_everything_is_open_and_missing_scores_are_409() {
     let store = Arc::new(Store::open(dir.path()).unwrap());
     fill(&store);
     store
-        .put_analysis(COMPONENT, &json!({"runs": [], "branches": {"count": 1}, "scores": null, "headline": null}))
+        .put_analysis(
+            COMPONENT,
+            &analysis(json!({"runs": [], "branches": {"count": 1, "labels": [], "distance": [], "nearest_other": [], "radius": [], "candidates": [], "silhouette": null, "dims": 0, "explained": 0.0}, "scores": null, "headline": null})),
+        )
         .unwrap();
     let (alerts, _) = tokio::sync::broadcast::channel(4);
     let state = ApiState { store, counters: Arc::new(Counters::default()), token: None, alerts, stop: None };
@@ -377,4 +380,9 @@ async fn connections_past_the_cap_get_503_and_the_api_still_answers_after() {
     assert!(metrics.contains("cosma_api_refused_total"), "{metrics}");
     let _ = stop.send(());
     server.await.unwrap();
+}
+
+/// An analysis record from the JSON the store keeps.
+fn analysis(v: Value) -> AnalysisRecord {
+    serde_json::from_value(v).unwrap()
 }

@@ -8,7 +8,8 @@ mod common;
 
 use cosma::config::Config;
 use cosma::daemon::pipeline::Report;
-use cosma::daemon::service::{serve, Counters};
+use cosma::api::metrics::Counters;
+use cosma::daemon::service::serve;
 use cosma::example::crash::{Campaign, CampaignSpec};
 use cosma::mesh::io::write_mesh;
 use cosma::store::Store;

@@ -9,7 +9,8 @@ mod common;
 
 use cosma::config::Config;
 use cosma::daemon::pipeline::Report;
-use cosma::daemon::service::{serve, Counters};
+use cosma::api::metrics::Counters;
+use cosma::daemon::service::serve;
 use cosma::example::crash::{Campaign, CampaignSpec, STATE_INTERVAL};
 use cosma::mesh::io::d3plot::write::{
     write_error_termination, write_normal_termination, FamilyWriter, PartOut, ShellModel, ShellOut, WriteOptions,

@@ -5,7 +5,8 @@
 mod common;
 
 use cosma::daemon::pipeline::Report;
-use cosma::daemon::service::{serve, Counters};
+use cosma::api::metrics::Counters;
+use cosma::daemon::service::serve;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;

@@ -363,7 +363,7 @@ fn outcome(s: &Store) -> Outcome {
             .collect(),
         order: order.iter().map(|r| r.name.clone()).collect(),
         runs: runs_list.iter().map(|r| (r.name.clone(), (r.finished, r.branch, r.distance))).collect(),
-        analysis: s.analysis("rail").unwrap(),
+        analysis: s.analysis("rail").unwrap().map(|a| serde_json::to_value(a).unwrap()),
         alerts: s
             .alerts()
             .unwrap()

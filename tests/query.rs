@@ -6,8 +6,8 @@
 
 use cosma::api::{serve, ApiState};
 use cosma::component::Frame;
-use cosma::daemon::service::Counters;
-use cosma::store::{Alert, ComponentRecord, RunRecord, StepRecord, Store};
+use cosma::api::metrics::Counters;
+use cosma::store::{Alert, AnalysisRecord, ComponentRecord, RunRecord, StepRecord, Store};
 use serde_json::{json, Value};
 use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
@@ -72,12 +72,12 @@ fn fill(store: &Store) {
         }
     }
     let headline: Vec<f64> = (0..PATCHES).map(|p| p as f64 / PATCHES as f64).collect();
-    let analysis = json!({
+    let analysis = analysis(json!({
         "runs": ["run-a", "run-b"],
-        "branches": {"count": 2, "labels": [0, 1], "distance": [0.5, 0.5]},
-        "scores": {"pairs": [{"positive": [0], "negative": [1], "scores": headline}], "one_vs_rest": [], "folds": 2, "samples": 9},
+        "branches": {"count": 2, "labels": [0, 1], "distance": [0.5, 0.5], "nearest_other": [9.0, 9.0], "radius": [1.0, 1.0], "candidates": [], "silhouette": 0.8, "dims": 1, "explained": 1.0},
+        "scores": {"pairs": [{"positive": [0], "negative": [1], "scores": headline, "accuracy": headline, "p_value": []}], "one_vs_rest": [], "folds": 2, "samples": 9},
         "headline": headline,
-    });
+    }));
     store.put_analysis("rail", &analysis).unwrap();
     store.push_alert(&alert(0, "run-b")).unwrap();
     store.flush().unwrap();
@@ -311,4 +311,9 @@ fn follow_prints_each_alert_as_it_comes() {
     }
     child.kill().unwrap();
     child.wait().unwrap();
+}
+
+/// An analysis record from the JSON the store keeps.
+fn analysis(v: Value) -> AnalysisRecord {
+    serde_json::from_value(v).unwrap()
 }

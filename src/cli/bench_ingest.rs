@@ -13,7 +13,8 @@
 
 use crate::config::Config;
 use crate::daemon::pipeline::Report;
-use crate::daemon::service::{serve, Counters};
+use crate::api::metrics::Counters;
+use crate::daemon::service::serve;
 use crate::example::crash::{Campaign, CampaignSpec};
 use crate::mesh::io;
 use anyhow::{bail, Context, Result};

@@ -8,7 +8,8 @@
 
 use crate::config::Config;
 use crate::daemon::pipeline::Report;
-use crate::daemon::service::{serve, Counters};
+use crate::api::metrics::Counters;
+use crate::daemon::service::serve;
 use crate::example::crash::STATE_INTERVAL;
 use crate::example::crash::{Campaign, CampaignSpec};
 use crate::mesh::io;
@@ -165,12 +166,11 @@ pub fn run(out: &Path, once: bool, obj: bool) -> Result<()> {
         println!("  {}: branch {}", run.name, run.branch.map_or("-".into(), |b| b.to_string()));
     }
     if let Some(a) = store.analysis("rail")? {
-        if let Some(h) = a["headline"].as_array() {
-            let mut top: Vec<(usize, f64)> =
-                h.iter().enumerate().filter_map(|(p, v)| v.as_f64().map(|v| (p, v))).collect();
+        if let Some(h) = &a.headline {
+            let mut top: Vec<(usize, f64)> = h.iter().copied().enumerate().filter(|(_, v)| v.is_finite()).collect();
             top.sort_by(|a, b| b.1.total_cmp(&a.1));
             let rec = store.component("rail")?.context("the component is stored")?;
-            let centroids = crate::daemon::pipeline::from_record(&rec).map_err(anyhow::Error::msg)?.patch_centroids();
+            let centroids = rec.to_component()?.patch_centroids();
             println!("  top-scoring patches (pattern score, centroid):");
             for (p, v) in top.iter().take(5) {
                 let c = centroids[*p];

@@ -8,9 +8,12 @@
 //! (components, runs, alerts, failures). `follow` prints each new alert of
 //! `/alerts/stream` as it is raised, until Ctrl-C.
 
+use crate::api::types::{
+    Alert, ComponentDetail, ComponentSummary, Embedding, ErrorAnswer, Failure, Health, RunSummary, Scores,
+};
 use crate::config::{Config, TOKEN_ENV};
 use anyhow::{anyhow, bail, Context, Result};
-use serde_json::Value;
+use serde::{de::DeserializeOwned, Serialize};
 use std::io::{BufRead, BufReader, Write};
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -105,27 +108,29 @@ pub fn query(args: &QueryArgs) -> Result<()> {
         bail!("--table is for components, runs, alerts, failures and follow; the others print JSON");
     }
     match &args.what {
-        What::Health => print_json(&daemon.json("/health")?),
+        What::Health => print_json(&daemon.json::<Health>("/health")?),
         What::Metrics => print!("{}", daemon.text("/metrics")?),
         What::Components => {
-            let v = daemon.json("/components")?;
+            let v: Vec<ComponentSummary> = daemon.json("/components")?;
             if table {
                 print!("{}", components_table(&v));
             } else {
                 print_json(&v);
             }
         }
-        What::Component { component } => print_json(&daemon.json(&component_path(component, ""))?),
+        What::Component { component } => print_json(&daemon.json::<ComponentDetail>(&component_path(component, ""))?),
         What::Runs { component } => {
-            let v = daemon.json(&component_path(component, "/runs"))?;
+            let v: Vec<RunSummary> = daemon.json(&component_path(component, "/runs"))?;
             if table {
                 print!("{}", runs_table(&v));
             } else {
                 print_json(&v);
             }
         }
-        What::Scores { component } => print_json(&daemon.json(&component_path(component, "/scores"))?),
-        What::Embedding { component } => print_json(&daemon.json(&component_path(component, "/embedding"))?),
+        What::Scores { component } => print_json(&daemon.json::<Scores>(&component_path(component, "/scores"))?),
+        What::Embedding { component } => {
+            print_json(&daemon.json::<Embedding>(&component_path(component, "/embedding"))?)
+        }
         What::Vtk { component, out } => {
             let text = daemon.text(&component_path(component, "/scores.vtk"))?;
             if out.as_os_str() == "-" {
@@ -136,7 +141,7 @@ pub fn query(args: &QueryArgs) -> Result<()> {
             }
         }
         What::Alerts => {
-            let v = daemon.json("/alerts")?;
+            let v: Vec<Alert> = daemon.json("/alerts")?;
             if table {
                 print!("{}", alerts_table(&v));
             } else {
@@ -144,7 +149,7 @@ pub fn query(args: &QueryArgs) -> Result<()> {
             }
         }
         What::Failures => {
-            let v = daemon.json("/failures")?;
+            let v: Vec<Failure> = daemon.json("/failures")?;
             if table {
                 print!("{}", failures_table(&v));
             } else {
@@ -248,10 +253,9 @@ impl Daemon {
         }
         let body = response.body_mut().with_config().limit(1 << 20).read_to_string().unwrap_or_default();
         // The API answers `{"error": "..."}`; anything else is shown as is.
-        let message = serde_json::from_str::<Value>(&body)
-            .ok()
-            .and_then(|v| v.get("error").and_then(Value::as_str).map(str::to_string))
-            .unwrap_or_else(|| body.trim().chars().take(300).collect());
+        let message = serde_json::from_str::<ErrorAnswer>(&body)
+            .map(|e| e.error)
+            .unwrap_or_else(|_| body.trim().chars().take(300).collect());
         Err(match status {
             401 if self.token.is_some() => {
                 anyhow!("the daemon at {} refused the token (--token or {TOKEN_ENV}): {message}", self.base)
@@ -296,9 +300,10 @@ impl Daemon {
             .with_context(|| format!("reading the answer to GET {path}"))
     }
 
-    fn json(&self, path: &str) -> Result<Value> {
+    /// GET `path` and its answer read as `T`.
+    fn json<T: DeserializeOwned>(&self, path: &str) -> Result<T> {
         let text = self.text(path)?;
-        serde_json::from_str(&text).with_context(|| format!("GET {path}: the answer is not JSON"))
+        serde_json::from_str(&text).with_context(|| format!("GET {path}: the answer is not what this cosma expects"))
     }
 
     /// Prints every alert of `/alerts/stream` until the stream ends (the
@@ -314,7 +319,7 @@ impl Daemon {
             if line.is_empty() {
                 // An event is complete.
                 match event.as_str() {
-                    "alert" | "" if !data.is_empty() => match serde_json::from_str::<Value>(&data) {
+                    "alert" | "" if !data.is_empty() => match serde_json::from_str::<Alert>(&data) {
                         Ok(alert) => {
                             let mut out = stdout.lock();
                             if table {
@@ -324,7 +329,7 @@ impl Daemon {
                             }
                             out.flush()?;
                         }
-                        Err(e) => eprintln!("cosma: an alert that is not JSON ({e}): {data}"),
+                        Err(e) => eprintln!("cosma: an alert this cosma cannot read ({e}): {data}"),
                     },
                     "lagged" => eprintln!("cosma: missed some alerts ({data}); `cosma query alerts` has them all"),
                     _ => {}
@@ -348,25 +353,23 @@ impl Daemon {
     }
 }
 
-fn pretty(v: &Value) -> String {
-    serde_json::to_string_pretty(v).unwrap_or_else(|_| v.to_string())
+fn pretty(v: &impl Serialize) -> String {
+    serde_json::to_string_pretty(v).expect("answers serialise")
 }
 
-fn print_json(v: &Value) {
+fn print_json(v: &impl Serialize) {
     println!("{}", pretty(v));
 }
 
-/// A cell: strings as they are, null as `-`, numbers and the rest as JSON.
-fn cell(v: Option<&Value>) -> String {
-    match v {
-        None | Some(Value::Null) => "-".into(),
-        Some(Value::String(s)) => s.clone(),
-        Some(Value::Number(n)) => match n.as_f64() {
-            Some(f) if n.is_f64() => format!("{f:.2}"),
-            _ => n.to_string(),
-        },
-        Some(v) => v.to_string(),
-    }
+/// A cell: `-` for none.
+fn cell(v: Option<impl ToString>) -> String {
+    v.map_or_else(|| "-".into(), |v| v.to_string())
+}
+
+/// A number of a table: two decimals, `-` for none (or NaN, which JSON
+/// carries as null).
+fn decimals(v: Option<f64>) -> String {
+    v.filter(|v| !v.is_nan()).map_or_else(|| "-".into(), |v| format!("{v:.2}"))
 }
 
 /// Left-aligned columns two spaces apart, the last one unpadded; `empty`
@@ -396,64 +399,74 @@ fn table(headers: &[&str], rows: &[Vec<String>], empty: &str) -> String {
     out
 }
 
-fn rows(v: &Value, columns: &[&dyn Fn(&Value) -> String]) -> Vec<Vec<String>> {
-    v.as_array()
-        .map_or(&[][..], |a| a.as_slice())
+fn components_table(v: &[ComponentSummary]) -> String {
+    let r: Vec<Vec<String>> = v
         .iter()
-        .map(|item| columns.iter().map(|f| f(item)).collect())
-        .collect()
-}
-
-fn components_table(v: &Value) -> String {
-    let col = |k: &'static str| move |x: &Value| cell(x.get(k));
-    let r =
-        rows(v, &[&col("name"), &col("level"), &col("patches"), &col("runs"), &col("finished_runs"), &col("branches")]);
+        .map(|c| {
+            vec![
+                c.name.clone(),
+                c.level.to_string(),
+                c.patches.to_string(),
+                c.runs.to_string(),
+                c.finished_runs.to_string(),
+                cell(c.branches),
+            ]
+        })
+        .collect();
     table(&["COMPONENT", "LEVEL", "PATCHES", "RUNS", "FINISHED", "BRANCHES"], &r, "no components yet")
 }
 
-fn runs_table(v: &Value) -> String {
-    let col = |k: &'static str| move |x: &Value| cell(x.get(k));
-    let finished =
-        |x: &Value| if x.get("finished").and_then(Value::as_bool) == Some(true) { "yes" } else { "no" }.into();
-    let r = rows(
-        v,
-        &[
-            &col("name"),
-            &finished,
-            &col("branch"),
-            &col("distance"),
-            &col("steps"),
-            &col("first_step"),
-            &col("last_step"),
-        ],
-    );
+fn runs_table(v: &[RunSummary]) -> String {
+    let r: Vec<Vec<String>> = v
+        .iter()
+        .map(|x| {
+            vec![
+                x.name.clone(),
+                if x.finished { "yes" } else { "no" }.into(),
+                cell(x.branch),
+                decimals(x.distance),
+                x.steps.to_string(),
+                cell(x.first_step),
+                cell(x.last_step),
+            ]
+        })
+        .collect();
     table(&["RUN", "FINISHED", "BRANCH", "DISTANCE", "STEPS", "FIRST", "LAST"], &r, "no runs yet")
 }
 
-fn alerts_table(v: &Value) -> String {
-    let col = |k: &'static str| move |x: &Value| cell(x.get(k));
-    let time = |x: &Value| x.get("time").and_then(Value::as_u64).map_or("-".into(), utc);
-    let window = |x: &Value| match x.get("window").and_then(Value::as_array).map(|w| w.as_slice()) {
-        Some([a, b]) => format!("{}-{}", cell(Some(a)), cell(Some(b))),
-        _ => "-".into(),
-    };
-    let r = rows(v, &[&col("id"), &time, &col("component"), &col("run"), &window, &col("distance"), &col("message")]);
+fn alerts_table(v: &[Alert]) -> String {
+    let r: Vec<Vec<String>> = v
+        .iter()
+        .map(|a| {
+            vec![
+                a.id.to_string(),
+                utc(a.time),
+                a.component.clone(),
+                a.run.clone(),
+                format!("{}-{}", a.window[0], a.window[1]),
+                decimals(Some(a.distance)),
+                a.message.clone(),
+            ]
+        })
+        .collect();
     table(&["ID", "TIME (UTC)", "COMPONENT", "RUN", "STEPS", "DISTANCE", "MESSAGE"], &r, "no alerts")
 }
 
-fn failures_table(v: &Value) -> String {
-    let col = |k: &'static str| move |x: &Value| cell(x.get(k));
-    let last = |x: &Value| x.get("last").and_then(Value::as_u64).map_or("-".into(), utc);
-    // The first line of the error: a table row is one line.
-    let error = |x: &Value| cell(x.get("error")).lines().next().unwrap_or_default().to_string();
-    let r = rows(v, &[&col("path"), &col("count"), &last, &error]);
+fn failures_table(v: &[Failure]) -> String {
+    let r: Vec<Vec<String>> = v
+        .iter()
+        .map(|f| {
+            // The first line of the error: a table row is one line.
+            let error = f.error.lines().next().unwrap_or_default().to_string();
+            vec![f.path.display().to_string(), f.count.to_string(), utc(f.last), error]
+        })
+        .collect();
     table(&["PATH", "TIMES", "LAST (UTC)", "ERROR"], &r, "no failed timesteps")
 }
 
 /// One line per alert for `follow --table`.
-fn alert_line(a: &Value) -> String {
-    let time = a.get("time").and_then(Value::as_u64).map_or("-".into(), utc);
-    format!("{time}  {}  {}  {}", cell(a.get("component")), cell(a.get("run")), cell(a.get("message")))
+fn alert_line(a: &Alert) -> String {
+    format!("{}  {}  {}  {}", utc(a.time), a.component, a.run, a.message)
 }
 
 /// Seconds since the epoch as `YYYY-MM-DD HH:MM:SS` (UTC).
@@ -476,6 +489,11 @@ fn utc(secs: u64) -> String {
 mod tests {
     use super::*;
     use serde_json::json;
+
+    /// An answer as the API sends it, read as `cosma query` reads it.
+    fn typed<T: DeserializeOwned>(v: serde_json::Value) -> Vec<T> {
+        serde_json::from_value(v).unwrap()
+    }
 
     #[test]
     fn utc_dates() {
@@ -502,20 +520,20 @@ mod tests {
             {"name": "crossmember", "level": 4, "patches": 80, "runs": 1, "finished_runs": 0, "branches": null},
         ]);
         assert_eq!(
-            components_table(&v),
+            components_table(&typed(v)),
             "COMPONENT    LEVEL  PATCHES  RUNS  FINISHED  BRANCHES\n\
              rail         4      100      9     9         2\n\
              crossmember  4      80       1     0         -\n"
         );
-        assert_eq!(components_table(&json!([])), "no components yet\n");
+        assert_eq!(components_table(&[]), "no components yet\n");
         let f = json!([{"path": "/r/a/rail/step-003.obj", "error": "line 7: bad face\nmore", "first": 0, "last": 60, "count": 2}]);
         assert_eq!(
-            failures_table(&f),
+            failures_table(&typed(f)),
             "PATH                    TIMES  LAST (UTC)           ERROR\n\
              /r/a/rail/step-003.obj  2      1970-01-01 00:01:00  line 7: bad face\n"
         );
-        let a = json!([{"id": 3, "time": 0, "component": "rail", "run": "r9", "window": [8, 19], "distance": 4.25, "message": "new"}]);
-        assert!(alerts_table(&a)
+        let a = json!([{"id": 3, "time": 0, "component": "rail", "run": "r9", "window": [8, 19], "distance": 4.25, "patches": [], "message": "new"}]);
+        assert!(alerts_table(&typed(a))
             .lines()
             .nth(1)
             .unwrap()

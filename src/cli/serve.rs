@@ -1,7 +1,8 @@
 //! `cosma serve`: runs the daemon until SIGINT or SIGTERM.
 
 use crate::config::Config;
-use crate::daemon::service::{serve, Counters};
+use crate::api::metrics::Counters;
+use crate::daemon::Daemon;
 use crate::model::train::ModelSource;
 use anyhow::{Context, Result};
 use std::path::Path;
@@ -49,10 +50,28 @@ pub fn run(config: Option<&Path>) -> Result<()> {
             tracing::warn!("{origin}: {w}");
         }
     }
+    let stop = signals();
+    tracing::info!(
+        "watching {} for {}; store {}",
+        cfg.watch.roots.iter().map(|r| r.display().to_string()).collect::<Vec<_>>().join(", "),
+        cfg.watch.layout.pattern,
+        cfg.store.path.display()
+    );
+    let daemon = Daemon::start(&cfg, Arc::new(Counters::default()), |_| {}).context("serving")?;
+    let _ = stop.recv();
+    let summary = daemon.shutdown();
+    println!(
+        "cosma serve stopped: {} timesteps stored, {} failed, {} duplicates skipped, {} runs finished, {} alerts",
+        summary.ingested, summary.failed, summary.duplicates, summary.runs_finished, summary.alerts
+    );
+    Ok(())
+}
+
+/// Fires at the first SIGINT or SIGTERM: a clean stop (finish the timesteps
+/// in flight); a second signal quits at once. Signals are waited for on a
+/// small runtime of their own: the daemon itself is threads.
+fn signals() -> crossbeam::channel::Receiver<()> {
     let (stop_tx, stop_rx) = crossbeam::channel::bounded::<()>(1);
-    // Signals are waited for on a small runtime of their own: the service
-    // itself is threads. The first signal asks for a clean stop (finish the
-    // timesteps in flight); a second one quits at once.
     std::thread::spawn(move || {
         let Ok(rt) = tokio::runtime::Builder::new_current_thread().enable_all().build() else { return };
         let mut term =
@@ -72,16 +91,5 @@ pub fn run(config: Option<&Path>) -> Result<()> {
         eprintln!("cosma: second signal, quitting without finishing");
         std::process::exit(130);
     });
-    tracing::info!(
-        "watching {} for {}; store {}",
-        cfg.watch.roots.iter().map(|r| r.display().to_string()).collect::<Vec<_>>().join(", "),
-        cfg.watch.layout.pattern,
-        cfg.store.path.display()
-    );
-    let summary = serve(&cfg, stop_rx, Arc::new(Counters::default()), |_| {}).context("serving")?;
-    println!(
-        "cosma serve stopped: {} timesteps stored, {} failed, {} duplicates skipped, {} runs finished, {} alerts",
-        summary.ingested, summary.failed, summary.duplicates, summary.runs_finished, summary.alerts
-    );
-    Ok(())
+    stop_rx
 }

@@ -1,14 +1,19 @@
 //! The daemon: watching solver output, the pipeline that remeshes and
-//! encodes each timestep, the store, and the HTTP API.
+//! encodes each timestep into the store, the analysis as runs finish, the
+//! webhooks, and the HTTP API it starts ([`crate::api`], a layer below).
 //!
 //! - [`watch`]: finds every complete timestep file exactly once.
 //! - [`pipeline`]: parse, remesh once, transfer, encode in batches, store.
-//! - [`metrics`]: latency histograms and queue depths for `/metrics`.
-//! - [`service`]: watcher + pipeline + analysis as runs finish, one shutdown.
+//! - [`service`]: the [`Daemon`] value: watcher + pipeline + analysis as
+//!   runs finish + API, started together, one shutdown path.
 //! - [`webhook`]: alerts POSTed to the configured webhooks, never blocking.
+//!
+//! What the daemon decides (branches, scores, alerts) is not here but in
+//! [`crate::decisions`], pure functions over the store's records.
 
-pub mod metrics;
 pub mod pipeline;
 pub mod service;
 pub mod watch;
 pub mod webhook;
+
+pub use service::{Daemon, ServeError, Summary};

@@ -44,13 +44,13 @@
 //! or it was never reported as ingested, and the next start finds it again
 //! (the watcher skips steps the store already holds, so none is doubled).
 
-use super::metrics::QueueDepths;
+use crate::api::metrics::QueueDepths;
 use super::watch::{StepEvent, WatchEvent};
 use crate::component::Component;
 use crate::mesh::{io, TriMesh};
 use crate::model::codec::MeshCodec;
 use crate::model::train::load_model;
-use crate::semireg::{ingest, RemeshOptions, TransferMap};
+use crate::semireg::{RemeshOptions, TransferMap};
 use crate::semireg::{variant, Fingerprint};
 use crate::source::d3plot::FamilyRun;
 use crate::source::model_files::{self, ModelSplit};
@@ -816,7 +816,7 @@ impl<'a> Encoder<'a> {
         let t = Instant::now();
         match self.store.component(name).map_err(|e| e.to_string())? {
             Some(rec) => {
-                self.make_live(name, from_record(&rec)?, false, t)?;
+                self.make_live(name, rec.to_component().map_err(|e| e.to_string())?, false, t)?;
                 Ok(true)
             }
             None => {
@@ -1104,19 +1104,6 @@ impl<'a> Encoder<'a> {
             }
         }
     }
-}
-
-/// Rebuilds a component from its stored record.
-pub fn from_record(rec: &ComponentRecord) -> Result<Component, String> {
-    let (rest, base) = (rec.rest(), rec.base());
-    let semireg = ingest(&rest, &base, Some(rec.level)).map_err(|e| format!("stored component {}: {e}", rec.name))?;
-    let map = rec
-        .map
-        .as_deref()
-        .map(TransferMap::from_bytes)
-        .transpose()
-        .map_err(|e| format!("stored transfer map of {}: {e}", rec.name))?;
-    Ok(Component { semireg, rest, base, map, frame: rec.frame })
 }
 
 impl Encoder<'_> {

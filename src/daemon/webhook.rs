@@ -31,6 +31,7 @@
 //! URLs are logged without their path and query: webhook URLs often carry
 //! a secret there (Slack, Teams).
 
+pub use crate::api::metrics::WebhookStats;
 use crate::config::Webhook;
 use crate::store::Alert;
 use crossbeam::channel::{bounded, Receiver, RecvTimeoutError, Sender, TryRecvError, TrySendError};
@@ -60,25 +61,6 @@ impl Default for NotifierOptions {
     fn default() -> Self {
         Self { queue: 256, backoff: Duration::from_millis(500), backoff_cap: Duration::from_secs(30) }
     }
-}
-
-/// What the notifier has done so far, summed over all hooks.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct WebhookStats {
-    /// Deliveries answered with a 2xx status.
-    pub delivered: u64,
-    /// Deliveries given up: a permanent refusal, or every attempt failed.
-    pub failed: u64,
-    /// Attempts after a failed one (a delivery that succeeds on its third
-    /// attempt counts 2).
-    pub retried: u64,
-    /// Alerts dropped from a full queue.
-    pub dropped: u64,
-    /// Deliveries still queued or in flight when [`Notifier::stop`]'s
-    /// deadline passed.
-    pub abandoned: u64,
-    /// Deliveries queued or in flight now (a gauge).
-    pub pending: u64,
 }
 
 /// Reads a [`Notifier`]'s counters from elsewhere.

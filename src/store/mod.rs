@@ -10,9 +10,12 @@
 //! records, a `"v"` field for JSON records), so a record written by another
 //! version of cosma is detected, not misread.
 
-use crate::component::Frame;
-use crate::mesh::TriMesh;
-use crate::semireg::variant::Agreement;
+mod records;
+
+pub use records::{
+    Alert, AnalysisRecord, BranchesRecord, CandidateRecord, ComparisonRecord, ComponentRecord, Failure, RecordError,
+    RunRecord, ScoresRecord, StepRecord, VariantRecord,
+};
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -39,158 +42,6 @@ pub enum StoreError {
     /// A record's bytes do not decode.
     #[error("store record {tree}/{key}: {msg}")]
     Corrupt { tree: &'static str, key: String, msg: String },
-}
-
-/// A component as stored: everything needed to encode its timesteps
-/// without remeshing again.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ComponentRecord {
-    /// Component name (its directory name in the layout).
-    pub name: String,
-    /// The file its reference timestep came from.
-    pub reference: PathBuf,
-    /// Refinement level.
-    pub level: u32,
-    /// Base mesh positions and faces (original frame).
-    pub base_positions: Vec<[f64; 3]>,
-    /// Base mesh faces.
-    pub base_faces: Vec<[u32; 3]>,
-    /// Semi-regular template (the reference remeshed), positions.
-    pub rest_positions: Vec<[f64; 3]>,
-    /// Semi-regular template faces.
-    pub rest_faces: Vec<[u32; 3]>,
-    /// The transfer map (`TransferMap::to_bytes`), None for semi-regular input.
-    pub map: Option<Vec<u8>>,
-    /// Into the network's frame.
-    pub frame: Frame,
-    /// Seconds since the epoch when it was stored.
-    pub created: u64,
-}
-
-impl ComponentRecord {
-    /// The base mesh.
-    pub fn base(&self) -> TriMesh {
-        TriMesh { positions: self.base_positions.clone(), faces: self.base_faces.clone() }
-    }
-
-    /// The semi-regular template.
-    pub fn rest(&self) -> TriMesh {
-        TriMesh { positions: self.rest_positions.clone(), faces: self.rest_faces.clone() }
-    }
-}
-
-/// What is known about a run of one component.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RunRecord {
-    /// Run name.
-    pub name: String,
-    /// Whether the run is finished (marker or timeout).
-    pub finished: bool,
-    /// Branch after the last analysis, if any.
-    pub branch: Option<usize>,
-    /// Distance to that branch's centre in branch radii.
-    pub distance: Option<f64>,
-    /// Order in which runs finished (ascending; None while running).
-    /// Whether a run opens a new branch is judged against the runs that
-    /// finished before it.
-    #[serde(default)]
-    pub finished_seq: Option<u64>,
-    /// The solver ended the run with an error (its message): the run is
-    /// kept and served, but left out of branches, scores and alerts.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub failed: Option<String>,
-}
-
-impl RunRecord {
-    /// A run just seen: not finished, not analysed.
-    pub fn new(name: &str) -> Self {
-        Self { name: name.to_string(), finished: false, branch: None, distance: None, finished_seq: None, failed: None }
-    }
-
-    /// Finished and not failed: a run the analysis takes.
-    pub fn analysable(&self) -> bool {
-        self.finished && self.failed.is_none()
-    }
-}
-
-/// One ingested timestep: its latents and where they came from.
-#[derive(Debug, Clone, PartialEq)]
-pub struct StepRecord {
-    /// `patches x latent`.
-    pub latents: Vec<f32>,
-    /// File size when it was read.
-    pub size: u64,
-    /// Modification time (ns since the epoch) when it was read.
-    pub mtime_ns: i64,
-    /// The file it was read from.
-    pub source: PathBuf,
-    /// Simulation time of the state (d3plot families; None for mesh files).
-    pub time: Option<f64>,
-    /// Share of the component's rest area deleted (eroded) in this state
-    /// (d3plot families with deletion flags).
-    pub deleted_area: Option<f64>,
-}
-
-/// An alert: a finished run that falls in no existing branch.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Alert {
-    /// Assigned by the store.
-    pub id: u64,
-    /// Seconds since the epoch.
-    pub time: u64,
-    /// Component.
-    pub component: String,
-    /// Run.
-    pub run: String,
-    /// First and last step of the window where it departs.
-    pub window: [u64; 2],
-    /// Distance to the nearest branch in branch radii.
-    pub distance: f64,
-    /// Patches where it differs most: (patch id, centroid, how much).
-    pub patches: Vec<(usize, [f64; 3], f64)>,
-    /// One line for a human.
-    pub message: String,
-}
-
-/// A timestep file that could not be ingested, with why. Keyed by path:
-/// a file that fails again (after a restart) updates its record.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Failure {
-    /// The file.
-    pub path: PathBuf,
-    /// The last error, for a human.
-    pub error: String,
-    /// Seconds since the epoch of the first failure.
-    pub first: u64,
-    /// Seconds since the epoch of the last failure.
-    pub last: u64,
-    /// How many times it failed.
-    pub count: u64,
-}
-
-/// A variant of a component: a mesh of it with other connectivity than its
-/// reference, mapped onto the template by closest points
-/// ([`crate::semireg::variant`]). Keyed by component and the connectivity's
-/// fingerprint, and shared by every run with that connectivity. It holds
-/// the measurement, not the verdict: the agreement is judged against the
-/// configured tolerance whenever the record is used, so a changed tolerance
-/// applies at the next start without building the map again.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct VariantRecord {
-    /// Component.
-    pub component: String,
-    /// The connectivity (`Fingerprint`'s display form).
-    pub fingerprint: String,
-    /// The run whose rest shape it was built from.
-    pub run: String,
-    /// That rest shape's file (the run's earliest step).
-    pub source: PathBuf,
-    /// The map (`TransferMap::to_bytes`): the variant's mesh → template.
-    pub map: Vec<u8>,
-    /// How well the rest shape agrees with the template.
-    pub agreement: Agreement,
-    /// Seconds since the epoch when it was stored.
-    pub created: u64,
 }
 
 /// The store: one sled database with a tree per kind of record.
@@ -417,13 +268,13 @@ impl Store {
         self.steps.len()
     }
 
-    /// Stores a component's latest analysis (any JSON).
-    pub fn put_analysis(&self, component: &str, analysis: &serde_json::Value) -> Result<(), StoreError> {
+    /// Stores a component's latest analysis (replacing the one before).
+    pub fn put_analysis(&self, component: &str, analysis: &AnalysisRecord) -> Result<(), StoreError> {
         self.put_json(&self.analysis, component.as_bytes(), analysis)
     }
 
     /// A component's latest analysis.
-    pub fn analysis(&self, component: &str) -> Result<Option<serde_json::Value>, StoreError> {
+    pub fn analysis(&self, component: &str) -> Result<Option<AnalysisRecord>, StoreError> {
         self.get_json("analysis", &self.analysis, component.as_bytes())
     }
 
@@ -564,6 +415,8 @@ fn decode_step(key: &[u8], b: &[u8]) -> Result<StepRecord, StoreError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::component::Frame;
+    use crate::semireg::variant::Agreement;
 
     fn step(v: f32) -> StepRecord {
         StepRecord {
@@ -588,6 +441,26 @@ mod tests {
             map: Some(vec![1, 2, 3]),
             frame: Frame { centre: [0.5, 0.5, 0.0], scale: 2.0 },
             created: 1,
+        }
+    }
+
+    fn analysis() -> AnalysisRecord {
+        AnalysisRecord {
+            runs: vec!["run-1".into(), "run-10".into()],
+            latest_run: Some("run-10".into()),
+            branches: BranchesRecord {
+                count: 2,
+                labels: vec![0, 1],
+                distance: vec![0.5, 0.25],
+                nearest_other: vec![7.0, 8.0],
+                radius: vec![1.0, 2.0],
+                candidates: Vec::new(),
+                silhouette: Some(0.5),
+                dims: 2,
+                explained: 0.99,
+            },
+            scores: None,
+            headline: None,
         }
     }
 
@@ -620,7 +493,7 @@ mod tests {
             assert!(s.put_step("rail", "run-1", 2, &step(1.0)).unwrap());
             assert!(s.put_step("rail", "run-1", 10, &step(2.0)).unwrap());
             assert!(s.put_step("rail", "run-10", 0, &step(3.0)).unwrap());
-            s.put_analysis("rail", &serde_json::json!({"branches": 2})).unwrap();
+            s.put_analysis("rail", &analysis()).unwrap();
             s.flush().unwrap();
         }
         let s = Store::open(dir.path()).unwrap();
@@ -634,7 +507,7 @@ mod tests {
         assert_eq!(steps[0].1, step(1.0));
         assert_eq!(s.num_steps(), 3);
         assert_eq!((s.count_steps("rail", "run-1").unwrap(), s.count_steps("rail", "run-").unwrap()), (2, 0));
-        assert_eq!(s.analysis("rail").unwrap().unwrap()["branches"], 2);
+        assert_eq!(s.analysis("rail").unwrap().unwrap(), analysis());
     }
 
     #[test]

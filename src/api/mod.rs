@@ -19,19 +19,23 @@
 //! closed, counted in `cosma_api_refused_total`), and the alert stream
 //! (axum's `Sse`) ends at shutdown.
 
-use crate::analysis::{Embeddings, RunEmbedding};
-use crate::daemon::pipeline::from_record;
-use crate::daemon::service::Counters;
+pub mod metrics;
+pub mod types;
+
+use crate::analysis::Embeddings;
 use crate::mesh::io::write_vtk;
 use crate::mesh::{Scalars, TriMesh};
-use crate::store::{Alert, ComponentRecord, Failure, Store, StoreError};
+use crate::store::{Alert, ComponentRecord, Failure, ScoresRecord, Store, StoreError};
+use metrics::Counters;
+use types::{
+    ComponentDetail, ComponentSummary, Embedding, ErrorAnswer, Health, PatchScore, RunPoints, RunSummary, Scores,
+};
 use axum::extract::{Path, Request, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use axum::{Json, Router};
-use serde_json::{json, Value};
 use std::future::Future;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
@@ -92,7 +96,7 @@ impl From<StoreError> for ApiError {
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        (self.status, Json(json!({ "error": self.message }))).into_response()
+        (self.status, Json(ErrorAnswer { error: self.message })).into_response()
     }
 }
 
@@ -214,7 +218,8 @@ async fn connection(
 /// Answers a connection past the cap: 503, then closed (the write given a
 /// second: a client that does not read is not waited for).
 async fn refuse(mut stream: TcpStream) {
-    let body = json!({ "error": "too many connections; try again shortly" }).to_string();
+    let body = serde_json::to_string(&ErrorAnswer { error: "too many connections; try again shortly".into() })
+        .expect("an error answer serialises");
     let answer = format!(
         "HTTP/1.1 503 Service Unavailable\r\nContent-Type: application/json\r\nRetry-After: 1\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
         body.len()
@@ -321,8 +326,8 @@ fn record(store: &Store, name: &str) -> ApiResult<ComponentRecord> {
 }
 
 /// `GET /health`: `{"status":"ok","steps":N}`, no token needed.
-async fn health(State(state): State<ApiState>) -> Json<Value> {
-    Json(json!({ "status": "ok", "steps": state.store.num_steps() }))
+async fn health(State(state): State<ApiState>) -> Json<Health> {
+    Json(Health { status: "ok".into(), steps: state.store.num_steps() })
 }
 
 /// `GET /metrics`: the counters in the Prometheus text format.
@@ -373,7 +378,7 @@ async fn metrics(State(state): State<ApiState>) -> Response {
         &mut out,
     );
     c.queues.render(&mut out);
-    let hooks = c.webhooks.get().map(|h| h.stats()).unwrap_or_default();
+    let hooks = c.webhook_stats();
     for (name, help, value) in [
         ("cosma_webhook_delivered_total", "Alert deliveries a webhook answered with 2xx.", hooks.delivered),
         ("cosma_webhook_failed_total", "Alert deliveries given up (refused, or every attempt failed).", hooks.failed),
@@ -387,23 +392,22 @@ async fn metrics(State(state): State<ApiState>) -> Response {
 }
 
 /// The summary of one component that `/components` lists.
-fn summary(store: &Store, rec: &ComponentRecord) -> ApiResult<Value> {
+fn summary(store: &Store, rec: &ComponentRecord) -> ApiResult<ComponentSummary> {
     let runs = store.runs(&rec.name)?;
     let analysis = store.analysis(&rec.name)?;
-    let branches = analysis.as_ref().and_then(|a| a.get("branches")).and_then(|b| b.get("count")).cloned();
-    Ok(json!({
-        "name": rec.name,
-        "level": rec.level,
+    Ok(ComponentSummary {
+        name: rec.name.clone(),
+        level: rec.level,
         // One patch per base face.
-        "patches": rec.base_faces.len(),
-        "runs": runs.len(),
-        "finished_runs": runs.iter().filter(|r| r.finished).count(),
-        "branches": branches,
-    }))
+        patches: rec.base_faces.len(),
+        runs: runs.len(),
+        finished_runs: runs.iter().filter(|r| r.finished).count(),
+        branches: analysis.map(|a| a.branches.count),
+    })
 }
 
 /// `GET /components`.
-async fn components(State(state): State<ApiState>) -> ApiResult<Json<Value>> {
+async fn components(State(state): State<ApiState>) -> ApiResult<Json<Vec<ComponentSummary>>> {
     let store = &state.store;
     let mut out = Vec::new();
     for name in store.component_names()? {
@@ -412,81 +416,87 @@ async fn components(State(state): State<ApiState>) -> ApiResult<Json<Value>> {
             out.push(summary(store, &rec)?);
         }
     }
-    Ok(Json(Value::Array(out)))
+    Ok(Json(out))
 }
 
 /// `GET /components/{c}`: the summary plus the reference and mesh sizes.
-async fn component(State(state): State<ApiState>, Path(name): Path<String>) -> ApiResult<Json<Value>> {
+async fn component(State(state): State<ApiState>, Path(name): Path<String>) -> ApiResult<Json<ComponentDetail>> {
     let rec = record(&state.store, &name)?;
-    let mut v = summary(&state.store, &rec)?;
-    v["reference"] = json!(rec.reference);
-    v["vertices"] = json!(rec.rest_positions.len());
-    v["faces"] = json!(rec.rest_faces.len());
-    v["base_vertices"] = json!(rec.base_positions.len());
-    v["base_faces"] = json!(rec.base_faces.len());
-    v["frame"] = json!(rec.frame);
-    v["created"] = json!(rec.created);
-    Ok(Json(v))
+    Ok(Json(ComponentDetail {
+        summary: summary(&state.store, &rec)?,
+        reference: rec.reference.clone(),
+        vertices: rec.rest_positions.len(),
+        faces: rec.rest_faces.len(),
+        base_vertices: rec.base_positions.len(),
+        base_faces: rec.base_faces.len(),
+        frame: rec.frame,
+        created: rec.created,
+    }))
 }
 
 /// `GET /components/{c}/runs`: run records with their step counts (and
 /// first / last step; for d3plot runs the solver's error if it failed, the
 /// states' times and deleted area). Counting decodes every step record, so
 /// blocking.
-async fn runs(State(state): State<ApiState>, Path(name): Path<String>) -> ApiResult<Json<Value>> {
+async fn runs(State(state): State<ApiState>, Path(name): Path<String>) -> ApiResult<Json<Vec<RunSummary>>> {
     blocking(move || {
         let store = &state.store;
         record(store, &name)?;
         let mut out = Vec::new();
         for r in store.runs(&name)? {
             let steps = store.steps(&name, &r.name)?;
-            out.push(json!({
-                "name": r.name,
-                "finished": r.finished,
-                "branch": r.branch,
-                "distance": r.distance,
-                "steps": steps.len(),
-                "first_step": steps.first().map(|(k, _)| k),
-                "last_step": steps.last().map(|(k, _)| k),
-                // d3plot runs: the solver's error, and per state its time
-                // and the share of the component's area deleted (eroded).
-                "failed": r.failed,
-                "times": steps.iter().any(|(_, s)| s.time.is_some()).then(|| steps.iter().map(|(_, s)| s.time).collect::<Vec<_>>()),
-                "deleted_area": steps.iter().any(|(_, s)| s.deleted_area.is_some()).then(|| steps.iter().map(|(_, s)| s.deleted_area).collect::<Vec<_>>()),
-            }));
+            // d3plot runs: per state its time and the share of the
+            // component's area deleted (eroded); None for mesh files.
+            let per_step = |f: fn(&crate::store::StepRecord) -> Option<f64>| {
+                steps.iter().any(|(_, s)| f(s).is_some()).then(|| steps.iter().map(|(_, s)| f(s)).collect())
+            };
+            out.push(RunSummary {
+                finished: r.finished,
+                branch: r.branch,
+                distance: r.distance,
+                steps: steps.len(),
+                first_step: steps.first().map(|(k, _)| *k),
+                last_step: steps.last().map(|(k, _)| *k),
+                times: per_step(|s| s.time),
+                deleted_area: per_step(|s| s.deleted_area),
+                failed: r.failed,
+                name: r.name,
+            });
         }
-        Ok(Json(Value::Array(out)))
+        Ok(Json(out))
     })
     .await
 }
 
-/// The stored headline score per patch (NaN where the analysis wrote
-/// null), or 409 when the analysis has none.
-fn headline(store: &Store, name: &str) -> ApiResult<(Vec<f64>, Value)> {
+/// The stored headline score per patch (NaN where the analysis has none)
+/// and the raw scores, or 409 when the analysis has none.
+fn headline(store: &Store, name: &str) -> ApiResult<(Vec<f64>, Option<ScoresRecord>)> {
     let analysis = store.analysis(name)?.ok_or_else(|| {
         ApiError::not_yet(format!(
             "no scores yet for component {name:?}: it has not been analysed (too few finished runs)"
         ))
     })?;
-    let values = match analysis.get("headline") {
-        Some(Value::Array(a)) => a.iter().map(|v| v.as_f64().unwrap_or(f64::NAN)).collect(),
-        _ => {
-            return Err(ApiError::not_yet(format!(
-                "no scores yet for component {name:?}: the analysis found fewer than two branches"
-            )))
-        }
+    let Some(values) = analysis.headline else {
+        return Err(ApiError::not_yet(format!(
+            "no scores yet for component {name:?}: the analysis found fewer than two branches"
+        )));
     };
-    Ok((values, analysis.get("scores").cloned().unwrap_or(Value::Null)))
+    Ok((values, analysis.scores))
+}
+
+/// A stored component rebuilt (for centroids and the patch of each face).
+fn rebuilt(rec: &ComponentRecord) -> ApiResult<crate::component::Component> {
+    rec.to_component().map_err(|e| ApiError::internal(e.to_string()))
 }
 
 /// `GET /components/{c}/scores`: per patch its centroid and headline
 /// score, plus the raw per-branch-pair scores. Rebuilding the patch
 /// structure (for the centroids) is real work, so blocking.
-async fn scores(State(state): State<ApiState>, Path(name): Path<String>) -> ApiResult<Json<Value>> {
+async fn scores(State(state): State<ApiState>, Path(name): Path<String>) -> ApiResult<Json<Scores>> {
     blocking(move || {
         let rec = record(&state.store, &name)?;
         let (values, raw) = headline(&state.store, &name)?;
-        let centroids = from_record(&rec).map_err(ApiError::internal)?.patch_centroids();
+        let centroids = rebuilt(&rec)?.patch_centroids();
         if values.len() != centroids.len() {
             return Err(ApiError::internal(format!(
                 "component {name:?}: {} headline scores for {} patches",
@@ -494,13 +504,13 @@ async fn scores(State(state): State<ApiState>, Path(name): Path<String>) -> ApiR
                 centroids.len()
             )));
         }
-        let patches: Vec<Value> = values
+        let patches = values
             .iter()
             .zip(&centroids)
             .enumerate()
-            .map(|(p, (s, c))| json!({ "patch": p, "centroid": c, "score": s.is_finite().then_some(*s) }))
+            .map(|(patch, (s, &centroid))| PatchScore { patch, centroid, score: s.is_finite().then_some(*s) })
             .collect();
-        Ok(Json(json!({ "component": name, "patches": patches, "scores": raw })))
+        Ok(Json(Scores { component: name, patches, scores: raw }))
     })
     .await
 }
@@ -511,7 +521,7 @@ async fn scores_vtk(State(state): State<ApiState>, Path(name): Path<String>) -> 
     blocking(move || {
         let rec = record(&state.store, &name)?;
         let (values, _) = headline(&state.store, &name)?;
-        let component = from_record(&rec).map_err(ApiError::internal)?;
+        let component = rebuilt(&rec)?;
         // The semi-regular face order, which `face_patches` follows.
         let mesh = TriMesh { positions: component.rest.positions.clone(), faces: component.semireg.faces() };
         let per_face: Vec<f64> =
@@ -532,7 +542,7 @@ async fn scores_vtk(State(state): State<ApiState>, Path(name): Path<String>) -> 
 /// `GET /components/{c}/embedding`: the 2D shape PCA over every step of
 /// every run, computed now (not stored). Reads every step and fits a PCA,
 /// so blocking.
-async fn embedding(State(state): State<ApiState>, Path(name): Path<String>) -> ApiResult<Json<Value>> {
+async fn embedding(State(state): State<ApiState>, Path(name): Path<String>) -> ApiResult<Json<Embedding>> {
     blocking(move || {
         let store = &state.store;
         let rec = record(store, &name)?;
@@ -541,12 +551,10 @@ async fn embedding(State(state): State<ApiState>, Path(name): Path<String>) -> A
         let mut branches = Vec::new();
         for r in store.runs(&name)? {
             let steps = store.steps(&name, &r.name)?;
-            let Some((_, first)) = steps.first() else { continue };
-            let width = first.latents.len();
-            let e = emb.get_or_insert_with(|| Embeddings::new(patches, width / patches));
-            let latents = steps.iter().flat_map(|(_, s)| s.latents.iter().copied()).collect();
-            let ids = steps.iter().map(|(k, _)| *k as u32).collect();
-            e.push(RunEmbedding { name: r.name.clone(), steps: ids, latents })
+            if steps.is_empty() {
+                continue;
+            }
+            crate::decisions::add_run(&mut emb, patches, &r.name, &steps)
                 .map_err(|e| ApiError::internal(format!("component {name:?}: {e}")))?;
             branches.push(r.branch);
         }
@@ -555,14 +563,14 @@ async fn embedding(State(state): State<ApiState>, Path(name): Path<String>) -> A
         };
         let pca =
             emb.shape_pca().map_err(|e| ApiError::not_yet(format!("no embedding yet for component {name:?}: {e}")))?;
-        let runs: Vec<Value> = emb
+        let runs = emb
             .runs()
             .iter()
-            .zip(&pca.points)
-            .zip(&branches)
-            .map(|((r, points), branch)| json!({ "run": r.name, "branch": branch, "steps": r.steps, "points": points }))
+            .zip(pca.points)
+            .zip(branches)
+            .map(|((r, points), branch)| RunPoints { run: r.name.clone(), branch, steps: r.steps.clone(), points })
             .collect();
-        Ok(Json(json!({ "component": name, "explained": pca.projection.explained_ratio(), "runs": runs })))
+        Ok(Json(Embedding { component: name, explained: pca.projection.explained_ratio(), runs }))
     })
     .await
 }

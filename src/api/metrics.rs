@@ -1,6 +1,7 @@
-//! What `/metrics` reports beyond plain counters: latency histograms and the
-//! depths of the queues between the daemon's stages, in the Prometheus text
-//! format.
+//! What `/metrics` reports: the daemon's [`Counters`], latency histograms
+//! and the depths of the queues between the daemon's stages, in the
+//! Prometheus text format. The daemon's stages update them; the API only
+//! reads them (so they live here, below the daemon that starts the API).
 //!
 //! Everything is atomics, so the pipeline's threads record without locks
 //! and the API reads without stopping them. A queue's depth is *sampled* by
@@ -10,6 +11,74 @@
 
 use std::fmt::Write;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, OnceLock};
+
+/// Counters of what the daemon did, read by `/metrics`.
+#[derive(Debug, Default)]
+pub struct Counters {
+    /// Timesteps stored.
+    pub ingested: AtomicU64,
+    /// Timesteps that failed (bad file, wrong connectivity, ...).
+    pub failed: AtomicU64,
+    /// Timesteps reported twice (not stored again).
+    pub duplicates: AtomicU64,
+    /// Runs completed.
+    pub runs_finished: AtomicU64,
+    /// Alerts raised.
+    pub alerts: AtomicU64,
+    /// Seconds from the pipeline taking a complete file from the watcher to
+    /// its latents being stored and flushed.
+    pub ingest_latency: Histogram,
+    /// Network time per timestep (its batch's encode time over its size).
+    pub encode_seconds: Histogram,
+    /// Seconds the analysis of a finished run took (branches, scores,
+    /// novelty).
+    pub analysis_seconds: Histogram,
+    /// Items waiting between the stages, as the stages last saw them.
+    pub queues: Arc<QueueDepths>,
+    /// The webhooks' delivery counters, once the daemon started them.
+    pub webhooks: OnceLock<WebhookSource>,
+    /// API connections open now.
+    pub api_connections: AtomicU64,
+    /// API connections refused with 503 because the cap was reached.
+    pub api_refused: AtomicU64,
+}
+
+/// What the webhooks have done so far, summed over all hooks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct WebhookStats {
+    /// Deliveries answered with a 2xx status.
+    pub delivered: u64,
+    /// Deliveries given up: a permanent refusal, or every attempt failed.
+    pub failed: u64,
+    /// Attempts after a failed one (a delivery that succeeds on its third
+    /// attempt counts 2).
+    pub retried: u64,
+    /// Alerts dropped from a full queue.
+    pub dropped: u64,
+    /// Deliveries still queued or in flight when the notifier's stop
+    /// deadline passed.
+    pub abandoned: u64,
+    /// Deliveries queued or in flight now (a gauge).
+    pub pending: u64,
+}
+
+/// Reads the webhooks' counters now (the notifier's, which sits above
+/// this module: it hands in a reader rather than its type).
+pub struct WebhookSource(pub Box<dyn Fn() -> WebhookStats + Send + Sync>);
+
+impl std::fmt::Debug for WebhookSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_tuple("WebhookSource").field(&(self.0)()).finish()
+    }
+}
+
+impl Counters {
+    /// The webhooks' counters now (zero before the daemon started them).
+    pub fn webhook_stats(&self) -> WebhookStats {
+        self.webhooks.get().map(|w| (w.0)()).unwrap_or_default()
+    }
+}
 
 /// Upper bounds (seconds) of the latency buckets: 1 ms to 10 s, roughly
 /// 1-2-5 per decade, so both a 3 ms encode and a 600 ms debounce wait land

@@ -1,0 +1,281 @@
+//! The daemon's decisions about a component when one of its runs finishes,
+//! as pure functions over the store's records:
+//!
+//! - [`finished_in_order`]: the runs an analysis takes, in the order they
+//!   finished (a run the solver ended with an error takes no part);
+//! - [`add_run`]: a run's stored steps into the embeddings the analysis reads;
+//! - [`judge`]: whether the run falls in no branch of the runs that finished
+//!   before it: an [`Alert`];
+//! - [`analyse`]: the component's branches and per-patch scores over every
+//!   finished run: an [`AnalysisRecord`];
+//! - [`judged`]: how many finished runs have had their own update, so a
+//!   restart after a kill redoes the rest.
+//!
+//! No store handle, no clock, no files: the service
+//! ([`crate::daemon::service::update`]) loads the records, calls these in
+//! that order and stores what they return.
+
+use crate::analysis::{
+    find_branches, novelty, patch_scores, AnalysisError, BranchOptions, Embeddings, RunEmbedding, ScoreOptions,
+};
+use crate::config;
+use crate::store::{Alert, AnalysisRecord, BranchesRecord, RunRecord, ScoresRecord, StepRecord};
+
+/// Patches named in an alert (those where the run differs most).
+const ALERT_PATCHES: usize = 5;
+
+/// The runs an analysis takes: finished and not failed, in the order they
+/// finished (so "the runs before this one" is a prefix; runs finished
+/// together, or before the order was kept, by name).
+pub fn finished_in_order(runs: Vec<RunRecord>) -> Vec<RunRecord> {
+    let mut done: Vec<RunRecord> = runs.into_iter().filter(RunRecord::analysable).collect();
+    done.sort_by_key(|r| (r.finished_seq.unwrap_or(0), r.name.clone()));
+    done
+}
+
+/// Whether this many finished runs are enough for an analysis
+/// (`analysis.min_runs`, and never fewer than two).
+pub fn enough_runs(finished: usize, cfg: &config::Analysis) -> bool {
+    finished >= cfg.min_runs.max(2)
+}
+
+/// Adds a run's stored steps (ascending) to `emb`, made on the first run
+/// with steps (`patches` patches, the latent width from the steps). A run
+/// without steps is left out: it never enters an analysis.
+pub fn add_run(
+    emb: &mut Option<Embeddings>,
+    patches: usize,
+    name: &str,
+    steps: &[(u64, StepRecord)],
+) -> Result<(), AnalysisError> {
+    let Some((_, first)) = steps.first() else { return Ok(()) };
+    let width = first.latents.len();
+    let e = emb.get_or_insert_with(|| Embeddings::new(patches, width / patches.max(1)));
+    let latents = steps.iter().flat_map(|(_, s)| s.latents.iter().copied()).collect();
+    let ids = steps.iter().map(|(k, _)| *k as u32).collect();
+    e.push(RunEmbedding { name: name.to_string(), steps: ids, latents })
+}
+
+fn branch_options(cfg: &config::Analysis) -> BranchOptions {
+    BranchOptions { window: cfg.window, min_separation: cfg.min_separation, ..BranchOptions::default() }
+}
+
+/// Whether `run` of `component` opens a new branch. `emb` holds the
+/// analysable runs in finishing order ([`finished_in_order`]); the run is
+/// judged against those that finished before it (two runs of a new branch
+/// finishing together must not hide each other), once at least
+/// `min_runs` (and three) runs including it are there. The alert names the
+/// patches that differ most with their centroids (`centroids`, one per
+/// patch), is stamped `now` and has id 0 (the store assigns one).
+pub fn judge(
+    component: &str,
+    run: &str,
+    emb: &Embeddings,
+    centroids: &[[f64; 3]],
+    cfg: &config::Analysis,
+    now: u64,
+) -> Result<Option<Alert>, AnalysisError> {
+    let Some(i) = emb.runs().iter().position(|r| r.name == run) else { return Ok(None) };
+    let earlier = emb.subset(&(0..=i).collect::<Vec<_>>());
+    if earlier.runs().len() < cfg.min_runs.max(3) {
+        return Ok(None);
+    }
+    let Some(n) = novelty(&earlier, i, cfg.alert_distance, ALERT_PATCHES, &branch_options(cfg))? else {
+        return Ok(None);
+    };
+    let steps = &emb.runs()[i].steps;
+    let patches: Vec<(usize, [f64; 3], f64)> = n.patches.iter().map(|&(p, d)| (p, centroids[p], d)).collect();
+    let message = format!(
+        "run {run} of {component} falls in no existing branch: {:.1} branch radii from the nearest, departing from step {}; most different patches {}",
+        n.distance,
+        steps[n.window[0]],
+        patches.iter().map(|(p, _, _)| p.to_string()).collect::<Vec<_>>().join(", ")
+    );
+    Ok(Some(Alert {
+        id: 0,
+        time: now,
+        component: component.to_string(),
+        run: run.to_string(),
+        window: [steps[n.window[0]] as u64, steps[n.window[1]] as u64],
+        distance: n.distance,
+        patches,
+        message,
+    }))
+}
+
+/// The component's analysis after `latest_run` finished: the branches of
+/// every run in `emb` and, with two branches or more, their per-patch
+/// scores (none where the scores cannot be computed: too few steps).
+pub fn analyse(latest_run: &str, emb: &Embeddings, cfg: &config::Analysis) -> Result<AnalysisRecord, AnalysisError> {
+    let branches = find_branches(emb, &branch_options(cfg))?;
+    let scores = if branches.count >= 2 {
+        patch_scores(emb, &branches.labels, &ScoreOptions { window: cfg.window, ..ScoreOptions::default() }).ok()
+    } else {
+        None
+    };
+    Ok(AnalysisRecord {
+        runs: emb.runs().iter().map(|r| r.name.clone()).collect(),
+        latest_run: Some(latest_run.to_string()),
+        branches: BranchesRecord::from(&branches),
+        headline: scores.as_ref().map(|s| s.headline()),
+        scores: scores.as_ref().map(ScoresRecord::from),
+    })
+}
+
+/// How many of the finished runs `done` (in finishing order) have had
+/// their own update, given the component's stored analysis: those up to
+/// the run the analysis followed (updates run in finishing order). Being
+/// covered by an analysis is not enough: when the service lags behind the
+/// pipeline, the analysis after one run already covers the runs finished
+/// after it, whose own judgement (and alert) is still to come. For a record
+/// written before `latest_run` was kept, the leading runs it covers.
+pub fn judged(done: &[RunRecord], analysis: Option<&AnalysisRecord>) -> usize {
+    let Some(a) = analysis else { return 0 };
+    match &a.latest_run {
+        Some(latest) => done.iter().position(|r| &r.name == latest).map_or(0, |i| i + 1),
+        None => done.iter().take_while(|r| a.runs.contains(&r.name)).count(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn cfg() -> config::Analysis {
+        config::Analysis { window: 0.25, min_runs: 4, min_separation: 6.0, alert_distance: 3.0 }
+    }
+
+    /// Runs of 8 steps, 3 patches of 2 latents, in two tight branches: the
+    /// runs named `a…` end with patch 0 at +10, those named `b…` at -10;
+    /// a run named `odd…` is in branch `a` but moves patch 2 away by 3
+    /// from step 5 on (about 50 times the noise).
+    fn campaign(names: &[&str]) -> Embeddings {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let mut e = Embeddings::new(3, 2);
+        for name in names {
+            let mut latents = Vec::new();
+            for s in 0..8 {
+                for p in 0..3 {
+                    for _ in 0..2 {
+                        let late = s as f32 / 7.0;
+                        let branch = match (p, name.starts_with('b')) {
+                            (0, false) => 10.0 * late,
+                            (0, true) => -10.0 * late,
+                            _ => 0.0,
+                        };
+                        let kick = if name.starts_with("odd") && p == 2 && s >= 5 { 3.0 } else { 0.0 };
+                        latents.push(branch + kick + rng.random_range(-0.05..0.05));
+                    }
+                }
+            }
+            e.push(RunEmbedding { name: name.to_string(), steps: (0..8).map(|s| 10 * s).collect(), latents }).unwrap();
+        }
+        e
+    }
+
+    const CENTROIDS: [[f64; 3]; 3] = [[0.0; 3], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]];
+
+    fn run(name: &str, finished_seq: Option<u64>, failed: bool) -> RunRecord {
+        RunRecord {
+            finished: finished_seq.is_some(),
+            finished_seq,
+            failed: failed.then(|| "error termination".to_string()),
+            ..RunRecord::new(name)
+        }
+    }
+
+    #[test]
+    fn runs_are_taken_in_finishing_order_without_failed_or_running_ones() {
+        let runs = vec![run("r1", Some(9), false), run("r2", None, false), run("r3", Some(4), false), run("r4", Some(5), true)];
+        let names: Vec<String> = finished_in_order(runs).into_iter().map(|r| r.name).collect();
+        assert_eq!(names, ["r3", "r1"]);
+        assert!(!enough_runs(1, &cfg()) && !enough_runs(3, &cfg()) && enough_runs(4, &cfg()));
+        assert!(!enough_runs(1, &config::Analysis { min_runs: 0, ..cfg() }));
+    }
+
+    #[test]
+    fn steps_become_a_run_embedding_and_empty_runs_stay_out() {
+        let step = |v: f32| StepRecord {
+            latents: vec![v; 6],
+            size: 0,
+            mtime_ns: 0,
+            source: "s".into(),
+            time: None,
+            deleted_area: None,
+        };
+        let mut emb = None;
+        add_run(&mut emb, 3, "empty", &[]).unwrap();
+        assert!(emb.is_none());
+        add_run(&mut emb, 3, "r", &[(2, step(1.0)), (7, step(2.0))]).unwrap();
+        let e = emb.unwrap();
+        assert_eq!((e.patches(), e.latent(), e.runs().len()), (3, 2, 1));
+        assert_eq!(e.runs()[0].steps, [2, 7]);
+        assert_eq!(e.shape(0, 1), [2.0; 6]);
+    }
+
+    #[test]
+    fn a_far_run_after_two_tight_branches_raises_an_alert() {
+        let e = campaign(&["a0", "b0", "a1", "b1", "a2", "b2", "odd"]);
+        let alert = judge("rail", "odd", &e, &CENTROIDS, &cfg(), 1234).unwrap().expect("a new branch");
+        assert_eq!((alert.id, alert.time, alert.component.as_str(), alert.run.as_str()), (0, 1234, "rail", "odd"));
+        // Away from step index 5 (step number 50) to the last, 70.
+        assert_eq!(alert.window, [50, 70]);
+        assert!(alert.distance > 10.0, "{alert:?}");
+        assert_eq!(alert.patches[0].0, 2);
+        assert_eq!(alert.patches[0].1, CENTROIDS[2]);
+        assert!(alert.message.starts_with("run odd of rail falls in no existing branch: "), "{}", alert.message);
+        assert!(alert.message.contains("departing from step 50; most different patches 2,"), "{}", alert.message);
+    }
+
+    #[test]
+    fn a_run_inside_a_branch_raises_none() {
+        let e = campaign(&["a0", "b0", "a1", "b1", "a2", "b2", "a3"]);
+        assert_eq!(judge("rail", "a3", &e, &CENTROIDS, &cfg(), 0).unwrap(), None);
+        // Nor does a run judged before enough runs finished, nor one that
+        // is not in the embeddings.
+        let e = campaign(&["a0", "b0", "odd"]);
+        assert_eq!(judge("rail", "odd", &e, &CENTROIDS, &cfg(), 0).unwrap(), None);
+        assert_eq!(judge("rail", "gone", &e, &CENTROIDS, &cfg(), 0).unwrap(), None);
+    }
+
+    #[test]
+    fn a_run_is_judged_against_the_runs_before_it_only() {
+        // The odd run finished third: three runs up to it are fewer than
+        // `min_runs`, whatever finished later (the same run finishing last
+        // raises an alert, above).
+        let e = campaign(&["a0", "b0", "odd", "a1", "b1", "a2", "b2"]);
+        assert_eq!(judge("rail", "odd", &e, &CENTROIDS, &cfg(), 0).unwrap(), None);
+    }
+
+    #[test]
+    fn the_analysis_finds_both_branches_and_scores_their_patches() {
+        let e = campaign(&["a0", "b0", "a1", "b1", "a2", "b2"]);
+        let a = analyse("b2", &e, &cfg()).unwrap();
+        assert_eq!(a.runs, ["a0", "b0", "a1", "b1", "a2", "b2"]);
+        assert_eq!(a.latest_run.as_deref(), Some("b2"));
+        assert_eq!(a.branches.count, 2);
+        assert_eq!(a.branches.labels, [0, 1, 0, 1, 0, 1]);
+        let headline = a.headline.expect("scores with two branches");
+        assert_eq!(headline.len(), 3);
+        // Patch 0 tells the branches apart, the others do not.
+        assert!(headline[0] > 0.9 && headline[1] <= 0.5 + 1e-9, "{headline:?}");
+        let one = analyse("a2", &campaign(&["a0", "a1", "a2"]), &cfg()).unwrap();
+        assert_eq!((one.branches.count, one.scores, one.headline), (1, None, None));
+    }
+
+    #[test]
+    fn judged_runs_are_those_up_to_the_latest_analysed() {
+        let done: Vec<RunRecord> = (0..4).map(|i| run(&format!("r{i}"), Some(i), false)).collect();
+        let mut a = analyse("a2", &campaign(&["a0", "a1", "a2"]), &cfg()).unwrap();
+        assert_eq!(judged(&done, None), 0);
+        a.latest_run = Some("r1".into());
+        assert_eq!(judged(&done, Some(&a)), 2);
+        a.latest_run = Some("elsewhere".into());
+        assert_eq!(judged(&done, Some(&a)), 0);
+        // Before `latest_run` was kept: the leading runs it covers.
+        a.latest_run = None;
+        a.runs = vec!["r0".into(), "r1".into(), "r3".into()];
+        assert_eq!(judged(&done, Some(&a)), 2);
+    }
+}
