@@ -44,19 +44,19 @@
 //! or it was never reported as ingested, and the next start finds it again
 //! (the watcher skips steps the store already holds, so none is doubled).
 
-use crate::api::metrics::QueueDepths;
 use super::watch::{StepEvent, WatchEvent};
-use crate::component::Component;
-use crate::mesh::{io, TriMesh};
-use crate::model::codec::MeshCodec;
+use crate::api::metrics::QueueDepths;
+use crate::component::{Component, ComponentError};
+use crate::mesh::io::{self, IoError};
+use crate::mesh::TriMesh;
+use crate::model::codec::{CodecError, MeshCodec};
 use crate::model::train::load_model;
-use crate::semireg::{RemeshOptions, TransferMap};
-use crate::semireg::{variant, Fingerprint};
-use crate::source::d3plot::FamilyRun;
-use crate::source::model_files::{self, ModelSplit};
+use crate::semireg::{variant, Fingerprint, VariantError};
+use crate::semireg::{RemeshOptions, TransferError, TransferMap};
+use crate::source::d3plot::{FamilyError, FamilyRun};
+use crate::source::model_files::{self, ModelFileError, ModelSplit};
 use crate::source::parts::PartSelection;
-use crate::store::VariantRecord;
-use crate::store::{ComponentRecord, RunRecord, StepRecord, Store};
+use crate::store::{ComponentRecord, RecordError, RunRecord, StepRecord, Store, StoreError, VariantRecord};
 use crossbeam::channel::{bounded, Receiver, RecvTimeoutError, Sender};
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -195,6 +195,56 @@ pub enum PipelineError {
     },
 }
 
+/// Why one timestep (or the component or variant it needs) could not be
+/// ingested; its text is the [`Report::Failed`] error.
+#[derive(Debug, thiserror::Error)]
+#[allow(missing_docs)] // variant fields are named in the messages
+pub enum StepError {
+    #[error(transparent)]
+    Mesh(#[from] IoError),
+    #[error(transparent)]
+    Family(#[from] FamilyError),
+    #[error(transparent)]
+    ModelFile(#[from] ModelFileError),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error(transparent)]
+    Record(#[from] RecordError),
+    #[error(transparent)]
+    Codec(#[from] CodecError),
+    #[error(transparent)]
+    Transfer(#[from] TransferError),
+    /// A parser panicked while holding a d3plot family.
+    #[error("the family reader was poisoned")]
+    Poisoned,
+    #[error("{}: {source}", dir.display())]
+    ReadDir { dir: PathBuf, source: std::io::Error },
+    #[error("{} has no component {component}", path.display())]
+    NoComponent { path: PathBuf, component: usize },
+    #[error("remeshing the reference: {0}")]
+    Remesh(ComponentError),
+    #[error("does not fit the component's reference mesh: {0}")]
+    Misfit(ComponentError),
+    #[error("vertex {0} has a non-finite coordinate")]
+    NonFinite(usize),
+    /// A run whose rest shape is too far from the template.
+    #[error("run {run} of component {component} is a new variant: {why}")]
+    NewVariant { run: String, component: String, why: String },
+    #[error("has other connectivity than the component's reference mesh and cannot be mapped onto its template: {0}")]
+    Unmappable(VariantError),
+    #[error("stored variant map {component}/{fingerprint} is damaged")]
+    DamagedVariant { component: String, fingerprint: String },
+    #[error("has other connectivity than the component's reference mesh, and its run's first step {} (the rest shape a variant is measured on) cannot be read: {source}", path.display())]
+    RestUnreadable { path: PathBuf, source: IoError },
+    /// Neither the reference's connectivity nor its own run's first step's.
+    #[error("does not fit the component's reference mesh ({got}; the reference has {reference}) nor its run's first step {} ({first}): a damaged file, not a variant", path.display())]
+    Damaged { got: String, reference: String, path: PathBuf, first: String },
+}
+
+fn poisoned<T>(_: T) -> StepError {
+    StepError::Poisoned
+}
+
 /// Where a parsed timestep came from, for what the encoder reads beside
 /// it: the reference a new component is remeshed from, the rest shape of
 /// a variant.
@@ -230,7 +280,7 @@ enum Job {
 
 enum Parsed {
     Mesh(StepEvent, TriMesh, Instant, Origin, StateFacts),
-    Failed(StepEvent, String),
+    Failed(StepEvent, StepError),
     Finished {
         run: String,
         expected: usize,
@@ -339,7 +389,7 @@ impl Pipeline {
                     let msg = match job {
                         Job::File(ev, t) => match io::read_mesh(&ev.path) {
                             Ok(mesh) => Parsed::Mesh(ev, mesh, t, Origin::File, StateFacts::default()),
-                            Err(e) => Parsed::Failed(ev, e.to_string()),
+                            Err(e) => Parsed::Failed(ev, e.into()),
                         },
                         Job::Model(ev, split, t) => {
                             if !model_steps(&ev, &split, t, &worker_store, &tx) {
@@ -350,8 +400,8 @@ impl Pipeline {
                         Job::State { ev, run, component, t } => {
                             let read = run
                                 .read()
-                                .map_err(|_| "the family reader was poisoned".to_string())
-                                .and_then(|r| r.read(ev.step as usize, component).map_err(|e| e.to_string()));
+                                .map_err(poisoned)
+                                .and_then(|r| Ok(r.read(ev.step as usize, component)?));
                             match read {
                                 Ok(state) => {
                                     let facts =
@@ -451,20 +501,20 @@ impl Dispatcher {
 
     /// The split of a whole-model run, made from its first state file (the
     /// lowest step number there now) the first time one of its files comes.
-    fn model_split(&mut self, s: &StepEvent) -> Result<Arc<ModelSplit>, String> {
+    fn model_split(&mut self, s: &StepEvent) -> Result<Arc<ModelSplit>, StepError> {
         let key = (s.root.clone(), s.run.clone());
         if let Some(split) = self.splits.get(&key) {
             return Ok(split.clone());
         }
         let dir = s.root.join(&s.run);
         let first = std::fs::read_dir(&dir)
-            .map_err(|e| format!("{}: {e}", dir.display()))?
+            .map_err(|source| StepError::ReadDir { dir: dir.clone(), source })?
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| p.is_file() && model_files::is_model_file(p) && !crate::source::files::is_temporary(p))
             .filter_map(|p| crate::source::files::step_number(&p).map(|n| (n, p)))
             .min()
             .map_or_else(|| s.path.clone(), |(_, p)| p);
-        let split = Arc::new(model_files::split(&first, &self.parts).map_err(|e| e.to_string())?);
+        let split = Arc::new(model_files::split(&first, &self.parts)?);
         for skipped in &split.components.skipped {
             let message = format!(
                 "part {} (ids {:?}) of run {} is not analysed: {}",
@@ -648,7 +698,7 @@ struct Parked {
 /// A component's remeshing, done on a thread of its own.
 struct Remeshed {
     name: String,
-    result: Result<(Component, PathBuf), String>,
+    result: Result<(Component, PathBuf), StepError>,
     started: Instant,
 }
 
@@ -798,15 +848,21 @@ impl<'a> Encoder<'a> {
         }
     }
 
-    fn fail(&mut self, ev: StepEvent, error: String) {
+    fn fail(&mut self, ev: StepEvent, error: impl ToString) {
         *self.done.entry(ev.run.clone()).or_default() += 1;
-        self.report(Report::Failed { path: ev.path, error });
+        self.report(Report::Failed { path: ev.path, error: error.to_string() });
     }
 
     /// Whether component `name` is ready: live, or loaded from the store
     /// now. Else a remeshing of it is started (or queued) from this step,
     /// and false: the caller parks the step.
-    fn prepare(&mut self, name: &str, mesh: &TriMesh, path: &std::path::Path, origin: &Origin) -> Result<bool, String> {
+    fn prepare(
+        &mut self,
+        name: &str,
+        mesh: &TriMesh,
+        path: &std::path::Path,
+        origin: &Origin,
+    ) -> Result<bool, StepError> {
         if self.live.contains_key(name) {
             return Ok(true);
         }
@@ -814,9 +870,9 @@ impl<'a> Encoder<'a> {
             return Ok(false);
         }
         let t = Instant::now();
-        match self.store.component(name).map_err(|e| e.to_string())? {
+        match self.store.component(name)? {
             Some(rec) => {
-                self.make_live(name, rec.to_component().map_err(|e| e.to_string())?, false, t)?;
+                self.make_live(name, rec.to_component()?, false, t)?;
                 Ok(true)
             }
             None => {
@@ -838,8 +894,7 @@ impl<'a> Encoder<'a> {
             let started = Instant::now();
             let spawned = std::thread::Builder::new().name(format!("cosma-remesh-{name}")).spawn(move || {
                 let result = reference(&mesh, &path, &origin).and_then(|(reference, reference_path)| {
-                    let (c, _) =
-                        Component::remesh(&reference, &opts).map_err(|e| format!("remeshing the reference: {e}"))?;
+                    let (c, _) = Component::remesh(&reference, &opts).map_err(StepError::Remesh)?;
                     Ok((c, reference_path))
                 });
                 let _ = tx.send(Remeshed { name, result, started });
@@ -862,10 +917,14 @@ impl<'a> Encoder<'a> {
         self.start_remeshing();
         let parked = self.parked.remove(&done.name).unwrap_or_default();
         self.parked_meshes -= parked.iter().filter(|p| p.mesh.is_some()).count();
-        let ready = done.result.and_then(|(c, reference_path)| {
-            self.store_component(&done.name, &c, &reference_path)?;
-            self.make_live(&done.name, c, true, done.started)
-        });
+        // Every parked step fails with the same message.
+        let ready = done
+            .result
+            .and_then(|(c, reference_path)| {
+                self.store_component(&done.name, &c, &reference_path)?;
+                self.make_live(&done.name, c, true, done.started)
+            })
+            .map_err(|e| e.to_string());
         for p in parked {
             match &ready {
                 Err(e) => self.fail(p.ev, e.clone()),
@@ -874,15 +933,14 @@ impl<'a> Encoder<'a> {
                         (Some(mesh), _) => Ok(mesh),
                         (None, Origin::Family { run, component }) => run
                             .read()
-                            .map_err(|_| "the family reader was poisoned".to_string())
-                            .and_then(|r| r.read(p.ev.step as usize, *component).map_err(|e| e.to_string()))
-                            .map(|s| s.mesh),
-                        (None, Origin::File) => io::read_mesh(&p.ev.path).map_err(|e| e.to_string()),
+                            .map_err(poisoned)
+                            .and_then(|r| Ok(r.read(p.ev.step as usize, *component)?.mesh)),
+                        (None, Origin::File) => io::read_mesh(&p.ev.path).map_err(StepError::from),
                         (None, Origin::Model { split, component }) => {
-                            model_files::read_state(&p.ev.path, split).map_err(|e| e.to_string()).and_then(|mut s| {
-                                (*component < s.len())
-                                    .then(|| s.swap_remove(*component).mesh)
-                                    .ok_or_else(|| format!("{} has no component {component}", p.ev.path.display()))
+                            model_files::read_state(&p.ev.path, split).map_err(StepError::from).and_then(|mut s| {
+                                (*component < s.len()).then(|| s.swap_remove(*component).mesh).ok_or_else(|| {
+                                    StepError::NoComponent { path: p.ev.path.clone(), component: *component }
+                                })
                             })
                         }
                     };
@@ -896,8 +954,8 @@ impl<'a> Encoder<'a> {
     }
 
     /// Makes a component live: its codec built, reported ready.
-    fn make_live(&mut self, name: &str, component: Component, remeshed: bool, t: Instant) -> Result<(), String> {
-        let codec = MeshCodec::new(self.model, &component.semireg).map_err(|e| e.to_string())?;
+    fn make_live(&mut self, name: &str, component: Component, remeshed: bool, t: Instant) -> Result<(), StepError> {
+        let codec = MeshCodec::new(self.model, &component.semireg)?;
         let patches = codec.num_patches();
         let fingerprint =
             component.map.as_ref().map_or_else(|| Fingerprint::of(&component.rest), TransferMap::input_fingerprint);
@@ -913,7 +971,7 @@ impl<'a> Encoder<'a> {
     }
 
     /// Stores a component remeshed now, flushed before any of its steps.
-    fn store_component(&self, name: &str, c: &Component, reference_path: &std::path::Path) -> Result<(), String> {
+    fn store_component(&self, name: &str, c: &Component, reference_path: &std::path::Path) -> Result<(), StepError> {
         let level = self.model.config().level;
         let rec = ComponentRecord {
             name: name.to_string(),
@@ -927,8 +985,8 @@ impl<'a> Encoder<'a> {
             frame: c.frame,
             created: crate::store::now_secs(),
         };
-        self.store.put_component(&rec).map_err(|e| e.to_string())?;
-        self.store.flush().map_err(|e| e.to_string())
+        self.store.put_component(&rec)?;
+        Ok(self.store.flush()?)
     }
 
     fn accept(&mut self, ev: StepEvent, mesh: TriMesh, t: Instant, origin: Origin, facts: StateFacts) {
@@ -950,12 +1008,12 @@ impl<'a> Encoder<'a> {
             None => live
                 .component
                 .network_positions(&mesh, &mut self.scratch, &mut positions)
-                .map_err(|e| format!("does not fit the component's reference mesh: {e}")),
+                .map_err(StepError::Misfit),
             Some(VariantMap::Mapped(map)) => {
                 variant_positions(&live.component, map, &mesh, &mut self.scratch, &mut positions)
             }
             Some(VariantMap::Refused(why)) => {
-                Err(format!("run {} of component {} is a new variant: {why}", ev.run, ev.component))
+                Err(StepError::NewVariant { run: ev.run.clone(), component: ev.component.clone(), why: why.clone() })
             }
         };
         match mapped {
@@ -1118,14 +1176,14 @@ impl Encoder<'_> {
         mesh: &TriMesh,
         fingerprint: Fingerprint,
         origin: &Origin,
-    ) -> Result<(), String> {
+    ) -> Result<(), StepError> {
         let live = &self.live[&ev.component];
         if live.variants.contains_key(&fingerprint) {
             return Ok(());
         }
         let t = Instant::now();
         let key = fingerprint.to_string();
-        let stored = self.store.variant(&ev.component, &key).map_err(|e| e.to_string())?;
+        let stored = self.store.variant(&ev.component, &key)?;
         let (rec, built) = match stored {
             Some(rec) => (rec, false),
             None => {
@@ -1133,9 +1191,7 @@ impl Encoder<'_> {
                     Some(rest) => rest,
                     None => self.rest_shape(ev, mesh, fingerprint, live)?,
                 };
-                let v = variant::project(&live.component.rest, &rest).map_err(|e| {
-                    format!("has other connectivity than the component's reference mesh and cannot be mapped onto its template: {e}")
-                })?;
+                let v = variant::project(&live.component.rest, &rest).map_err(StepError::Unmappable)?;
                 let rec = VariantRecord {
                     component: ev.component.clone(),
                     fingerprint: key.clone(),
@@ -1145,8 +1201,8 @@ impl Encoder<'_> {
                     agreement: v.agreement,
                     created: crate::store::now_secs(),
                 };
-                self.store.put_variant(&rec).map_err(|e| e.to_string())?;
-                self.store.flush().map_err(|e| e.to_string())?;
+                self.store.put_variant(&rec)?;
+                self.store.flush()?;
                 (rec, true)
             }
         };
@@ -1156,7 +1212,7 @@ impl Encoder<'_> {
                 let map = TransferMap::from_bytes(&rec.map)
                     .ok()
                     .filter(|m| m.input_fingerprint() == fingerprint && m.len() == live.component.num_vertices())
-                    .ok_or_else(|| format!("stored variant map {}/{key} is damaged", ev.component))?;
+                    .ok_or_else(|| StepError::DamagedVariant { component: ev.component.clone(), fingerprint: key.clone() })?;
                 VariantMap::Mapped(map)
             }
             Err(why) => VariantMap::Refused(why.to_string()),
@@ -1187,26 +1243,23 @@ impl Encoder<'_> {
         mesh: &TriMesh,
         fingerprint: Fingerprint,
         live: &Live<'_>,
-    ) -> Result<(TriMesh, PathBuf), String> {
+    ) -> Result<(TriMesh, PathBuf), StepError> {
         let counts = |f: Fingerprint| format!("{} vertices, {} faces", f.vertices, f.faces);
         let Some((path, _)) = ev.path.parent().and_then(earliest_step).filter(|&(_, step)| step < ev.step) else {
             return Ok((mesh.clone(), ev.path.clone()));
         };
-        let rest = io::read_mesh(&path).map_err(|e| {
-            format!(
-                "has other connectivity than the component's reference mesh, and its run's first step {} (the rest shape a variant is measured on) cannot be read: {e}",
-                path.display()
-            )
-        })?;
+        let rest = match io::read_mesh(&path) {
+            Ok(rest) => rest,
+            Err(source) => return Err(StepError::RestUnreadable { path, source }),
+        };
         let first = Fingerprint::of(&rest);
         if first != fingerprint {
-            return Err(format!(
-                "does not fit the component's reference mesh ({}; the reference has {}) nor its run's first step {} ({}): a damaged file, not a variant",
-                counts(fingerprint),
-                counts(live.fingerprint),
-                path.display(),
-                counts(first)
-            ));
+            return Err(StepError::Damaged {
+                got: counts(fingerprint),
+                reference: counts(live.fingerprint),
+                path,
+                first: counts(first),
+            });
         }
         Ok((rest, path))
     }
@@ -1218,7 +1271,7 @@ impl Encoder<'_> {
 fn model_steps(ev: &StepEvent, split: &Arc<ModelSplit>, t: Instant, store: &Store, tx: &Sender<Parsed>) -> bool {
     let states = match model_files::read_state(&ev.path, split) {
         Ok(states) => states,
-        Err(e) => return tx.send(Parsed::Failed(ev.clone(), e.to_string())).is_ok(),
+        Err(e) => return tx.send(Parsed::Failed(ev.clone(), e.into())).is_ok(),
     };
     let todo: Vec<(usize, crate::source::ComponentState)> = states
         .into_iter()
@@ -1249,7 +1302,7 @@ fn model_steps(ev: &StepEvent, split: &Arc<ModelSplit>, t: Instant, store: &Stor
 /// files, and after a restart the first file through can be a deformed
 /// step: a template of a crushed rail measures every run against the wrong
 /// shape).
-fn reference(mesh: &TriMesh, path: &std::path::Path, origin: &Origin) -> Result<(TriMesh, PathBuf), String> {
+fn reference(mesh: &TriMesh, path: &std::path::Path, origin: &Origin) -> Result<(TriMesh, PathBuf), StepError> {
     if !matches!(origin, Origin::File) {
         return Ok(origin_rest(origin)?.unwrap_or_else(|| (mesh.clone(), path.to_path_buf())));
     }
@@ -1265,19 +1318,19 @@ fn reference(mesh: &TriMesh, path: &std::path::Path, origin: &Origin) -> Result<
 /// The rest shape of a d3plot component and the state it is taken from
 /// (see [`crate::source::d3plot`]); None for mesh files, or before a state
 /// without deleted shells is complete.
-fn origin_rest(origin: &Origin) -> Result<Option<(TriMesh, PathBuf)>, String> {
+fn origin_rest(origin: &Origin) -> Result<Option<(TriMesh, PathBuf)>, StepError> {
     match origin {
         Origin::File => Ok(None),
         Origin::Family { run, component } => {
-            let f = run.read().map_err(|_| "the family reader was poisoned".to_string())?;
-            let Some(state) = f.rest_state(*component).map_err(|e| e.to_string())? else { return Ok(None) };
-            let rest = f.read(state, *component).map_err(|e| e.to_string())?;
+            let f = run.read().map_err(poisoned)?;
+            let Some(state) = f.rest_state(*component)? else { return Ok(None) };
+            let rest = f.read(state, *component)?;
             let source = f.path().with_file_name(format!("{}#state-{state}", crate::source::FAMILY_BASE));
             Ok(Some((rest.mesh, source)))
         }
         // A whole-model run's rest is its first state file.
         Origin::Model { split, component } => {
-            let mut states = model_files::read_state(&split.first, split).map_err(|e| e.to_string())?;
+            let mut states = model_files::read_state(&split.first, split)?;
             if *component >= states.len() {
                 return Ok(None);
             }
@@ -1308,11 +1361,11 @@ fn variant_positions(
     mesh: &TriMesh,
     scratch: &mut Vec<[f64; 3]>,
     out: &mut Vec<f32>,
-) -> Result<(), String> {
+) -> Result<(), StepError> {
     if let Some(v) = mesh.positions.iter().position(|p| p.iter().any(|x| !x.is_finite())) {
-        return Err(format!("vertex {v} has a non-finite coordinate"));
+        return Err(StepError::NonFinite(v));
     }
-    map.apply_positions(&mesh.positions, scratch).map_err(|e| e.to_string())?;
+    map.apply_positions(&mesh.positions, scratch)?;
     out.clear();
     out.extend(scratch.iter().flat_map(|&p| c.frame.apply(p)).map(|v| v as f32));
     Ok(())
