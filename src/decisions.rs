@@ -16,7 +16,8 @@
 //! that order and stores what they return.
 
 use crate::analysis::{
-    find_branches, novelty, patch_scores, AnalysisError, BranchOptions, Embeddings, RunEmbedding, ScoreOptions,
+    find_branches, novelty, patch_scores, AnalysisError, BranchOptions, Branches, Embeddings, PatchScores,
+    RunEmbedding, ScoreOptions,
 };
 use crate::config;
 use crate::store::{Alert, AnalysisRecord, BranchesRecord, RunRecord, ScoresRecord, StepRecord};
@@ -58,6 +59,22 @@ pub fn add_run(
 
 fn branch_options(cfg: &config::Analysis) -> BranchOptions {
     BranchOptions { window: cfg.window, min_separation: cfg.min_separation, ..BranchOptions::default() }
+}
+
+/// The branches of every run in `emb` (late window `window`, splits at
+/// least `min_separation` apart) and, with two branches or more, their
+/// per-patch scores, or why those could not be computed (too few steps).
+/// What [`analyse`] and `cosma analyze` both compute.
+#[allow(clippy::type_complexity)]
+pub fn branches_and_scores(
+    emb: &Embeddings,
+    window: f64,
+    min_separation: f64,
+) -> Result<(Branches, Option<Result<PatchScores, AnalysisError>>), AnalysisError> {
+    let branches = find_branches(emb, &BranchOptions { window, min_separation, ..BranchOptions::default() })?;
+    let scores = (branches.count >= 2)
+        .then(|| patch_scores(emb, &branches.labels, &ScoreOptions { window, ..ScoreOptions::default() }));
+    Ok((branches, scores))
 }
 
 /// Whether `run` of `component` opens a new branch. `emb` holds the
@@ -107,12 +124,8 @@ pub fn judge(
 /// every run in `emb` and, with two branches or more, their per-patch
 /// scores (none where the scores cannot be computed: too few steps).
 pub fn analyse(latest_run: &str, emb: &Embeddings, cfg: &config::Analysis) -> Result<AnalysisRecord, AnalysisError> {
-    let branches = find_branches(emb, &branch_options(cfg))?;
-    let scores = if branches.count >= 2 {
-        patch_scores(emb, &branches.labels, &ScoreOptions { window: cfg.window, ..ScoreOptions::default() }).ok()
-    } else {
-        None
-    };
+    let (branches, scores) = branches_and_scores(emb, cfg.window, cfg.min_separation)?;
+    let scores = scores.and_then(Result::ok);
     Ok(AnalysisRecord {
         runs: emb.runs().iter().map(|r| r.name.clone()).collect(),
         latest_run: Some(latest_run.to_string()),

@@ -5,8 +5,8 @@
 use crate::analysis::plot::{write_embedding, EmbeddingPlot, Trajectory};
 use crate::analysis::render::{write_mesh_picture, MeshPicture, View};
 use crate::analysis::{
-    adjusted_rand_index, find_branches, patch_scores, patch_vs_shape, BranchOptions, Branches, Embeddings, PatchScores,
-    RunEmbedding, ScoreOptions, TrajectoryOptions,
+    adjusted_rand_index, patch_vs_shape, BranchOptions, Branches, Embeddings, PatchScores, RunEmbedding,
+    TrajectoryOptions,
 };
 use crate::component::{Component, Frame};
 use crate::example::crash::{Truth, TRUTH_FILE};
@@ -431,18 +431,17 @@ fn analyze_component(
 
     let t = Instant::now();
     let shape = emb.shape_pca()?;
-    let bopts = BranchOptions { window: args.window, ..BranchOptions::default() };
-    let branches = find_branches(&emb, &bopts)?;
-    let scores = if branches.count >= 2 {
-        match patch_scores(&emb, &branches.labels, &ScoreOptions { window: args.window, ..ScoreOptions::default() }) {
-            Ok(s) => Some(s),
-            Err(e) => {
-                skipped.push(format!("patch scores not computed: {e}"));
-                None
-            }
+    // The daemon's analysis (crate::decisions::analyse), at the default
+    // branch separation.
+    let (branches, scores) =
+        crate::decisions::branches_and_scores(&emb, args.window, BranchOptions::default().min_separation)?;
+    let scores = match scores {
+        Some(Ok(s)) => Some(s),
+        Some(Err(e)) => {
+            skipped.push(format!("patch scores not computed: {e}"));
+            None
         }
-    } else {
-        None
+        None => None,
     };
     let pvs = if emb.num_samples() >= 3 && (args.periodic || emb.runs().len() == 1) {
         Some(patch_vs_shape(&emb, &TrajectoryOptions { closed: args.periodic, ..TrajectoryOptions::default() })?)

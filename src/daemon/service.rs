@@ -9,14 +9,14 @@
 //! - the watcher ([`super::watch`]) reports every complete timestep once;
 //! - the pipeline ([`super::pipeline`]) parses, remeshes once per
 //!   component, encodes and stores, and reports what it did;
-//! - the desk ([`desk`]) logs and counts every report, records failures,
+//! - the desk (`Desk`) logs and counts every report, records failures,
 //!   and hands finished runs to the analyst;
-//! - the analyst ([`analyst`]) updates a finished run's component
+//! - the analyst (`Analyst`) updates a finished run's component
 //!   ([`update`]: the decisions of [`crate::decisions`] on the stored
 //!   records) and raises its alert: logged, counted, broadcast to
 //!   `/alerts/stream` and sent to the webhooks ([`super::webhook`], threads
 //!   of their own);
-//! - the API ([`crate::api`]) on a one-worker tokio runtime ([`start_api`]).
+//! - the API ([`crate::api`]) on a one-worker tokio runtime (`start_api`).
 //!
 //! # Backpressure
 //!
@@ -34,7 +34,7 @@
 //! 2. the pipeline drains what is in flight, stores it and flushes;
 //! 3. the desk handles the last reports, and drops the analyst's sender;
 //! 4. the analyst works off its queue (a kill leaves the rest to
-//!    [`unanalysed`] at the next start);
+//!    `unanalysed` at the next start);
 //! 5. the webhooks get five seconds for the last alerts;
 //! 6. the API stops last, so queries work until the data is final;
 //! 7. the store closes when its last handle is dropped.
