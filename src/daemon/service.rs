@@ -132,7 +132,8 @@ fn tell(on_report: &Tell, r: &Report) {
 }
 
 /// A running daemon (see the module doc). Stop it with
-/// [`Daemon::shutdown`]; dropping it stops only the watcher.
+/// [`Daemon::shutdown`]: dropping it instead stops the watcher and lets the
+/// other threads wind down on their own, waited for by nobody.
 pub struct Daemon {
     address: SocketAddr,
     watcher: Watcher,
