@@ -35,17 +35,14 @@
 //! leading axes of that patch's latents, against a null in which every
 //! patch is an independent group. A dent that only some runs show moves a
 //! few patches of a hundred, and in the whole shape the scatter of the
-//! others drowns it (5.2σ on the demo campaign) where the dented patches
-//! alone split the runs at 11–23σ. Distances, radii and centres are always
-//! those of the whole shape.
+//! others drowns it where the dented patches alone split the runs clearly.
+//! Distances, radii and centres are always those of the whole shape.
+//! `examples/sweep-branches.sh` checks the whole procedure on generated
+//! campaigns against their truth.
 //!
-//! Measured with `examples/sweep-branches.sh` (seeds 30–35 × 12, 20 and 40
-//! runs of 20 steps): all 18 rails split into their two branches (ARI 1)
-//! and all 18 crossmembers, which never branch, stay one branch (best
-//! splits 3.2–5.7σ).
 //! The mean silhouette of the result is reported but not used to decide:
-//! it also counts the continuous run-to-run variation inside a branch (on
-//! a generated rail campaign, branches 11σ apart had a silhouette of 0.44).
+//! it also counts the continuous run-to-run variation inside a branch, so
+//! branches far apart can still score low.
 
 use super::{AnalysisError, Embeddings, Projection};
 use linfa::metrics::SilhouetteScore;
@@ -318,9 +315,9 @@ impl Split {
 /// Candidates are the k-means split (separation along the line through
 /// its centres) and every cut along each of the group's principal axes
 /// (separation along that axis). k-means alone follows the largest
-/// variance: on the demo campaign the run-to-run scatter (crush speed,
-/// folds) spread the runs wider along PC1 than the dent separated them
-/// along PC2, and it cut the scatter (5.0σ) and missed the gap. Along the
+/// variance: where the run-to-run scatter (crush speed, folds) spreads the
+/// runs wider along PC1 than the dent separates them along PC2, it cuts
+/// the scatter and misses the gap. Along the
 /// line through the centres of the right halves, the scatter's chance
 /// difference between them tilts the line and blurs the gap, hence the
 /// axis itself for axis cuts. The null ([`null_separation`])
@@ -480,9 +477,8 @@ fn patch_null(subs: &[(usize, Array2<f64>)], sims: usize, min_runs: usize, seed:
 /// (`patches`, axis cuts on its leading axes). A local instability that
 /// only one side of the runs shows (a dent against no dent) moves a few
 /// patches out of a hundred: in the whole shape the run-to-run scatter of
-/// the others drowned it (5.2σ on the demo campaign, 5 runs without and 4
-/// with the dent), while the dented patches alone split the runs at about
-/// 20σ, a dozen of them the same way.
+/// the others drowns it, while the dented patches alone split the runs
+/// clearly, a dozen of them the same way.
 fn best_split(x: ArrayView2<f64>, patches: &[Array2<f64>], members: &[usize], opts: &BranchOptions) -> Option<Split> {
     if members.len() < 2 * opts.min_runs.max(1) {
         return None;

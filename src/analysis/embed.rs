@@ -27,7 +27,8 @@ pub struct Embeddings {
 /// The 2D PCA of shape (or patch) embeddings, split back per run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Embedding2d {
-    /// The fitted projection.
+    /// The PCA fitted over all runs and timesteps; its explained variance
+    /// says how much of the spread the plane shows.
     pub projection: Projection,
     /// Per run, one point per timestep.
     pub points: Vec<Vec<[f64; 2]>>,

@@ -144,7 +144,7 @@ pub struct EmbeddingPlot<'a> {
     pub x_label: &'a str,
     /// Vertical axis label.
     pub y_label: &'a str,
-    /// The runs.
+    /// One trajectory per run, coloured by its branch.
     pub trajectories: &'a [Trajectory],
     /// A run drawn on top, thicker, e.g. an alert. A name matching no run is
     /// ignored.

@@ -263,9 +263,9 @@ pub struct MeshPicture<'a> {
     pub title: &'a str,
     /// What the values are (the colour bar's label).
     pub value_label: &'a str,
-    /// Vertex positions.
+    /// Vertex positions of the mesh drawn.
     pub positions: &'a [[f64; 3]],
-    /// Triangles.
+    /// Its triangles, as indices into `positions`.
     pub faces: &'a [[u32; 3]],
     /// One value per face; NaN (or infinite) = no value, drawn light grey.
     pub face_values: &'a [f64],

@@ -18,15 +18,14 @@
 //! run-to-run noise (fold amplitude, phase, crush speed, bend) differs
 //! between the branches by chance by more than one standard deviation in
 //! some combination, and every patch that feels that noise then "predicts"
-//! the branch in cross-validation (measured on generated 12-run rails:
-//! 30–45 % of the patches the instability never touches reached 0.7–0.9).
-//! So each accuracy above `test_above` is tested against permutations of
-//! the branch labels over runs (the whole procedure, folds included, is
-//! repeated), and the pattern score keeps the accuracy only where it is
-//! significant (p ≤ alpha, default 0.01 with 99 permutations: at 0.05,
-//! 3 of 18 generated campaigns still had more than 10 % of the untouched
-//! patches above 0.7, because patches feeling the same noise pass or fail
-//! together); elsewhere it is 0.5, chance. Both numbers are reported. With
+//! the branch in cross-validation, many of the patches the instability
+//! never touches well above chance. So each accuracy above `test_above` is
+//! tested against permutations of the branch labels over runs (the whole
+//! procedure, folds included, is repeated), and the pattern score keeps
+//! the accuracy only where it is significant (p ≤ alpha, default 0.01 with
+//! 99 permutations: at 0.05 too many untouched patches still pass, because
+//! patches feeling the same noise pass or fail together); elsewhere it is
+//! 0.5, chance. Both numbers are reported. With
 //! 3 + 3 runs only 10 distinct splits exist, so no patch can be
 //! significant; 6 + 6 runs have 462.
 
@@ -99,7 +98,8 @@ pub struct PatchScores {
     /// One comparison per branch against the rest (empty for two branches,
     /// where it equals the pair).
     pub one_vs_rest: Vec<Comparison>,
-    /// Folds used.
+    /// Cross-validation folds used: the asked number clamped to 2..=the
+    /// smallest branch's run count.
     pub folds: usize,
     /// Samples (timesteps) per patch that entered.
     pub samples: usize,

@@ -18,7 +18,8 @@ use serde::Serialize;
 pub struct TrajectoryOptions {
     /// Join the last point to the first (periodic motion such as a gallop).
     pub closed: bool,
-    /// Points after resampling.
+    /// Points each trajectory is resampled to, at equal arc length, before
+    /// the chamfer distance.
     pub samples: usize,
 }
 

@@ -159,7 +159,8 @@ pub struct RunInfo {
 /// The ground truth of a component, as written to `truth.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ComponentTruth {
-    /// Component name.
+    /// Component name (`rail`, `crossmember`): the folder of its meshes in
+    /// each run directory.
     pub name: String,
     /// Number of branches (1: none).
     pub branches: usize,
@@ -517,7 +518,7 @@ impl Tube {
 /// The seeded noise of one run.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct RunParams {
-    /// Rail branch.
+    /// The rail's branch in this run (index into its branch labels).
     branch: usize,
     fold_amplitude: f64,
     fold_phase: f64,
@@ -549,10 +550,8 @@ impl RunParams {
         let bend = [rng.random_range(-1.0..=1.0) * BEND_NOISE, rng.random_range(-1.0..=1.0) * BEND_NOISE];
         // The crossmember has no branch, so its scatter must have no gaps
         // either: it is Gaussian (cut at 2.5σ), on a stream of its own.
-        // Uniform draws of a dozen runs leave chance gaps: with seed 35 the
-        // 12 runs' waves fell 6 on each side of a gap of 45 % of the range,
-        // two groups 8.3σ apart in the parameter itself, which any honest
-        // clusterer splits.
+        // Uniform draws of a dozen runs leave chance gaps wide enough that
+        // any honest clusterer splits the runs in two.
         let mut cross = StdRng::seed_from_u64(derive_seed(seed, 4, run as u64));
         let mut gauss = |sd: f64| loop {
             let z: f64 = cross.sample(rand_distr::StandardNormal);

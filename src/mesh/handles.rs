@@ -6,8 +6,8 @@
 //! three, each within a hundredth of its height. A handle cannot be
 //! simplified away by collapses that keep the topology, so each one keeps
 //! a small torus of base vertices and faces (at least seven vertices) that
-//! the rest of the surface then lacks: the camel's base mesh spent 27 of its
-//! 46 vertices on its ears and mouth and left one vertex per foot.
+//! the rest of the surface then lacks: kept, the camel's handles draw most
+//! of its base vertices to the ears and mouth and leave one per foot.
 //!
 //! A handle is *small* when it lies inside a geodesic disc of radius
 //! `max_radius` (a fraction of the base edge length): such a region has

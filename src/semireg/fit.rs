@@ -70,16 +70,14 @@ pub(crate) struct FitWeights {
 }
 
 impl Default for FitWeights {
-    /// Measured on the GALLOP references (horse, camel, elephant at level
+    /// Chosen on the GALLOP references (horse, camel, elephant at level
     /// 4): an umbrella of 3 keeps the faces as even as the published
     /// templates' without lifting the mesh off the surface; three short
     /// steps per level do better than a converged fit, which in a narrow
     /// pocket (behind an elephant's ear) stretches a patch across the gap.
     /// The orientation term (weight 10, margin 0.1) acts only on the few
-    /// faces near a fold; with remesh's untangle passes, turning it off
-    /// measured 20 / 2 / 801 folds on horse / camel / elephant against
-    /// 3 / 3 / 647 with it, and reconstruction ratios 1.42 / 1.82 / 2.74
-    /// against 1.41 / 1.76 / 2.55.
+    /// faces near a fold; with remesh's untangle passes it leaves fewer
+    /// folds and a closer reconstruction than the fit without it.
     fn default() -> Self {
         Self {
             smooth: 3.0,
@@ -96,7 +94,7 @@ impl Default for FitWeights {
 
 /// The surface fitted to.
 pub(crate) struct FitTarget<'a> {
-    /// The input surface.
+    /// The whole input surface, for vertices whose patch has no region.
     pub surface: &'a Surface,
     /// The input mesh (for its faces and positions).
     pub mesh: &'a TriMesh,

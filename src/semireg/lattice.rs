@@ -132,7 +132,7 @@ impl PaddedLayout {
         Self { level, cells, unpadded, grid_of_slot, network }
     }
 
-    /// Refinement level.
+    /// Refinement level the layout is for (patch side `2^level`).
     pub fn level(&self) -> u32 {
         self.level
     }

@@ -115,7 +115,7 @@ impl SemiRegular {
         Self { level, num_vertices, num_base_vertices, base_faces, base_topology, grids }
     }
 
-    /// Refinement level.
+    /// Refinement level: each base face is split into `4^level` faces.
     pub fn level(&self) -> u32 {
         self.level
     }

@@ -48,7 +48,7 @@ impl Rotation {
         (r < 3).then_some(Rotation(r))
     }
 
-    /// 0, 1 or 2.
+    /// The rotation as 0, 1 or 2, for tables indexed by rotation.
     pub fn index(self) -> usize {
         self.0 as usize
     }

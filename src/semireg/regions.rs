@@ -4,9 +4,9 @@
 //!
 //! Closest-point projection onto the whole input cannot tell apart two
 //! sheets that lie closer together than a patch is wide. A patch meant for
-//! the outside of an elephant's ear landed on the head in the pocket behind
-//! the ear (it faces the same way and is nearer), and the ear's outside was
-//! left to the back of the patch on its inside, 0.003 away. The
+//! the outside of an elephant's ear lands on the head in the pocket behind
+//! the ear (it faces the same way and is nearer), and the ear's outside is
+//! left to the back of the patch on its inside, a sheet's thickness away. The
 //! simplification knows better: it carries every input face, collapse by
 //! collapse, to the base face that stands for it
 //! ([`Simplified::face_owner`](crate::mesh::simplify::Simplified::face_owner)).
@@ -59,9 +59,9 @@ impl Part {
 /// Face ids in answers (and given to `accept`) are the whole mesh's.
 #[derive(Clone, Copy)]
 pub(crate) enum View<'a> {
-    /// The whole surface.
+    /// The whole input surface (no regions, or a patch without one).
     All(&'a Surface),
-    /// One region.
+    /// The input faces one patch is fitted to: its own and its neighbours'.
     Part(&'a Part),
 }
 

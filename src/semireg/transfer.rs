@@ -70,9 +70,8 @@ pub struct TransferMap {
     faces: Vec<[u32; 3]>,
 }
 
-/// FNV-1a style hash over the face ids, one id per step (a byte per step
-/// took 1.1 ms on an 85k-face mesh, more than the transfer itself); any
-/// renumbering changes it.
+/// FNV-1a style hash over the face ids, one id per step (hashing byte by
+/// byte costs more than the transfer itself); any renumbering changes it.
 fn faces_hash(faces: &[[u32; 3]]) -> u64 {
     faces.iter().flatten().fold(0xcbf2_9ce4_8422_2325u64, |h, &v| (h ^ v as u64).wrapping_mul(0x0100_0000_01b3))
 }
@@ -83,11 +82,11 @@ fn faces_hash(faces: &[[u32; 3]]) -> u64 {
 /// same faces; the daemon keys the maps of a component's variants on it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct Fingerprint {
-    /// Vertex count.
+    /// Vertices of the mesh.
     pub vertices: u32,
-    /// Face count.
+    /// Faces of the mesh.
     pub faces: u32,
-    /// Hash of the face list.
+    /// FNV-1a hash of the face list, id by id: any renumbering changes it.
     pub hash: u64,
 }
 
@@ -203,7 +202,8 @@ impl TransferMap {
         Ok(TriMesh { positions, faces: self.faces.clone() })
     }
 
-    /// The binary file contents.
+    /// The map as the bytes of a `COSMAMAP` file (see the module docs),
+    /// which [`TransferMap::from_bytes`] reads back.
     pub fn to_bytes(&self) -> Vec<u8> {
         let mut b = Vec::with_capacity(self.expected_len());
         b.extend_from_slice(MAGIC);

@@ -89,11 +89,11 @@ impl std::fmt::Display for Direction {
 /// Distances from a set of points to a surface (not squared).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Distances {
-    /// The largest.
+    /// The largest distance, in the meshes' length unit.
     pub max: f64,
-    /// Their mean.
+    /// The mean distance, in the meshes' length unit.
     pub mean: f64,
-    /// Points measured.
+    /// Points measured (vertices that a face uses).
     pub count: usize,
 }
 

@@ -3,8 +3,8 @@
 //!
 //! 1. [`repair`] the input (welds, duplicate and degenerate faces,
 //!    non-manifold edges, orientation), reported. Pieces too small to be a
-//!    patch and handles narrower than a quarter of a base edge are removed
-//!    with it.
+//!    patch and handles smaller than a quarter of a base edge are cut out
+//!    there too.
 //! 2. [`simplify`] it to the base mesh: quadric-error half-edge collapses,
 //!    so base vertices are input vertices and lie on the surface;
 //!    boundaries and creases are kept as base edges.
@@ -65,7 +65,8 @@ use target::Target;
 /// Parameters of [`remesh`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct RemeshOptions {
-    /// Refinement level of the semi-regular mesh.
+    /// Refinement level of the semi-regular mesh, in
+    /// [`LEVELS`](super::LEVELS): each patch has `4^level` faces.
     pub level: u32,
     /// Faces of the base mesh asked for (= patches).
     pub base_faces: usize,
@@ -115,7 +116,8 @@ pub struct Remeshed {
     /// The patch structure of `mesh` over `base`: per base face, the mesh
     /// vertex at each node of its patch grid.
     pub semireg: SemiRegular,
-    /// The semi-regular mesh, fitted.
+    /// The semi-regular mesh, every vertex on the input surface: `map`
+    /// applied to the input gives it back.
     pub mesh: TriMesh,
     /// Input → semi-regular map: carries every later timestep of the
     /// input (same connectivity) onto `mesh`.

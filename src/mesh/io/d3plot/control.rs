@@ -21,7 +21,7 @@ const FILE_TYPE_D3PLOT: i64 = 1;
 pub(super) struct Layout {
     /// Bytes per word, 4 or 8.
     pub(super) word: usize,
-    /// Byte order.
+    /// Whether words are little-endian.
     pub(super) little: bool,
 }
 

@@ -135,7 +135,7 @@ pub struct ShellModel {
     pub node_ids: Vec<i64>,
     /// Initial coordinates, one per node id.
     pub coordinates: Vec<[f64; 3]>,
-    /// The shells.
+    /// The four-node shells, written in this order.
     pub shells: Vec<ShellOut>,
     /// The parts the shells refer to by index.
     pub parts: Vec<PartOut>,
@@ -152,7 +152,7 @@ pub struct ShellOut {
     pub part: u32,
 }
 
-/// One part.
+/// One part (material) of [`ShellModel::parts`], with its user id and heading.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct PartOut {
     /// User id (1..=2³¹−1, unique).
