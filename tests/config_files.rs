@@ -1,5 +1,6 @@
-//! The shipped configuration files validate (so a broken one fails CI), and
-//! `cosma validate` accepts them and rejects an unknown key by name.
+//! The shipped configuration files (`config/`, `deploy/`) validate, so a
+//! broken one fails CI, and `cosma validate` accepts them and rejects an
+//! unknown key by name.
 
 use cosma::config::Config;
 use std::path::{Path, PathBuf};
@@ -31,6 +32,21 @@ fn every_shipped_config_validates() {
     let mut files = Vec::new();
     toml_files(&root().join("config"), &mut files);
     assert!(files.iter().any(|f| f.ends_with("config/default.toml")), "{files:?}");
+    for f in &files {
+        if let Err(e) = Config::load(f) {
+            panic!("{e}");
+        }
+    }
+}
+
+#[test]
+fn deploy_configs_validate() {
+    // The unit's and the image's files name absolute paths that need not
+    // exist here: the missing model file is a warning, not an error.
+    let mut files = Vec::new();
+    toml_files(&root().join("deploy"), &mut files);
+    assert!(files.iter().any(|f| f.ends_with("deploy/cosma.toml")), "{files:?}");
+    assert!(files.iter().any(|f| f.ends_with("deploy/container.toml")), "{files:?}");
     for f in &files {
         if let Err(e) = Config::load(f) {
             panic!("{e}");

@@ -75,7 +75,7 @@ pub fn run(config: Option<&Path>) -> Result<()> {
     tracing::info!(
         "watching {} for {}; store {}",
         cfg.watch.roots.iter().map(|r| r.display().to_string()).collect::<Vec<_>>().join(", "),
-        cfg.watch.layout.pattern,
+        crate::config::FILE_LAYOUT,
         cfg.store.path.display()
     );
     let summary = serve(&cfg, stop_rx, Arc::new(Counters::default()), |_| {}).context("serving")?;

@@ -67,7 +67,7 @@ fn summary(c: &Config) -> String {
         "Watches {} for {} ({complete}; {scan}); {finished}. Encodes with {} ({} threads, batches of {}, {} \
          parser{}), remeshing at level {} with {} base faces. Keeps results in {}. Serves HTTP on {} ({token}); {hooks}.",
         roots.join(", "),
-        c.watch.layout.pattern,
+        crate::config::FILE_LAYOUT,
         c.model.path.display(),
         c.model.threads,
         c.model.batch,
