@@ -40,7 +40,6 @@ pub struct Analysis {
 }
 
 impl AnalysisTable {
-    /// Checks `[analysis]`.
     pub(super) fn check(&self, c: &mut Check) -> Analysis {
         c.open_closed("analysis.window", self.window, 0.0, 1.0);
         if self.min_runs < 2 {
@@ -58,7 +57,6 @@ impl AnalysisTable {
 }
 
 impl Analysis {
-    /// In the file's shape.
     pub(super) fn to_table(&self) -> AnalysisTable {
         AnalysisTable {
             window: self.window,

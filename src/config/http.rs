@@ -29,7 +29,7 @@ impl Default for HttpTable {
 /// `[http]`, validated.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Http {
-    /// Listen address.
+    /// Where the API listens.
     pub address: SocketAddr,
     /// Bearer token from the file; see [`Http::effective_token`].
     pub token: Option<String>,
@@ -42,7 +42,6 @@ impl Http {
         std::env::var(TOKEN_ENV).ok().filter(|t| !t.is_empty()).or_else(|| self.token.clone())
     }
 
-    /// In the file's shape.
     pub(super) fn to_table(&self) -> HttpTable {
         HttpTable { address: self.address.to_string(), token: self.token.clone() }
     }

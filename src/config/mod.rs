@@ -95,19 +95,19 @@ pub struct Config {
     pub watch: Watch,
     /// When a run is finished.
     pub runs: Runs,
-    /// The encoder.
+    /// The network that encodes every timestep, and its threads.
     pub model: Model,
-    /// Remeshing.
+    /// How each component is remeshed into its template.
     pub remesh: Remesh,
     /// Branches and alerts.
     pub analysis: Analysis,
     /// Where results are kept.
     pub store: Store,
-    /// The HTTP API.
+    /// Where the HTTP API listens, and its token.
     pub http: Http,
-    /// Event receivers.
+    /// Where alerts are posted.
     pub webhooks: Vec<Webhook>,
-    /// Stage capacities and workers.
+    /// Queue depth between the stages, and parser threads.
     pub pipeline: Pipeline,
     /// Which shell parts of a d3plot model become components (the
     /// selection's `min_triangles` is `remesh.base_faces`).

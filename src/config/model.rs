@@ -53,7 +53,6 @@ impl ModelTable {
 }
 
 impl Model {
-    /// In the file's shape.
     pub(super) fn to_table(&self) -> ModelTable {
         ModelTable { path: self.path.display().to_string(), threads: self.threads, batch: self.batch }
     }

@@ -30,7 +30,6 @@ pub struct Pipeline {
 }
 
 impl PipelineTable {
-    /// Checks `[pipeline]`.
     pub(super) fn check(&self, c: &mut Check) -> Pipeline {
         c.at_least("pipeline.queue_depth", self.queue_depth as u64, 1);
         c.threads("pipeline.workers", self.workers);
@@ -39,7 +38,6 @@ impl PipelineTable {
 }
 
 impl Pipeline {
-    /// In the file's shape.
     pub(super) fn to_table(&self) -> PipelineTable {
         PipelineTable { queue_depth: self.queue_depth, workers: self.workers }
     }

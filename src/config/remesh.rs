@@ -46,11 +46,11 @@ pub struct Remesh {
 /// ([`RemeshNames::FLAGS`]).
 #[derive(Debug, Clone, Copy)]
 pub struct RemeshNames {
-    /// The refinement level.
+    /// What the refinement level is called (`remesh.level`, `--level`).
     pub level: &'static str,
-    /// The base faces asked for.
+    /// What the base face count is called.
     pub base_faces: &'static str,
-    /// The crease angle in degrees.
+    /// What the crease angle is called.
     pub crease_angle_deg: &'static str,
 }
 
@@ -74,7 +74,6 @@ pub fn check_remesh(level: u32, base_faces: usize, crease_angle_deg: f64, names:
 }
 
 impl RemeshTable {
-    /// Checks `[remesh]`.
     pub(super) fn check(&self, c: &mut Check) -> Remesh {
         c.problems.extend(check_remesh(self.level, self.base_faces, self.crease_angle_deg, RemeshNames::KEYS));
         c.open_closed("remesh.variant_tolerance", self.variant_tolerance, 0.0, 1.0);
@@ -88,7 +87,6 @@ impl RemeshTable {
 }
 
 impl Remesh {
-    /// In the file's shape.
     pub(super) fn to_table(&self) -> RemeshTable {
         RemeshTable {
             level: self.level,

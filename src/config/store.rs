@@ -54,7 +54,6 @@ impl StoreTable {
 }
 
 impl Store {
-    /// In the file's shape.
     pub(super) fn to_table(&self) -> StoreTable {
         StoreTable { path: self.path.display().to_string() }
     }

@@ -39,7 +39,6 @@ pub struct Webhook {
 }
 
 impl Webhook {
-    /// In the file's shape.
     pub(super) fn to_table(&self) -> WebhookTable {
         WebhookTable { url: self.url.clone(), timeout_ms: millis(self.timeout), retries: self.retries }
     }
