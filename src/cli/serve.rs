@@ -64,7 +64,7 @@ pub fn run(config: Option<&Path>) -> Result<()> {
     tracing::info!(
         "watching {} for {}; store {}",
         cfg.watch.roots.iter().map(|r| r.display().to_string()).collect::<Vec<_>>().join(", "),
-        cfg.watch.layout.pattern,
+        crate::config::FILE_LAYOUT,
         cfg.store.path.display()
     );
     let daemon = Daemon::start(&cfg, Arc::new(Counters::default()), |_| {}).context("serving")?;
