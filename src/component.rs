@@ -186,7 +186,7 @@ impl Component {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::example;
+    use crate::mesh::shapes;
 
     #[test]
     fn unit_box_frame_by_hand() {
@@ -202,7 +202,7 @@ mod tests {
 
     #[test]
     fn semi_regular_component_checks_connectivity() {
-        let base = example::icosahedron();
+        let base = shapes::icosahedron();
         let (_, sr_mesh) = crate::semireg::subdivide(&base, 1).unwrap();
         let c = Component::semi_regular(&sr_mesh, &base, Some(1), Frame::IDENTITY).unwrap();
         assert_eq!(c.patch_centroids().len(), 20);

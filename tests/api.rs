@@ -39,7 +39,7 @@ fn alert(id: u64, run: &str) -> Alert {
 /// The store the tests read: one component, runs `run-a` (4 steps) and
 /// `run-b` (5 steps), an analysis with 20 headline scores, one alert.
 fn fill(store: &Store) {
-    let base = cosma::example::icosahedron();
+    let base = cosma::mesh::shapes::icosahedron();
     let (_, rest) = cosma::semireg::subdivide(&base, 1).unwrap();
     store
         .put_component(&ComponentRecord {

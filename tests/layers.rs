@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 /// The library's top-level modules, lowest first. A module may import the
 /// modules before it in this list and never one after it.
 const LAYERS: &[&str] =
-    &["mesh", "semireg", "model", "gallop", "analysis", "component", "source", "config", "store", "api", "daemon"];
+    &["mesh", "semireg", "model", "gallop", "analysis", "component", "source", "config", "store", "decisions", "api", "daemon"];
 
 /// A module path inside the crate, e.g. `["model", "engine"]`.
 type ModPath = Vec<String>;
@@ -224,6 +224,15 @@ fn inline_modules(code: &str) -> Vec<(usize, usize)> {
     let mut i = 0;
     while i < b.len() {
         match b[i] {
+            // Raw strings: r"..", r#".."#, with as many #s as opened.
+            b'r' if matches!(b.get(i + 1), Some(b'"' | b'#')) && (i == 0 || !is_ident(b[i - 1])) => {
+                let hashes = b[i + 1..].iter().take_while(|&&c| c == b'#').count();
+                if b.get(i + 1 + hashes) == Some(&b'"') {
+                    let close: Vec<u8> = std::iter::once(b'"').chain(std::iter::repeat_n(b'#', hashes)).collect();
+                    let start = i + 2 + hashes;
+                    i = b[start..].windows(close.len()).position(|w| w == close).map_or(b.len(), |p| start + p + close.len() - 1);
+                }
+            }
             b'"' => {
                 i += 1;
                 while i < b.len() && b[i] != b'"' {
@@ -231,6 +240,7 @@ fn inline_modules(code: &str) -> Vec<(usize, usize)> {
                 }
             }
             b'\'' if b.get(i + 2) == Some(&b'\'') => i += 2,
+            b'\'' if b.get(i + 1) == Some(&b'\\') && b.get(i + 3) == Some(&b'\'') => i += 3,
             b'{' => {
                 let head = code[..i].trim_end();
                 let name_start = head.rfind(|c: char| !(c.is_ascii_alphanumeric() || c == '_')).map_or(0, |p| p + 1);
@@ -250,6 +260,10 @@ fn inline_modules(code: &str) -> Vec<(usize, usize)> {
         i += 1;
     }
     out
+}
+
+fn is_ident(c: u8) -> bool {
+    c.is_ascii_alphanumeric() || c == b'_'
 }
 
 /// The length of the path (with one brace group) at the start of `s`.
@@ -383,4 +397,6 @@ fn the_reader_finds_imports_in_groups_and_through_super() {
     let inline = inline_modules(code);
     assert_eq!(inline.len(), 1);
     assert_eq!(&code[inline[0].0..=inline[0].1], "{\n use super::*;\n}");
+    let raw = "const A: &str = r#\"say \"{\"\"#;\nmod t {\n}\n";
+    assert_eq!(inline_modules(raw).len(), 1);
 }

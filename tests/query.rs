@@ -37,7 +37,7 @@ fn alert(id: u64, run: &str) -> Alert {
 /// One component `rail` (a subdivided icosahedron, 20 patches), runs
 /// `run-a` (4 steps) and `run-b` (5), an analysis, one alert.
 fn fill(store: &Store) {
-    let base = cosma::example::icosahedron();
+    let base = cosma::mesh::shapes::icosahedron();
     let (_, rest) = cosma::semireg::subdivide(&base, 1).unwrap();
     store
         .put_component(&ComponentRecord {

@@ -534,7 +534,7 @@ mod tests {
 
     #[test]
     fn closed_mesh_has_no_cracks() {
-        let m = crate::example::icosphere(3);
+        let m = crate::mesh::shapes::icosphere(3);
         let colours = vec![(10, 200, 10); m.faces.len()];
         for view in [FRONT, View { azimuth_deg: 37.0, elevation_deg: -61.0 }] {
             let img = rasterise(&m.positions, &m.faces, &colours, &view, 121, 101);
@@ -587,7 +587,7 @@ mod tests {
     }
 
     fn sphere_picture(dir: &Path, name: &str, constant: bool, outline: bool) -> std::path::PathBuf {
-        let m = crate::example::icosphere(3);
+        let m = crate::mesh::shapes::icosphere(3);
         let values: Vec<f64> = m
             .faces
             .iter()
@@ -635,7 +635,7 @@ mod tests {
 
     #[test]
     fn mesh_picture_rejects_bad_input() {
-        let m = crate::example::icosphere(1);
+        let m = crate::mesh::shapes::icosphere(1);
         let views = [FRONT];
         let values = vec![0.0; m.faces.len() - 1];
         let pic = MeshPicture {

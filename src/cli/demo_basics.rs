@@ -17,7 +17,7 @@ pub fn run(out: Option<PathBuf>, level: u32) -> Result<()> {
     crate::model::train::load_model(Path::new(DEFAULT_MODEL), 1).with_context(|| format!("loading {DEFAULT_MODEL}"))?;
     let out = out.unwrap_or_else(|| std::env::temp_dir().join("cosma-demo"));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
-    let examples = [("icosahedron", example::icosahedron()), ("rail", example::rail(0.12, 0.08, 0.6, 8, 8))];
+    let examples = [("icosahedron", crate::mesh::shapes::icosahedron()), ("rail", example::rail(0.12, 0.08, 0.6, 8, 8))];
     for (name, base) in examples {
         let (sr, mesh) = subdivide(&base, level)?;
         let base_path = out.join(format!("{name}-base.obj"));

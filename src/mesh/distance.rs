@@ -514,7 +514,7 @@ mod tests {
 
     #[test]
     fn p2s_of_a_mesh_to_itself_is_zero() {
-        for mesh in [tetrahedron(), crate::example::icosahedron()] {
+        for mesh in [tetrahedron(), crate::mesh::shapes::icosahedron()] {
             assert_eq!(p2s(&mesh, &mesh).unwrap(), P2s { mean: 0.0, max: 0.0, count: mesh.num_vertices() });
         }
     }

@@ -335,7 +335,7 @@ mod tests {
 
     #[test]
     fn genus_of_sphere_torus_and_open_tube() {
-        let sphere = crate::example::icosphere(2);
+        let sphere = crate::mesh::shapes::icosphere(2);
         assert_eq!(genus_per_piece(&sphere, &sphere.topology()), vec![0]);
         let t = torus(12, 8, 1.0, 0.3, [0.0; 3]);
         assert_eq!(genus_per_piece(&t, &t.topology()), vec![1]);
@@ -362,7 +362,7 @@ mod tests {
     /// remove one face of the sphere and one face of the torus and join the
     /// two triangular holes with a prism of three quads.
     fn sphere_with_small_handle() -> (TriMesh, usize) {
-        let sphere = crate::example::icosphere(3);
+        let sphere = crate::mesh::shapes::icosphere(3);
         let ns = sphere.positions.len() as u32;
         // A face of the sphere and its centroid direction.
         let f0 = sphere.faces[0];
@@ -431,7 +431,7 @@ mod tests {
 
     #[test]
     fn genus_zero_is_left_alone() {
-        let s = crate::example::icosphere(2);
+        let s = crate::mesh::shapes::icosphere(2);
         let fixed = repaired(&s);
         let before = fixed.mesh.clone();
         let (out, report) = remove_small_handles(fixed, 1.0);

@@ -9,7 +9,9 @@ pub mod distance;
 pub mod geometry;
 pub mod handles;
 pub mod io;
+pub mod refine;
 pub mod repair;
+pub mod shapes;
 pub mod simplify;
 #[cfg(test)]
 pub(crate) mod test_meshes;

@@ -758,7 +758,7 @@ pub fn simplify(mesh: &TriMesh, opts: &SimplifyOptions) -> Result<Simplified, Si
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::example::icosphere;
+    use crate::mesh::shapes::icosphere;
     use crate::mesh::geometry::dot;
 
     fn opts(target: usize) -> SimplifyOptions {

@@ -163,7 +163,7 @@ impl<'a> MeshCodec<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::example::icosahedron;
+    use crate::mesh::shapes::icosahedron;
     use crate::model::{ModelConfig, Params};
     use crate::semireg::subdivide;
     use candle_nn::VarMap;

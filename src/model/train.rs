@@ -567,7 +567,7 @@ pub fn optimiser_path(path: &Path) -> std::path::PathBuf {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::example::icosahedron;
+    use crate::mesh::shapes::icosahedron;
     use crate::semireg::{subdivide, Rotation};
 
     fn tiny_data() -> (PatchData, ModelConfig) {

@@ -10,9 +10,8 @@
 //! face must lie in exactly one patch.
 
 use super::lattice::{grid_index, grid_len, side};
-use super::{for_each_lattice_triangle, SemiRegError, SemiRegular, LEVELS};
+use super::{check_duplicate_faces, for_each_lattice_triangle, SemiRegError, SemiRegular, LEVELS};
 use crate::mesh::{Topology, TriMesh};
-use std::collections::HashMap;
 
 /// Checks that `mesh` has subdivision connectivity over `base` (at `level`,
 /// or the level its face count implies) and returns its patch grids.
@@ -69,20 +68,6 @@ fn subdivided_vertex_count(base: &TriMesh, level: u32) -> usize {
         (v, e, f) = (v + e, 2 * e + 3 * f, 4 * f);
     }
     v
-}
-
-/// Two base faces on the same three vertices would make patches ambiguous.
-pub(super) fn check_duplicate_faces(faces: &[[u32; 3]]) -> Result<(), SemiRegError> {
-    let mut seen: HashMap<[u32; 3], usize> = HashMap::with_capacity(faces.len());
-    for (f, &corners) in faces.iter().enumerate() {
-        let mut key = corners;
-        key.sort_unstable();
-        if let Some(&first) = seen.get(&key) {
-            return Err(SemiRegError::DuplicateBaseFace { first, second: f, corners });
-        }
-        seen.insert(key, f);
-    }
-    Ok(())
 }
 
 /// Scratch state for unfolding patches, reused across base faces.

@@ -206,3 +206,17 @@ fn for_each_lattice_triangle(n: i32, mut visit: impl FnMut([[i32; 3]; 3])) {
         }
     }
 }
+
+/// Two base faces on the same three vertices would make patches ambiguous.
+pub(crate) fn check_duplicate_faces(faces: &[[u32; 3]]) -> Result<(), SemiRegError> {
+    let mut seen: std::collections::HashMap<[u32; 3], usize> = std::collections::HashMap::with_capacity(faces.len());
+    for (f, &corners) in faces.iter().enumerate() {
+        let mut key = corners;
+        key.sort_unstable();
+        if let Some(&first) = seen.get(&key) {
+            return Err(SemiRegError::DuplicateBaseFace { first, second: f, corners });
+        }
+        seen.insert(key, f);
+    }
+    Ok(())
+}

@@ -233,13 +233,13 @@ fn pieces_of(owner: &[u32], across: &[Vec<u32>]) -> Vec<(u32, Vec<u32>)> {
 }
 
 /// Per vertex of a mesh refined from `base_faces` faces by
-/// [`refine`](super::subdivide::refine), the patch of its lowest-numbered
+/// [`refine`](crate::mesh::refine::refine), the patch of its lowest-numbered
 /// face: the region it is fitted to. A vertex on a patch border belongs to
 /// several patches; each one's region holds the others'.
 pub(crate) fn vertex_patches(vertices: usize, faces: &[[u32; 3]], base_faces: usize) -> Vec<u32> {
     let mut patch = vec![u32::MAX; vertices];
     for (f, t) in faces.iter().enumerate().rev() {
-        let p = super::subdivide::patch_of_refined(f, base_faces);
+        let p = crate::mesh::refine::patch_of_refined(f, base_faces);
         t.iter().for_each(|&v| patch[v as usize] = p);
     }
     patch
@@ -300,7 +300,7 @@ mod tests {
             faces: vec![[0, 1, 2], [1, 3, 2]],
         };
         let mut pos = base.positions.clone();
-        let (faces, _) = super::super::subdivide::refine(&mut pos, &base.faces);
+        let (faces, _) = crate::mesh::refine::refine(&mut pos, &base.faces);
         let patch = vertex_patches(pos.len(), &faces, 2);
         // Refined faces 0, 2, 4 are the corner triangles of base face 0 at
         // its corners 0, 1, 2; 1, 3, 5 those of base face 1 at 1, 3, 2. So

@@ -2,7 +2,8 @@
 
 use super::lattice::{grid_index, grid_len, grid_weights};
 use super::{SemiRegError, SemiRegular, LEVELS};
-use crate::mesh::{Topology, TriMesh};
+use crate::mesh::refine::refine;
+use crate::mesh::TriMesh;
 
 /// Subdivides `base` `level` times (1-to-4, new vertices at edge midpoints)
 /// and returns the structure with the refined mesh, numbered as the module
@@ -12,7 +13,7 @@ pub fn subdivide(base: &TriMesh, level: u32) -> Result<(SemiRegular, TriMesh), S
         return Err(SemiRegError::Level(level));
     }
     base.validate().map_err(SemiRegError::Base)?;
-    super::ingest::check_duplicate_faces(&base.faces)?;
+    super::check_duplicate_faces(&base.faces)?;
     let mut positions = base.positions.clone();
     let mut faces = base.faces.clone();
     // Level-0 grids: n = 1, grid order is (f1, f0, f2).
@@ -26,41 +27,6 @@ pub fn subdivide(base: &TriMesh, level: u32) -> Result<(SemiRegular, TriMesh), S
     }
     let sr = SemiRegular::from_parts(level, positions.len(), base.positions.len(), base.faces.clone(), grids);
     Ok((sr, TriMesh { positions, faces }))
-}
-
-/// One 1-to-4 step: appends one midpoint per edge of `faces` to `positions`
-/// (edge `e` of the returned topology gets vertex `old_len + e`) and returns
-/// the refined faces in cosma's order with the topology of the old faces.
-pub(crate) fn refine(positions: &mut Vec<[f64; 3]>, faces: &[[u32; 3]]) -> (Vec<[u32; 3]>, Topology) {
-    let topo = Topology::new(positions.len(), faces);
-    let offset = positions.len() as u32;
-    positions.extend(
-        topo.edges()
-            .iter()
-            .map(|&[a, b]| {
-                let (p, q) = (positions[a as usize], positions[b as usize]);
-                [0.5 * (p[0] + q[0]), 0.5 * (p[1] + q[1]), 0.5 * (p[2] + q[2])]
-            })
-            .collect::<Vec<_>>(),
-    );
-    let mid = |a: u32, b: u32| offset + topo.edge_index(a, b).expect("edge of the mesh") as u32;
-    let nf = faces.len();
-    let mut next = vec![[0u32; 3]; 4 * nf];
-    for (j, &[a0, a1, a2]) in faces.iter().enumerate() {
-        let (m01, m12, m20) = (mid(a0, a1), mid(a1, a2), mid(a2, a0));
-        next[j] = [a0, m01, m20];
-        next[nf + j] = [a1, m12, m01];
-        next[2 * nf + j] = [a2, m20, m12];
-        next[3 * nf + j] = [m01, m12, m20];
-    }
-    (next, topo)
-}
-
-/// The base face (patch) of face `face` of a mesh refined from
-/// `base_faces` faces by [`refine`]: each step puts the children of face
-/// `j` of `nf` at `j`, `nf + j`, `2 nf + j` and `3 nf + j`.
-pub(crate) fn patch_of_refined(face: usize, base_faces: usize) -> u32 {
-    (face % base_faces.max(1)) as u32
 }
 
 /// Grids with `2n` edges per side from grids with `n`: even nodes are the

@@ -28,7 +28,7 @@ use crate::mesh::geometry::{add, dist2, dot, mean_edge_lengths, scale, sub, vert
 use crate::mesh::{Topology, TriMesh};
 use crate::semireg::fit::{fit_global, FitTarget, FitWeights};
 use crate::semireg::regions::vertex_patches;
-use crate::semireg::subdivide::refine;
+use crate::mesh::refine::refine;
 
 /// Where a vertex of the refined mesh lies on the base mesh, which decides
 /// what it may move along.

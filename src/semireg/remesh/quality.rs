@@ -228,7 +228,7 @@ pub(super) fn measure(
 
 /// The faces of `mask` grouped by shared vertices, largest group first (ties
 /// by lowest face id). `faces` are in
-/// [`refine`](crate::semireg::subdivide::refine)'s order over `base_faces`
+/// [`refine`](crate::mesh::refine::refine)'s order over `base_faces`
 /// base faces, which gives each face's patch.
 fn fold_sites(positions: &[Vec3], faces: &[[u32; 3]], mask: &[bool], base_faces: usize) -> Vec<FoldSite> {
     let folded: Vec<usize> = (0..faces.len()).filter(|&f| mask[f]).collect();
@@ -255,7 +255,7 @@ fn fold_sites(positions: &[Vec3], faces: &[[u32; 3]], mask: &[bool], base_faces:
                 add(s, scale(add(add(a, b), c), 1.0 / 3.0))
             });
             let mut patches: Vec<u32> =
-                group.iter().map(|&f| crate::semireg::subdivide::patch_of_refined(f, base_faces)).collect();
+                group.iter().map(|&f| crate::mesh::refine::patch_of_refined(f, base_faces)).collect();
             patches.sort_unstable();
             patches.dedup();
             FoldSite { faces: group.len(), centre: scale(sum, 1.0 / group.len() as f64), patches }

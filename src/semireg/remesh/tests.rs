@@ -2,7 +2,7 @@
 //! shapes (a sphere, a cube, an open cylinder, a plate of slivers).
 
 use super::*;
-use crate::example::icosphere;
+use crate::mesh::shapes::icosphere;
 use crate::mesh::geometry::{dot, Vec3};
 
 /// A grid of `n × n` cells on the square `[-1, 1]²` mapped by `f`,
