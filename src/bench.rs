@@ -218,18 +218,23 @@ pub struct ChebBench {
     pub channels: (usize, usize),
     /// Chebyshev order.
     pub k: usize,
-    /// cosma's fused custom op (sparse CSR basis, one gemm per term), ms.
-    pub fused_ms: f64,
-    /// candle ops with the Laplacian as a dense matrix, ms.
+    /// The engine's convolution (sparse basis, cosma's kernels, by blocks
+    /// of patches on one thread), ms.
+    pub engine_ms: f64,
+    /// The reference layer: candle ops with the Laplacian as a dense
+    /// matrix and candle's autograd, ms.
     pub dense_ms: f64,
     /// candle ops with the Laplacian applied by index_select / index_add, ms.
     pub index_ms: f64,
-    /// Largest difference between the fused and dense outputs.
+    /// Largest difference between the engine's and the reference's outputs.
     pub max_difference: f32,
 }
 
-/// Times one ChebConv layer (forward and backward) three ways on the level-4
-/// patch graph: the fused custom op, dense candle ops, index-based candle ops.
+/// Times one ChebConv layer (forward and backward of `sum(out^2)`) three
+/// ways on the level-4 patch graph: the engine's convolution, the
+/// reference layer (dense candle ops), index-based candle ops. `threads`
+/// is not used: the engine's layer runs on the calling thread, candle on
+/// its own threads (`CANDLE_NUM_THREADS`, which `cosma` sets to 1).
 pub fn cheb(
     batch: usize,
     cin: usize,
@@ -238,38 +243,23 @@ pub fn cheb(
     iterations: usize,
     threads: usize,
 ) -> candle_core::Result<ChebBench> {
+    use crate::model::cheb_conv::ChebConv;
+    use crate::model::engine::ChebLayer;
     use crate::model::graph::cheb_laplacian;
-    use crate::model::ops::ChebOp;
-    use candle_core::{Device, Tensor, Var, D};
+    use candle_core::{Device, Module, Tensor, Var, D};
+    let _ = threads;
     let dev = Device::Cpu;
-    let lap = cheb_laplacian(23);
+    let lap = std::sync::Arc::new(cheb_laplacian(23));
     let n = lap.rows();
-    let x: Vec<f32> = (0..n * batch * cin).map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0).collect();
+    // Patch-major `(batch, nodes, cin)` for the engine, node-major for candle.
+    let x: Vec<f32> = (0..batch * n * cin).map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0).collect();
     let w: Vec<f32> = (0..k * cin * cout).map(|i| ((i * 13 % 29) as f32 / 140.0) - 0.1).collect();
-    let xv = Var::from_tensor(&Tensor::from_vec(x.clone(), (n, batch, cin), &dev)?)?;
-    let wv = Var::from_tensor(&Tensor::from_vec(w, (k * cin, cout), &dev)?)?;
+    let xv = Var::from_tensor(&Tensor::from_slice(&x, (batch, n, cin), &dev)?.transpose(0, 1)?.contiguous()?)?;
+    let wv = Var::from_tensor(&Tensor::from_slice(&w, (k * cin, cout), &dev)?)?;
     let bv = Var::from_tensor(&Tensor::zeros(cout, candle_core::DType::F32, &dev)?)?;
-    let op = ChebOp::new(std::sync::Arc::new(lap.clone()), k, false, threads);
-    let fused =
-        || -> candle_core::Result<Tensor> { xv.as_tensor().apply_op3(wv.as_tensor(), bv.as_tensor(), op.clone()) };
-    // Dense: T_k = L T_{k-1} with L (n x n) against (n, batch * cin).
-    let dense_l = Tensor::from_vec(lap.to_dense().concat(), (n, n), &dev)?;
-    let cheb_chain = |apply: &dyn Fn(&Tensor) -> candle_core::Result<Tensor>| -> candle_core::Result<Tensor> {
-        let x0 = xv.as_tensor().reshape((n, batch * cin))?;
-        let mut ts = vec![x0.clone()];
-        if k > 1 {
-            ts.push(apply(&x0)?);
-        }
-        for kk in 2..k {
-            let next = ((apply(&ts[kk - 1])? * 2.0)? - &ts[kk - 2])?;
-            ts.push(next);
-        }
-        let ts: Vec<Tensor> = ts.iter().map(|t| t.reshape((n * batch, cin))).collect::<candle_core::Result<_>>()?;
-        let cat = Tensor::cat(&ts, D::Minus1)?;
-        // cat columns are [T_0 | T_1 | ...] per row, matching the stacked weight.
-        cat.matmul(wv.as_tensor())?.broadcast_add(bv.as_tensor())?.reshape((n, batch, cout))
-    };
-    let dense = || cheb_chain(&|t: &Tensor| dense_l.matmul(t));
+    let engine = ChebLayer::new(&lap, k, &w, &vec![0.0; cout], false)?;
+    let layer = ChebConv::from_parts(wv.as_tensor().clone(), bv.as_tensor().clone(), lap.clone(), k, false)?;
+    let dense = || layer.forward(xv.as_tensor());
     // Index-based: gather the neighbour rows, scale, add into their rows.
     let (mut rows, mut cols, mut vals) = (Vec::new(), Vec::new(), Vec::new());
     for i in 0..n {
@@ -281,18 +271,24 @@ pub fn cheb(
     }
     let (rows, cols) = (Tensor::new(rows.as_slice(), &dev)?, Tensor::new(cols.as_slice(), &dev)?);
     let vals = Tensor::from_vec(vals.clone(), (vals.len(), 1), &dev)?;
-    let index = || {
-        cheb_chain(&|t: &Tensor| {
-            let g = t.index_select(&cols, 0)?.broadcast_mul(&vals)?;
-            t.zeros_like()?.index_add(&rows, &g, 0)
-        })
+    let apply = |t: &Tensor| -> candle_core::Result<Tensor> {
+        let g = t.index_select(&cols, 0)?.broadcast_mul(&vals)?;
+        t.zeros_like()?.index_add(&rows, &g, 0)
     };
-    let time = |f: &dyn Fn() -> candle_core::Result<Tensor>| -> candle_core::Result<f64> {
-        let run = || -> candle_core::Result<()> {
-            let out = f()?;
-            out.sqr()?.sum_all()?.backward()?;
-            Ok(())
-        };
+    let index = || -> candle_core::Result<Tensor> {
+        let x0 = xv.as_tensor().reshape((n, batch * cin))?;
+        let mut ts = vec![x0.clone()];
+        if k > 1 {
+            ts.push(apply(&x0)?);
+        }
+        for kk in 2..k {
+            let next = ((apply(&ts[kk - 1])? * 2.0)? - &ts[kk - 2])?;
+            ts.push(next);
+        }
+        let ts: Vec<Tensor> = ts.iter().map(|t| t.reshape((n * batch, cin))).collect::<candle_core::Result<_>>()?;
+        Tensor::cat(&ts, D::Minus1)?.matmul(wv.as_tensor())?.broadcast_add(bv.as_tensor())?.reshape((n, batch, cout))
+    };
+    let median_ms = |run: &mut dyn FnMut() -> candle_core::Result<()>| -> candle_core::Result<f64> {
         run()?;
         let mut ts = Vec::new();
         for _ in 0..iterations.max(1) {
@@ -302,17 +298,26 @@ pub fn cheb(
         }
         Ok(median(ts))
     };
-    let a = fused()?.flatten_all()?.to_vec1::<f32>()?;
-    let b = dense()?.flatten_all()?.to_vec1::<f32>()?;
+    let candle = |f: &dyn Fn() -> candle_core::Result<Tensor>| {
+        median_ms(&mut || {
+            f()?.sqr()?.sum_all()?.backward()?;
+            Ok(())
+        })
+    };
+    let a = engine.forward_backward(&x, batch);
+    let b = dense()?.transpose(0, 1)?.flatten_all()?.to_vec1::<f32>()?;
     let max_difference = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
     Ok(ChebBench {
         batch,
         nodes: n,
         channels: (cin, cout),
         k,
-        fused_ms: time(&fused)?,
-        dense_ms: time(&dense)?,
-        index_ms: time(&index)?,
+        engine_ms: median_ms(&mut || {
+            engine.forward_backward(&x, batch);
+            Ok(())
+        })?,
+        dense_ms: candle(&dense)?,
+        index_ms: candle(&index)?,
         max_difference,
     })
 }
@@ -324,20 +329,20 @@ impl fmt::Display for ChebBench {
             "ChebConv K = {}, {} -> {} channels, {} patches x {} nodes, forward + backward (median):",
             self.k, self.channels.0, self.channels.1, self.batch, self.nodes
         )?;
-        writeln!(f, "  fused custom op (CSR basis + gemm): {:8.2} ms", self.fused_ms)?;
+        writeln!(f, "  engine (sparse basis, cosma's kernels): {:8.2} ms", self.engine_ms)?;
         writeln!(
             f,
-            "  candle ops, dense Laplacian:        {:8.2} ms  ({:.1}x)",
+            "  reference: candle ops, dense Laplacian: {:8.2} ms  ({:.1}x)",
             self.dense_ms,
-            self.dense_ms / self.fused_ms
+            self.dense_ms / self.engine_ms
         )?;
         writeln!(
             f,
-            "  candle ops, index_select/index_add: {:8.2} ms  ({:.1}x)",
+            "  candle ops, index_select/index_add:     {:8.2} ms  ({:.1}x)",
             self.index_ms,
-            self.index_ms / self.fused_ms
+            self.index_ms / self.engine_ms
         )?;
-        write!(f, "  fused vs dense output: max difference {:.2e}", self.max_difference)
+        write!(f, "  engine vs reference output: max difference {:.2e}", self.max_difference)
     }
 }
 

@@ -1,14 +1,18 @@
 //! Chebyshev graph convolution on a fixed patch graph (PyTorch Geometric's
-//! `ChebConv` with symmetric normalisation and `lambda_max = 2`).
+//! `ChebConv` with symmetric normalisation and `lambda_max = 2`), in plain
+//! candle ops: the layer of the reference network the engine is tested
+//! against (see [`super`]).
 //!
-//! Shapes (node-major, see [`super::ops`]): input `(nodes, batch, cin)`,
-//! output `(nodes, batch, cout)`. `out = act(sum_{k<K} T_k(L^) x W_k + b)`,
-//! `act` the identity or ELU, with `T_0 = I`, `T_1 = L^`,
-//! `T_k = 2 L^ T_{k-1} - T_{k-2}`, `L^ = -D^{-1/2} A D^{-1/2}`.
+//! Shapes (node-major, every patch of a batch on the same graph): input
+//! `(nodes, batch, cin)`, output `(nodes, batch, cout)`.
+//! `out = act(sum_{k<K} T_k(L^) x W_k + b)`, `act` the identity or ELU, with
+//! `T_0 = I`, `T_1 = L^`, `T_k = 2 L^ T_{k-1} - T_{k-2}`,
+//! `L^ = -D^{-1/2} A D^{-1/2}`. The Laplacian is a dense `(nodes, nodes)`
+//! tensor here, so the basis is plain matrix products with candle's own
+//! backward: nothing is shared with the engine's sparse kernels.
 
-use super::ops::ChebOp;
 use super::sparse::Csr;
-use candle_core::{Module, Result, Tensor};
+use candle_core::{Module, Result, Tensor, D};
 use candle_nn::{Init, VarBuilder};
 use std::sync::Arc;
 
@@ -17,7 +21,12 @@ use std::sync::Arc;
 pub struct ChebConv {
     weight: Tensor,
     bias: Tensor,
-    op: ChebOp,
+    /// The scaled Laplacian, sparse (what the engine reads).
+    lap: Arc<Csr>,
+    /// The same, dense, on the weights' device.
+    dense_lap: Tensor,
+    k: usize,
+    elu: bool,
 }
 
 impl ChebConv {
@@ -26,31 +35,24 @@ impl ChebConv {
     /// Xavier-uniform per `T_k` block with gain `gain` (the published network
     /// uses 0.2), biases at zero.
     #[allow(clippy::too_many_arguments)]
-    pub fn new(
-        lap: Arc<Csr>,
-        k: usize,
-        cin: usize,
-        cout: usize,
-        elu: bool,
-        gain: f64,
-        threads: usize,
-        vb: VarBuilder,
-    ) -> Result<Self> {
+    pub fn new(lap: Arc<Csr>, k: usize, cin: usize, cout: usize, elu: bool, gain: f64, vb: VarBuilder) -> Result<Self> {
         let bound = gain * (6.0 / (cin + cout) as f64).sqrt();
         let weight = vb.get_with_hints((k * cin, cout), "weight", Init::Uniform { lo: -bound, up: bound })?;
         let bias = vb.get_with_hints(cout, "bias", Init::Const(0.0))?;
-        Ok(Self::from_parts(weight, bias, lap, k, elu, threads))
+        Self::from_parts(weight, bias, lap, k, elu)
     }
 
     /// A layer from existing weight `(k * cin, cout)` and bias `(cout)` tensors.
-    pub fn from_parts(weight: Tensor, bias: Tensor, lap: Arc<Csr>, k: usize, elu: bool, threads: usize) -> Self {
-        Self { weight, bias, op: ChebOp::new(lap, k, elu, threads) }
+    pub fn from_parts(weight: Tensor, bias: Tensor, lap: Arc<Csr>, k: usize, elu: bool) -> Result<Self> {
+        let n = lap.rows();
+        let dense_lap = Tensor::from_vec(lap.to_dense().concat(), (n, n), weight.device())?;
+        Ok(Self { weight, bias, lap, dense_lap, k, elu })
     }
 
-    /// The weight `(k * cin, cout)`, the bias and the op (graph, order,
-    /// activation), for the inference encoder.
-    pub(super) fn parts(&self) -> (&Tensor, &Tensor, &ChebOp) {
-        (&self.weight, &self.bias, &self.op)
+    /// The weight `(k * cin, cout)`, the bias, the sparse Laplacian, the
+    /// order and whether an ELU follows: what the engine packs.
+    pub(super) fn parts(&self) -> (&Tensor, &Tensor, &Csr, usize, bool) {
+        (&self.weight, &self.bias, &self.lap, self.k, self.elu)
     }
 
     /// Trainable parameters: `K * cin * cout + cout`.
@@ -61,7 +63,24 @@ impl ChebConv {
 
 impl Module for ChebConv {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        x.contiguous()?.apply_op3(&self.weight, &self.bias, self.op.clone())
+        let (n, b, cin) = x.dims3()?;
+        let cout = self.weight.dim(1)?;
+        // Node-major `(nodes, batch * cin)`: the Laplacian multiplies from the left.
+        let x0 = x.reshape((n, b * cin))?;
+        let mut ts = vec![x0.clone()];
+        if self.k > 1 {
+            ts.push(self.dense_lap.matmul(&x0)?);
+        }
+        for kk in 2..self.k {
+            let next = ((self.dense_lap.matmul(&ts[kk - 1])? * 2.0)? - &ts[kk - 2])?;
+            ts.push(next);
+        }
+        // Row `(node, patch)` of the concatenation is `[T_0 x | T_1 x | ...]`,
+        // matching the stacked weight.
+        let ts = ts.iter().map(|t| t.reshape((n * b, cin))).collect::<Result<Vec<_>>>()?;
+        let out = Tensor::cat(&ts, D::Minus1)?.matmul(&self.weight)?.broadcast_add(&self.bias)?;
+        let out = if self.elu { out.elu(1.0)? } else { out };
+        out.reshape((n, b, cout))
     }
 }
 
@@ -123,15 +142,17 @@ mod tests {
         // T2 x = 2 L^ T1 x - x = 2 * (0.5, 0.25, 0.25) - (1,0,0) = (0, .5, .5).
         // Sum: (1, 0, 0).
         let dev = Device::Cpu;
-        let op = ChebOp::new(Arc::new(cheb_laplacian(2)), 3, false, 1);
+        let lap = Arc::new(cheb_laplacian(2));
         let x = Tensor::new(&[[[1f32]], [[0.0]], [[0.0]]], &dev).unwrap();
         let w = Tensor::new(&[[1f32], [1.0], [1.0]], &dev).unwrap();
         let b = Tensor::new(&[0f32], &dev).unwrap();
-        let out = x.apply_op3(&w, &b, op.clone()).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let layer = ChebConv::from_parts(w, b.clone(), lap.clone(), 3, false).unwrap();
+        let out = layer.forward(&x).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
         close(&out, &[1.0, 0.0, 0.0], 1e-6);
         // Only T2: w = (0, 0, 1) gives (0, .5, .5).
         let w = Tensor::new(&[[0f32], [0.0], [1.0]], &dev).unwrap();
-        let out = x.apply_op3(&w, &b, op).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let layer = ChebConv::from_parts(w, b, lap, 3, false).unwrap();
+        let out = layer.forward(&x).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
         close(&out, &[0.0, 0.5, 0.5], 1e-6);
     }
 
@@ -141,7 +162,7 @@ mod tests {
         let lap = cheb_laplacian(23);
         let dense = lap.to_dense();
         let (k, cin, cout, batch) = (6, 3, 4, 2);
-        let op = ChebOp::new(Arc::new(lap), k, false, 2);
+        let lap = Arc::new(lap);
         let n = 276;
         // Patch-major values, transposed to node-major for the op.
         let x: Vec<f32> = (0..batch * n * cin).map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0).collect();
@@ -153,8 +174,9 @@ mod tests {
         let xt = Tensor::from_vec(node_major(&x, cin), (n, batch, cin), &dev).unwrap();
         let wt = Tensor::from_vec(w.clone(), (k * cin, cout), &dev).unwrap();
         let bt = Tensor::from_vec(b.clone(), cout, &dev).unwrap();
-        let out = xt
-            .apply_op3(&wt, &bt, op)
+        let out = ChebConv::from_parts(wt, bt, lap, k, false)
+            .unwrap()
+            .forward(&xt)
             .unwrap()
             .transpose(0, 1)
             .unwrap()
@@ -177,7 +199,7 @@ mod tests {
         let xs: Vec<f32> = (0..batch * n * cin).map(|i| ((i * 7 % 19) as f32 / 9.5) - 1.0).collect();
         let vm = VarMap::new();
         let vb = VarBuilder::from_varmap(&vm, DType::F32, &dev);
-        let layer = ChebConv::new(lap, k, cin, cout, true, 1.0, 1, vb.pp("c")).unwrap();
+        let layer = ChebConv::new(lap, k, cin, cout, true, 1.0, vb.pp("c")).unwrap();
         // A non-trivial scalar: sum of out * fixed pattern.
         let pattern = Tensor::from_vec(
             (0..batch * n * cout).map(|i| (i % 5) as f32 - 2.0).collect::<Vec<f32>>(),

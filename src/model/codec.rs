@@ -1,11 +1,12 @@
 //! Encoding and decoding whole meshes: a timestep's positions over a known
 //! semi-regular structure to per-patch latents, and latents back to a mesh.
 //! This is what the daemon calls for every new timestep, so the tables are
-//! built once per component and the buffers are reused.
+//! built once per component and the buffers are reused. Every method runs
+//! the engine ([`super::engine::Inference`]).
 
+use super::engine::{Inference, Patches};
 use super::Cosma;
 use crate::semireg::{PatchSet, Rotation, SemiRegError, SemiRegular};
-use candle_core::{Device, Tensor};
 
 /// Why a mesh cannot be encoded or decoded.
 #[derive(Debug, thiserror::Error)]
@@ -42,17 +43,16 @@ impl Encoding {
 }
 
 /// Encodes and decodes timesteps of one component (one semi-regular
-/// structure) with one model, in rotation 0.
+/// structure) with one model, in rotation 0. The model's weights are read
+/// when the codec is made.
 pub struct MeshCodec<'a> {
     model: &'a Cosma,
+    net: Inference,
     set: PatchSet,
     /// For each grid slot of the stored layout (in unpadded order), the
     /// network node that carries it.
     grid_nodes: Vec<usize>,
     scratch: Vec<f32>,
-    device: Device,
-    /// The forward pass of [`MeshCodec::reconstruct`], made on first use.
-    engine: Option<super::engine::Engine>,
 }
 
 impl<'a> MeshCodec<'a> {
@@ -68,7 +68,7 @@ impl<'a> MeshCodec<'a> {
             node_of_slot[map[q as usize] as usize] = q as usize;
         }
         let grid_nodes = set.layout().unpadded_slots().iter().map(|&s| node_of_slot[s as usize]).collect();
-        Ok(Self { model, set, grid_nodes, scratch: Vec::new(), device: Device::Cpu, engine: None })
+        Ok(Self { model, net: Inference::new(model)?, set, grid_nodes, scratch: Vec::new() })
     }
 
     /// Number of patches.
@@ -109,7 +109,8 @@ impl<'a> MeshCodec<'a> {
             .zip(means.chunks_exact_mut(p * 3))
             .try_for_each(|((positions, out), m)| self.gather(positions, out, m));
         let z = gathered.and_then(|()| {
-            Ok(self.model.encode_stored(&scratch, steps.len() * p, l, self.set.layout().network_map())?)
+            let input = Patches { data: &scratch, slots: l, order: Some(self.set.layout().network_map()) };
+            Ok(self.net.encode(input, steps.len() * p)?)
         });
         self.scratch = scratch;
         let z = z?;
@@ -123,24 +124,25 @@ impl<'a> MeshCodec<'a> {
     /// Reassembled positions (vertices x 3) from latents and patch means.
     pub fn decode(&mut self, enc: &Encoding) -> Result<Vec<f32>, CodecError> {
         let p = self.set.num_patches();
-        let z = Tensor::from_slice(&enc.latents, (p, enc.latent), &self.device)?;
-        let out = self.model.decode(&z)?.flatten_all()?.to_vec1::<f32>()?;
+        if enc.latent != self.model.config().latent || enc.latents.len() != p * enc.latent {
+            let want = (p, self.model.config().latent);
+            let msg = format!("{} latents of {} values for {} patches of {}", enc.latents.len(), enc.latent, want.0, want.1);
+            return Err(candle_core::Error::Msg(msg).into());
+        }
+        let out = self.net.decode(&enc.latents)?;
         self.reassemble(&out, &enc.means)
     }
 
-    /// Encodes and decodes one timestep in one pass, by the training
-    /// engine's forward pass on the calling thread (a quarter of the time
-    /// of candle's layers on a horse timestep; the same numbers to rounding).
+    /// Encodes and decodes one timestep in one pass, layer by layer as in
+    /// training (what the GALLOP evaluation measures; the same numbers as
+    /// [`MeshCodec::decode`] of [`MeshCodec::encode`] to rounding).
     pub fn reconstruct(&mut self, positions: &[f32]) -> Result<Vec<f32>, CodecError> {
         let nodes = self.model.input_nodes();
         let mut data = super::train::PatchData::new(nodes);
         let mut scratch = std::mem::take(&mut self.scratch);
         data.push_timestep(&self.set, positions, &mut scratch)?;
         self.scratch = scratch;
-        if self.engine.is_none() {
-            self.engine = Some(super::engine::Engine::new(self.model, 1)?);
-        }
-        let out = self.engine.as_ref().expect("made above").reconstruct(self.model, &data)?;
+        let out = self.net.reconstruct(&data)?;
         self.reassemble(&out, data.means())
     }
 
@@ -166,6 +168,7 @@ mod tests {
     use crate::example::icosahedron;
     use crate::model::{ModelConfig, Params};
     use crate::semireg::subdivide;
+    use candle_core::Device;
     use candle_nn::VarMap;
 
     #[test]

@@ -1,20 +1,22 @@
-//! The training engine: the whole autoencoder, forward and backward, by
-//! blocks of [`BLOCK`] patches, without candle between the layers.
+//! The network: the whole autoencoder, forward and backward, by blocks of
+//! [`BLOCK`] patches, without candle between the layers. Training
+//! ([`Engine`]) and inference ([`Inference`]: encoding, decoding,
+//! reconstruction) run the same block functions: [`encode_block`] is the
+//! encoder half, [`decode_block`] the decoder half.
 //!
-//! Why: candle's autograd runs the network layer by layer over the whole
-//! batch, so every intermediate of 100 patches (the basis of one layer
-//! alone is megabytes) streams through memory, is allocated and
-//! zero-filled per call, and each thin product is a separate gemm call.
-//! Patches are independent, so here a block of patches goes through the
-//! whole network and back on one thread, in per-thread buffers that stay in
-//! L2, with the kernels of [`super::kernels`]. [`super::Cosma`] stays the
-//! owner of the parameters (its `VarMap`, the file format) and the
-//! reference the tests compare against; this module reads the weights from
-//! it for every step and hands back gradients under the same names and
-//! shapes, for the optimiser in [`super::train`].
+//! Why blocks: patches are independent, so a block of patches goes through
+//! the whole network (and back) on one thread, in per-thread buffers that
+//! stay in L2 and are reused from call to call, with the kernels of
+//! [`super::kernels`]; layer by layer over a whole batch, every
+//! intermediate (the basis of one layer alone is megabytes) would stream
+//! through memory. [`super::Cosma`] owns the parameters; this module reads
+//! the weights from it (for every training step; once for inference) and
+//! hands back gradients under the same names and shapes, for the optimiser
+//! in [`super::train`].
 //!
-//! Layout: node-major blocks `(nodes, patches, channels)` as in
-//! [`super::ops`]; a Chebyshev basis is `K` such blocks one after another.
+//! Layout: node-major blocks `(nodes, patches, channels)`, so each sparse
+//! product combines whole node rows of `patches * channels` values; a
+//! Chebyshev basis is `K` such blocks one after another.
 //!
 //! Each convolution applies its polynomial on the cheaper side:
 //!
@@ -33,6 +35,8 @@
 //! convolution (dec1) does the products before unpooling, on the 78 coarse
 //! nodes rather than the 276 fine ones: unpooling is linear over nodes,
 //! the products mix channels, so they commute (`unpool_conv_forward`).
+//! For inference, the decoder's linear layer, unpooling and first
+//! convolution are one product ([`Folded`]).
 //!
 //! Determinism: each block writes its own loss and gradient buffer, and
 //! the blocks are summed in block order after the parallel part, so a
@@ -40,12 +44,13 @@
 
 use super::kernels::{self, padded, Extra, Isa, Seg, Sub};
 use super::profile::{timed, Kind};
+use super::patches::PatchData;
 use super::sparse::Csr;
-use super::train::PatchData;
 use super::Cosma;
 use candle_core::{Device, Result, Tensor};
 use std::cell::RefCell;
 use std::collections::HashMap;
+use std::ops::Range;
 
 /// Patches per block. A block's largest buffers (the output-side
 /// products of the top level) then stay near the size of a core's L2, and
@@ -65,6 +70,7 @@ enum Side {
 }
 
 /// One convolution's shape and graph.
+#[derive(Clone)]
 struct ConvPlan {
     /// The variable prefix in the `VarMap` (`enc1`, ..., `out`).
     name: &'static str,
@@ -77,6 +83,16 @@ struct ConvPlan {
 }
 
 impl ConvPlan {
+    /// The plan of a layer; `first`: no input gradient is needed.
+    fn new(name: &'static str, lap: &Csr, k: usize, cin: usize, cout: usize, elu: bool, first: bool) -> Self {
+        // The input side costs `cin` channels of sparse work forward and
+        // again backward (unless no input gradient is needed); the output
+        // side `cout` channels both ways.
+        let back = if first { 0 } else { 1 };
+        let side = if k > 1 && 2 * cout < cin * (1 + back) { Side::Output } else { Side::Input };
+        Self { name, lap: lap.clone(), k, cin, cout, elu, side }
+    }
+
     fn nodes(&self) -> usize {
         self.lap.rows()
     }
@@ -130,15 +146,9 @@ impl Plan {
         let cfg = *model.config();
         let [c1, c2] = cfg.channels;
         let conv = |name: &'static str, layer: &super::cheb_conv::ChebConv, first: bool| -> Result<ConvPlan> {
-            let (w, _, op) = layer.parts();
+            let (w, _, lap, k, elu) = layer.parts();
             let (kc, cout) = w.dims2()?;
-            let cin = kc / op.k;
-            // The input side costs `cin` channels of sparse work forward and
-            // again backward (unless no input gradient is needed); the
-            // output side `cout` channels both ways.
-            let back = if first { 0 } else { 1 };
-            let side = if op.k > 1 && 2 * cout < cin * (1 + back) { Side::Output } else { Side::Input };
-            Ok(ConvPlan { name, lap: (*op.lap).clone(), k: op.k, cin, cout, elu: op.elu, side })
+            Ok(ConvPlan::new(name, lap, k, kc / k, cout, elu, first))
         };
         let conv = [
             conv("enc1", &model.enc1, true)?,
@@ -179,6 +189,7 @@ impl Plan {
 
 /// A convolution's weights packed for the kernels (rows of `padded`
 /// columns, zeros in the padding).
+#[derive(Clone)]
 struct ConvWeights {
     /// Input side: `W`, `(K * cin) x cout`. Output side: `[W_0 .. W_{K-1}]`
     /// side by side, `cin x (K * cout)`.
@@ -189,6 +200,32 @@ struct ConvWeights {
     /// `padded(cout)` values; on the output side `padded(K * cout)`, zero
     /// beyond the first `cout` (the bias is added to `Y_0`).
     bias: Vec<f32>,
+}
+
+impl ConvWeights {
+    /// Packs weight `(k * cin, cout)` and bias `(cout)`, row-major, for `c`.
+    fn new(c: &ConvPlan, w: &[f32], b: &[f32]) -> Self {
+        let (k, cin, cout) = (c.k, c.cin, c.cout);
+        // w[(k * cin + i) * cout + o] multiplies input channel i of T_k.
+        let at = |kk: usize, i: usize, o: usize| w[(kk * cin + i) * cout + o];
+        let (fwd, bwd) = match c.side {
+            Side::Input => {
+                let fwd = pack(k * cin, cout, |r, o| w[r * cout + o]);
+                let bwd = (0..k).flat_map(|kk| pack(cout, cin, |o, i| at(kk, i, o))).collect();
+                (fwd, bwd)
+            }
+            Side::Output => {
+                let fwd = pack(cin, k * cout, |i, col| at(col / cout, i, col % cout));
+                let bwd = pack(k * cout, cin, |row, i| at(row / cout, i, row % cout));
+                (fwd, bwd)
+            }
+        };
+        let bias = match c.side {
+            Side::Input => pack(1, cout, |_, o| b[o]),
+            Side::Output => pack(1, k * cout, |_, o| if o < cout { b[o] } else { 0.0 }),
+        };
+        Self { fwd, bwd, bias }
+    }
 }
 
 /// All weights for one step.
@@ -225,28 +262,8 @@ impl Weights {
         let layers = [&model.enc1, &model.enc2, &model.dec2, &model.dec1, &model.out];
         let mut conv = Vec::with_capacity(5);
         for (c, layer) in plan.conv.iter().zip(layers) {
-            let (w, b, _) = layer.parts();
-            let (w, b) = (values(w)?, values(b)?);
-            let (k, cin, cout) = (c.k, c.cin, c.cout);
-            // w[(k * cin + i) * cout + o] multiplies input channel i of T_k.
-            let at = |kk: usize, i: usize, o: usize| w[(kk * cin + i) * cout + o];
-            let (fwd, bwd) = match c.side {
-                Side::Input => {
-                    let fwd = pack(k * cin, cout, |r, o| w[r * cout + o]);
-                    let bwd = (0..k).flat_map(|kk| pack(cout, cin, |o, i| at(kk, i, o))).collect();
-                    (fwd, bwd)
-                }
-                Side::Output => {
-                    let fwd = pack(cin, k * cout, |i, col| at(col / cout, i, col % cout));
-                    let bwd = pack(k * cout, cin, |row, i| at(row / cout, i, row % cout));
-                    (fwd, bwd)
-                }
-            };
-            let bias = match c.side {
-                Side::Input => pack(1, cout, |_, o| b[o]),
-                Side::Output => pack(1, k * cout, |_, o| if o < cout { b[o] } else { 0.0 }),
-            };
-            conv.push(ConvWeights { fwd, bwd, bias });
+            let (w, b, ..) = layer.parts();
+            conv.push(ConvWeights::new(c, &values(w)?, &values(b)?));
         }
         let conv: [ConvWeights; 5] = conv.try_into().map_err(|_| candle_core::Error::Msg("five layers".into()))?;
         let (latent, feats) = (plan.latent, plan.nodes[2] * plan.c2);
@@ -360,6 +377,10 @@ struct Scratch<'a> {
     y: &'a mut Vec<f32>,
     d: &'a mut Vec<f32>,
     t: &'a mut Vec<f32>,
+}
+
+fn scratch<'a>(y: &'a mut Vec<f32>, d: &'a mut Vec<f32>, t: &'a mut Vec<f32>) -> Scratch<'a> {
+    Scratch { y, d, t }
 }
 
 /// Forward of one convolution on `b` patches: `x` holds the input (block 0
@@ -521,73 +542,148 @@ fn to_node_major(src: &[f32], nodes: usize, b: usize, c: usize, dst: &mut [f32])
     }
 }
 
+/// Patches as the engine reads them: `slots * in_channels` values per
+/// patch, patch after patch, network node `i` at slot `order[i]` (so a
+/// timestep in its stored layout is read in place, without reordering it
+/// into a second buffer first).
+#[derive(Clone, Copy)]
+pub struct Patches<'a> {
+    /// The values.
+    pub data: &'a [f32],
+    /// Node slots per patch.
+    pub slots: usize,
+    /// The slot of each network node; `None`: node `i` is slot `i`.
+    pub order: Option<&'a [u32]>,
+}
+
+impl<'a> Patches<'a> {
+    /// Patches in network order, as [`PatchData::inputs`] holds them.
+    pub fn network_order(data: &'a PatchData) -> Self {
+        Self { data: data.inputs(), slots: data.nodes(), order: None }
+    }
+}
+
 /// Everything a block reads, shared by the threads.
 #[derive(Clone, Copy)]
 struct Ctx<'a> {
     isa: Isa,
     plan: &'a Plan,
     w: &'a Weights,
-    data: &'a PatchData,
+    input: Patches<'a>,
 }
 
-/// The forward pass of the patches `idx`; the reconstruction is left in
-/// `wk.pred`, every activation the backward needs in `wk`.
-fn forward_block(cx: Ctx, idx: &[usize], wk: &mut Work) {
+/// The encoder half on the patches `idx`: the latents are left in `wk.z`,
+/// every activation the backward needs in `wk` (the input node-major in
+/// block 0 of `wk.x[0]`).
+fn encode_block(cx: Ctx, idx: &[usize], wk: &mut Work) {
     let (isa, plan, w) = (cx.isa, cx.plan, cx.w);
     let b = idx.len();
     let [n0, n1, n2] = plan.nodes;
     let (cin0, c2, latent) = (plan.cin0, plan.c2, plan.latent);
     let c1 = plan.conv[0].cout;
-    let feats = n2 * c2;
-    let Work { x, h, pred, wnode, p2, z, lin, d0, y, d, t, .. } = wk;
-    for (i, c) in plan.conv.iter().enumerate() {
-        grow(&mut x[i], c.input_len(b));
-    }
-    let [x0, x1, x2, x3, x4] = x;
-    let [h0, h1, h2] = h;
-    // Patch-major input and weights to node-major.
-    let (inputs, weights) = (cx.data.inputs(), cx.data.weights());
-    let (x0s, ws) = (&mut x0[..n0 * b * cin0], grow(wnode, n0 * b));
+    let Work { x, h, p2, z, y, d, t, .. } = wk;
+    let [x0, x1, ..] = x;
+    let [h0, h1, _] = h;
+    let (x0, x1) = (grow(x0, plan.conv[0].input_len(b)), grow(x1, plan.conv[1].input_len(b)));
+    // Patch-major input (in slot order) to node-major, element by element
+    // (`copy_from_slice` of three values is a call to memcpy).
+    let Patches { data, slots, order } = cx.input;
     for (p, &id) in idx.iter().enumerate() {
-        let patch = &inputs[id * n0 * cin0..(id + 1) * n0 * cin0];
-        for (i, v) in patch.chunks_exact(cin0).enumerate() {
-            x0s[(i * b + p) * cin0..(i * b + p + 1) * cin0].iter_mut().zip(v).for_each(|(d, &s)| *d = s);
-            ws[i * b + p] = weights[id * n0 + i];
+        let patch = &data[id * slots * cin0..(id + 1) * slots * cin0];
+        for i in 0..n0 {
+            let s = order.map_or(i, |o| o[i] as usize);
+            let dst = &mut x0[(i * b + p) * cin0..(i * b + p + 1) * cin0];
+            dst.iter_mut().zip(&patch[s * cin0..(s + 1) * cin0]).for_each(|(d, &v)| *d = v);
         }
     }
-    macro_rules! scratch {
-        () => {
-            Scratch { y: &mut *y, d: &mut *d, t: &mut *t }
-        };
-    }
-    let [m_pool1, m_pool2, m_unpool2, m_unpool1] = &plan.maps;
-    let [cv0, cv1, cv2, cv3, cv4] = &plan.conv;
-    let [w0, w1, w2, w3, w4] = &w.conv;
-    let h0 = grow(h0, n0 * b * c1);
-    conv_forward(isa, cv0, w0, b, x0, scratch!(), h0);
+    let [m_pool1, m_pool2, ..] = &plan.maps;
+    let (h0, h1) = (grow(h0, n0 * b * c1), grow(h1, n1 * b * c2));
+    conv_forward(isa, &plan.conv[0], &w.conv[0], b, x0, scratch(y, d, t), h0);
     timed(Kind::Pool, || kernels::spmm(isa, m_pool1, h0, b * c1, x1, 1.0, Extra::NONE));
-    let h1 = grow(h1, n1 * b * c2);
-    conv_forward(isa, cv1, w1, b, x1, scratch!(), h1);
+    conv_forward(isa, &plan.conv[1], &w.conv[1], b, x1, scratch(y, d, t), h1);
     let p2 = grow(p2, n2 * b * c2);
     timed(Kind::Pool, || kernels::spmm(isa, m_pool2, h1, b * c2, p2, 1.0, Extra::NONE));
-    let (z, lin, d0) = (grow(z, b * latent), grow(lin, b * feats), grow(d0, feats * b));
+    let z = grow(z, b * latent);
     timed(Kind::Dense, || {
         let pooled = Seg { data: p2, segs: n2, width: c2, seg_stride: b * c2 };
         kernels::dense(isa, pooled, b, &w.enc_fwd, latent, z, Some(&w.enc_bias), false);
-        kernels::dense(isa, Seg::rows(z, latent), b, &w.dec_fwd, feats, lin, Some(&w.dec_bias), false);
+    });
+}
+
+/// The decoder half of training on the `b` latents in `wk.z`, layer by
+/// layer: the reconstruction is left in `wk.pred`, every activation the
+/// backward needs in `wk`.
+fn decode_block(isa: Isa, plan: &Plan, w: &Weights, b: usize, wk: &mut Work) {
+    let [_, n1, n2] = plan.nodes;
+    let (c2, latent) = (plan.c2, plan.latent);
+    let feats = n2 * c2;
+    let Work { x, h, z, lin, d0, y, d, t, .. } = wk;
+    let x2 = grow(&mut x[2], plan.conv[2].input_len(b));
+    let (lin, d0) = (grow(lin, b * feats), grow(d0, feats * b));
+    timed(Kind::Dense, || {
+        kernels::dense(isa, Seg::rows(&z[..b * latent], latent), b, &w.dec_fwd, feats, lin, Some(&w.dec_bias), false)
     });
     to_node_major(lin, n2, b, c2, d0);
-    timed(Kind::Pool, || kernels::spmm(isa, m_unpool2, d0, b * c2, x2, 1.0, Extra::NONE));
-    let h2 = grow(h2, n1 * b * c2);
-    conv_forward(isa, cv2, w2, b, x2, scratch!(), h2);
+    timed(Kind::Pool, || kernels::spmm(isa, &plan.maps[2], d0, b * c2, x2, 1.0, Extra::NONE));
+    let h2 = grow(&mut h[2], n1 * b * c2);
+    conv_forward(isa, &plan.conv[2], &w.conv[2], b, x2, scratch(y, d, t), h2);
+    decode_tail(isa, plan, w, b, wk);
+}
+
+/// The decoder for inference on the `b` latents in `wk.z`: the decoder's
+/// linear layer, unpooling and the first convolution are affine in the
+/// latent up to its ELU, so they are one product with [`Folded`]; the rest
+/// as in training. The reconstruction is left in `wk.pred`.
+fn decode_folded(isa: Isa, plan: &Plan, w: &Weights, f: &Folded, b: usize, wk: &mut Work) {
+    let (n1, c2, latent) = (plan.nodes[1], plan.c2, plan.latent);
+    let h2 = grow(&mut wk.h[2], n1 * b * c2);
+    let z = Seg::rows(&wk.z[..b * latent], latent);
+    // Columns are (node, channel): blocks of `c2` give the node-major layout.
+    timed(Kind::Dense, || kernels::dense_split(isa, z, b, &f.fwd, n1 * c2, c2, h2, Some(&f.bias), plan.conv[2].elu));
+    decode_tail(isa, plan, w, b, wk);
+}
+
+/// The decoder from the activations of its first convolution (`wk.h[2]`)
+/// to the reconstruction (`wk.pred`).
+fn decode_tail(isa: Isa, plan: &Plan, w: &Weights, b: usize, wk: &mut Work) {
+    let (n0, c2, cin0) = (plan.nodes[0], plan.c2, plan.cin0);
+    let Work { x, h, pred, y, d, t, .. } = wk;
+    let [_, _, _, x3, x4] = x;
+    let (cv3, cv4) = (&plan.conv[3], &plan.conv[4]);
+    let (x3, x4) = (grow(x3, cv3.input_len(b)), grow(x4, cv4.input_len(b)));
+    let h2 = &h[2];
     if cv3.side == Side::Output {
-        unpool_conv_forward(isa, cv3, w3, m_unpool1, b, h2, scratch!(), x4);
+        unpool_conv_forward(isa, cv3, &w.conv[3], &plan.maps[3], b, h2, scratch(y, d, t), x4);
     } else {
-        timed(Kind::Pool, || kernels::spmm(isa, m_unpool1, h2, b * c2, x3, 1.0, Extra::NONE));
-        conv_forward(isa, cv3, w3, b, x3, scratch!(), x4);
+        timed(Kind::Pool, || kernels::spmm(isa, &plan.maps[3], h2, b * c2, x3, 1.0, Extra::NONE));
+        conv_forward(isa, cv3, &w.conv[3], b, x3, scratch(y, d, t), x4);
     }
     let pred = grow(pred, n0 * b * cin0);
-    conv_forward(isa, cv4, w4, b, x4, scratch!(), pred);
+    conv_forward(isa, cv4, &w.conv[4], b, x4, scratch(y, d, t), pred);
+}
+
+/// The forward pass of training on the patches `idx`, with their loss
+/// weights node-major in `wk.wnode`; the reconstruction is left in
+/// `wk.pred`, every activation the backward needs in `wk`.
+fn forward_block(cx: Ctx, weights: &[f32], idx: &[usize], wk: &mut Work) {
+    let (n0, b) = (cx.plan.nodes[0], idx.len());
+    let ws = grow(&mut wk.wnode, n0 * b);
+    for (p, &id) in idx.iter().enumerate() {
+        for (i, &v) in weights[id * n0..(id + 1) * n0].iter().enumerate() {
+            ws[i * b + p] = v;
+        }
+    }
+    encode_block(cx, idx, wk);
+    decode_block(cx.isa, cx.plan, cx.w, b, wk);
+}
+
+/// `b` patches node-major `(nodes, b, c)` to patch-major rows of `dst`.
+fn to_patch_major(src: &[f32], nodes: usize, b: usize, c: usize, dst: &mut [f32]) {
+    for (i, node) in src[..nodes * b * c].chunks_exact(b * c).enumerate() {
+        for (p, v) in node.chunks_exact(c).enumerate() {
+            dst[(p * nodes + i) * c..(p * nodes + i + 1) * c].copy_from_slice(v);
+        }
+    }
 }
 
 /// The block's weighted squared error `sum w (pred - x)^2` (in f64), and
@@ -784,14 +880,14 @@ impl Engine {
         blocks.resize_with(nb, BlockOut::default);
         let len = self.plan.grads.len;
         let scale = 1.0 / (idx.len() * self.plan.nodes[0] * self.plan.cin0) as f32;
-        let cx = Ctx { isa: self.isa, plan: &self.plan, w: &w, data };
+        let cx = Ctx { isa: self.isa, plan: &self.plan, w: &w, input: Patches::network_order(data) };
         self.run(&mut blocks, |bi, out| {
             let ids = &idx[bi * idx.len() / nb..(bi + 1) * idx.len() / nb];
             out.grads.clear();
             out.grads.resize(len, 0.0);
             WORK.with(|wk| {
                 let wk = &mut wk.borrow_mut();
-                forward_block(cx, ids, wk);
+                forward_block(cx, data.weights(), ids, wk);
                 out.loss = loss_block(cx.plan, ids.len(), wk, Some(scale));
                 backward_block(cx.isa, cx.plan, cx.w, ids.len(), wk, &mut out.grads);
             });
@@ -816,45 +912,18 @@ impl Engine {
             return Ok(f64::NAN);
         }
         let w = Weights::new(&self.plan, model)?;
-        let cx = Ctx { isa: self.isa, plan: &self.plan, w: &w, data };
+        let cx = Ctx { isa: self.isa, plan: &self.plan, w: &w, input: Patches::network_order(data) };
         let n = data.len();
         let mut sums = vec![0f64; n.div_ceil(BLOCK)];
         self.run(&mut sums, |bi, sum| {
             let ids: Vec<usize> = (bi * BLOCK..((bi + 1) * BLOCK).min(n)).collect();
             WORK.with(|wk| {
                 let wk = &mut wk.borrow_mut();
-                forward_block(cx, &ids, wk);
+                forward_block(cx, data.weights(), &ids, wk);
                 *sum = loss_block(cx.plan, ids.len(), wk, None);
             });
         });
         Ok(sums.iter().sum::<f64>() / (n * self.plan.nodes[0] * self.plan.cin0) as f64)
-    }
-
-    /// `model`'s reconstruction of every patch of `data`, patch-major
-    /// `(patches, nodes, channels)` flat, like the network's input (forward
-    /// passes only; the loss weights are not used).
-    pub fn reconstruct(&self, model: &Cosma, data: &PatchData) -> Result<Vec<f32>> {
-        self.check(data, &[])?;
-        let w = Weights::new(&self.plan, model)?;
-        let cx = Ctx { isa: self.isa, plan: &self.plan, w: &w, data };
-        let (n, n0, c) = (data.len(), self.plan.nodes[0], self.plan.cin0);
-        let mut out = vec![0f32; n * n0 * c];
-        let mut blocks: Vec<&mut [f32]> = out.chunks_mut(BLOCK * n0 * c).collect();
-        self.run(&mut blocks, |bi, dst| {
-            let ids: Vec<usize> = (bi * BLOCK..((bi + 1) * BLOCK).min(n)).collect();
-            let b = ids.len();
-            WORK.with(|wk| {
-                let wk = &mut wk.borrow_mut();
-                forward_block(cx, &ids, wk);
-                // Node-major (node, patch, channel) back to patch-major.
-                for (i, node) in wk.pred[..n0 * b * c].chunks_exact(b * c).enumerate() {
-                    for (p, v) in node.chunks_exact(c).enumerate() {
-                        dst[(p * n0 + i) * c..(p * n0 + i + 1) * c].copy_from_slice(v);
-                    }
-                }
-            });
-        });
-        Ok(out)
     }
 
     /// The summed gradient buffer as candle tensors of the variables' shapes.
@@ -889,6 +958,220 @@ impl Engine {
         out.insert("dec_lin.weight".into(), Tensor::from_vec(dec, (feats, latent), dev)?);
         out.insert("dec_lin.bias".into(), Tensor::from_slice(&g[lay.dec.1..lay.dec.1 + feats], feats, dev)?);
         Ok(out)
+    }
+}
+
+/// The decoder's linear layer, its unpooling and its first convolution
+/// folded into one affine map of the latent, for inference: up to that
+/// convolution's ELU they are linear, so its pre-activation is `A z + c`,
+/// with `A`'s columns the images of the latent's unit vectors (without
+/// biases) and `c` the image of zero (the biases alone). One product with
+/// an inner dimension of `latent` then replaces three layers, the costliest
+/// of the decoder.
+struct Folded {
+    /// `A^T`, `latent x padded(n1 * c2)`, columns by (node, channel).
+    fwd: Vec<f32>,
+    /// `c`, `padded(n1 * c2)` values.
+    bias: Vec<f32>,
+}
+
+impl Folded {
+    fn new(isa: Isa, plan: &Plan, w: &Weights) -> Self {
+        let [_, n1, n2] = plan.nodes;
+        let (c2, latent) = (plan.c2, plan.latent);
+        let feats = n2 * c2;
+        let cv = &plan.conv[2];
+        // The three layers on `b` pseudo-patches whose linear outputs are `lin(p, f)`.
+        let run = |b: usize, lin: &dyn Fn(usize, usize) -> f32, conv: &ConvWeights| -> Vec<f32> {
+            let mut d0 = vec![0f32; n2 * b * c2];
+            for p in 0..b {
+                for f in 0..feats {
+                    d0[((f / c2) * b + p) * c2 + f % c2] = lin(p, f);
+                }
+            }
+            let mut x2 = vec![0f32; cv.input_len(b)];
+            kernels::spmm(isa, &plan.maps[2], &d0, b * c2, &mut x2, 1.0, Extra::NONE);
+            let plain = ConvPlan { elu: false, ..cv.clone() };
+            let mut out = vec![0f32; n1 * b * c2];
+            let (mut y, mut d, mut t) = (Vec::new(), Vec::new(), Vec::new());
+            conv_forward(isa, &plain, conv, b, &mut x2, scratch(&mut y, &mut d, &mut t), &mut out);
+            out
+        };
+        let fp = padded(feats);
+        let unbiased = ConvWeights { bias: vec![0.0; w.conv[2].bias.len()], ..w.conv[2].clone() };
+        let a = run(latent, &|p, f| w.dec_fwd[p * fp + f], &unbiased);
+        let c = run(1, &|_, f| w.dec_bias[f], &w.conv[2]);
+        let cp = padded(n1 * c2);
+        let mut fwd = vec![0f32; latent * cp];
+        for node in 0..n1 {
+            for l in 0..latent {
+                for ch in 0..c2 {
+                    fwd[l * cp + node * c2 + ch] = a[(node * latent + l) * c2 + ch];
+                }
+            }
+        }
+        // One pseudo-patch: node-major is (node, channel) order already.
+        let mut bias = vec![0f32; cp];
+        bias[..n1 * c2].copy_from_slice(&c);
+        Self { fwd, bias }
+    }
+}
+
+/// The network with fixed weights, for whole timesteps: encoding,
+/// decoding and reconstruction by blocks of [`BLOCK`] patches in
+/// per-thread buffers (what [`super::codec`] runs). The weights are read
+/// once, when it is made.
+pub struct Inference {
+    plan: Plan,
+    w: Weights,
+    folded: Folded,
+    isa: Isa,
+    /// Above 1, blocks go to rayon's global pool.
+    threads: usize,
+}
+
+impl Inference {
+    /// For `model`'s weights as they are now, on the model's threads, with
+    /// the kernels for this CPU.
+    pub fn new(model: &Cosma) -> Result<Self> {
+        Self::with_isa(model, Isa::detect())
+    }
+
+    fn with_isa(model: &Cosma, isa: Isa) -> Result<Self> {
+        let plan = Plan::new(model)?;
+        let w = Weights::new(&plan, model)?;
+        let folded = Folded::new(isa, &plan, &w);
+        Ok(Self { plan, w, folded, isa, threads: model.threads })
+    }
+
+    /// Runs `f(patches, their rows of out, buffers)` for each block of
+    /// [`BLOCK`] of the `n` patches, `out` holding `per` values a patch.
+    fn blocks(&self, n: usize, out: &mut [f32], per: usize, f: impl Fn(Range<usize>, &mut [f32], &mut Work) + Sync) {
+        let run = |(bi, dst): (usize, &mut [f32])| {
+            let ids = bi * BLOCK..((bi + 1) * BLOCK).min(n);
+            WORK.with(|wk| f(ids, dst, &mut wk.borrow_mut()))
+        };
+        if self.threads > 1 && n > BLOCK {
+            use rayon::prelude::*;
+            out.par_chunks_mut(BLOCK * per).enumerate().for_each(run);
+        } else {
+            out.chunks_mut(BLOCK * per).enumerate().for_each(run);
+        }
+    }
+
+    /// Latents of the `n` patches of `input`, `(n, latent)` flat.
+    pub fn encode(&self, input: Patches, n: usize) -> Result<Vec<f32>> {
+        let (n0, cin, latent) = (self.plan.nodes[0], self.plan.cin0, self.plan.latent);
+        let per = input.slots * cin;
+        if input.data.len() != n * per {
+            candle_core::bail!("encode: {} values for {n} patches of {per}", input.data.len());
+        }
+        let fits = match input.order {
+            Some(o) => o.len() == n0 && o.iter().all(|&s| (s as usize) < input.slots),
+            None => input.slots == n0,
+        };
+        if !fits {
+            candle_core::bail!("encode: the order must map {n0} nodes to slots below {}", input.slots);
+        }
+        let mut z = vec![0f32; n * latent];
+        let cx = Ctx { isa: self.isa, plan: &self.plan, w: &self.w, input };
+        self.blocks(n, &mut z, latent, |ids, dst, wk| {
+            let ids: Vec<usize> = ids.collect();
+            encode_block(cx, &ids, wk);
+            dst.copy_from_slice(&wk.z[..dst.len()]);
+        });
+        Ok(z)
+    }
+
+    /// Reconstructed patches from latents `(n, latent)` flat: `(n, nodes,
+    /// in_channels)` flat, in network order.
+    pub fn decode(&self, z: &[f32]) -> Result<Vec<f32>> {
+        let (n0, c, latent) = (self.plan.nodes[0], self.plan.cin0, self.plan.latent);
+        if z.len() % latent != 0 {
+            candle_core::bail!("decode: {} values are not whole latents of {latent}", z.len());
+        }
+        let n = z.len() / latent;
+        let mut out = vec![0f32; n * n0 * c];
+        self.blocks(n, &mut out, n0 * c, |ids, dst, wk| {
+            let b = ids.len();
+            grow(&mut wk.z, b * latent).copy_from_slice(&z[ids.start * latent..ids.end * latent]);
+            decode_folded(self.isa, &self.plan, &self.w, &self.folded, b, wk);
+            to_patch_major(&wk.pred, n0, b, c, dst);
+        });
+        Ok(out)
+    }
+
+    /// Every patch of `data` encoded and decoded in one pass, layer by
+    /// layer as in training: `(n, nodes, channels)` flat, like the input
+    /// (the loss weights are not used).
+    pub fn reconstruct(&self, data: &PatchData) -> Result<Vec<f32>> {
+        let (n, n0, c) = (data.len(), self.plan.nodes[0], self.plan.cin0);
+        if data.nodes() != n0 || data.inputs().len() != n * n0 * c {
+            candle_core::bail!("reconstruct: patches of {} nodes, the network reads {n0}", data.nodes());
+        }
+        let mut out = vec![0f32; n * n0 * c];
+        let cx = Ctx { isa: self.isa, plan: &self.plan, w: &self.w, input: Patches::network_order(data) };
+        self.blocks(n, &mut out, n0 * c, |ids, dst, wk| {
+            let ids: Vec<usize> = ids.collect();
+            encode_block(cx, &ids, wk);
+            decode_block(cx.isa, cx.plan, cx.w, ids.len(), wk);
+            to_patch_major(&wk.pred, n0, ids.len(), c, dst);
+        });
+        Ok(out)
+    }
+}
+
+/// One Chebyshev convolution alone through the engine's kernels, forward
+/// and backward by blocks of [`BLOCK`] patches as inside the network:
+/// what `cosma bench cheb` times against the reference layer.
+pub struct ChebLayer {
+    plan: ConvPlan,
+    w: ConvWeights,
+    isa: Isa,
+}
+
+impl ChebLayer {
+    /// Order `k` on the graph of `lap`, weight `(k * cin, cout)` and bias
+    /// `(cout)` row-major, ELU if `elu`; not a first layer (the input
+    /// gradient is computed).
+    pub fn new(lap: &Csr, k: usize, weight: &[f32], bias: &[f32], elu: bool) -> Result<Self> {
+        let cout = bias.len();
+        if k == 0 || cout == 0 || weight.len() % (k * cout) != 0 {
+            candle_core::bail!("cheb layer: weight of {} values for K = {k} and {cout} outputs", weight.len());
+        }
+        let plan = ConvPlan::new("cheb", lap, k, weight.len() / (k * cout), cout, elu, false);
+        let w = ConvWeights::new(&plan, weight, bias);
+        Ok(Self { plan, w, isa: Isa::detect() })
+    }
+
+    /// `x` patch-major `(batch, nodes, cin)` through the layer, then the
+    /// gradient of `sum(out^2)` back to the input and the parameters; the
+    /// output comes back patch-major `(batch, nodes, cout)`.
+    pub fn forward_backward(&self, x: &[f32], batch: usize) -> Vec<f32> {
+        let (c, isa) = (&self.plan, self.isa);
+        let (n, cin, cout) = (c.nodes(), c.cin, c.cout);
+        assert_eq!(x.len(), batch * n * cin, "cheb layer: input");
+        let mut out = vec![0f32; batch * n * cout];
+        let (f, np) = c.grad_shape();
+        let (mut dw, mut db) = (vec![0f32; f * padded(np)], vec![0f32; cout]);
+        let mut wk = Work::default();
+        let Work { x: xs, h, y, d, t, ga, gb, .. } = &mut wk;
+        for p0 in (0..batch).step_by(BLOCK) {
+            let b = BLOCK.min(batch - p0);
+            let xb = grow(&mut xs[0], c.input_len(b));
+            to_node_major(&x[p0 * n * cin..(p0 + b) * n * cin], n, b, cin, xb);
+            let o = grow(&mut h[0], n * b * cout);
+            conv_forward(isa, c, &self.w, b, xb, scratch(y, d, t), o);
+            let g = grow(ga, n * b * cout);
+            g.iter_mut().zip(&*o).for_each(|(g, &o)| *g = 2.0 * o);
+            if c.elu {
+                kernels::elu_grad(isa, g, o);
+            }
+            let dx = grow(gb, n * b * cin);
+            conv_backward(isa, c, &self.w, b, xb, g, scratch(y, d, t), Some(dx), &mut dw, &mut db);
+            to_patch_major(o, n, b, cout, &mut out[p0 * n * cout..(p0 + b) * n * cout]);
+        }
+        out
     }
 }
 
@@ -999,6 +1282,81 @@ mod tests {
         matches_candle(ModelConfig { level: 2, k: 1, channels: [5, 12], latent: 7, in_channels: 3 }, 23, &idx[..5]);
         // K = 4 at level 3, channels that are not multiples of 8.
         matches_candle(ModelConfig { level: 3, k: 4, channels: [9, 20], latent: 11, in_channels: 3 }, 23, &idx);
+    }
+
+    /// Encoding and decoding for inference against the candle reference,
+    /// [`Cosma::encode`] and [`Cosma::decode`].
+    fn inference_matches_candle(cfg: ModelConfig, batch: usize, threads: usize) {
+        let vm = VarMap::new();
+        let model = Cosma::new(cfg, &mut Params::new(&vm, 3, &Device::Cpu), threads).unwrap();
+        // Trained-like biases: nonzero, so the bias paths are checked too.
+        for (name, v) in vm.data().lock().unwrap().iter() {
+            if name.ends_with("bias") {
+                let n = v.elem_count();
+                let b: Vec<f32> = (0..n).map(|i| ((i * 7 % 11) as f32 - 5.0) * 0.02).collect();
+                v.set(&Tensor::from_vec(b, n, &Device::Cpu).unwrap()).unwrap();
+            } else {
+                v.set(&(v.as_tensor() * 3.0).unwrap()).unwrap();
+            }
+        }
+        let (nodes, c) = (model.input_nodes(), cfg.in_channels);
+        let x: Vec<f32> = (0..batch * nodes * c).map(|i| ((i * 37 % 101) as f32 / 50.0 - 1.0) * 0.8).collect();
+        let z = model.encode(&Tensor::from_slice(&x, (batch, nodes, c), &Device::Cpu).unwrap()).unwrap();
+        let want = flat(&z);
+        let want_out = flat(&model.decode(&z).unwrap());
+        let close = |got: &[f32], want: &[f32], what: &str| {
+            assert_eq!(got.len(), want.len(), "{what}");
+            for (i, (a, b)) in got.iter().zip(want).enumerate() {
+                assert!((a - b).abs() <= 1e-5 * (1.0 + b.abs()), "{what} {i}: {a} vs {b}");
+            }
+        };
+        let input = Patches { data: &x, slots: nodes, order: None };
+        for isa in [Isa::detect(), Isa::portable()] {
+            let net = Inference::with_isa(&model, isa).unwrap();
+            close(&net.encode(input, batch).unwrap(), &want, "latent");
+            close(&net.decode(&want).unwrap(), &want_out, "decoded");
+        }
+        let net = Inference::new(&model).unwrap();
+        let data = PatchData::from_parts(nodes, x.clone(), vec![1.0; batch * nodes]);
+        close(&net.reconstruct(&data).unwrap(), &want_out, "reconstructed");
+        // The same patches stored reversed with a spare slot in front.
+        let mut stored = vec![f32::NAN; batch * (nodes + 1) * c];
+        for (p, patch) in x.chunks_exact(nodes * c).enumerate() {
+            for (i, v) in patch.chunks_exact(c).enumerate() {
+                let slot = p * (nodes + 1) + nodes - i;
+                stored[slot * c..(slot + 1) * c].copy_from_slice(v);
+            }
+        }
+        let order: Vec<u32> = (0..nodes as u32).map(|i| nodes as u32 - i).collect();
+        let input = Patches { data: &stored, slots: nodes + 1, order: Some(&order) };
+        close(&net.encode(input, batch).unwrap(), &want, "latent from the stored layout");
+        let short = Patches { data: &stored[..batch * nodes * c], slots: nodes, order: Some(&order) };
+        assert!(net.encode(short, batch).is_err());
+        assert!(want.iter().any(|v| v.abs() > 1e-3), "a trivial reference");
+        assert!(want_out.iter().any(|v| v.abs() > 1e-3), "a trivial reference");
+    }
+
+    #[test]
+    fn inference_matches_candle_for_the_papers_architecture() {
+        // 37 patches: two full blocks and a partial one, on one and two threads.
+        inference_matches_candle(ModelConfig::default(), 37, 1);
+        inference_matches_candle(ModelConfig::default(), 37, 2);
+        inference_matches_candle(ModelConfig::default(), 3, 2);
+    }
+
+    #[test]
+    fn inference_matches_candle_for_other_architectures() {
+        inference_matches_candle(ModelConfig { level: 3, k: 3, channels: [4, 8], latent: 5, in_channels: 3 }, 20, 2);
+        inference_matches_candle(ModelConfig { level: 2, k: 1, channels: [5, 12], latent: 3, in_channels: 2 }, 5, 1);
+        inference_matches_candle(ModelConfig { level: 2, k: 2, channels: [12, 5], latent: 3, in_channels: 3 }, 9, 1);
+        inference_matches_candle(ModelConfig { level: 3, k: 4, channels: [9, 20], latent: 11, in_channels: 3 }, 23, 2);
+        let vm = VarMap::new();
+        let model = Cosma::new(ModelConfig::default(), &mut Params::new(&vm, 3, &Device::Cpu), 1).unwrap();
+        let net = Inference::new(&model).unwrap();
+        let none = Patches { data: &[0.0; 10], slots: model.input_nodes(), order: None };
+        assert!(net.encode(none, 1).is_err());
+        assert!(net.encode(Patches { data: &[], ..none }, 0).unwrap().is_empty());
+        assert!(net.decode(&[0.0; 7]).is_err());
     }
 
     #[test]

@@ -70,11 +70,63 @@ trait Simd {
     /// `a * b + c`.
     unsafe fn fma(a: Self::V, b: Self::V, c: Self::V) -> Self::V;
     unsafe fn sub(a: Self::V, b: Self::V) -> Self::V;
-    /// ELU with alpha 1 ([`super::infer::elu_fast`]).
+    /// ELU with alpha 1 ([`elu`] on every lane, bit for bit).
     unsafe fn elu(v: Self::V) -> Self::V;
     /// The ELU's derivative from its output `h`, times `d`: `d` where
     /// `h > 0`, `d * (h + 1)` elsewhere.
     unsafe fn elu_grad(d: Self::V, h: Self::V) -> Self::V;
+}
+
+/// Fused multiply-add when `FMA` (the AVX2 kernels' rounding), else a
+/// multiply and an add (`mul_add` without the instruction calls libm).
+#[inline(always)]
+fn madd<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if FMA {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
+/// The network's ELU (alpha 1): `x` for `x > 0`, `e^x - 1` otherwise, with
+/// the rounding of the AVX2 kernels when `FMA` and of the portable ones
+/// otherwise.
+///
+/// libm's `expm1f` is a call per negative activation, so `e^x - 1` is one
+/// polynomial here: `e^x - 1 = 2^n (e^r - 1) + (2^n - 1)` with `r = x - n
+/// ln 2` in `[-ln2/2, ln2/2]` and `e^r - 1 = r + r^2 q(r)`, which keeps full
+/// relative accuracy near 0 (where `n = 0` and no 1 is added and taken
+/// away). Relative error below 4e-7 over `[-88, 0]`, tested against
+/// `exp_m1`.
+#[inline(always)]
+pub fn elu<const FMA: bool>(x: f32) -> f32 {
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    // Adding 1.5 * 2^23 rounds to an integer, which then also sits in the
+    // low mantissa bits (read as an integer without a float conversion).
+    const SHIFTER: f32 = 12_582_912.0;
+    let z = x.clamp(-87.0, 0.0);
+    let shifted = madd::<FMA>(z, std::f32::consts::LOG2_E, SHIFTER);
+    let n = shifted - SHIFTER;
+    let r = madd::<FMA>(-n, LN2_HI, z);
+    let r = madd::<FMA>(-n, LN2_LO, r);
+    // q(r) = 1/2 + r/6 + ... + r^5/7!; the first omitted term of e^r - 1,
+    // r^8/8!, is below 2e-8 of the result for |r| < ln2/2.
+    let q = 1.0 / 5040.0;
+    let q = madd::<FMA>(q, r, 1.0 / 720.0);
+    let q = madd::<FMA>(q, r, 1.0 / 120.0);
+    let q = madd::<FMA>(q, r, 1.0 / 24.0);
+    let q = madd::<FMA>(q, r, 1.0 / 6.0);
+    let q = madd::<FMA>(q, r, 0.5);
+    let em1 = madd::<FMA>(r * r, q, r);
+    let ni = shifted.to_bits() as i32 - SHIFTER.to_bits() as i32;
+    let scale = f32::from_bits(((ni + 127).max(0) as u32) << 23);
+    let neg = madd::<FMA>(scale, em1, scale - 1.0);
+    if x > 0.0 {
+        x
+    } else {
+        neg
+    }
 }
 
 /// Plain arrays: LLVM vectorises them to the baseline's SSE2.
@@ -118,7 +170,7 @@ impl Simd for Portable {
     }
     #[inline(always)]
     unsafe fn elu(v: Self::V) -> Self::V {
-        v.map(super::infer::elu_fast::<false>)
+        v.map(elu::<false>)
     }
     #[inline(always)]
     unsafe fn elu_grad(d: Self::V, h: Self::V) -> Self::V {
@@ -175,9 +227,28 @@ mod avx2 {
         unsafe fn sub(a: __m256, b: __m256) -> __m256 {
             _mm256_sub_ps(a, b)
         }
+        /// [`super::elu`] on eight lanes, the same operations in the same
+        /// order (so bit for bit the same values; a NaN stays a NaN).
         #[inline(always)]
-        unsafe fn elu(v: __m256) -> __m256 {
-            super::super::infer::avx2::elu(v)
+        unsafe fn elu(x: __m256) -> __m256 {
+            let set = _mm256_set1_ps;
+            let shifter = set(12_582_912.0);
+            let z = _mm256_max_ps(set(-87.0), _mm256_min_ps(set(0.0), x));
+            let shifted = _mm256_fmadd_ps(z, set(std::f32::consts::LOG2_E), shifter);
+            let n = _mm256_sub_ps(shifted, shifter);
+            let r = _mm256_fnmadd_ps(n, set(0.693_359_4), z);
+            let r = _mm256_fnmadd_ps(n, set(-2.121_944_4e-4), r);
+            let q = _mm256_fmadd_ps(set(1.0 / 5040.0), r, set(1.0 / 720.0));
+            let q = _mm256_fmadd_ps(q, r, set(1.0 / 120.0));
+            let q = _mm256_fmadd_ps(q, r, set(1.0 / 24.0));
+            let q = _mm256_fmadd_ps(q, r, set(1.0 / 6.0));
+            let q = _mm256_fmadd_ps(q, r, set(0.5));
+            let em1 = _mm256_fmadd_ps(_mm256_mul_ps(r, r), q, r);
+            let ni = _mm256_sub_epi32(_mm256_castps_si256(shifted), _mm256_castps_si256(shifter));
+            let e = _mm256_max_epi32(_mm256_add_epi32(ni, _mm256_set1_epi32(127)), _mm256_setzero_si256());
+            let scale = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(e));
+            let neg = _mm256_fmadd_ps(scale, em1, _mm256_sub_ps(scale, set(1.0)));
+            _mm256_blendv_ps(neg, x, _mm256_cmp_ps::<_CMP_GT_OQ>(x, set(0.0)))
         }
         #[inline(always)]
         unsafe fn elu_grad(d: __m256, h: __m256) -> __m256 {
@@ -775,6 +846,93 @@ mod tests {
     fn seg_at(a: &Seg, r: usize, f: usize) -> f32 {
         let (k, j) = (f / a.width, f % a.width);
         a.data[k * a.seg_stride + r * a.width + j]
+    }
+
+    fn check_elu<const FMA: bool>() {
+        let mut worst = 0f64;
+        let mut x = -88.0f32;
+        while x < 3.0 {
+            let want = if x > 0.0 { x as f64 } else { (x as f64).exp_m1() };
+            let got = elu::<FMA>(x) as f64;
+            worst = worst.max((got - want).abs() / want.abs().max(1e-30));
+            x += 0.00137;
+        }
+        for x in [-1e-3f32, -1e-6, -1e-20, -0.3465, -0.3467] {
+            let (want, got) = ((x as f64).exp_m1(), elu::<FMA>(x) as f64);
+            worst = worst.max((got - want).abs() / want.abs());
+        }
+        assert!(worst < 4e-7, "worst relative error {worst:e}");
+        assert_eq!(elu::<FMA>(0.0), 0.0);
+        assert_eq!(elu::<FMA>(-1000.0), -1.0);
+        assert_eq!(elu::<FMA>(2.5), 2.5);
+    }
+
+    #[test]
+    fn fast_elu_matches_exp_m1() {
+        check_elu::<false>();
+        check_elu::<true>();
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn vector_elu_is_the_scalar_one() {
+        if !Isa::detect().is_avx2() {
+            return;
+        }
+        let xs: Vec<f32> = (0..40_000).map(|i| -90.0 + i as f32 * 0.00231).chain([0.0, -0.0, 1e-30, -1e-30]).collect();
+        for c in xs.chunks(8) {
+            let mut lane = [0f32; 8];
+            lane[..c.len()].copy_from_slice(c);
+            let mut got = [0f32; 8];
+            // SAFETY: the features were checked above.
+            unsafe { avx2::Avx2::store(got.as_mut_ptr(), avx2::Avx2::elu(avx2::Avx2::load(lane.as_ptr()))) };
+            for (g, &x) in got.iter().zip(&lane) {
+                assert_eq!(g.to_bits(), elu::<true>(x).to_bits(), "elu({x})");
+            }
+        }
+        // SAFETY: as above.
+        let nan = unsafe {
+            let mut o = [0f32; 8];
+            avx2::Avx2::store(o.as_mut_ptr(), avx2::Avx2::elu(avx2::Avx2::splat(f32::NAN)));
+            o[0]
+        };
+        assert!(nan.is_nan());
+    }
+
+    #[test]
+    fn sparse_and_dense_products_by_hand() {
+        for isa in isas() {
+            // [[1, 2], [0, 3]] on two patches of 2 nodes x 1 channel, node-major:
+            // node 0 holds (1, 2), node 1 holds (10, 20).
+            let m = Csr::from_rows(2, vec![vec![(0, 1.0), (1, 2.0)], vec![(1, 3.0)]]);
+            let mut out = vec![0f32; 4];
+            spmm(isa, &m, &[1.0, 2.0, 10.0, 20.0], 2, &mut out, 1.0, Extra::NONE);
+            assert_eq!(out, vec![21.0, 42.0, 30.0, 60.0]);
+            // Scaled, minus `sub`.
+            let ones = [1.0; 4];
+            spmm(isa, &m, &[1.0, 2.0, 10.0, 20.0], 2, &mut out, 2.0, Extra { sub: Sub::Other(&ones), ..Extra::NONE });
+            assert_eq!(out, vec![41.0, 83.0, 59.0, 119.0]);
+            // a = [[1, 2, 3], [4, 5, 6]] (2x3), b = [[1, 0], [0, 1], [1, 1]] (3x2).
+            let a = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
+            let pad = |m: &[f32], cols: usize| -> Vec<f32> {
+                m.chunks(cols).flat_map(|r| (0..padded(cols)).map(|c| r.get(c).copied().unwrap_or(0.0))).collect()
+            };
+            let b = [1.0, 0.0, 0.0, 1.0, 1.0, 1.0];
+            let mut out = [0f32; 4];
+            dense(isa, Seg::rows(&a, 3), 2, &pad(&b, 2), 2, &mut out, None, false);
+            assert_eq!(out, [4.0, 5.0, 10.0, 11.0]);
+            // a^T a is 3x3.
+            let mut ata = vec![0f32; 3 * padded(3)];
+            at_b(isa, Seg::rows(&a, 3), 2, &a, 3, &mut ata);
+            let ata: Vec<f32> = ata.chunks(padded(3)).flat_map(|r| r[..3].to_vec()).collect();
+            assert_eq!(ata, [17.0, 22.0, 27.0, 22.0, 29.0, 36.0, 27.0, 36.0, 45.0]);
+            // Accumulating onto ones: c += b^T a^T (2x2).
+            let at = [1.0, 4.0, 2.0, 5.0, 3.0, 6.0];
+            let mut acc = pad(&[1.0; 4], 2);
+            at_b(isa, Seg::rows(&b, 2), 3, &at, 2, &mut acc);
+            let acc: Vec<f32> = acc.chunks(padded(2)).flat_map(|r| r[..2].to_vec()).collect();
+            assert_eq!(acc, [5.0, 11.0, 6.0, 12.0]);
+        }
     }
 
     #[test]

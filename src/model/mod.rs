@@ -16,27 +16,39 @@
 //!
 //! With K = 6 that is 23,053 trainable parameters, as published.
 //!
+//! # One network, and candle's role
+//!
+//! The network runs in one place, [`engine`]: a hand-written forward and
+//! backward by blocks of patches that training, validation, encoding,
+//! decoding and reconstruction all use. **candle owns the parameters and
+//! is the test oracle**: [`Cosma`] holds them in a `VarMap` (names, shapes,
+//! the safetensors file format, Adam's state), and its [`Cosma::encode`] and
+//! [`Cosma::decode`] are the same network in plain candle ops with candle's
+//! autograd (the Laplacians and node maps as dense matrices, see
+//! [`cheb_conv`] and [`pool`]), sharing no kernel with the engine, which
+//! the engine's tests check losses, gradients and outputs against.
+//!
 //! # Layout
 //!
 //! - [`graph`]: the patch graphs, Laplacians, pooling and unpooling maps.
-//! - [`sparse`]: CSR matrices and the dense kernels.
-//! - [`ops`]: the fused Chebyshev op and node maps as candle custom ops.
-//! - [`cheb_conv`], [`pool`]: the layers.
-//! - [`infer`]: the encoder for inference, by blocks of patches in cache.
-//! - [`engine`], [`kernels`]: training and evaluation, forward and
-//!   backward by blocks of patches in cache, and their SIMD kernels.
+//! - [`sparse`]: the CSR matrices those are stored as.
+//! - [`cheb_conv`], [`pool`]: the reference layers (candle ops).
+//! - [`engine`]: the network, forward and backward, by blocks of patches
+//!   in per-thread buffers; [`kernels`]: its SIMD kernels, the only SIMD
+//!   code (one `Simd` trait, one `Isa` token, one ELU).
+//! - [`patches`]: padded patches ready for the network.
 //! - [`codec`]: whole timesteps to per-patch latents and back.
-//! - [`loss`]: surface-aware and plain patch losses.
-//! - [`train`]: datasets, Adam, schedules, epochs, checkpoints.
+//! - [`loss`]: surface-aware and plain patch losses (candle, for the oracle).
+//! - [`train`]: Adam, schedules, epochs, checkpoints, model files.
+//! - [`profile`]: where training time goes, by kind of work.
 
 pub mod cheb_conv;
 pub mod codec;
 pub mod engine;
 pub mod graph;
-pub mod infer;
 pub mod kernels;
 pub mod loss;
-pub mod ops;
+pub mod patches;
 pub mod pool;
 pub mod profile;
 pub mod sparse;
@@ -131,7 +143,7 @@ pub struct Cosma {
     unpool1: NodeMapLayer,
     dec1: ChebConv,
     out: ChebConv,
-    /// Threads of the products (1: one thread, reproducible).
+    /// Threads of inference and validation in the engine.
     threads: usize,
 }
 
@@ -140,7 +152,7 @@ pub const CONV_INIT_GAIN: f64 = 0.2;
 
 impl Cosma {
     /// Builds the network for `config`, its variables in `params`.
-    /// `threads` is used by the dense products (1: reproducible).
+    /// `threads`: the engine's threads for inference and validation.
     pub fn new(config: ModelConfig, params: &mut Params, threads: usize) -> Result<Self> {
         // Level 2 is the least with a bottom level (n/4 + 1 rows); the top is
         // the highest level a semi-regular structure may have.
@@ -153,11 +165,12 @@ impl Cosma {
         let lap = rows.map(|r| Arc::new(graph::cheb_laplacian(r)));
         let [c1, c2] = config.channels;
         let k = config.k;
+        let dev = params.device.clone();
         let mut conv = |name: &str, level: usize, cin: usize, cout: usize, elu: bool| -> Result<ChebConv> {
             let bound = CONV_INIT_GAIN * (6.0 / (cin + cout) as f64).sqrt();
             let w = params.uniform(&format!("{name}.weight"), (k * cin, cout), bound)?;
             let b = params.zeros(&format!("{name}.bias"), cout)?;
-            Ok(ChebConv::from_parts(w, b, lap[level].clone(), k, elu, threads))
+            ChebConv::from_parts(w, b, lap[level].clone(), k, elu)
         };
         let enc1 = conv("enc1", 0, config.in_channels, c1, true)?;
         let enc2 = conv("enc2", 1, c1, c2, true)?;
@@ -166,18 +179,19 @@ impl Cosma {
         let out = conv("out", 0, c1, config.in_channels, false)?;
         let enc_lin = linear(params, "enc_lin", nodes[2] * c2, config.latent)?;
         let dec_lin = linear(params, "dec_lin", config.latent, nodes[2] * c2)?;
+        let map = |m: sparse::Csr| NodeMapLayer::new(m, &dev);
         Ok(Self {
             config,
             nodes,
             enc1,
-            pool1: NodeMapLayer::new(graph::avg_pool(rows[0], &graph::top_pooling_mask(config.level)), threads),
+            pool1: map(graph::avg_pool(rows[0], &graph::top_pooling_mask(config.level)))?,
             enc2,
-            pool2: NodeMapLayer::new(graph::avg_pool(rows[1], &graph::middle_pooling_mask(config.level)), threads),
+            pool2: map(graph::avg_pool(rows[1], &graph::middle_pooling_mask(config.level)))?,
             enc_lin,
             dec_lin,
-            unpool2: NodeMapLayer::new(graph::middle_unpool(config.level), threads),
+            unpool2: map(graph::middle_unpool(config.level))?,
             dec2,
-            unpool1: NodeMapLayer::new(graph::top_unpool(config.level), threads),
+            unpool1: map(graph::top_unpool(config.level))?,
             dec1,
             out,
             threads,
@@ -202,10 +216,11 @@ impl Cosma {
             + lin(&self.dec_lin)
     }
 
-    /// Patch latents: `(batch, nodes, in_channels) -> (batch, latent)`.
+    /// Patch latents by the reference layers (the test oracle; the engine
+    /// is what runs): `(batch, nodes, in_channels) -> (batch, latent)`.
     pub fn encode(&self, x: &Tensor) -> Result<Tensor> {
         let b = x.dim(0)?;
-        // Node-major inside (see ops): one transpose in, one out.
+        // Node-major inside (see cheb_conv): one transpose in, one out.
         let x = x.transpose(0, 1)?.contiguous()?;
         let h = self.pool1.forward(&self.enc1.forward(&x)?)?;
         let h = self.pool2.forward(&self.enc2.forward(&h)?)?;
@@ -213,7 +228,8 @@ impl Cosma {
         self.enc_lin.forward(&h)
     }
 
-    /// Reconstructed patches: `(batch, latent) -> (batch, nodes, in_channels)`.
+    /// Reconstructed patches by the reference layers (the test oracle):
+    /// `(batch, latent) -> (batch, nodes, in_channels)`.
     pub fn decode(&self, z: &Tensor) -> Result<Tensor> {
         let b = z.dim(0)?;
         let h = self.dec_lin.forward(z)?.reshape((b, self.nodes[2], self.config.channels[1]))?;

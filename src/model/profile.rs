@@ -1,6 +1,7 @@
 //! Where training time goes: cumulative nanoseconds per kind of work,
-//! counted by the custom ops and the optimiser, read by `cosma bench train`.
-//! Relaxed atomics: one add per op call, nothing on the per-element paths.
+//! counted by the engine (on the thread doing the work) and the optimiser,
+//! read by `cosma bench train`. Relaxed atomics: one add per kernel call,
+//! nothing on the per-element paths.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
@@ -10,7 +11,7 @@ use std::time::Instant;
 pub enum Kind {
     /// Sparse Laplacian products (Chebyshev basis and its adjoint).
     Laplacian = 0,
-    /// Dense products of the convolutions (gemm).
+    /// Dense products of the convolutions and the linear layers.
     Dense = 1,
     /// Pooling and unpooling node maps.
     Pool = 2,
