@@ -333,7 +333,8 @@ pub fn check_resume(resume: Option<&Path>, out: &Path) -> Result<()> {
     Ok(())
 }
 
-/// `cosma bench encode`: one horse timestep through the encoder.
+/// `cosma bench encode`: one horse timestep through the encoder and back
+/// through the decoder.
 pub fn bench_encode(model: &Path, data: &Path, iterations: usize, threads: usize) -> Result<()> {
     let mesh_path = data.join("runs/version_0/horse/gallop-00.obj");
     let mesh = io::read_mesh(&mesh_path)?;
@@ -359,12 +360,14 @@ pub fn bench_encode(model: &Path, data: &Path, iterations: usize, threads: usize
     }
     dec.sort_by(f64::total_cmp);
     println!(
-        "encode one horse timestep ({} patches, {} thread(s)): {:.2} ms median, {:.2} ms min; decode {:.2} ms median",
+        "encode one horse timestep ({} patches, {} thread(s)): {:.2} ms median, {:.2} ms min; \
+         decode {:.2} ms median, {:.2} ms min",
         codec.num_patches(),
         threads,
         times[times.len() / 2],
         times[0],
-        dec[dec.len() / 2]
+        dec[dec.len() / 2],
+        dec[0]
     );
     Ok(())
 }

@@ -1,8 +1,8 @@
 //! The network: the whole autoencoder, forward and backward, by blocks of
 //! [`BLOCK`] patches, without candle between the layers. Training
 //! ([`Engine`]) and inference ([`Inference`]: encoding, decoding,
-//! reconstruction) run the same block functions: [`encode_block`] is the
-//! encoder half, [`decode_block`] the decoder half.
+//! reconstruction) run the same block functions: `encode_block` is the
+//! encoder half, `decode_block` the decoder half.
 //!
 //! Why blocks: patches are independent, so a block of patches goes through
 //! the whole network (and back) on one thread, in per-thread buffers that
@@ -36,7 +36,7 @@
 //! nodes rather than the 276 fine ones: unpooling is linear over nodes,
 //! the products mix channels, so they commute (`unpool_conv_forward`).
 //! For inference, the decoder's linear layer, unpooling and first
-//! convolution are one product ([`Folded`]).
+//! convolution are one product (`Folded`).
 //!
 //! Determinism: each block writes its own loss and gradient buffer, and
 //! the blocks are summed in block order after the parallel part, so a
@@ -483,14 +483,37 @@ fn unpool_conv_forward(
     let hs = Seg::rows(&h[..coarse * c.cin], c.cin);
     let bias = Some(&w.bias[..]);
     timed(Kind::Dense, || kernels::dense_split(isa, hs, coarse, &w.fwd, kc, c.cout, z, bias, false));
-    let y = grow(s.y, fine * kc);
-    timed(Kind::Pool, || {
-        for (zk, yk) in z.chunks_exact(coarse * c.cout).zip(y.chunks_exact_mut(fine * c.cout)) {
-            kernels::spmm(isa, u, zk, b * c.cout, yk, 1.0, Extra::NONE);
-        }
-    });
-    let out = &mut out[..fine * c.cout];
-    timed(Kind::Laplacian, || clenshaw(isa, &c.lap, y, c.k, b * c.cout, out, s.t, c.elu));
+    // Clenshaw's recurrence as in `clenshaw`, each term `U Y_k` unpooled
+    // just before the step that adds it: all `K` of them on the fine level
+    // would not fit in L2 beside the rest.
+    let (len, width, k, lap) = (fine * c.cout, b * c.cout, c.k, &c.lap);
+    let (older, rest) = grow(s.y, 3 * len).split_at_mut(len);
+    let (newer, term) = rest.split_at_mut(len);
+    let unpool = |kk: usize, dst: &mut [f32]| {
+        let zk = &z[kk * coarse * c.cout..(kk + 1) * coarse * c.cout];
+        timed(Kind::Pool, || kernels::spmm(isa, u, zk, width, dst, 1.0, Extra::NONE));
+    };
+    let out = &mut out[..len];
+    let last = Extra { elu: c.elu, ..Extra::NONE };
+    // The output side has K > 1 (see `ConvPlan::new`).
+    unpool(k - 1, older);
+    if k == 2 {
+        unpool(0, term);
+        timed(Kind::Laplacian, || kernels::spmm(isa, lap, older, width, out, 1.0, Extra { add: term, ..last }));
+        return;
+    }
+    unpool(k - 2, term);
+    timed(Kind::Laplacian, || kernels::spmm(isa, lap, older, width, newer, 2.0, Extra { add: term, ..Extra::NONE }));
+    let (mut newer, mut older) = (newer, older);
+    for kk in (1..k - 2).rev() {
+        unpool(kk, term);
+        let step = Extra { sub: Sub::InPlace, add: term, elu: false };
+        timed(Kind::Laplacian, || kernels::spmm(isa, lap, newer, width, older, 2.0, step));
+        std::mem::swap(&mut newer, &mut older);
+    }
+    unpool(0, term);
+    let step = Extra { sub: Sub::Other(older), add: term, ..last };
+    timed(Kind::Laplacian, || kernels::spmm(isa, lap, newer, width, out, 1.0, step));
 }
 
 /// Backward of [`unpool_conv_forward`]: `g` holds the gradient at the
