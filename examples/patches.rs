@@ -3,7 +3,7 @@
 //!
 //! Run with `cargo run --release --example patches`.
 
-use cosma::example::icosahedron;
+use cosma::mesh::shapes::icosahedron;
 use cosma::semireg::{subdivide, PatchSet, Rotation};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

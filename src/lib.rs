@@ -31,13 +31,10 @@
 
 pub mod analysis;
 pub mod api;
-pub mod bench;
-pub mod cli;
 pub mod component;
 pub mod config;
 pub mod daemon;
 pub mod decisions;
-pub mod example;
 pub mod gallop;
 pub mod mesh;
 pub mod model;

@@ -2,6 +2,8 @@
 
 use clap::Parser;
 
+mod cli;
+
 fn main() -> std::process::ExitCode {
     // candle's CPU thread pool spins while it waits; cosma's heavy kernels
     // (the fused Chebyshev op, node maps, gemm) bring their own threads, so
@@ -11,11 +13,11 @@ fn main() -> std::process::ExitCode {
         std::env::set_var("CANDLE_NUM_THREADS", "1");
     }
     tune_allocator();
-    let cli = cosma::cli::Cli::parse();
-    if !matches!(cli.command, cosma::cli::Command::Serve(_) | cosma::cli::Command::Demo(_)) {
+    let cli = cli::Cli::parse();
+    if !matches!(cli.command, cli::Command::Serve(_) | cli::Command::Demo(_)) {
         restore_sigpipe();
     }
-    match cosma::cli::run(cli) {
+    match cli::run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("cosma: {}", user_message(&e));

@@ -4,13 +4,18 @@
 //! that dents where no earlier run did raises an alert that names the
 //! dented patches.
 
+/// The crash campaign generator of `cosma example`, shared with the binary.
+#[path = "../src/cli/example/crash.rs"]
+#[allow(dead_code)]
+mod crash;
+
 mod common;
 
 use cosma::config::Config;
 use cosma::daemon::pipeline::Report;
 use cosma::api::metrics::Counters;
 use cosma::daemon::service::serve;
-use cosma::example::crash::{Campaign, CampaignSpec};
+use crash::{Campaign, CampaignSpec};
 use cosma::mesh::io::write_mesh;
 use cosma::store::Store;
 use std::path::Path;

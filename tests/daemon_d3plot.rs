@@ -5,13 +5,18 @@
 //! once (also across a restart), a run the solver ends with an error is
 //! kept out of the branches, and the first run that dents raises the alert.
 
+/// The crash campaign generator of `cosma example`, shared with the binary.
+#[path = "../src/cli/example/crash.rs"]
+#[allow(dead_code)]
+mod crash;
+
 mod common;
 
 use cosma::config::Config;
 use cosma::daemon::pipeline::Report;
 use cosma::api::metrics::Counters;
 use cosma::daemon::service::serve;
-use cosma::example::crash::{Campaign, CampaignSpec, STATE_INTERVAL};
+use crash::{Campaign, CampaignSpec, STATE_INTERVAL};
 use cosma::mesh::io::d3plot::write::{
     write_error_termination, write_normal_termination, FamilyWriter, PartOut, ShellModel, ShellOut, WriteOptions,
 };

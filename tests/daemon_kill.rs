@@ -42,7 +42,12 @@
 //! step of the run whose file reaches the pipeline first); the latents equal
 //! the reference's when that rest shape is the same mesh.
 
-use cosma::example::crash::{Campaign, CampaignSpec};
+/// The crash campaign generator of `cosma example`, shared with the binary.
+#[path = "../src/cli/example/crash.rs"]
+#[allow(dead_code)]
+mod crash;
+
+use crash::{Campaign, CampaignSpec};
 use cosma::mesh::io::write_mesh;
 use cosma::store::{RunRecord, Store};
 use rand::rngs::StdRng;
@@ -841,11 +846,11 @@ fn family_plan(campaign: &Campaign, rng: &mut StdRng) -> Vec<Planned> {
                 Some(p) => coordinates
                     .iter()
                     .zip(p)
-                    .map(|(c, p)| [0, 1, 2].map(|i| (c[i] - p[i]) / cosma::example::crash::STATE_INTERVAL))
+                    .map(|(c, p)| [0, 1, 2].map(|i| (c[i] - p[i]) / crash::STATE_INTERVAL))
                     .collect(),
             };
             let state = StateOut {
-                time: s as f64 * cosma::example::crash::STATE_INTERVAL,
+                time: s as f64 * crash::STATE_INTERVAL,
                 coordinates: &coordinates,
                 velocities: Some(&velocities),
                 deleted: None,
@@ -1072,7 +1077,7 @@ fn kill_9_while_d3plot_families_are_appended_stores_every_state_once() {
             assert_eq!(numbers, (0..FAMILY_STATES as u64).collect::<Vec<_>>(), "{c}/{}", run_name(k));
             for (n, rec) in &steps {
                 let t = rec.time.expect("a d3plot state has a time");
-                assert!((t - *n as f64 * cosma::example::crash::STATE_INTERVAL).abs() < 1e-9, "{c}/{k}/{n}: {t}");
+                assert!((t - *n as f64 * crash::STATE_INTERVAL).abs() < 1e-9, "{c}/{k}/{n}: {t}");
             }
             let run = s.run(c, &run_name(k)).unwrap().expect("a run record");
             assert!(run.finished && run.failed.is_none(), "{c}: {run:?}");

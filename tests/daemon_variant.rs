@@ -6,13 +6,18 @@
 //! distance, a damaged step of a known mesh is a plain failure, and a
 //! restart reuses the stored measurements instead of building them again.
 
+/// The crash campaign generator of `cosma example`, shared with the binary.
+#[path = "../src/cli/example/crash.rs"]
+#[allow(dead_code)]
+mod crash;
+
 mod common;
 
 use cosma::config::Config;
 use cosma::daemon::pipeline::Report;
 use cosma::api::metrics::Counters;
 use cosma::daemon::service::serve;
-use cosma::example::crash::{Campaign, CampaignSpec};
+use crash::{Campaign, CampaignSpec};
 use cosma::mesh::io::write_mesh;
 use cosma::mesh::TriMesh;
 use cosma::store::Store;

@@ -2,23 +2,23 @@
 //! remeshed once per component, every timestep encoded, then PCA,
 //! branches, per-patch scores, pictures and mesh files.
 
-use crate::analysis::plot::{write_embedding, EmbeddingPlot, Trajectory};
-use crate::analysis::render::{write_mesh_picture, MeshPicture, View};
-use crate::analysis::{
+use cosma::analysis::plot::{write_embedding, EmbeddingPlot, Trajectory};
+use cosma::analysis::render::{write_mesh_picture, MeshPicture, View};
+use cosma::analysis::{
     adjusted_rand_index, patch_vs_shape, BranchOptions, Branches, Embeddings, PatchScores, RunEmbedding,
     TrajectoryOptions,
 };
-use crate::component::{Component, Frame};
-use crate::example::crash::{Truth, TRUTH_FILE};
-use crate::mesh::{io, Scalars, TriMesh};
-use crate::model::codec::MeshCodec;
-use crate::model::train::load_model;
-use crate::semireg::RemeshOptions;
-use crate::source::d3plot::FamilyRun;
-use crate::source::files::{scan, StepFile};
-use crate::source::model_files::{read_state, split, ModelSplit};
-use crate::source::parts::PartSelection;
-use crate::source::Termination;
+use cosma::component::{Component, Frame};
+use crate::cli::example::crash::{Truth, TRUTH_FILE};
+use cosma::mesh::{io, Scalars, TriMesh};
+use cosma::model::codec::MeshCodec;
+use cosma::model::train::load_model;
+use cosma::semireg::RemeshOptions;
+use cosma::source::d3plot::FamilyRun;
+use cosma::source::files::{scan, StepFile};
+use cosma::source::model_files::{read_state, split, ModelSplit};
+use cosma::source::parts::PartSelection;
+use cosma::source::Termination;
 use anyhow::{bail, Context, Result};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -336,7 +336,7 @@ fn analyze_component(
     args: &AnalyzeArgs,
     name: &str,
     runs: &[(&str, Vec<StepSrc>)],
-    net: &crate::model::Cosma,
+    net: &cosma::model::Cosma,
     level: u32,
     truth: Option<&Truth>,
 ) -> Result<ComponentReport> {
@@ -431,10 +431,10 @@ fn analyze_component(
 
     let t = Instant::now();
     let shape = emb.shape_pca()?;
-    // The daemon's analysis (crate::decisions::analyse), at the default
+    // The daemon's analysis (cosma::decisions::analyse), at the default
     // branch separation.
     let (branches, scores) =
-        crate::decisions::branches_and_scores(&emb, args.window, BranchOptions::default().min_separation)?;
+        cosma::decisions::branches_and_scores(&emb, args.window, BranchOptions::default().min_separation)?;
     let scores = match scores {
         Some(Ok(s)) => Some(s),
         Some(Err(e)) => {
@@ -775,7 +775,7 @@ pub fn interpolate(a: &Path, b: &Path, base: &Path, model: &Path, t: f64, out: &
     let enc = codec.encode_batch(&[&pa, &pb])?;
     let mix =
         |x: &[f32], y: &[f32]| x.iter().zip(y).map(|(p, q)| ((1.0 - t) * *p as f64 + t * *q as f64) as f32).collect();
-    let blend = crate::model::codec::Encoding {
+    let blend = cosma::model::codec::Encoding {
         latents: mix(&enc[0].latents, &enc[1].latents),
         means: mix(&enc[0].means, &enc[1].means),
         latent: enc[0].latent,

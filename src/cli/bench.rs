@@ -1,8 +1,8 @@
 //! `cosma bench`: times the hot paths and prints the figures (the
-//! library's [`crate::bench`] measures; this module picks the inputs).
+//! library's [`crate::cli::timing`] measures; this module picks the inputs).
 
 use super::{bench_d3plot, bench_ingest, network, read};
-use crate::bench;
+use super::timing;
 use anyhow::{bail, Context, Result};
 use clap::Subcommand;
 use std::path::{Path, PathBuf};
@@ -30,7 +30,7 @@ pub enum BenchCommand {
         /// Irregular input mesh (default: the GALLOP elephant reference, under --data).
         input: Option<PathBuf>,
         /// GALLOP data directory.
-        #[arg(long, default_value_os_t = crate::gallop::default_dir())]
+        #[arg(long, default_value_os_t = cosma::gallop::default_dir())]
         data: PathBuf,
         /// Refinement level.
         #[arg(long, default_value_t = 4)]
@@ -54,7 +54,7 @@ pub enum BenchCommand {
         #[arg(long)]
         base: Option<PathBuf>,
         /// GALLOP data directory.
-        #[arg(long, default_value_os_t = crate::gallop::default_dir())]
+        #[arg(long, default_value_os_t = cosma::gallop::default_dir())]
         data: PathBuf,
         /// Timed repetitions.
         #[arg(long, default_value_t = 200)]
@@ -88,7 +88,7 @@ pub enum BenchCommand {
         #[arg(long, default_value = "models/gallop-r4.safetensors")]
         model: PathBuf,
         /// GALLOP data directory (the horse, step 0, is encoded).
-        #[arg(long, default_value_os_t = crate::gallop::default_dir())]
+        #[arg(long, default_value_os_t = cosma::gallop::default_dir())]
         data: PathBuf,
         /// Timed repetitions.
         #[arg(long, default_value_t = 50)]
@@ -100,7 +100,7 @@ pub enum BenchCommand {
     /// Training epochs of the paper's network on the GALLOP protocol.
     Train {
         /// GALLOP data directory.
-        #[arg(long, default_value_os_t = crate::gallop::default_dir())]
+        #[arg(long, default_value_os_t = cosma::gallop::default_dir())]
         data: PathBuf,
         /// Epochs to time.
         #[arg(long, default_value_t = 1)]
@@ -123,9 +123,9 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             patches(mesh.clone(), base.clone(), data, *iterations, *json)
         }
         BenchCommand::Train { data, epochs, threads, json } => {
-            let gallop = crate::gallop::Gallop::load(data)
+            let gallop = cosma::gallop::Gallop::load(data)
                 .with_context(|| format!("loading the GALLOP data from {}", data.display()))?;
-            let b = bench::train(&gallop, *epochs, *threads)?;
+            let b = timing::train(&gallop, *epochs, *threads)?;
             if *json {
                 println!("{}", serde_json::to_string_pretty(&b)?);
             } else {
@@ -136,8 +136,8 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         BenchCommand::Remesh { input, data, level, base_faces, iterations, json } => {
             let path = input.clone().unwrap_or_else(|| data.join("reference/elephant.obj"));
             let mesh = read(&path)?;
-            let opts = crate::semireg::RemeshOptions { level: *level, base_faces: *base_faces, ..Default::default() };
-            let b = bench::remesh(&mesh, &opts, *iterations).with_context(|| format!("remeshing {}", path.display()))?;
+            let opts = cosma::semireg::RemeshOptions { level: *level, base_faces: *base_faces, ..Default::default() };
+            let b = timing::remesh(&mesh, &opts, *iterations).with_context(|| format!("remeshing {}", path.display()))?;
             if *json {
                 println!("{}", serde_json::to_string_pretty(&b)?);
             } else {
@@ -146,7 +146,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             Ok(())
         }
         BenchCommand::Cheb { batch, cin, cout, iterations, threads } => {
-            println!("{}", bench::cheb(*batch, *cin, *cout, 6, *iterations, *threads)?);
+            println!("{}", timing::cheb(*batch, *cin, *cout, 6, *iterations, *threads)?);
             Ok(())
         }
         BenchCommand::Encode { model, data, iterations, threads } => {
@@ -172,7 +172,7 @@ fn patches(
     }
     let mesh = read(&mesh_path)?;
     let base = read(&base_path)?;
-    let b = bench::patches(&mesh, &base, iterations)
+    let b = timing::patches(&mesh, &base, iterations)
         .with_context(|| format!("{} is not semi-regular over {}", mesh_path.display(), base_path.display()))?;
     if json {
         println!("{}", serde_json::to_string_pretty(&b)?);

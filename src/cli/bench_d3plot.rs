@@ -2,7 +2,7 @@
 //! against lasso-python's `D3plot` on the same files in the same run.
 //!
 //! The bench writes its own families with cosma's writer
-//! ([`crate::mesh::io::d3plot::write`]): a gently curved plate of quads,
+//! ([`cosma::mesh::io::d3plot::write`]): a gently curved plate of quads,
 //! single precision, whose states carry the moving coordinates and one
 //! deletion flag per shell and nothing else (no velocities, no shell
 //! words), so that 490,000 nodes and 20 states make the issue's ~176 MB.
@@ -27,8 +27,8 @@
 //! dirty pages may still be under writeback) and is often slower, which is
 //! why it is shown apart; the median is the figure to compare.
 
-use crate::mesh::io::d3plot::write::{FamilyWriter, PartOut, ShellModel, ShellOut, ShellVariables, WriteOptions};
-use crate::mesh::io::d3plot::D3plot;
+use cosma::mesh::io::d3plot::write::{FamilyWriter, PartOut, ShellModel, ShellOut, ShellVariables, WriteOptions};
+use cosma::mesh::io::d3plot::D3plot;
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -11,12 +11,12 @@
 //!   pipeline sends after the flush), p50/p95/max. The watcher's debounce
 //!   is part of it: notify holds every event for `watch.debounce_ms`.
 
-use crate::config::Config;
-use crate::daemon::pipeline::Report;
-use crate::api::metrics::Counters;
-use crate::daemon::service::serve;
-use crate::example::crash::{Campaign, CampaignSpec};
-use crate::mesh::io;
+use cosma::config::Config;
+use cosma::daemon::pipeline::Report;
+use cosma::api::metrics::Counters;
+use cosma::daemon::service::serve;
+use crate::cli::example::crash::{Campaign, CampaignSpec};
+use cosma::mesh::io;
 use anyhow::{bail, Context, Result};
 use crossbeam::channel::{unbounded, Receiver};
 use std::collections::HashMap;
@@ -131,7 +131,7 @@ fn wait_stored(rx: &Receiver<Stored>, n: usize, what: &str) -> Result<Vec<Stored
 pub fn bench_ingest(args: &BenchIngestArgs) -> Result<()> {
     // The model before the campaign is written (the daemon would only say
     // it has none once every file is staged).
-    crate::model::train::load_model(&args.model, 1).with_context(|| format!("loading {}", args.model.display()))?;
+    cosma::model::train::load_model(&args.model, 1).with_context(|| format!("loading {}", args.model.display()))?;
     // A fresh directory each time: a store left from an earlier bench
     // would hold these steps already and ingest nothing.
     let dir = args.dir.clone().unwrap_or_else(|| std::env::temp_dir().join("cosma-bench-ingest"));

@@ -6,15 +6,15 @@
 //! markers). The first runs crush without an instability; then runs start
 //! to dent, which opens a new deformation branch and fires the alert.
 
-use crate::config::Config;
-use crate::daemon::pipeline::Report;
-use crate::api::metrics::Counters;
-use crate::daemon::service::serve;
-use crate::example::crash::STATE_INTERVAL;
-use crate::example::crash::{Campaign, CampaignSpec};
-use crate::mesh::io;
-use crate::mesh::io::d3plot::write::{write_normal_termination, FamilyWriter, WriteOptions};
-use crate::store::Store;
+use cosma::config::Config;
+use cosma::daemon::pipeline::Report;
+use cosma::api::metrics::Counters;
+use cosma::daemon::service::serve;
+use crate::cli::example::crash::STATE_INTERVAL;
+use crate::cli::example::crash::{Campaign, CampaignSpec};
+use cosma::mesh::io;
+use cosma::mesh::io::d3plot::write::{write_normal_termination, FamilyWriter, WriteOptions};
+use cosma::store::Store;
 use anyhow::{Context, Result};
 use std::io::Write;
 use std::path::Path;
@@ -112,7 +112,7 @@ pub fn run(out: &Path, once: bool, obj: bool) -> Result<()> {
     // The model before anything is written: else the simulated solver
     // wrote the whole campaign before the daemon said it had none.
     let model = Path::new(super::CRASH_MODEL);
-    crate::model::train::load_model(model, 1).with_context(|| format!("loading {}", model.display()))?;
+    cosma::model::train::load_model(model, 1).with_context(|| format!("loading {}", model.display()))?;
     let dir = out.join("daemon");
     if dir.exists() {
         std::fs::remove_dir_all(&dir).with_context(|| format!("clearing {}", dir.display()))?;

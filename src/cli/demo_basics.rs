@@ -4,20 +4,20 @@
 
 use super::inspect::{mesh_report, print_report, structure_report};
 use super::{analyze, network, read, remesh, structure, DEFAULT_MODEL};
-use crate::bench;
-use crate::example;
-use crate::mesh::{io, Scalars, TriMesh};
-use crate::semireg::subdivide;
+use super::timing;
+use crate::cli::example;
+use cosma::mesh::{io, Scalars, TriMesh};
+use cosma::semireg::subdivide;
 use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 
 /// Runs the basic demos into `out` (default: cosma-demo in the temp dir).
 pub fn run(out: Option<PathBuf>, level: u32) -> Result<()> {
     // The model first: a missing one is said before anything is written.
-    crate::model::train::load_model(Path::new(DEFAULT_MODEL), 1).with_context(|| format!("loading {DEFAULT_MODEL}"))?;
+    cosma::model::train::load_model(Path::new(DEFAULT_MODEL), 1).with_context(|| format!("loading {DEFAULT_MODEL}"))?;
     let out = out.unwrap_or_else(|| std::env::temp_dir().join("cosma-demo"));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
-    let examples = [("icosahedron", crate::mesh::shapes::icosahedron()), ("rail", example::rail(0.12, 0.08, 0.6, 8, 8))];
+    let examples = [("icosahedron", cosma::mesh::shapes::icosahedron()), ("rail", example::rail(0.12, 0.08, 0.6, 8, 8))];
     for (name, base) in examples {
         let (sr, mesh) = subdivide(&base, level)?;
         let base_path = out.join(format!("{name}-base.obj"));
@@ -25,7 +25,7 @@ pub fn run(out: Option<PathBuf>, level: u32) -> Result<()> {
         io::write_mesh(&base_path, &base, None)?;
         io::write_mesh(&mesh_path, &mesh, None)?;
         // Per-vertex |P_i| and per-face patch id, to look at in ParaView.
-        let multiplicity = crate::semireg::multiplicity(&sr).iter().map(|&m| m as f64).collect();
+        let multiplicity = cosma::semireg::multiplicity(&sr).iter().map(|&m| m as f64).collect();
         let vtk_path = out.join(format!("{name}-multiplicity.vtk"));
         io::write_mesh(&vtk_path, &mesh, Some(&Scalars::per_vertex("patches_per_vertex", multiplicity)))?;
         let patch_of_face: Vec<f64> =
@@ -42,7 +42,7 @@ pub fn run(out: Option<PathBuf>, level: u32) -> Result<()> {
         let mut report = mesh_report(&mesh_path, &read_back);
         report.semi_regular = Some(structure_report(&base_path, &sr2));
         print_report(&report);
-        let b = bench::patches(&read_back, &read(&base_path)?, 50)?;
+        let b = timing::patches(&read_back, &read(&base_path)?, 50)?;
         println!("  extracting all padded patches (3 rotations) of one timestep: {:.1} us", b.extract_us);
         network::demo_encode(&sr2, &read_back, Path::new(DEFAULT_MODEL))?;
         println!("  wrote {}, {}, {}", base_path.display(), vtk_path.display(), ply_path.display());
@@ -54,7 +54,7 @@ pub fn run(out: Option<PathBuf>, level: u32) -> Result<()> {
     let fine = example::rail(0.12, 0.08, 0.6, 48, 60);
     let fine_path = out.join("rail-fine.obj");
     io::write_mesh(&fine_path, &fine, None)?;
-    let opts = crate::semireg::RemeshOptions { level: level.min(3), base_faces: 48, ..Default::default() };
+    let opts = cosma::semireg::RemeshOptions { level: level.min(3), base_faces: 48, ..Default::default() };
     remesh::remesh(&fine_path, &opts, &out.join("rail-remeshed"), false)?;
     let step = TriMesh {
         positions: fine.positions.iter().map(|p| [p[0] * 0.9, p[1] + 0.2 * p[0] * p[0], p[2]]).collect(),

@@ -8,8 +8,8 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use clap::Subcommand;
 
-use crate::example::crash::{Campaign, CampaignSpec};
-use crate::mesh::io::d3plot::write::WriteOptions;
+use crate::cli::example::crash::{Campaign, CampaignSpec};
+use cosma::mesh::io::d3plot::write::WriteOptions;
 
 /// What `cosma example` generates.
 #[derive(Debug, Subcommand)]

@@ -3,8 +3,8 @@
 //! of a d3plot family, its parts and states ([`super::inspect_d3plot`]).
 
 use super::{inspect_d3plot, read, structure};
-use crate::mesh::TriMesh;
-use crate::semireg::{PadSource, PatchSet, Rotation, SemiRegular};
+use cosma::mesh::TriMesh;
+use cosma::semireg::{PadSource, PatchSet, Rotation, SemiRegular};
 use anyhow::{bail, Result};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -37,7 +37,7 @@ pub fn run(args: &InspectArgs) -> Result<()> {
         if base.is_some() {
             bail!("--base applies to semi-regular mesh files, not to a d3plot family");
         }
-        return inspect_d3plot::inspect(mesh_path, json, crate::config::Config::default().remesh.base_faces);
+        return inspect_d3plot::inspect(mesh_path, json, cosma::config::Config::default().remesh.base_faces);
     }
     let mesh = read(mesh_path)?;
     let mut report = mesh_report(mesh_path, &mesh);

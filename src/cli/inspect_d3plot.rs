@@ -2,8 +2,8 @@
 //! (nodes, shells and the triangles among them, other elements, parts),
 //! its states and times, and which components cosma makes of it.
 
-use crate::mesh::io::d3plot::{D3plot, Deletion};
-use crate::source::parts::{components, PartInfo, PartSelection, ShellRef};
+use cosma::mesh::io::d3plot::{D3plot, Deletion};
+use cosma::source::parts::{components, PartInfo, PartSelection, ShellRef};
 use anyhow::{Context, Result};
 use serde::Serialize;
 use std::path::Path;
@@ -47,20 +47,20 @@ struct FamilyReport {
 /// FEMZIP-compressed content, so that the reader's error names what it is.
 pub(super) fn is_d3plot(path: &Path) -> bool {
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default();
-    if name.starts_with(crate::source::FAMILY_BASE) {
+    if name.starts_with(cosma::source::FAMILY_BASE) {
         return true;
     }
     let mut head = [0u8; 512];
     let n = std::fs::File::open(path).and_then(|mut f| std::io::Read::read(&mut f, &mut head)).unwrap_or(0);
-    crate::mesh::io::d3plot::is_femzip(&head[..n])
+    cosma::mesh::io::d3plot::is_femzip(&head[..n])
 }
 
 /// Prints the report of the family whose member `path` is.
 pub(super) fn inspect(path: &Path, json: bool, base_faces: usize) -> Result<()> {
     // A member stands for its family; any other d3plot file for itself.
     let name = path.file_name().and_then(|n| n.to_str()).unwrap_or_default();
-    let first = match crate::source::family_member(name) {
-        Some(_) => path.with_file_name(crate::source::FAMILY_BASE),
+    let first = match cosma::source::family_member(name) {
+        Some(_) => path.with_file_name(cosma::source::FAMILY_BASE),
         None => path.to_path_buf(),
     };
     let mut family =
@@ -105,7 +105,7 @@ pub(super) fn inspect(path: &Path, json: bool, base_faces: usize) -> Result<()> 
         }
     }
     let members =
-        crate::mesh::io::d3plot::family_members(first.parent().unwrap_or(Path::new(".")), crate::source::FAMILY_BASE)
+        cosma::mesh::io::d3plot::family_members(first.parent().unwrap_or(Path::new(".")), cosma::source::FAMILY_BASE)
             .with_context(|| format!("listing the family of {}", first.display()))?;
     let report = FamilyReport {
         path: first.display().to_string(),

@@ -3,8 +3,8 @@
 //! `main.rs` parses, sets up logging and calls [`run`]; errors travel up as
 //! `anyhow` with context and are printed once.
 
-use crate::mesh::{io, TriMesh};
-use crate::semireg::{ingest, SemiRegular};
+use cosma::mesh::{io, TriMesh};
+use cosma::semireg::{ingest, SemiRegular};
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use std::path::Path;
@@ -17,6 +17,7 @@ mod demo;
 mod demo_basics;
 mod encode;
 mod eval;
+mod example;
 mod example_cmd;
 mod inspect;
 mod inspect_d3plot;
@@ -27,10 +28,10 @@ mod patches;
 mod query;
 mod remesh;
 mod serve;
+mod timing;
 mod train;
 mod train_campaign;
 mod validate;
-pub use network::{DataArgs, Schedule, TrainArgs};
 
 /// cosma: spectral CoSMA analysis of deforming semi-regular surface meshes.
 #[derive(Debug, Parser)]
@@ -105,7 +106,7 @@ pub enum Command {
 
 /// The model the commands use when none is named: the file where the
 /// current directory has it, else the copy built into the binary
-/// ([`crate::model::train::ModelSource`]).
+/// ([`cosma::model::train::ModelSource`]).
 pub const DEFAULT_MODEL: &str = "models/gallop-r4.safetensors";
 
 /// The model the daemon and its demo use by default: trained by cosma on

@@ -1,11 +1,11 @@
 //! The network commands: `train`, `eval gallop`, `encode`, `p2s`.
 
-use crate::gallop::{self, Gallop};
-use crate::mesh::io;
-use crate::model::codec::MeshCodec;
-use crate::model::train::{load_model, LrSchedule, TrainConfig, Trainer};
-use crate::model::{Cosma, ModelConfig};
-use crate::semireg::{ingest, PaddedLayout, Rotation};
+use cosma::gallop::{self, Gallop};
+use cosma::mesh::io;
+use cosma::model::codec::MeshCodec;
+use cosma::model::train::{load_model, LrSchedule, TrainConfig, Trainer};
+use cosma::model::{Cosma, ModelConfig};
+use cosma::semireg::{ingest, PaddedLayout, Rotation};
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -24,7 +24,7 @@ pub enum Schedule {
 #[derive(Debug, Clone, Args)]
 pub struct DataArgs {
     /// Data directory in the GALLOP layout (`base/<c>.obj`, `runs/version_0/<c>/*.obj`).
-    #[arg(long, default_value_os_t = crate::gallop::default_dir())]
+    #[arg(long, default_value_os_t = cosma::gallop::default_dir())]
     pub data: std::path::PathBuf,
     /// Components to load.
     #[arg(long, value_delimiter = ',', default_value = "horse,camel,elephant")]
@@ -155,8 +155,8 @@ fn train_protocol(
 /// line per epoch, saving the model (and its optimiser) after every epoch.
 pub(crate) fn fit(
     trainer: &mut Trainer,
-    train: &crate::model::train::PatchData,
-    val: &crate::model::train::PatchData,
+    train: &cosma::model::train::PatchData,
+    val: &cosma::model::train::PatchData,
     out: &Path,
     data: &serde_json::Value,
 ) -> Result<()> {
@@ -304,7 +304,7 @@ pub fn encode(mesh_path: &Path, base_path: &Path, model: &Path, json: bool) -> R
 /// `cosma p2s`.
 pub fn p2s(a: &Path, b: &Path, json: bool) -> Result<()> {
     let (ma, mb) = (io::read_mesh(a)?, io::read_mesh(b)?);
-    let d = crate::mesh::p2s(&ma, &mb).with_context(|| format!("distances from {} to {}", a.display(), b.display()))?;
+    let d = cosma::mesh::p2s(&ma, &mb).with_context(|| format!("distances from {} to {}", a.display(), b.display()))?;
     if json {
         println!("{}", serde_json::json!({"mean": d.mean, "max": d.max}));
     } else {
@@ -374,7 +374,7 @@ pub fn bench_encode(model: &Path, data: &Path, iterations: usize, threads: usize
 
 /// The demo's network step: encode a generated mesh with the shipped model
 /// and reconstruct it (skipped with a note when the model is not there).
-pub fn demo_encode(structure: &crate::semireg::SemiRegular, mesh: &crate::mesh::TriMesh, model: &Path) -> Result<()> {
+pub fn demo_encode(structure: &cosma::semireg::SemiRegular, mesh: &cosma::mesh::TriMesh, model: &Path) -> Result<()> {
     let (net, _, card) = load_model(model, 1).with_context(|| format!("loading {}", model.display()))?;
     if net.config().level != structure.level() {
         println!(

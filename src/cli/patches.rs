@@ -3,7 +3,7 @@
 
 use super::inspect::structure_report;
 use super::{read, structure};
-use crate::semireg::{PatchSet, Rotation};
+use cosma::semireg::{PatchSet, Rotation};
 use anyhow::{Context, Result};
 use serde::Serialize;
 use std::path::PathBuf;

@@ -8,10 +8,10 @@
 //! (components, runs, alerts, failures). `follow` prints each new alert of
 //! `/alerts/stream` as it is raised, until Ctrl-C.
 
-use crate::api::types::{
+use cosma::api::types::{
     Alert, ComponentDetail, ComponentSummary, Embedding, ErrorAnswer, Failure, Health, RunSummary, Scores,
 };
-use crate::config::{Config, TOKEN_ENV};
+use cosma::config::{Config, TOKEN_ENV};
 use anyhow::{anyhow, bail, Context, Result};
 use serde::{de::DeserializeOwned, Serialize};
 use std::io::{BufRead, BufReader, Write};
@@ -233,7 +233,7 @@ impl Daemon {
             .timeout_connect(Some(self.timeout.min(Duration::from_secs(10))))
             .http_status_as_error(false)
             .user_agent(concat!("cosma/", env!("CARGO_PKG_VERSION")))
-            .tls_config(crate::daemon::webhook::tls_config())
+            .tls_config(cosma::daemon::webhook::tls_config())
             .build()
             .new_agent()
     }

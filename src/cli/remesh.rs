@@ -7,10 +7,10 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
 
-use crate::config::{check_remesh, RemeshNames};
-use crate::mesh::io;
-use crate::mesh::repair::RepairReport;
-use crate::semireg::{remesh as remesh_mesh, FitQuality, RemeshOptions, TransferMap};
+use cosma::config::{check_remesh, RemeshNames};
+use cosma::mesh::io;
+use cosma::mesh::repair::RepairReport;
+use cosma::semireg::{remesh as remesh_mesh, FitQuality, RemeshOptions, TransferMap};
 
 /// File names inside a remesh directory.
 pub const BASE_FILE: &str = "base.obj";
@@ -171,7 +171,7 @@ pub fn remesh(input: &Path, opts: &RemeshOptions, out: &Path, json: bool) -> Res
         q.angles_deg[0],
         q.angles_deg[1],
         q.sliver_faces,
-        crate::semireg::SLIVER_DEG,
+        cosma::semireg::SLIVER_DEG,
         q.base_angles_deg[0],
         q.base_angles_deg[1],
         q.flipped_faces,

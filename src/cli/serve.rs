@@ -1,9 +1,9 @@
 //! `cosma serve`: runs the daemon until SIGINT or SIGTERM.
 
-use crate::config::Config;
-use crate::api::metrics::Counters;
-use crate::daemon::Daemon;
-use crate::model::train::ModelSource;
+use cosma::config::Config;
+use cosma::api::metrics::Counters;
+use cosma::daemon::Daemon;
+use cosma::model::train::ModelSource;
 use anyhow::{Context, Result};
 use std::path::Path;
 use std::sync::Arc;
@@ -64,7 +64,7 @@ pub fn run(config: Option<&Path>) -> Result<()> {
     tracing::info!(
         "watching {} for {}; store {}",
         cfg.watch.roots.iter().map(|r| r.display().to_string()).collect::<Vec<_>>().join(", "),
-        crate::config::FILE_LAYOUT,
+        cosma::config::FILE_LAYOUT,
         cfg.store.path.display()
     );
     let daemon = Daemon::start(&cfg, Arc::new(Counters::default()), |_| {}).context("serving")?;

@@ -1,5 +1,5 @@
 //! `cosma train`: trains the network on data in the GALLOP layout
-//! (training itself is [`crate::model::train`]; see [`super::network`]).
+//! (training itself is [`cosma::model::train`]; see [`super::network`]).
 
 use super::network::{self, DataArgs, TrainArgs};
 use anyhow::Result;

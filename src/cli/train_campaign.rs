@@ -5,12 +5,12 @@
 //! default crash model in `models/` is made.
 
 use super::network::{fit, TrainArgs};
-use crate::component::Component;
-use crate::mesh::io;
-use crate::model::train::{load_model, loss, PatchData, Trainer};
-use crate::model::ModelConfig;
-use crate::semireg::{PaddedLayout, PatchSet, RemeshOptions};
-use crate::source::files::scan;
+use cosma::component::Component;
+use cosma::mesh::io;
+use cosma::model::train::{load_model, loss, PatchData, Trainer};
+use cosma::model::ModelConfig;
+use cosma::semireg::{PaddedLayout, PatchSet, RemeshOptions};
+use cosma::source::files::scan;
 use anyhow::{bail, Context, Result};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};

@@ -1,7 +1,7 @@
 //! `cosma validate CONFIG [--json]`: checks a daemon configuration file and
 //! says what the daemon would do with it, without starting anything.
 
-use crate::config::{Completion, Config, Finished, TOKEN_ENV};
+use cosma::config::{Completion, Config, Finished, TOKEN_ENV};
 use anyhow::Result;
 use std::path::{Path, PathBuf};
 
@@ -82,7 +82,7 @@ fn summary(c: &Config) -> String {
         "Watches {} for {} ({complete}; {scan}); {finished}. Encodes with {} ({} threads, batches of {}, {} \
          parser{}), remeshing at level {} with {} base faces. Keeps results in {}. Serves HTTP on {} ({token}); {hooks}.",
         roots.join(", "),
-        crate::config::FILE_LAYOUT,
+        cosma::config::FILE_LAYOUT,
         c.model.path.display(),
         c.model.threads,
         c.model.batch,

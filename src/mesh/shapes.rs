@@ -63,3 +63,20 @@ pub fn icosphere(level: u32) -> TriMesh {
     m
 }
 
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn icosahedron_is_closed_with_valence_five() {
+        let m = icosahedron();
+        m.validate().unwrap();
+        let t = m.topology();
+        assert_eq!((m.num_vertices(), t.edges().len(), m.num_faces()), (12, 30, 20));
+        assert_eq!(t.boundary_edges().count(), 0);
+        assert_eq!(t.valence_histogram().into_iter().collect::<Vec<_>>(), vec![(5, 12)]);
+        for p in &m.positions {
+            assert!(((p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() - 1.0).abs() < 1e-12);
+        }
+    }
+}

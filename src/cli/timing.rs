@@ -2,8 +2,8 @@
 //! over repeated runs in one process, so ratios between lines are meaningful
 //! even on a shared, noisy machine.
 
-use crate::mesh::TriMesh;
-use crate::semireg::{ingest, PatchSet, Rotation, SemiRegError};
+use cosma::mesh::TriMesh;
+use cosma::semireg::{ingest, PatchSet, Rotation, SemiRegError};
 use std::fmt;
 use std::time::Instant;
 
@@ -143,11 +143,11 @@ pub struct TrainBench {
 
 /// Trains the paper's architecture for `epochs` on the GALLOP protocol
 /// (data already loaded) and splits the time by kind of work.
-pub fn train(gallop: &crate::gallop::Gallop, epochs: usize, threads: usize) -> anyhow::Result<TrainBench> {
-    use crate::model::{profile, train::TrainConfig, train::Trainer, ModelConfig};
+pub fn train(gallop: &cosma::gallop::Gallop, epochs: usize, threads: usize) -> anyhow::Result<TrainBench> {
+    use cosma::model::{profile, train::TrainConfig, train::Trainer, ModelConfig};
     let arch = ModelConfig::default();
-    let nodes = crate::semireg::PaddedLayout::new(arch.level).network_map().len();
-    let (train, val) = gallop.protocol_data(&Rotation::ALL, nodes, &crate::gallop::Split::default())?;
+    let nodes = cosma::semireg::PaddedLayout::new(arch.level).network_map().len();
+    let (train, val) = gallop.protocol_data(&Rotation::ALL, nodes, &cosma::gallop::Split::default())?;
     let mut trainer = Trainer::new(arch, TrainConfig { epochs, threads, ..TrainConfig::default() })?;
     profile::reset();
     let mut last = None;
@@ -243,9 +243,9 @@ pub fn cheb(
     iterations: usize,
     threads: usize,
 ) -> candle_core::Result<ChebBench> {
-    use crate::model::cheb_conv::ChebConv;
-    use crate::model::engine::ChebLayer;
-    use crate::model::graph::cheb_laplacian;
+    use cosma::model::cheb_conv::ChebConv;
+    use cosma::model::engine::ChebLayer;
+    use cosma::model::graph::cheb_laplacian;
     use candle_core::{Device, Module, Tensor, Var, D};
     let _ = threads;
     let dev = Device::Cpu;
@@ -368,12 +368,12 @@ pub struct RemeshBench {
 /// Times remeshing `input` once and transferring a timestep with the map.
 pub fn remesh(
     input: &TriMesh,
-    opts: &crate::semireg::RemeshOptions,
+    opts: &cosma::semireg::RemeshOptions,
     iterations: usize,
-) -> Result<RemeshBench, crate::semireg::RemeshError> {
+) -> Result<RemeshBench, cosma::semireg::RemeshError> {
     let iterations = iterations.max(1);
     let t = Instant::now();
-    let r = crate::semireg::remesh(input, opts)?;
+    let r = cosma::semireg::remesh(input, opts)?;
     let remesh_s = t.elapsed().as_secs_f64();
     // A moved "timestep": same connectivity, other positions.
     let step: Vec<[f64; 3]> = input.positions.iter().map(|p| [p[0] * 1.01, p[1] + 0.02, p[2]]).collect();

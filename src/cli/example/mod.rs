@@ -6,10 +6,10 @@
 //! branching instability) and writes its ground truth.
 
 pub mod crash;
+#[cfg(test)]
+mod crash_tests;
 
-pub use crate::mesh::shapes::{icosahedron, icosphere};
-
-use crate::mesh::TriMesh;
+use cosma::mesh::TriMesh;
 
 /// A thin-walled rectangular tube along x, open at both ends, like a front
 /// rail of a car body: `width` x `height` cross-section, `length` long,
@@ -58,19 +58,6 @@ pub fn rail(width: f64, height: f64, length: f64, around: usize, along: usize) -
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn icosahedron_is_closed_with_valence_five() {
-        let m = icosahedron();
-        m.validate().unwrap();
-        let t = m.topology();
-        assert_eq!((m.num_vertices(), t.edges().len(), m.num_faces()), (12, 30, 20));
-        assert_eq!(t.boundary_edges().count(), 0);
-        assert_eq!(t.valence_histogram().into_iter().collect::<Vec<_>>(), vec![(5, 12)]);
-        for p in &m.positions {
-            assert!(((p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() - 1.0).abs() < 1e-12);
-        }
-    }
 
     #[test]
     fn rail_is_an_open_tube() {
