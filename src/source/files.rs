@@ -13,7 +13,8 @@
 //! [`Layout::links_not_followed`] (and in [`Layout::skipped`], so the user
 //! is told); the daemon's watcher reports each once and skips it.
 
-use crate::mesh::MeshFormat;
+use super::layout::{classify, Entry};
+pub use super::layout::{is_temporary, step_number, LINK_LEAVES_ROOT};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -77,19 +78,6 @@ impl Layout {
     }
 }
 
-/// The step number of a file name: the last run of digits in its stem
-/// (`step-012.obj` → 12, `gallop-07.obj` → 7, `t1e3.obj` → 3). None if the
-/// stem has no digits.
-pub fn step_number(path: &Path) -> Option<u64> {
-    let stem = path.file_stem()?.to_str()?;
-    let end = stem.rfind(|c: char| c.is_ascii_digit())? + 1;
-    let start = stem[..end].rfind(|c: char| !c.is_ascii_digit()).map_or(0, |i| i + 1);
-    stem[start..end].parse().ok()
-}
-
-/// What the watcher and [`scan`] say about a link they do not follow.
-pub const LINK_LEAVES_ROOT: &str = "symlink leaves the watch root: not followed";
-
 /// The first symbolic link on the way from `root` down to `path` (`path`
 /// itself included) whose target lies outside `root`, or None when every
 /// link on the way stays inside (or `path` is not under `root`). `root`
@@ -149,9 +137,13 @@ pub fn scan(root: &Path) -> Result<Layout, CampaignError> {
         }
     };
     let runs: Vec<PathBuf> = read_dir(root)?.into_iter().filter(|p| inside(p, &mut layout)).collect();
+    // Every name is judged by the layout's one rule; only the family test
+    // reads the disk, and it is made before anything inside a run is
+    // classified.
+    let not_family = |_: &str| false;
     for run in runs.into_iter().filter(|p| p.is_dir()) {
         let run_name = name(&run);
-        if run_name.starts_with('.') {
+        if classify(Path::new(&run_name), true, None, not_family) != Entry::Dir {
             continue;
         }
         if run.join(super::FAMILY_BASE).is_file() {
@@ -159,10 +151,14 @@ pub fn scan(root: &Path) -> Result<Layout, CampaignError> {
             continue;
         }
         let entries: Vec<PathBuf> = read_dir(&run)?.into_iter().filter(|p| inside(p, &mut layout)).collect();
+        let in_run = |p: &Path, is_dir| classify(&Path::new(&run_name).join(name(p)), is_dir, None, not_family);
         let mut states: Vec<StepFile> = entries
             .iter()
-            .filter(|p| p.is_file() && !is_temporary(p) && super::model_files::is_model_file(p))
-            .filter_map(|p| step_number(p).map(|step| StepFile { step, path: p.clone() }))
+            .filter(|p| p.is_file())
+            .filter_map(|p| match in_run(p, false) {
+                Entry::Step { step, .. } => Some(StepFile { step, path: p.clone() }),
+                _ => None,
+            })
             .collect();
         if !states.is_empty() {
             states.sort_by_key(|s| s.step);
@@ -170,19 +166,18 @@ pub fn scan(root: &Path) -> Result<Layout, CampaignError> {
             continue;
         }
         for comp in entries.into_iter().filter(|p| p.is_dir()) {
-            let comp_name = name(&comp);
-            if comp_name.starts_with('.') {
+            if in_run(&comp, true) != Entry::Dir {
                 continue;
             }
+            let comp_name = name(&comp);
             let mut steps: Vec<StepFile> = Vec::new();
             let files: Vec<PathBuf> = read_dir(&comp)?.into_iter().filter(|p| inside(p, &mut layout)).collect();
             for file in files.into_iter().filter(|p| p.is_file()) {
-                if is_temporary(&file) {
-                    continue;
-                }
-                match (MeshFormat::from_path(&file), step_number(&file)) {
-                    (Some(_), Some(step)) => steps.push(StepFile { step, path: file }),
-                    _ => layout.skipped.push(file),
+                let rel = Path::new(&run_name).join(&comp_name).join(name(&file));
+                match classify(&rel, false, None, not_family) {
+                    Entry::Step { step, .. } => steps.push(StepFile { step, path: file }),
+                    Entry::Outside { why, .. } if why.is_component_file() => layout.skipped.push(file),
+                    _ => {}
                 }
             }
             steps.sort_by_key(|s| s.step);
@@ -208,24 +203,9 @@ fn name(p: &Path) -> String {
     p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
 }
 
-/// Names that are still being written by convention.
-pub fn is_temporary(p: &Path) -> bool {
-    let n = name(p);
-    n.starts_with('.') || n.ends_with('~') || n.ends_with(".tmp") || n.ends_with(".part") || n.ends_with(".partial")
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn step_numbers_from_names() {
-        assert_eq!(step_number(Path::new("a/step-012.obj")), Some(12));
-        assert_eq!(step_number(Path::new("gallop-07.obj")), Some(7));
-        assert_eq!(step_number(Path::new("t1e3.ply")), Some(3));
-        assert_eq!(step_number(Path::new("42.vtk")), Some(42));
-        assert_eq!(step_number(Path::new("rest.obj")), None);
-    }
 
     #[test]
     fn scan_finds_runs_components_and_orders_steps() {

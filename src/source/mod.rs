@@ -19,9 +19,14 @@
 //!
 //! A run directory that holds a `d3plot` file is a d3plot run; its
 //! sub-directories are not read as components.
+//!
+//! Which name is what (a timestep, a family member, a marker, a temporary
+//! name, a file outside the layout and the line that says so) is one pure
+//! rule, [`layout::classify`], that the watcher and [`files::scan`] share.
 
 pub mod d3plot;
 pub mod files;
+pub mod layout;
 pub mod model_files;
 pub mod parts;
 

@@ -59,7 +59,7 @@ pub struct ModelSplit {
 /// Whether `path` is a whole-model state file in a run directory: a `.vtk`
 /// name with a step number.
 pub fn is_model_file(path: &Path) -> bool {
-    path.extension().is_some_and(|e| e.eq_ignore_ascii_case("vtk")) && super::files::step_number(path).is_some()
+    path.extension().is_some_and(|e| e.eq_ignore_ascii_case("vtk")) && super::layout::step_number(path).is_some()
 }
 
 fn read(path: &Path) -> Result<VtkModel, ModelFileError> {
