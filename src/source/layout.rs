@@ -274,7 +274,10 @@ mod tests {
         assert_eq!(mesh_run("r1/anim012.vtk"), step("r1", super::super::model_files::WHOLE_MODEL, 12));
         assert_eq!(mesh_run("r1/anim.vtk"), outside("r1/anim.vtk", Misplaced::InRun));
         assert_eq!(mesh_run("r1/DONE"), Entry::Marker { run: "r1".into() });
-        assert_eq!(classify(Path::new("r1/.done"), false, Some(".done"), |_| false), Entry::Marker { run: "r1".into() });
+        assert_eq!(
+            classify(Path::new("r1/.done"), false, Some(".done"), |_| false),
+            Entry::Marker { run: "r1".into() }
+        );
         assert_eq!(classify(Path::new("r1/DONE"), true, Some("DONE"), |_| false), Entry::Dir);
         assert_eq!(classify(Path::new("r1/DONE"), false, None, |_| false), outside("r1/DONE", Misplaced::InRun));
     }

@@ -470,3 +470,422 @@ impl Machine {
         });
     }
 }
+
+#[cfg(test)]
+mod tests {
+    //! The decisions, from hand-made observations and instants: no file
+    //! system, no clock, no sleeping.
+
+    use super::*;
+    use crate::source::layout::{classify, LINK_LEAVES_ROOT};
+    use std::sync::Arc;
+
+    const DEBOUNCE: Duration = Duration::from_millis(50);
+
+    fn never() -> Finished {
+        Finished::Timeout(Duration::from_secs(3600))
+    }
+
+    fn machine(completion: Completion, finished: Finished) -> Machine {
+        Machine::new(completion, finished, DEBOUNCE, super::super::nothing_seen())
+    }
+
+    fn root() -> PathBuf {
+        PathBuf::from("/w")
+    }
+
+    fn stat(size: u64, mtime_s: u64) -> Stat {
+        Stat { size, mtime: SystemTime::UNIX_EPOCH + Duration::from_secs(mtime_s) }
+    }
+
+    /// A file under `root` at `rel`, classified as the shell would (no run
+    /// is a d3plot run unless it is called `crash`).
+    fn file_under(root: &Path, rel: &str, stat: Stat, cause: Cause, marker: Option<&str>) -> Observation {
+        let entry = classify(Path::new(rel), false, marker, |run| run == "crash");
+        Observation::File { root: root.to_path_buf(), path: root.join(rel), entry, stat, cause }
+    }
+
+    fn file(rel: &str, stat: Stat, cause: Cause) -> Observation {
+        file_under(&root(), rel, stat, cause, None)
+    }
+
+    fn ms(t0: Instant, ms: u64) -> Instant {
+        t0 + Duration::from_millis(ms)
+    }
+
+    fn steps(events: &[WatchEvent]) -> Vec<(String, String, u64, u64)> {
+        events
+            .iter()
+            .filter_map(|e| match e {
+                WatchEvent::Step(s) => Some((s.run.clone(), s.component.clone(), s.step, s.size)),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn step(run: &str, component: &str, step: u64, size: u64) -> (String, String, u64, u64) {
+        (run.into(), component.into(), step, size)
+    }
+
+    fn problems(events: &[WatchEvent]) -> Vec<(PathBuf, String)> {
+        events
+            .iter()
+            .filter_map(|e| match e {
+                WatchEvent::Problem { path, message } => Some((path.clone(), message.clone())),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn finished(events: &[WatchEvent]) -> Vec<String> {
+        events
+            .iter()
+            .filter_map(|e| match e {
+                WatchEvent::RunFinished { run, .. } => Some(run.clone()),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// Polls every file the machine asks for with the stats in `disk`.
+    fn poll(m: &mut Machine, disk: &[(&str, Stat)], now: Instant) {
+        for path in m.to_poll() {
+            let stat = disk.iter().find(|(rel, _)| root().join(rel) == path).map(|(_, s)| *s);
+            m.observe(Observation::Polled { path, stat }, now);
+        }
+    }
+
+    #[test]
+    fn rename_mode_a_file_written_in_place_is_complete_at_its_close_once() {
+        let t0 = Instant::now();
+        let mut m = machine(Completion::Rename, never());
+        m.observe(file("r1/rail/step-1.obj", stat(0, 1), Cause::Created), t0);
+        m.observe(file("r1/rail/step-1.obj", stat(500, 2), Cause::Written), ms(t0, 10));
+        // Quiet for long: still open for writing, a pause is not a close.
+        poll(&mut m, &[("r1/rail/step-1.obj", stat(500, 2))], ms(t0, 5000));
+        assert!(m.to_poll().is_empty(), "waits for the close, not for quiet");
+        assert!(m.flush(ms(t0, 5000)).is_empty());
+        m.observe(file("r1/rail/step-1.obj", stat(1000, 3), Cause::Closed), ms(t0, 5010));
+        let got = m.flush(ms(t0, 5010));
+        assert_eq!(steps(&got), [step("r1", "rail", 1, 1000)]);
+        assert_eq!(got.len(), 1, "{got:?}");
+        // A late event about the same write changes nothing.
+        m.observe(file("r1/rail/step-1.obj", stat(1000, 3), Cause::Modified), ms(t0, 5020));
+        m.observe(file("r1/rail/step-1.obj", stat(1000, 3), Cause::Closed), ms(t0, 5020));
+        assert!(m.flush(ms(t0, 5020)).is_empty());
+    }
+
+    #[test]
+    fn rename_mode_a_temporary_name_is_nothing_and_the_rename_completes() {
+        let t0 = Instant::now();
+        let mut m = machine(Completion::Rename, never());
+        m.observe(file("r1/rail/.step-003.obj.tmp", stat(1000, 1), Cause::Created), t0);
+        m.observe(file("r1/rail/.step-003.obj.tmp", stat(2000, 2), Cause::Closed), ms(t0, 300));
+        assert!(m.flush(ms(t0, 300)).is_empty(), "a closed temporary name is not a step");
+        m.observe(Observation::Gone(root().join("r1/rail/.step-003.obj.tmp")), ms(t0, 400));
+        m.observe(file("r1/rail/step-003.obj", stat(2000, 2), Cause::Arrived), ms(t0, 400));
+        let got = m.flush(ms(t0, 400));
+        assert_eq!(steps(&got), [step("r1", "rail", 3, 2000)]);
+        let WatchEvent::Step(s) = &got[0] else { panic!("{got:?}") };
+        assert_eq!(
+            (s.path.clone(), s.root.clone(), s.mtime),
+            (root().join("r1/rail/step-003.obj"), root(), stat(0, 2).mtime)
+        );
+        assert_eq!(s.key(), StepKey { root: root(), run: "r1".into(), component: "rail".into(), step: 3 });
+        assert!(m.flush(ms(t0, 1000)).is_empty(), "reported once");
+    }
+
+    #[test]
+    fn rename_mode_a_scanned_file_completes_after_three_quiet_windows_unless_a_writer_shows() {
+        let t0 = Instant::now();
+        let mut m = machine(Completion::Rename, never());
+        m.observe(file("r1/rail/step-1.obj", stat(10, 1), Cause::Scan), t0);
+        m.observe(file("r1/rail/step-2.obj", stat(10, 1), Cause::Scan), t0);
+        let disk = [("r1/rail/step-1.obj", stat(10, 1)), ("r1/rail/step-2.obj", stat(10, 1))];
+        let almost = t0 + DEBOUNCE * QUIET_WINDOWS - Duration::from_millis(1);
+        poll(&mut m, &disk, almost);
+        assert!(m.flush(almost).is_empty(), "not quiet long enough");
+        // An event shows a writer on step 2: it now waits for its close.
+        m.observe(file("r1/rail/step-2.obj", stat(10, 1), Cause::Written), almost);
+        poll(&mut m, &disk, t0 + DEBOUNCE * QUIET_WINDOWS);
+        assert_eq!(steps(&m.flush(t0 + DEBOUNCE * QUIET_WINDOWS)), [step("r1", "rail", 1, 10)]);
+        poll(&mut m, &disk, ms(t0, 10_000));
+        assert!(m.flush(ms(t0, 10_000)).is_empty(), "step 2 waits for its close");
+        m.observe(file("r1/rail/step-2.obj", stat(10, 1), Cause::Closed), ms(t0, 10_001));
+        assert_eq!(steps(&m.flush(ms(t0, 10_001))), [step("r1", "rail", 2, 10)]);
+    }
+
+    #[test]
+    fn rename_mode_a_scanned_file_that_grows_waits_again() {
+        let t0 = Instant::now();
+        let mut m = machine(Completion::Rename, never());
+        m.observe(file("r1/rail/step-1.obj", stat(10, 1), Cause::Scan), t0);
+        poll(&mut m, &[("r1/rail/step-1.obj", stat(20, 2))], ms(t0, 100));
+        poll(&mut m, &[("r1/rail/step-1.obj", stat(20, 2))], ms(t0, 200));
+        assert!(m.flush(ms(t0, 200)).is_empty(), "quiet since 100 ms only");
+        poll(&mut m, &[("r1/rail/step-1.obj", stat(20, 2))], ms(t0, 250));
+        assert_eq!(steps(&m.flush(ms(t0, 250))), [step("r1", "rail", 1, 20)]);
+    }
+
+    #[test]
+    fn an_empty_file_is_never_complete() {
+        let t0 = Instant::now();
+        let mut m = machine(Completion::Rename, never());
+        m.observe(file("r1/rail/step-1.obj", stat(0, 1), Cause::Arrived), t0);
+        let got = m.flush(t0);
+        assert_eq!(problems(&got), [(root().join("r1/rail/step-1.obj"), EMPTY.to_string())]);
+        assert!(steps(&got).is_empty());
+        m.observe(file("r1/rail/step-1.obj", stat(0, 1), Cause::Closed), ms(t0, 10));
+        assert!(m.flush(ms(t0, 10)).is_empty(), "one line, and still no step");
+        m.observe(file("r1/rail/step-1.obj", stat(5, 2), Cause::Closed), ms(t0, 20));
+        assert_eq!(steps(&m.flush(ms(t0, 20))), [step("r1", "rail", 1, 5)]);
+
+        let settle = Duration::from_millis(400);
+        let mut m = machine(Completion::Settle(settle), never());
+        m.observe(file("r1/rail/step-1.obj", stat(0, 1), Cause::Created), t0);
+        poll(&mut m, &[("r1/rail/step-1.obj", stat(0, 1))], ms(t0, 10_000));
+        let got = m.flush(ms(t0, 10_000));
+        assert!(got.is_empty(), "settle mode waits quietly: {got:?}");
+    }
+
+    #[test]
+    fn settle_mode_reports_after_the_settle_time_unchanged_whatever_the_events() {
+        let t0 = Instant::now();
+        let settle = Duration::from_millis(400);
+        let mut m = machine(Completion::Settle(settle), never());
+        let path = "r1/rail/step-7.vtk";
+        m.observe(file(path, stat(700, 1), Cause::Created), t0);
+        m.observe(file(path, stat(700, 1), Cause::Closed), ms(t0, 1));
+        assert!(m.flush(ms(t0, 1)).is_empty(), "a close is not enough in settle mode");
+        // The second half at 150 ms starts the settle time again.
+        poll(&mut m, &[(path, stat(1000, 2))], ms(t0, 150));
+        poll(&mut m, &[(path, stat(1000, 2))], ms(t0, 549));
+        assert!(m.flush(ms(t0, 549)).is_empty(), "not settled yet");
+        poll(&mut m, &[(path, stat(1000, 2))], ms(t0, 550));
+        assert_eq!(steps(&m.flush(ms(t0, 550))), [step("r1", "rail", 7, 1000)]);
+        poll(&mut m, &[(path, stat(1000, 2))], ms(t0, 5000));
+        assert!(m.flush(ms(t0, 5000)).is_empty(), "reported once");
+    }
+
+    #[test]
+    fn a_file_gone_before_it_completes_is_forgotten() {
+        let t0 = Instant::now();
+        let mut m = machine(Completion::Rename, never());
+        m.observe(file("r1/rail/step-1.obj", stat(10, 1), Cause::Scan), t0);
+        m.observe(file("r1/rail/step-2.obj", stat(10, 1), Cause::Scan), t0);
+        m.observe(Observation::Gone(root().join("r1/rail")), ms(t0, 10));
+        assert!(m.to_poll().is_empty());
+        m.observe(file("r1/beam/step-1.obj", stat(10, 1), Cause::Scan), t0);
+        poll(&mut m, &[], ms(t0, 1000));
+        assert!(m.to_poll().is_empty(), "vanished when polled");
+        assert!(m.flush(ms(t0, 1000)).is_empty());
+    }
+
+    #[test]
+    fn steps_complete_together_go_out_in_key_order() {
+        let t0 = Instant::now();
+        let mut m = machine(Completion::Rename, never());
+        for rel in ["r1/rail/step-10.obj", "r1/rail/step-2.obj", "r1/rail/step-1.obj", "r0/beam/0.ply"] {
+            m.observe(file(rel, stat(3, 1), Cause::Arrived), t0);
+        }
+        let got = m.flush(t0);
+        let want =
+            [step("r0", "beam", 0, 3), step("r1", "rail", 1, 3), step("r1", "rail", 2, 3), step("r1", "rail", 10, 3)];
+        assert_eq!(steps(&got), want);
+    }
+
+    #[test]
+    fn seen_steps_are_not_sent_and_a_change_after_a_report_is_a_problem() {
+        let t0 = Instant::now();
+        let seen: SeenFilter = Arc::new(|k: &StepKey| k.step <= 1);
+        let mut m = Machine::new(Completion::Rename, never(), DEBOUNCE, seen);
+        for step in 0..3 {
+            m.observe(file(&format!("r1/rail/step-{step}.obj"), stat(4, 1), Cause::Arrived), t0);
+        }
+        assert_eq!(steps(&m.flush(t0)), [step("r1", "rail", 2, 4)]);
+        assert!(m.to_poll().is_empty(), "seen steps are never polled");
+        m.observe(file("r1/rail/step-2.obj", stat(8, 2), Cause::Closed), ms(t0, 10));
+        let got = m.flush(ms(t0, 10));
+        assert!(steps(&got).is_empty(), "{got:?}");
+        let p = problems(&got);
+        assert_eq!(p.len(), 1, "{got:?}");
+        assert!(p[0].1.contains("changed after it was reported") && p[0].1.contains("4 → 8 bytes"), "{p:?}");
+        // A second file for a step already had.
+        m.observe(file("r1/rail/step-02.obj", stat(4, 1), Cause::Arrived), ms(t0, 20));
+        let p = problems(&m.flush(ms(t0, 20)));
+        assert_eq!(p.len(), 1);
+        assert!(p[0].1.contains("step 2 of r1/rail again: already had"), "{p:?}");
+    }
+
+    #[test]
+    fn a_seen_step_keeps_its_run_s_timeout_clock() {
+        let t0 = Instant::now();
+        let seen: SeenFilter = Arc::new(|_: &StepKey| true);
+        let mut m = Machine::new(Completion::Rename, Finished::Timeout(Duration::from_millis(300)), DEBOUNCE, seen);
+        m.observe(file("r1/rail/step-0.obj", stat(4, 1), Cause::Scan), t0);
+        assert!(m.flush(ms(t0, 299)).is_empty());
+        assert_eq!(finished(&m.flush(ms(t0, 300))), ["r1"]);
+    }
+
+    #[test]
+    fn a_marker_finishes_its_run_after_the_steps_still_settling() {
+        let t0 = Instant::now();
+        let settle = Duration::from_millis(200);
+        let mut m = machine(Completion::Settle(settle), Finished::Marker("DONE".into()));
+        let obs = |rel: &str, size| file_under(&root(), rel, stat(size, 1), Cause::Closed, Some("DONE"));
+        m.observe(obs("r1/rail/step-0.obj", 4), t0);
+        m.observe(obs("r1/rail/step-1.obj", 3), t0);
+        m.observe(obs("r1/DONE", 0), ms(t0, 1));
+        m.observe(obs("r2/rail/step-0.obj", 9), ms(t0, 1));
+        assert!(m.flush(ms(t0, 1)).is_empty(), "the marker waits for the run's steps");
+        let disk = [
+            ("r1/rail/step-0.obj", stat(4, 1)),
+            ("r1/rail/step-1.obj", stat(3, 1)),
+            ("r2/rail/step-0.obj", stat(9, 1)),
+        ];
+        poll(&mut m, &disk, ms(t0, 200));
+        let got = m.flush(ms(t0, 200));
+        let r1: Vec<_> = got
+            .iter()
+            .filter(|e| match e {
+                WatchEvent::Step(s) => s.run == "r1",
+                WatchEvent::RunFinished { run, .. } => run == "r1",
+                _ => true,
+            })
+            .collect();
+        assert_eq!(r1.len(), 3, "{got:?}");
+        assert!(matches!(r1[2], WatchEvent::RunFinished { root: r, run } if *r == root() && run == "r1"), "{got:?}");
+        assert_eq!(finished(&got), ["r1"], "r2 has no marker");
+        assert!(finished(&m.flush(ms(t0, 10_000))).is_empty(), "once");
+    }
+
+    #[test]
+    fn a_timeout_finishes_a_run_and_a_late_step_reopens_it() {
+        let t0 = Instant::now();
+        let timeout = Duration::from_millis(300);
+        let mut m = machine(Completion::Rename, Finished::Timeout(timeout));
+        m.observe(file("r1/rail/step-0.obj", stat(4, 1), Cause::Arrived), t0);
+        assert_eq!(steps(&m.flush(t0)), [step("r1", "rail", 0, 4)]);
+        assert!(m.flush(ms(t0, 299)).is_empty());
+        let got = m.flush(ms(t0, 300));
+        assert_eq!(got, [WatchEvent::RunFinished { root: root(), run: "r1".into() }]);
+        assert!(m.flush(ms(t0, 5000)).is_empty(), "once");
+
+        m.observe(file("r1/rail/step-1.obj", stat(3, 2), Cause::Arrived), ms(t0, 6000));
+        let got = m.flush(ms(t0, 6000));
+        assert_eq!(got.len(), 2, "{got:?}");
+        assert!(
+            matches!(&got[0], WatchEvent::Problem { message, .. } if message == "run r1 was reported finished, and then got step 1 of rail"),
+            "{got:?}"
+        );
+        assert_eq!(steps(&got), [step("r1", "rail", 1, 3)]);
+        assert_eq!(finished(&m.flush(ms(t0, 6300))), ["r1"], "finishes again by the same rule");
+    }
+
+    #[test]
+    fn a_run_without_steps_never_times_out() {
+        let t0 = Instant::now();
+        let mut m = machine(Completion::Rename, Finished::Timeout(Duration::from_millis(300)));
+        m.observe(file("r1/rail/step-0.obj", stat(0, 1), Cause::Created), t0);
+        assert!(m.flush(ms(t0, 10_000)).is_empty());
+    }
+
+    #[test]
+    fn a_d3plot_family_says_changed_once_per_flush_and_finishes_by_timeout() {
+        let t0 = Instant::now();
+        let mut m = machine(Completion::Rename, Finished::Timeout(Duration::from_millis(300)));
+        m.observe(file("crash/d3plot", stat(100, 1), Cause::Scan), t0);
+        m.observe(file("crash/d3plot01", stat(100, 1), Cause::Closed), t0);
+        m.observe(file("crash/d3hsp", stat(100, 1), Cause::Written), t0);
+        m.observe(file("crash/d3thdt", stat(100, 1), Cause::Written), t0);
+        let family = WatchEvent::Family { root: root(), run: "crash".into(), dir: root().join("crash") };
+        assert_eq!(m.flush(t0), std::slice::from_ref(&family));
+        assert!(m.to_poll().is_empty(), "family files are the reader's business");
+        let done = WatchEvent::RunFinished { root: root(), run: "crash".into() };
+        assert_eq!(m.flush(ms(t0, 300)), std::slice::from_ref(&done));
+        // It grows after it was finished: it finishes again.
+        m.observe(file("crash/d3plot02", stat(100, 2), Cause::Closed), ms(t0, 1000));
+        assert_eq!(m.flush(ms(t0, 1000)), [family]);
+        assert_eq!(m.flush(ms(t0, 1300)), [done]);
+    }
+
+    #[test]
+    fn files_outside_the_layout_are_one_problem_each() {
+        let t0 = Instant::now();
+        let mut m = machine(Completion::Rename, never());
+        for rel in ["stray.obj", "r1/log.txt", "r1/rail/notes.txt", "r1/rail/sub/step-1.obj", "r1/rail/sub/step-2.obj"]
+        {
+            m.observe(file(rel, stat(1, 1), Cause::Scan), t0);
+        }
+        m.observe(file("r1/rail/rest.obj", stat(1, 1), Cause::Created), t0);
+        m.observe(file("r1/rail/rest.obj", stat(2, 2), Cause::Closed), ms(t0, 10));
+        let mut p = problems(&m.flush(ms(t0, 10)));
+        p.sort();
+        let want = [
+            ("r1/log.txt", "a file directly in a run directory is not in the layout <run>/<component>/<step>.{obj,ply,vtk}, <run>/d3plot or <run>/<name><step>.vtk"),
+            ("r1/rail/notes.txt", "not a mesh file (.obj, .ply, .vtk): not a timestep"),
+            ("r1/rail/rest.obj", "no step number in the file name: not a timestep"),
+            ("r1/rail/sub", "a directory inside a component is not in the layout <run>/<component>/<step>.{obj,ply,vtk}"),
+            ("stray.obj", "a file directly in a watch root is not in the layout <run>/<component>/<step>.{obj,ply,vtk}"),
+        ]
+        .map(|(rel, m)| (root().join(rel), m.to_string()));
+        assert_eq!(p, want);
+        assert!(m.to_poll().is_empty());
+        // The shell's own problems are told once too.
+        for _ in 0..2 {
+            let link = Observation::Problem {
+                path: root().join("r9"),
+                kind: LINK_LEAVES_ROOT,
+                message: LINK_LEAVES_ROOT.into(),
+            };
+            m.observe(link, ms(t0, 20));
+        }
+        assert_eq!(problems(&m.flush(ms(t0, 20))), [(root().join("r9"), LINK_LEAVES_ROOT.to_string())]);
+    }
+
+    #[test]
+    fn a_run_name_belongs_to_the_first_root_and_is_refused_once_under_another() {
+        let t0 = Instant::now();
+        let (a, b) = (PathBuf::from("/a"), PathBuf::from("/b"));
+        let mut m = machine(Completion::Rename, Finished::Marker("DONE".into()));
+        let obs = |root: &Path, rel: &str| file_under(root, rel, stat(3, 1), Cause::Arrived, Some("DONE"));
+        m.observe(obs(&a, "r1/rail/step-1.obj"), t0);
+        m.observe(obs(&b, "r1/rail/step-1.obj"), t0);
+        m.observe(obs(&b, "r2/rail/step-1.obj"), t0);
+        m.observe(obs(&b, "r1/rail/step-2.obj"), t0);
+        m.observe(obs(&b, "r1/DONE"), t0);
+        m.observe(obs(&b, "crash/d3plot"), t0);
+        m.observe(obs(&a, "crash/d3plot"), t0);
+        let got = m.flush(t0);
+        let mut ids: Vec<_> = got
+            .iter()
+            .filter_map(|e| match e {
+                WatchEvent::Step(s) => Some((s.root.clone(), s.run.clone())),
+                _ => None,
+            })
+            .collect();
+        ids.sort();
+        assert_eq!(ids, [(a.clone(), "r1".to_string()), (b.clone(), "r2".to_string())], "{got:?}");
+        let refused: Vec<_> = got
+            .iter()
+            .filter_map(|e| if let WatchEvent::Refused { path, message } = e { Some((path, message)) } else { None })
+            .collect();
+        assert_eq!(refused.len(), 2, "one per run directory: {got:?}");
+        assert_eq!(refused[0].0, &b.join("r1"));
+        assert!(refused[0].1.contains("/a") && refused[0].1.contains("/b"), "{}", refused[0].1);
+        assert_eq!(refused[1].0, &a.join("crash"));
+        assert!(finished(&got).is_empty(), "the refused run's marker does not finish anything: {got:?}");
+        let families: Vec<_> = got.iter().filter(|e| matches!(e, WatchEvent::Family { .. })).collect();
+        assert_eq!(families, [&WatchEvent::Family { root: b.clone(), run: "crash".into(), dir: b.join("crash") }]);
+    }
+
+    #[test]
+    fn polling_keeps_up_with_the_shortest_time_that_matters() {
+        let m = machine(Completion::Rename, never());
+        assert_eq!(m.poll_every(), DEBOUNCE / 4);
+        let m = machine(Completion::Settle(Duration::from_secs(2)), Finished::Timeout(Duration::from_millis(400)));
+        assert_eq!(m.poll_every(), Duration::from_millis(100));
+        let m = machine(Completion::Settle(Duration::from_millis(2)), never());
+        assert_eq!(m.poll_every(), Duration::from_millis(1));
+    }
+}

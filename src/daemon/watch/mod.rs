@@ -1,6 +1,6 @@
 //! Watching solver output: finds every complete timestep file under the
 //! roots (`<root>/<run>/<component>/<step>.{obj,ply,vtk}`, see
-//! [`crate::source::files`], and whole-model state files
+//! [`crate::source::layout`], and whole-model state files
 //! `<root>/<run>/<name><step>.vtk`) exactly once, says when a d3plot
 //! family (`<root>/<run>/d3plot…`) or its solver log changed
 //! ([`WatchEvent::Family`]: which of its states are complete is the
@@ -10,6 +10,22 @@
 //! A [`Watcher`] owns a notify debouncer (recursive watches on the roots)
 //! and one thread that turns file-system events into [`WatchEvent`]s on a
 //! bounded channel given by the caller.
+//!
+//! # Layout of this module
+//!
+//! - `completion.rs`, the decisions: when a file is complete, when a run
+//!   is finished, which step was sent already, which root owns a run name,
+//!   which problem was told. A state machine with no I/O, no thread and no
+//!   clock: observations (a file with its size and mtime, a path gone, a
+//!   problem) and instants in, [`WatchEvent`]s out. Its tests are the
+//!   rules below, without a file system.
+//! - `shell.rs`, the watcher thread: all the I/O and no decision. notify's
+//!   events, the poll and rescan timers and directory scans become
+//!   observations (each file stated, placed by
+//!   [`crate::source::layout::classify`], no link out of the root
+//!   followed); what the machine hands back is sent.
+//! - this file: the public types, [`Watcher::start`] and [`Watcher::stop`].
+//!   `tests.rs` drives the whole watcher on a real file system.
 //!
 //! # When is a file complete?
 //!
@@ -74,6 +90,46 @@
 //! "symlink leaves the watch root: not followed" for the link (at the
 //! scans and for file events alike). `cosma analyze` follows the same rule
 //! ([`crate::source::files`]).
+//!
+//! # Shutdown
+//!
+//! [`Watcher::stop`] (or dropping the [`Watcher`]) drops the only sender of
+//! a channel that never carries a message: its disconnection is the stop
+//! signal. The thread looks for it in three places, so it is never stuck:
+//! its main `select!` (waiting for events or a timer), the `select!` of
+//! every send to the caller (blocked on a full channel), and between the
+//! directories of a scan. It then returns, dropping the caller's sender
+//! and the receiver of notify's batches; `stop` joins it, and only then
+//! stops the debouncer, whose thread may have been blocked handing us a
+//! batch and now fails at once. When `stop` returns nothing of the watcher
+//! runs, and the caller's channel disconnects once its own senders are
+//! gone. The thread also ends when the caller's receiver is dropped
+//! (nobody wants events) or notify's side hangs up.
+//!
+//! # Backpressure
+//!
+//! Nothing queues per event without bound. The caller's channel is
+//! bounded: when the pipeline is slow the thread blocks on `send` and reads
+//! no more events. notify's debouncer then fills the `RAW_CAPACITY`
+//! batches between us and blocks handing over the next one, while its
+//! cache keeps one entry per changed path, however many events the path
+//! gets. Should events be lost anyway (the kernel's inotify queue
+//! overflowing), notify says so and the thread rescans the roots; every
+//! finding is checked against what was sent, so a rescan sends nothing
+//! twice.
+//!
+//! # Errors
+//!
+//! Only starting can fail ([`WatchError`]: no roots, a root missing or not
+//! a directory, a zero duration, a bad marker name, notify or the thread
+//! not starting); nothing is running then. Once running, nothing is fatal,
+//! and each error is one [`WatchEvent::Problem`] per path and kind, never
+//! repeated: an unreadable file or directory, a link leaving the root, a
+//! file outside the layout, a removed root, an error from notify (then the
+//! path it names, or every root, is scanned again, since the error may
+//! have hidden files). A run name taken by another root is a
+//! [`WatchEvent::Refused`], which the daemon records as a failure. A
+//! panic of the thread is logged by `stop`.
 
 mod completion;
 mod shell;

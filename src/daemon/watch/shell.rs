@@ -263,7 +263,9 @@ impl Shell {
                 Some((_, Entry::Dir)) if matches!(cause, Cause::Scan | Cause::Created | Cause::Arrived) => {
                     self.scan_dir(path, now)
                 }
-                Some((root, Entry::Outside { at, why })) => self.problem(&root.join(at), why.message(), why.message().into()),
+                Some((root, Entry::Outside { at, why })) => {
+                    self.problem(&root.join(at), why.message(), why.message().into())
+                }
                 _ => {}
             }
             return;

@@ -173,10 +173,7 @@ fn startup_scan_finds_earlier_files_in_step_order_and_skips_temporary_names() {
         vec![id("r0", "beam", 0), id("r1", "rail", 1), id("r1", "rail", 2), id("r1", "rail", 10)]
     );
     let s = steps(&got);
-    assert_eq!(
-        (s[3].path.clone(), s[3].size, s[3].root.clone()),
-        (root.join("r1/rail/step-10.obj"), 3, root.clone())
-    );
+    assert_eq!((s[3].path.clone(), s[3].size, s[3].root.clone()), (root.join("r1/rail/step-10.obj"), 3, root.clone()));
     assert!(during(&rx, DEBOUNCE * 4).is_empty(), "temporary names are never reported");
     watcher.stop();
 }
@@ -265,12 +262,7 @@ fn seen_filter_suppresses_steps_ingested_before_a_restart() {
     assert!(ok, "{got:?}");
     // Within one process a step is never sent twice: a change after it
     // was reported is a Problem.
-    std::fs::OpenOptions::new()
-        .append(true)
-        .open(root.join("r1/rail/step-0.obj"))
-        .unwrap()
-        .write_all(b"more")
-        .unwrap();
+    std::fs::OpenOptions::new().append(true).open(root.join("r1/rail/step-0.obj")).unwrap().write_all(b"more").unwrap();
     let (got, ok) = until(&rx, |got| !problems(got).is_empty());
     assert!(ok, "{got:?}");
     assert!(steps(&got).is_empty(), "{got:?}");
@@ -314,10 +306,7 @@ fn marker_file_finishes_a_run_after_its_steps() {
     assert_eq!(r1.len(), 3, "{all:?}");
     assert!(matches!(r1[2], WatchEvent::RunFinished { root: r, run } if *r == root && run == "r1"), "{all:?}");
     assert_eq!(step_ids(&all).iter().filter(|i| i.0 == "r1").count(), 2);
-    assert!(
-        !all.iter().any(|e| matches!(e, WatchEvent::RunFinished { run, .. } if run == "r2")),
-        "r2 has no marker"
-    );
+    assert!(!all.iter().any(|e| matches!(e, WatchEvent::RunFinished { run, .. } if run == "r2")), "r2 has no marker");
     watcher.stop();
 }
 
@@ -339,10 +328,7 @@ fn timeout_finishes_a_run_and_a_late_step_reopens_it() {
     publish(&root.join("r1/rail/step-1.obj"), b"one");
     let (got, ok) = until(&rx, |got| got.iter().any(|e| matches!(e, WatchEvent::RunFinished { .. })));
     assert!(ok, "{got:?}");
-    assert!(
-        matches!(&got[0], WatchEvent::Problem { message, .. } if message.contains("reported finished")),
-        "{got:?}"
-    );
+    assert!(matches!(&got[0], WatchEvent::Problem { message, .. } if message.contains("reported finished")), "{got:?}");
     assert_eq!(step_ids(&got), vec![id("r1", "rail", 1)]);
     assert_eq!(got.len(), 3, "{got:?}");
     watcher.stop();
