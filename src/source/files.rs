@@ -113,9 +113,11 @@ fn read_dir(path: &Path) -> Result<Vec<PathBuf>, CampaignError> {
     Ok(out)
 }
 
-/// Scans `root` for the layout. Hidden files and temporary names (leading
-/// `.`, trailing `~`, `.tmp`/`.part`) are never timesteps: solvers and
-/// copy tools write there before renaming.
+/// Scans `root` for the layout, each name judged by
+/// [`crate::source::layout::classify`], the rule the watcher follows too.
+/// Hidden and temporary names (leading `.`, trailing `~`, `.tmp`, `.part`,
+/// `.partial`), files or directories, are never read: solvers and copy
+/// tools write there before renaming.
 ///
 /// Symbolic links that leave the root are not followed (see the module
 /// doc).
@@ -237,6 +239,20 @@ mod tests {
         let err = scan(dir.path()).unwrap_err().to_string();
         assert!(err.contains("both step 1"), "{err}");
         assert!(scan(&dir.path().join("r0/rail")).is_err());
+    }
+
+    #[test]
+    fn scan_skips_hidden_and_temporary_directories_as_the_watcher_does() {
+        let dir = tempfile::tempdir().unwrap();
+        for p in ["r1/rail/1.obj", "r2.tmp/rail/1.obj", ".r3/rail/1.obj", "r1/rail~/1.obj", "r1/.beam/1.obj"] {
+            let p = dir.path().join(p);
+            std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+            std::fs::write(p, b"").unwrap();
+        }
+        let l = scan(dir.path()).unwrap();
+        assert_eq!(l.runs.keys().collect::<Vec<_>>(), vec!["r1"]);
+        assert_eq!(l.components(), vec!["rail"]);
+        assert!(l.skipped.is_empty(), "{:?}", l.skipped);
     }
 
     #[cfg(unix)]
