@@ -3,29 +3,40 @@
 //! Analyses deforming surface meshes while a simulation runs, with the
 //! spectral CoSMA autoencoder on semi-regular meshes.
 //!
-//! # Layout
+//! # Layers
 //!
-//! - [`api`]: the daemon's HTTP API (components, scores, embedding, VTK, alerts, metrics).
+//! Lowest first; a module imports only the ones above it in this list
+//! (`tests/layers.rs` fails on an import that climbs, or on two files of
+//! one module importing each other):
+//!
+//! - [`mesh`]: triangle meshes, their adjacency, geometry queries,
+//!   repair, simplification, and the file formats (OBJ, PLY, VTK, d3plot).
+//! - [`semireg`]: semi-regular meshes (subdivision, ingest, remeshing,
+//!   transfer maps) and the padded patches the network reads.
+//! - [`model`]: the spectral CoSMA network: one hand-written forward and
+//!   backward for training, encoding and decoding; candle owns the
+//!   parameters and is the test oracle.
+//! - [`gallop`]: the GALLOP data set and the published protocol on it.
 //! - [`analysis`]: PCA, deformation branches, per-patch pattern scores and
 //!   their pictures.
-//! - [`config`]: the daemon's configuration file, its defaults and validation.
-//! - [`component`]: one component prepared for encoding (remesh once, frame).
+//! - [`component`]: one component prepared for encoding (remeshed once,
+//!   its frame).
+//! - [`source`]: solver output on disk: which path is what (the layout),
+//!   mesh-file runs, LS-DYNA d3plot families, whole-model VTK, and shell
+//!   parts as components.
+//! - [`config`]: the daemon's configuration file, one table per section,
+//!   validated with errors naming the key.
+//! - [`store`]: the daemon's sled store and its typed records.
 //! - [`decisions`]: the daemon's decisions over stored records (a finished
 //!   run's alert, a component's branches and scores), as pure functions.
-//! - [`daemon`]: the long-running service: watching solver output, ingest,
-//!   store and HTTP API.
-//! - [`mesh`]: triangle meshes, their adjacency, OBJ / PLY / VTK files.
-//! - [`model`]: the spectral CoSMA network (candle), losses and training.
-//! - [`store`]: the daemon's sled store (components, runs, latents, alerts).
-//! - [`source`]: solver output on disk: the per-component mesh-file layout,
-//!   LS-DYNA d3plot families and their shell parts as components.
-//! - [`semireg`]: semi-regular meshes (subdivision, ingest, patch grids) and
-//!   the padded patches the network reads.
-//! - [`example`]: meshes cosma generates itself (demo, tests, benchmarks).
-//! - [`gallop`]: the GALLOP data set and the published protocol on it.
-//! - [`mod@bench`]: timing of the hot paths, printed by `cosma bench`.
-//! - [`cli`]: the commands of the `cosma` binary (argument types and their
-//!   execution; `main.rs` only parses and calls).
+//! - [`api`]: the HTTP API, its answer types (shared with `cosma query`)
+//!   and its metrics.
+//! - [`daemon`]: the long-running service: watching, the ingest pipeline,
+//!   the analyst, webhooks; [`daemon::service::Daemon`] starts and stops it.
+//!
+//! The `cosma` binary (`src/main.rs` and `src/cli/`: one file per command,
+//! the benches and the demo data generators) sits on top and is not part of
+//! the library.
 
 #![warn(missing_docs)]
 

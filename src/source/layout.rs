@@ -23,6 +23,11 @@
 use crate::mesh::MeshFormat;
 use std::path::{Component, Path, PathBuf};
 
+/// The component name a whole-model state file (one file per state holding
+/// every part, [`super::model_files`]) gets: the pipeline splits it into the
+/// run's components.
+pub const WHOLE_MODEL: &str = "*";
+
 /// The step number of a file name: the last run of digits in its stem
 /// (`step-012.obj` → 12, `gallop-07.obj` → 7, `t1e3.obj` → 3). None if the
 /// stem has no digits.
@@ -100,7 +105,7 @@ pub enum Entry {
     Ignored,
     /// A timestep file: `<run>/<component>/<step>.{obj,ply,vtk}`, or a
     /// whole-model state `<run>/<name><step>.vtk`, whose component is then
-    /// [`super::model_files::WHOLE_MODEL`].
+    /// [`WHOLE_MODEL`].
     Step {
         /// The run directory's name.
         run: String,
@@ -188,7 +193,7 @@ pub fn classify(rel: &Path, is_dir: bool, marker: Option<&str>, family_run: impl
         // pipeline splits it into the run's components.
         (2, false) => match (is_model_name(last), step_number(Path::new(last))) {
             (true, Some(step)) => {
-                Entry::Step { run: run(), component: super::model_files::WHOLE_MODEL.to_string(), step }
+                Entry::Step { run: run(), component: WHOLE_MODEL.to_string(), step }
             }
             _ => outside(rel.to_path_buf(), Misplaced::InRun),
         },
@@ -271,7 +276,7 @@ mod tests {
 
     #[test]
     fn whole_model_states_and_markers_in_a_run_directory() {
-        assert_eq!(mesh_run("r1/anim012.vtk"), step("r1", super::super::model_files::WHOLE_MODEL, 12));
+        assert_eq!(mesh_run("r1/anim012.vtk"), step("r1", WHOLE_MODEL, 12));
         assert_eq!(mesh_run("r1/anim.vtk"), outside("r1/anim.vtk", Misplaced::InRun));
         assert_eq!(mesh_run("r1/DONE"), Entry::Marker { run: "r1".into() });
         assert_eq!(

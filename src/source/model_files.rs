@@ -15,9 +15,7 @@ use super::ComponentState;
 use crate::mesh::io::vtk_read::{parse_vtk, part_ids, VtkError, VtkModel};
 use std::path::{Path, PathBuf};
 
-/// The component name the watcher gives a whole-model state file: the
-/// pipeline splits it into the run's components.
-pub const WHOLE_MODEL: &str = "*";
+pub use super::layout::WHOLE_MODEL;
 
 /// Why a whole-model state file cannot be read.
 #[derive(Debug, thiserror::Error)]
