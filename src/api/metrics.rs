@@ -16,15 +16,15 @@ use std::sync::{Arc, OnceLock};
 /// Counters of what the daemon did, read by `/metrics`.
 #[derive(Debug, Default)]
 pub struct Counters {
-    /// Timesteps stored.
+    /// Timesteps encoded and stored (a d3plot state counts once per component).
     pub ingested: AtomicU64,
     /// Timesteps that failed (bad file, wrong connectivity, ...).
     pub failed: AtomicU64,
     /// Timesteps reported twice (not stored again).
     pub duplicates: AtomicU64,
-    /// Runs completed.
+    /// Runs whose every reported step went through the pipeline.
     pub runs_finished: AtomicU64,
-    /// Alerts raised.
+    /// Finished runs whose analysis raised an alert (no existing branch).
     pub alerts: AtomicU64,
     /// Seconds from the pipeline taking a complete file from the watcher to
     /// its latents being stored and flushed.
@@ -111,7 +111,7 @@ impl Histogram {
         self.sum_ns.fetch_add((s * 1e9).min(u64::MAX as f64) as u64, Ordering::Relaxed);
     }
 
-    /// Number of observations.
+    /// How many durations were observed (all buckets together).
     pub fn count(&self) -> u64 {
         self.counts.iter().map(|c| c.load(Ordering::Relaxed)).sum()
     }

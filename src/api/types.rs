@@ -24,22 +24,23 @@ pub struct ErrorAnswer {
 pub struct Health {
     /// Always `"ok"` (an unhealthy daemon does not answer).
     pub status: String,
-    /// Timesteps in the store.
+    /// Timesteps stored, over all components and runs.
     pub steps: usize,
 }
 
 /// One component of `GET /components`.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ComponentSummary {
-    /// Component name.
+    /// The component's name (its directory, or its d3plot part); the `{c}`
+    /// of the per-component routes.
     pub name: String,
     /// Refinement level of its semi-regular mesh.
     pub level: u32,
     /// Patches (base faces).
     pub patches: usize,
-    /// Runs seen.
+    /// Runs of this component the store has a record of, finished or not.
     pub runs: usize,
-    /// Runs finished.
+    /// Of those, runs marked finished (marker or timeout).
     pub finished_runs: usize,
     /// Branches of its latest analysis (None before the first).
     pub branches: Option<usize>,
@@ -57,7 +58,7 @@ pub struct ComponentDetail {
     pub vertices: usize,
     /// Faces of the semi-regular template.
     pub faces: usize,
-    /// Vertices of the base mesh.
+    /// Vertices of the base mesh (the coarse mesh the template refines).
     pub base_vertices: usize,
     /// Faces of the base mesh (patches).
     pub base_faces: usize,
@@ -70,7 +71,7 @@ pub struct ComponentDetail {
 /// One run of `GET /components/{c}/runs`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunSummary {
-    /// Run name.
+    /// The run directory's name under its watch root.
     pub name: String,
     /// Whether the run is finished.
     pub finished: bool,
@@ -78,11 +79,11 @@ pub struct RunSummary {
     pub branch: Option<usize>,
     /// Distance to that branch's centre, in branch radii.
     pub distance: Option<f64>,
-    /// Steps stored.
+    /// How many of its steps are stored for this component.
     pub steps: usize,
-    /// First stored step number.
+    /// Its lowest stored step number (None with no step stored).
     pub first_step: Option<u64>,
-    /// Last stored step number.
+    /// Its highest stored step number (None with no step stored).
     pub last_step: Option<u64>,
     /// The solver's error, for a d3plot run it ended with one.
     pub failed: Option<String>,
@@ -107,7 +108,7 @@ pub struct PatchScore {
 /// `GET /components/{c}/scores`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Scores {
-    /// Component name.
+    /// The component's name, as in the route.
     pub component: String,
     /// Every patch, in order.
     pub patches: Vec<PatchScore>,
@@ -118,11 +119,11 @@ pub struct Scores {
 /// One run of `GET /components/{c}/embedding`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunPoints {
-    /// Run name.
+    /// The run directory's name under its watch root.
     pub run: String,
     /// Its branch in the latest analysis.
     pub branch: Option<usize>,
-    /// Its stored step numbers.
+    /// Its stored step numbers, one per point of `points`.
     pub steps: Vec<u32>,
     /// One 2D point per step.
     pub points: Vec<[f64; 2]>,
@@ -131,7 +132,7 @@ pub struct RunPoints {
 /// `GET /components/{c}/embedding`: the 2D shape PCA of every step.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Embedding {
-    /// Component name.
+    /// The component's name, as in the route.
     pub component: String,
     /// Share of the variance of each of the two axes.
     pub explained: Vec<f64>,

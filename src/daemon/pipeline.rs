@@ -81,7 +81,8 @@ pub struct PipelineOptions {
     pub variant_tolerance: f64,
     /// Timesteps per encode batch.
     pub batch: usize,
-    /// Parse worker threads.
+    /// Threads that read and parse timestep files side by side (at least
+    /// one even if 0); their results reach the encoder in any order.
     pub workers: usize,
     /// Capacity of each channel between stages.
     pub queue_depth: usize,
@@ -96,13 +97,13 @@ pub struct PipelineOptions {
 pub enum Report {
     /// A component was prepared: remeshed now, or loaded from the store.
     ComponentReady {
-        /// Component name.
+        /// The component's name (its directory, or its d3plot part).
         component: String,
         /// Patches of its semi-regular structure.
         patches: usize,
         /// True if it was remeshed now (first sight), false if loaded.
         remeshed: bool,
-        /// Time it took.
+        /// Wall-clock seconds of the remeshing, or of loading it from the store.
         seconds: f64,
     },
     /// A mesh of a component with other connectivity than its reference
@@ -110,7 +111,7 @@ pub enum Report {
     /// the store): accepted, its steps are mapped onto the template;
     /// refused, it is a new variant and its steps fail.
     Variant {
-        /// Component.
+        /// The component whose template the mesh was measured against.
         component: String,
         /// The run whose step brought it up.
         run: String,
@@ -127,16 +128,16 @@ pub enum Report {
         accepted: bool,
         /// True if measured now, false if loaded from the store.
         built: bool,
-        /// Time it took.
+        /// Wall-clock seconds of the measurement, or of loading it.
         seconds: f64,
     },
     /// A timestep was encoded and stored.
     Ingested {
-        /// Component.
+        /// The component's name (its directory, or its d3plot part).
         component: String,
-        /// Run.
+        /// The run directory's name under its watch root.
         run: String,
-        /// Step number.
+        /// The number in the file name, or the d3plot state's index (from 0).
         step: u64,
         /// Seconds from the pipeline taking the file from the watcher to
         /// its latents being stored and flushed.
@@ -146,19 +147,20 @@ pub enum Report {
     },
     /// A timestep was already in the store (reported twice); nothing done.
     Duplicate {
-        /// The file.
+        /// The file reported again (for a d3plot state, its family's first file).
         path: PathBuf,
     },
     /// A timestep could not be ingested; the daemon goes on.
     Failed {
-        /// The file.
+        /// The file that could not be ingested (for a d3plot state, its family's
+        /// first file), or a run directory the watcher refused.
         path: PathBuf,
         /// Why, for a human.
         error: String,
     },
     /// Every reported step of a finished run is through the pipeline.
     RunComplete {
-        /// Run.
+        /// The run directory's name under its watch root.
         run: String,
         /// Components it had, with the steps stored for each.
         components: Vec<(String, usize)>,
@@ -175,9 +177,10 @@ pub enum Report {
     Alert(crate::store::Alert),
     /// Something the watcher noticed.
     Problem {
-        /// The path concerned.
+        /// The file or directory concerned; empty for the pipeline's own trouble
+        /// (a store flush, a remeshing that could not start).
         path: PathBuf,
-        /// What is odd.
+        /// What is wrong, one line for the log.
         message: String,
     },
 }
@@ -188,9 +191,9 @@ pub enum PipelineError {
     /// The model could not be loaded.
     #[error("model {}: {msg}", path.display())]
     Model {
-        /// The model file.
+        /// [`PipelineOptions::model`] (empty if the encoder thread died).
         path: PathBuf,
-        /// What went wrong.
+        /// The loader's error, for a human.
         msg: String,
     },
 }
@@ -728,7 +731,7 @@ struct Encoder<'a> {
     parked_meshes: usize,
     /// Remeshings waiting for a free thread: name and the step that asked.
     remesh_queue: std::collections::VecDeque<(String, TriMesh, PathBuf, Origin)>,
-    /// Remeshings running now.
+    /// Remeshing threads running now (at most `REMESH_THREADS`).
     remeshing: usize,
     remeshed_tx: Sender<Remeshed>,
     remeshed_rx: Receiver<Remeshed>,

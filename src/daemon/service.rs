@@ -79,7 +79,7 @@ pub enum ServeError {
     /// The HTTP address could not be bound.
     #[error("http.address {address}: {source}")]
     Http {
-        /// The configured address.
+        /// `http.address` as configured (the one that could not be bound).
         address: SocketAddr,
         /// What the operating system said.
         source: std::io::Error,
@@ -87,7 +87,7 @@ pub enum ServeError {
     /// A thread could not be started.
     #[error("starting the {what} thread: {source}")]
     Thread {
-        /// Which thread.
+        /// The thread's name (`cosma-analyst`, `cosma-desk` or `cosma-api`).
         what: &'static str,
         /// What the operating system said.
         source: std::io::Error,
@@ -111,15 +111,19 @@ pub enum UpdateError {
 /// What a daemon did, returned at shutdown.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Summary {
-    /// Timesteps stored.
+    /// Timesteps encoded and stored ([`Report::Ingested`]), read from the
+    /// [`Counters`] the daemon was given (so not only this daemon's if they
+    /// were used before).
     pub ingested: u64,
-    /// Timesteps that failed.
+    /// Timesteps (or refused run directories) not ingested ([`Report::Failed`]).
     pub failed: u64,
-    /// Duplicates skipped.
+    /// Timesteps already in the store, not stored again ([`Report::Duplicate`]).
     pub duplicates: u64,
-    /// Runs completed.
+    /// Runs whose every reported step went through the pipeline
+    /// ([`Report::RunComplete`]).
     pub runs_finished: u64,
-    /// Alerts raised.
+    /// Finished runs whose analysis raised an alert (they fall in no existing
+    /// branch).
     pub alerts: u64,
 }
 

@@ -291,13 +291,15 @@ macro_rules! dispatch {
 /// of width `c`, stride `batch * c`; a plain row-major matrix is one segment.
 #[derive(Clone, Copy)]
 pub struct Seg<'a> {
-    /// The values.
+    /// Every segment's values, laid out as above.
     pub data: &'a [f32],
-    /// Segments per row.
+    /// Segments per row (`K` for a Chebyshev basis, `nodes` for a node-major
+    /// block, 1 for a plain matrix).
     pub segs: usize,
     /// Features per segment (also the row stride inside a segment).
     pub width: usize,
-    /// Distance between segments.
+    /// Elements from the start of one segment to the next (0 with one
+    /// segment).
     pub seg_stride: usize,
 }
 
@@ -312,7 +314,7 @@ impl<'a> Seg<'a> {
         Self { data, segs, width, seg_stride: rows * width }
     }
 
-    /// Features per row.
+    /// Features per row, `segs * width`: the product's inner dimension.
     pub fn features(&self) -> usize {
         self.segs * self.width
     }
@@ -638,16 +640,17 @@ pub enum Sub<'a> {
 /// the rows).
 #[derive(Clone, Copy)]
 pub struct Extra<'a> {
-    /// What is subtracted.
+    /// What is subtracted: nothing, an array laid out like `out`, or `out`
+    /// itself ([`Sub`]).
     pub sub: Sub<'a>,
     /// What is added (empty: nothing).
     pub add: &'a [f32],
-    /// ELU on the result.
+    /// Whether `act` is ELU (else the identity).
     pub elu: bool,
 }
 
 impl Extra<'_> {
-    /// Nothing but the product.
+    /// No subtraction, addition or ELU: `out = scale * A x`.
     pub const NONE: Extra<'static> = Extra { sub: Sub::None, add: &[], elu: false };
 }
 

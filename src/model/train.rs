@@ -54,9 +54,11 @@ impl LrSchedule {
 pub struct TrainConfig {
     /// Epochs to train (in total, counting epochs already done when resuming).
     pub epochs: usize,
-    /// Peak learning rate.
+    /// Peak learning rate: the rate throughout with [`LrSchedule::Constant`],
+    /// the top of the warm-up with [`LrSchedule::Cosine`].
     pub lr: f64,
-    /// Patches per batch.
+    /// Training patches per optimiser step (0 counts as 1; an epoch's last
+    /// batch may be smaller).
     pub batch: usize,
     /// Seed of the initial weights and of the shuffling.
     pub seed: u64,
@@ -87,9 +89,9 @@ pub struct EpochStats {
     pub val_loss: f64,
     /// Learning rate at the end of the epoch.
     pub lr: f64,
-    /// Seconds for training.
+    /// Wall-clock seconds of the epoch's optimiser steps.
     pub train_seconds: f64,
-    /// Seconds for validation.
+    /// Wall-clock seconds of the validation loss after them.
     pub val_seconds: f64,
 }
 
@@ -164,17 +166,18 @@ pub struct ModelCard {
     pub format: String,
     /// The cosma version that wrote it.
     pub cosma_version: String,
-    /// The architecture.
+    /// The architecture, enough to build the network the weights belong to.
     pub architecture: ModelConfig,
-    /// Trainable parameters.
+    /// Number of trainable weights (scalars) of that network.
     pub parameters: usize,
     /// The training hyper-parameters.
     pub training: TrainConfig,
     /// Free-form description of the training data and split.
     pub data: serde_json::Value,
-    /// Epochs completed.
+    /// Epochs completed, counting those before a resume (`history`'s length).
     pub epochs_done: usize,
-    /// Optimiser steps completed.
+    /// Optimiser steps (batches) completed, counting those before a resume;
+    /// a resumed schedule and Adam go on from it.
     pub steps_done: usize,
     /// Per-epoch losses and times.
     pub history: Vec<EpochStats>,
@@ -182,7 +185,8 @@ pub struct ModelCard {
 
 /// A network being trained, with its optimiser and history.
 pub struct Trainer {
-    /// The network.
+    /// The network being trained; its weights are the variables of
+    /// [`Trainer::varmap`].
     pub model: Cosma,
     /// Its forward and backward passes (the candle layers are the reference).
     engine: Engine,
@@ -219,7 +223,7 @@ impl Trainer {
         Ok(t)
     }
 
-    /// Epochs completed.
+    /// Epochs completed, counting those before a resume.
     pub fn epochs_done(&self) -> usize {
         self.history.len()
     }
@@ -234,7 +238,7 @@ impl Trainer {
         &self.history
     }
 
-    /// The trainable variables.
+    /// The trainable variables by name, as [`Trainer::save`] writes them.
     pub fn varmap(&self) -> &VarMap {
         &self.varmap
     }

@@ -21,11 +21,12 @@ pub struct ComponentRecord {
     pub name: String,
     /// The file its reference timestep came from.
     pub reference: PathBuf,
-    /// Refinement level.
+    /// Refinement level: the template has `4^level` faces per base face
+    /// (taken from the model when it was remeshed).
     pub level: u32,
     /// Base mesh positions and faces (original frame).
     pub base_positions: Vec<[f64; 3]>,
-    /// Base mesh faces.
+    /// Base mesh faces, indices into `base_positions`.
     pub base_faces: Vec<[u32; 3]>,
     /// Semi-regular template (the reference remeshed), positions.
     pub rest_positions: Vec<[f64; 3]>,
@@ -54,7 +55,7 @@ impl ComponentRecord {
 /// What is known about a run of one component.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunRecord {
-    /// Run name.
+    /// The run directory's name under its watch root.
     pub name: String,
     /// Whether the run is finished (marker or timeout).
     pub finished: bool,
@@ -94,7 +95,8 @@ pub struct StepRecord {
     pub size: u64,
     /// Modification time (ns since the epoch) when it was read.
     pub mtime_ns: i64,
-    /// The file it was read from.
+    /// The file it was read from (for a d3plot state, its family's first
+    /// file).
     pub source: PathBuf,
     /// Simulation time of the state (d3plot families; None for mesh files).
     pub time: Option<f64>,
@@ -106,13 +108,14 @@ pub struct StepRecord {
 /// An alert: a finished run that falls in no existing branch.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Alert {
-    /// Assigned by the store.
+    /// Assigned by the store when it is pushed: larger than every earlier
+    /// alert's, also across restarts.
     pub id: u64,
-    /// Seconds since the epoch.
+    /// When the analysis raised it, seconds since the epoch.
     pub time: u64,
-    /// Component.
+    /// The component's name ([`ComponentRecord::name`]).
     pub component: String,
-    /// Run.
+    /// The run directory's name under its watch root.
     pub run: String,
     /// First and last step of the window where it departs.
     pub window: [u64; 2],
@@ -128,7 +131,8 @@ pub struct Alert {
 /// a file that fails again (after a restart) updates its record.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Failure {
-    /// The file.
+    /// The file that failed (a d3plot state's family's first file, or a run
+    /// directory the watcher refused).
     pub path: PathBuf,
     /// The last error, for a human.
     pub error: String,
@@ -149,7 +153,7 @@ pub struct Failure {
 /// applies at the next start without building the map again.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct VariantRecord {
-    /// Component.
+    /// The component's name ([`ComponentRecord::name`]).
     pub component: String,
     /// The connectivity (`Fingerprint`'s display form).
     pub fingerprint: String,

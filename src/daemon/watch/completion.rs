@@ -32,9 +32,10 @@ use std::time::{Duration, Instant, SystemTime};
 /// write in progress from a finished one.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) struct Stat {
-    /// Size in bytes.
+    /// Size in bytes (an empty file is never complete).
     pub size: u64,
-    /// Modification time.
+    /// Modification time from the file system; a file whose size or mtime
+    /// changed is still being written.
     pub mtime: SystemTime,
 }
 
@@ -47,7 +48,7 @@ pub(super) enum Cause {
     Created,
     /// Renamed or moved to this name.
     Arrived,
-    /// Closed after writing.
+    /// Closed after writing: in Rename mode the file is complete.
     Closed,
     /// Data written to it: a writer has it open, a close will follow.
     Written,
@@ -63,19 +64,20 @@ pub(super) enum Observation {
     File {
         /// The watch root holding it (canonical path).
         root: PathBuf,
-        /// The file.
+        /// The file's path, under `root`.
         path: PathBuf,
         /// What it is ([`crate::source::layout::classify`]).
         entry: Entry,
         /// Its size and mtime when it was looked at.
         stat: Stat,
-        /// Why it was looked at.
+        /// Which event (or scan) made the shell look: in Rename mode it says
+        /// whether the file is complete now or must wait.
         cause: Cause,
     },
     /// A file from [`Machine::to_poll`] read again: `None` when it is gone
     /// or no longer a file.
     Polled {
-        /// The file.
+        /// The file read again, one [`Machine::to_poll`] gave.
         path: PathBuf,
         /// Its size and mtime now.
         stat: Option<Stat>,
@@ -87,11 +89,11 @@ pub(super) enum Observation {
     /// unreadable directory, a link leaving the root, a directory outside
     /// the layout, a watcher error): one line per path and kind.
     Problem {
-        /// The path concerned.
+        /// The file or directory concerned.
         path: PathBuf,
         /// The kind, for telling it once.
         kind: &'static str,
-        /// The line.
+        /// What is wrong, one line for the log.
         message: String,
     },
 }

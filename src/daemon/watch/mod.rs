@@ -174,7 +174,8 @@ pub struct WatchOptions {
     pub roots: Vec<PathBuf>,
     /// When a timestep file is complete.
     pub completion: Completion,
-    /// When a run is finished.
+    /// How a run is judged finished: its marker file appears, or no new step
+    /// comes for a while.
     pub finished: Finished,
     /// The notify debounce window; in [`Completion::Rename`] mode a file
     /// found by a scan must stay unchanged for three of them.
@@ -196,14 +197,15 @@ pub struct StepKey {
     pub run: String,
     /// The component directory's name.
     pub component: String,
-    /// The number in the file name.
+    /// The number in the file name (for a d3plot state, its index from 0).
     pub step: u64,
 }
 
 /// A complete timestep file.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct StepEvent {
-    /// The file.
+    /// The timestep file, under `root` (for a d3plot state, which the
+    /// pipeline makes, its family's first file).
     pub path: PathBuf,
     /// The watch root it is under (canonical path).
     pub root: PathBuf,
@@ -211,7 +213,7 @@ pub struct StepEvent {
     pub run: String,
     /// The component directory's name.
     pub component: String,
-    /// The number in the file name.
+    /// The number in the file name (for a d3plot state, its index from 0).
     pub step: u64,
     /// Its size in bytes when it was found complete.
     pub size: u64,
@@ -251,7 +253,7 @@ pub enum WatchEvent {
         root: PathBuf,
         /// The run directory's name.
         run: String,
-        /// The run directory.
+        /// The run directory's path, `root` joined with `run`.
         dir: PathBuf,
     },
     /// Something odd the operator should see (a file with no step number,
@@ -294,7 +296,7 @@ pub enum WatchError {
     /// A root cannot be resolved (most often: it does not exist).
     #[error("watch root {}: {source}", root.display())]
     Root {
-        /// The root as given.
+        /// The root as given in [`WatchOptions::roots`], not canonical.
         root: PathBuf,
         /// What the file system said.
         source: io::Error,
@@ -302,19 +304,19 @@ pub enum WatchError {
     /// A root is a file, not a directory.
     #[error("watch root {} is not a directory", root.display())]
     NotADirectory {
-        /// The root as given.
+        /// The root as given in [`WatchOptions::roots`], not canonical.
         root: PathBuf,
     },
     /// A duration in the options is zero.
     #[error("watch option {what} must be longer than zero")]
     ZeroDuration {
-        /// Which option.
+        /// The option's name: `debounce`, `settle` or `run timeout`.
         what: &'static str,
     },
     /// The marker name is empty or not a plain file name.
     #[error("run marker {name:?} must be a plain file name")]
     Marker {
-        /// The name as given.
+        /// The name as given in [`Finished::Marker`].
         name: String,
     },
     /// notify could not start.

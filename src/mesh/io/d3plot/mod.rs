@@ -110,11 +110,11 @@ pub enum D3plotError {
     /// Reading a byte range of a member failed (or the member shrank).
     #[error("{origin}: reading {len} bytes at byte {offset}: {source}")]
     Read {
-        /// The member read.
+        /// The member read (its path, or the label given to the parser).
         origin: String,
-        /// Where the range starts.
+        /// Byte offset of the range in the member.
         offset: u64,
-        /// How long it is.
+        /// Length of the range in bytes.
         len: u64,
         /// What the operating system said.
         source: std::io::Error,
@@ -131,7 +131,7 @@ pub enum D3plotError {
     NotD3plot {
         /// The file or label given to the parser.
         origin: String,
-        /// What was looked for.
+        /// Which control words were looked for and did not fit, for a human.
         reason: String,
     },
     /// A section needs bytes beyond the end of the data. Where `needed` is
@@ -141,13 +141,14 @@ pub enum D3plotError {
     Truncated {
         /// The file or label given to the parser.
         origin: String,
-        /// The section being read.
+        /// The section being read (`control words`, an array of a state, ...).
         what: String,
-        /// Where the section starts.
+        /// Byte offset where the section starts.
         offset: u64,
-        /// The end the section needs.
+        /// Byte offset the data must reach to hold the whole section.
         needed: u64,
-        /// How many bytes there are.
+        /// Bytes there are: the data given, or the member's real size where
+        /// the section runs past it.
         len: u64,
     },
     /// The header announces something this reader does not implement.
@@ -163,7 +164,7 @@ pub enum D3plotError {
     Invalid {
         /// The file or label given to the parser.
         origin: String,
-        /// Where the value is.
+        /// Byte offset of the value in the member.
         offset: u64,
         /// What is wrong with it (naming the element or word).
         what: String,
@@ -179,7 +180,7 @@ pub enum D3plotError {
     NoSuchState {
         /// The family's first member.
         origin: String,
-        /// The index asked for.
+        /// The 0-based state index asked for.
         index: usize,
         /// How many complete states there are.
         count: usize,
@@ -201,7 +202,7 @@ pub enum D3plotError {
     FamilyChanged {
         /// The member or family concerned.
         origin: String,
-        /// What changed.
+        /// What changed (a member gone, or shrunk from and to how many bytes).
         what: String,
     },
 }
@@ -218,7 +219,7 @@ impl D3plotError {
 /// Which deletion flags each state carries (from the sign of MAXINT).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Deletion {
-    /// No deletion flags.
+    /// No deletion flags (MAXINT >= 0).
     None,
     /// One flag per node (MAXINT < 0, MDLOPT 1).
     Nodes,
@@ -262,7 +263,7 @@ pub struct StateLayout {
 pub struct Control {
     /// Bytes per word: 4 (single precision) or 8 (double precision).
     pub word_size: usize,
-    /// Byte order of every word.
+    /// Byte order of every word: true for little-endian, false for big.
     pub little_endian: bool,
     /// The run's title (control words 0–9), trimmed.
     pub title: String,

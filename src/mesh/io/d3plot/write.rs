@@ -281,7 +281,8 @@ impl WriteOptions {
 /// One state for [`encode_state`].
 #[derive(Debug, Clone, Copy)]
 pub struct StateOut<'a> {
-    /// Simulation time.
+    /// Simulation time, in the model's unit: finite in single precision and
+    /// later than the previous state's.
     pub time: f64,
     /// Current coordinates, one per node.
     pub coordinates: &'a [[f64; 3]],
@@ -296,11 +297,11 @@ pub struct StateOut<'a> {
 /// The kind of entity an id belongs to, for error messages.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Entity {
-    /// A node.
+    /// The id is one of the model's node ids.
     Node,
-    /// A shell.
+    /// The id is one of its shell element ids.
     Shell,
-    /// A part.
+    /// The id is one of its part ids.
     Part,
 }
 
@@ -1076,12 +1077,13 @@ impl FamilyWriter {
         &self.members
     }
 
-    /// States appended so far.
+    /// States appended so far, over every member.
     pub fn states_written(&self) -> u64 {
         self.states
     }
 
-    /// Bytes of one state.
+    /// Bytes of one state, the same for every state of the family (its
+    /// words times [`WORD_BYTES`]).
     pub fn state_bytes(&self) -> u64 {
         self.layout.state_words * WORD_BYTES
     }
