@@ -5,10 +5,10 @@ use clap::Parser;
 mod cli;
 
 fn main() -> std::process::ExitCode {
-    // candle's CPU thread pool spins while it waits; cosma's heavy kernels
-    // (the fused Chebyshev op, node maps, gemm) bring their own threads, so
-    // candle's remaining small ops run best on one. Set before any candle
-    // call; a user's own CANDLE_NUM_THREADS wins.
+    // candle's CPU thread pool spins while it waits; cosma's network (the
+    // engine) brings its own threads and candle only holds the parameters
+    // and runs the test oracle, so one thread serves it best. Set before
+    // any candle call; a user's own CANDLE_NUM_THREADS wins.
     if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
         std::env::set_var("CANDLE_NUM_THREADS", "1");
     }

@@ -63,8 +63,8 @@ pub enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
-    /// One Chebyshev layer, forward and backward: the fused custom op
-    /// against dense and index-based candle ops.
+    /// One Chebyshev layer, forward and backward: the engine's convolution
+    /// against the candle oracle (dense Laplacian) and index-based candle ops.
     Cheb {
         /// Patches per batch.
         #[arg(long, default_value_t = 100)]
@@ -78,9 +78,6 @@ pub enum BenchCommand {
         /// Timed repetitions.
         #[arg(long, default_value_t = 10)]
         iterations: usize,
-        /// Threads.
-        #[arg(long, default_value_t = 1)]
-        threads: usize,
     },
     /// Encoding one timestep of a semi-regular mesh with a model.
     Encode {
@@ -145,8 +142,8 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             }
             Ok(())
         }
-        BenchCommand::Cheb { batch, cin, cout, iterations, threads } => {
-            println!("{}", timing::cheb(*batch, *cin, *cout, 6, *iterations, *threads)?);
+        BenchCommand::Cheb { batch, cin, cout, iterations } => {
+            println!("{}", timing::cheb(*batch, *cin, *cout, 6, *iterations)?);
             Ok(())
         }
         BenchCommand::Encode { model, data, iterations, threads } => {

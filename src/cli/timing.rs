@@ -241,13 +241,11 @@ pub fn cheb(
     cout: usize,
     k: usize,
     iterations: usize,
-    threads: usize,
 ) -> candle_core::Result<ChebBench> {
     use cosma::model::cheb_conv::ChebConv;
     use cosma::model::engine::ChebLayer;
     use cosma::model::graph::cheb_laplacian;
     use candle_core::{Device, Module, Tensor, Var, D};
-    let _ = threads;
     let dev = Device::Cpu;
     let lap = std::sync::Arc::new(cheb_laplacian(23));
     let n = lap.rows();
