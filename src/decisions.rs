@@ -200,7 +200,12 @@ mod tests {
 
     #[test]
     fn runs_are_taken_in_finishing_order_without_failed_or_running_ones() {
-        let runs = vec![run("r1", Some(9), false), run("r2", None, false), run("r3", Some(4), false), run("r4", Some(5), true)];
+        let runs = vec![
+            run("r1", Some(9), false),
+            run("r2", None, false),
+            run("r3", Some(4), false),
+            run("r4", Some(5), true),
+        ];
         let names: Vec<String> = finished_in_order(runs).into_iter().map(|r| r.name).collect();
         assert_eq!(names, ["r3", "r1"]);
         assert!(!enough_runs(1, &cfg()) && !enough_runs(3, &cfg()) && enough_runs(4, &cfg()));

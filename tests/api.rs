@@ -4,9 +4,9 @@
 //! endpoints, the metrics, the VTK file, the alert stream and the graceful
 //! shutdown.
 
+use cosma::api::metrics::Counters;
 use cosma::api::{serve, ApiState};
 use cosma::component::Frame;
-use cosma::api::metrics::Counters;
 use cosma::store::{Alert, AnalysisRecord, ComponentRecord, RunRecord, StepRecord, Store};
 use rand::{rngs::StdRng, Rng, SeedableRng};
 use serde_json::{json, Value};

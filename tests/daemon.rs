@@ -11,13 +11,13 @@ mod crash;
 
 mod common;
 
+use cosma::api::metrics::Counters;
 use cosma::config::Config;
 use cosma::daemon::pipeline::Report;
-use cosma::api::metrics::Counters;
 use cosma::daemon::service::serve;
-use crash::{Campaign, CampaignSpec};
 use cosma::mesh::io::write_mesh;
 use cosma::store::Store;
+use crash::{Campaign, CampaignSpec};
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};

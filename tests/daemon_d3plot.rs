@@ -12,15 +12,15 @@ mod crash;
 
 mod common;
 
+use cosma::api::metrics::Counters;
 use cosma::config::Config;
 use cosma::daemon::pipeline::Report;
-use cosma::api::metrics::Counters;
 use cosma::daemon::service::serve;
-use crash::{Campaign, CampaignSpec, STATE_INTERVAL};
 use cosma::mesh::io::d3plot::write::{
     write_error_termination, write_normal_termination, FamilyWriter, PartOut, ShellModel, ShellOut, WriteOptions,
 };
 use cosma::store::Store;
+use crash::{Campaign, CampaignSpec, STATE_INTERVAL};
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;

@@ -4,8 +4,8 @@
 
 mod common;
 
-use cosma::daemon::pipeline::Report;
 use cosma::api::metrics::Counters;
+use cosma::daemon::pipeline::Report;
 use cosma::daemon::service::serve;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};

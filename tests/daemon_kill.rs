@@ -47,9 +47,9 @@
 #[allow(dead_code)]
 mod crash;
 
-use crash::{Campaign, CampaignSpec};
 use cosma::mesh::io::write_mesh;
 use cosma::store::{RunRecord, Store};
+use crash::{Campaign, CampaignSpec};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use std::collections::BTreeMap;

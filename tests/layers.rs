@@ -13,8 +13,20 @@ use std::path::{Path, PathBuf};
 
 /// The library's top-level modules, lowest first. A module may import the
 /// modules before it in this list and never one after it.
-const LAYERS: &[&str] =
-    &["mesh", "semireg", "model", "gallop", "analysis", "component", "source", "config", "store", "decisions", "api", "daemon"];
+const LAYERS: &[&str] = &[
+    "mesh",
+    "semireg",
+    "model",
+    "gallop",
+    "analysis",
+    "component",
+    "source",
+    "config",
+    "store",
+    "decisions",
+    "api",
+    "daemon",
+];
 
 /// A module path inside the crate, e.g. `["model", "engine"]`.
 type ModPath = Vec<String>;
@@ -230,7 +242,10 @@ fn inline_modules(code: &str) -> Vec<(usize, usize)> {
                 if b.get(i + 1 + hashes) == Some(&b'"') {
                     let close: Vec<u8> = std::iter::once(b'"').chain(std::iter::repeat_n(b'#', hashes)).collect();
                     let start = i + 2 + hashes;
-                    i = b[start..].windows(close.len()).position(|w| w == close).map_or(b.len(), |p| start + p + close.len() - 1);
+                    i = b[start..]
+                        .windows(close.len())
+                        .position(|w| w == close)
+                        .map_or(b.len(), |p| start + p + close.len() - 1);
                 }
             }
             b'"' => {
@@ -319,7 +334,11 @@ fn no_module_imports_a_higher_layer() {
                 bad.push(format!("{}:{line}: {from} imports {}", files[f].path.display(), path.join("::")));
             }
         } else if rank(to).is_none() && !is_item(to) {
-            bad.push(format!("{}:{line}: {from} imports {} (not a library layer)", files[f].path.display(), path.join("::")));
+            bad.push(format!(
+                "{}:{line}: {from} imports {} (not a library layer)",
+                files[f].path.display(),
+                path.join("::")
+            ));
         }
     }
     assert!(bad.is_empty(), "imports that climb a layer (order: {}):\n{}", LAYERS.join(" < "), bad.join("\n"));
@@ -383,17 +402,16 @@ fn no_two_files_of_a_module_import_each_other() {
 
 #[test]
 fn the_reader_finds_imports_in_groups_and_through_super() {
-    assert_eq!(crate_paths("use crate::{mesh::io, semireg::{a, b}};"), vec![
-        vec!["mesh".to_string(), "io".to_string()],
-        vec!["semireg".to_string()]
-    ]);
+    assert_eq!(
+        crate_paths("use crate::{mesh::io, semireg::{a, b}};"),
+        vec![vec!["mesh".to_string(), "io".to_string()], vec!["semireg".to_string()]]
+    );
     assert_eq!(crate_paths("let x = my_crate::mesh::f();"), Vec::<ModPath>::new());
     let m: ModPath = vec!["model".into(), "engine".into()];
-    assert_eq!(super_paths("super::train::PatchData;", &m), vec![vec![
-        "model".to_string(),
-        "train".to_string(),
-        "PatchData".to_string()
-    ]]);
+    assert_eq!(
+        super_paths("super::train::PatchData;", &m),
+        vec![vec!["model".to_string(), "train".to_string(), "PatchData".to_string()]]
+    );
     assert_eq!(super_paths("super::super::mesh::X;", &m), vec![vec!["mesh".to_string(), "X".to_string()]]);
     assert_eq!(strip_comment("let a = 1; // crate::daemon"), "let a = 1; ");
     let code = "fn f() { \"{\" }\nmod tests {\n use super::*;\n}\n";

@@ -4,9 +4,9 @@
 //! tables, writes the VTK file, follows the alert stream, and says clearly
 //! when there is no daemon, no token or no such component.
 
+use cosma::api::metrics::Counters;
 use cosma::api::{serve, ApiState};
 use cosma::component::Frame;
-use cosma::api::metrics::Counters;
 use cosma::store::{Alert, AnalysisRecord, ComponentRecord, RunRecord, StepRecord, Store};
 use serde_json::{json, Value};
 use std::io::{BufRead, BufReader};

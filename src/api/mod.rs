@@ -26,16 +26,13 @@ use crate::analysis::Embeddings;
 use crate::mesh::io::write_vtk;
 use crate::mesh::{Scalars, TriMesh};
 use crate::store::{Alert, ComponentRecord, Failure, ScoresRecord, Store, StoreError};
-use metrics::Counters;
-use types::{
-    ComponentDetail, ComponentSummary, Embedding, ErrorAnswer, Health, PatchScore, RunPoints, RunSummary, Scores,
-};
 use axum::extract::{Path, Request, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use axum::{Json, Router};
+use metrics::Counters;
 use std::future::Future;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
@@ -43,6 +40,9 @@ use std::time::Duration;
 use tokio::io::AsyncWriteExt;
 use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{broadcast, watch, OwnedSemaphorePermit, Semaphore};
+use types::{
+    ComponentDetail, ComponentSummary, Embedding, ErrorAnswer, Health, PatchScore, RunPoints, RunSummary, Scores,
+};
 
 /// What the handlers share.
 #[derive(Clone)]

@@ -7,8 +7,8 @@
 //! older daemon does not send reads as `None`.
 
 use crate::component::Frame;
-pub use crate::store::{Alert, Failure};
 use crate::store::ScoresRecord;
+pub use crate::store::{Alert, Failure};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 

@@ -2,6 +2,8 @@
 //! remeshed once per component, every timestep encoded, then PCA,
 //! branches, per-patch scores, pictures and mesh files.
 
+use crate::cli::example::crash::{Truth, TRUTH_FILE};
+use anyhow::{bail, Context, Result};
 use cosma::analysis::plot::{write_embedding, EmbeddingPlot, Trajectory};
 use cosma::analysis::render::{write_mesh_picture, MeshPicture, View};
 use cosma::analysis::{
@@ -9,7 +11,6 @@ use cosma::analysis::{
     TrajectoryOptions,
 };
 use cosma::component::{Component, Frame};
-use crate::cli::example::crash::{Truth, TRUTH_FILE};
 use cosma::mesh::{io, Scalars, TriMesh};
 use cosma::model::codec::MeshCodec;
 use cosma::model::train::load_model;
@@ -19,7 +20,6 @@ use cosma::source::files::{scan, StepFile};
 use cosma::source::model_files::{read_state, split, ModelSplit};
 use cosma::source::parts::PartSelection;
 use cosma::source::Termination;
-use anyhow::{bail, Context, Result};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};

@@ -1,8 +1,8 @@
 //! `cosma bench`: times the hot paths and prints the figures (the
 //! library's [`crate::cli::timing`] measures; this module picks the inputs).
 
-use super::{bench_d3plot, bench_ingest, network, read};
 use super::timing;
+use super::{bench_d3plot, bench_ingest, network, read};
 use anyhow::{bail, Context, Result};
 use clap::Subcommand;
 use std::path::{Path, PathBuf};
@@ -134,7 +134,8 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             let path = input.clone().unwrap_or_else(|| data.join("reference/elephant.obj"));
             let mesh = read(&path)?;
             let opts = cosma::semireg::RemeshOptions { level: *level, base_faces: *base_faces, ..Default::default() };
-            let b = timing::remesh(&mesh, &opts, *iterations).with_context(|| format!("remeshing {}", path.display()))?;
+            let b =
+                timing::remesh(&mesh, &opts, *iterations).with_context(|| format!("remeshing {}", path.display()))?;
             if *json {
                 println!("{}", serde_json::to_string_pretty(&b)?);
             } else {
@@ -152,13 +153,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     }
 }
 
-fn patches(
-    mesh: Option<PathBuf>,
-    base: Option<PathBuf>,
-    data: &Path,
-    iterations: usize,
-    json: bool,
-) -> Result<()> {
+fn patches(mesh: Option<PathBuf>, base: Option<PathBuf>, data: &Path, iterations: usize, json: bool) -> Result<()> {
     let (mesh_path, base_path) = match (mesh, base) {
         (Some(m), Some(b)) => (m, b),
         (None, None) => (data.join("runs/version_0/horse/gallop-00.obj"), data.join("base/horse.obj")),
@@ -179,4 +174,3 @@ fn patches(
     }
     Ok(())
 }
-

@@ -27,9 +27,9 @@
 //! dirty pages may still be under writeback) and is often slower, which is
 //! why it is shown apart; the median is the figure to compare.
 
+use anyhow::{bail, Context, Result};
 use cosma::mesh::io::d3plot::write::{FamilyWriter, PartOut, ShellModel, ShellOut, ShellVariables, WriteOptions};
 use cosma::mesh::io::d3plot::D3plot;
-use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;

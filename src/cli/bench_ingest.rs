@@ -11,13 +11,13 @@
 //!   pipeline sends after the flush), p50/p95/max. The watcher's debounce
 //!   is part of it: notify holds every event for `watch.debounce_ms`.
 
+use crate::cli::example::crash::{Campaign, CampaignSpec};
+use anyhow::{bail, Context, Result};
+use cosma::api::metrics::Counters;
 use cosma::config::Config;
 use cosma::daemon::pipeline::Report;
-use cosma::api::metrics::Counters;
 use cosma::daemon::service::serve;
-use crate::cli::example::crash::{Campaign, CampaignSpec};
 use cosma::mesh::io;
-use anyhow::{bail, Context, Result};
 use crossbeam::channel::{unbounded, Receiver};
 use std::collections::HashMap;
 use std::path::PathBuf;

@@ -6,16 +6,16 @@
 //! markers). The first runs crush without an instability; then runs start
 //! to dent, which opens a new deformation branch and fires the alert.
 
-use cosma::config::Config;
-use cosma::daemon::pipeline::Report;
-use cosma::api::metrics::Counters;
-use cosma::daemon::service::serve;
 use crate::cli::example::crash::STATE_INTERVAL;
 use crate::cli::example::crash::{Campaign, CampaignSpec};
+use anyhow::{Context, Result};
+use cosma::api::metrics::Counters;
+use cosma::config::Config;
+use cosma::daemon::pipeline::Report;
+use cosma::daemon::service::serve;
 use cosma::mesh::io;
 use cosma::mesh::io::d3plot::write::{write_normal_termination, FamilyWriter, WriteOptions};
 use cosma::store::Store;
-use anyhow::{Context, Result};
 use std::io::Write;
 use std::path::Path;
 use std::sync::Arc;

@@ -3,12 +3,12 @@
 //! crash campaign analysed end to end.
 
 use super::inspect::{mesh_report, print_report, structure_report};
-use super::{analyze, network, read, remesh, structure, DEFAULT_MODEL};
 use super::timing;
+use super::{analyze, network, read, remesh, structure, DEFAULT_MODEL};
 use crate::cli::example;
+use anyhow::{Context, Result};
 use cosma::mesh::{io, Scalars, TriMesh};
 use cosma::semireg::subdivide;
-use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 
 /// Runs the basic demos into `out` (default: cosma-demo in the temp dir).
@@ -17,7 +17,8 @@ pub fn run(out: Option<PathBuf>, level: u32) -> Result<()> {
     cosma::model::train::load_model(Path::new(DEFAULT_MODEL), 1).with_context(|| format!("loading {DEFAULT_MODEL}"))?;
     let out = out.unwrap_or_else(|| std::env::temp_dir().join("cosma-demo"));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
-    let examples = [("icosahedron", cosma::mesh::shapes::icosahedron()), ("rail", example::rail(0.12, 0.08, 0.6, 8, 8))];
+    let examples =
+        [("icosahedron", cosma::mesh::shapes::icosahedron()), ("rail", example::rail(0.12, 0.08, 0.6, 8, 8))];
     for (name, base) in examples {
         let (sr, mesh) = subdivide(&base, level)?;
         let base_path = out.join(format!("{name}-base.obj"));

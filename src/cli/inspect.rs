@@ -3,9 +3,9 @@
 //! of a d3plot family, its parts and states ([`super::inspect_d3plot`]).
 
 use super::{inspect_d3plot, read, structure};
+use anyhow::{bail, Result};
 use cosma::mesh::TriMesh;
 use cosma::semireg::{PadSource, PatchSet, Rotation, SemiRegular};
-use anyhow::{bail, Result};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -52,7 +52,6 @@ pub fn run(args: &InspectArgs) -> Result<()> {
     }
     Ok(())
 }
-
 
 /// What `cosma inspect` reports about a mesh.
 #[derive(Debug, Serialize)]
@@ -153,4 +152,3 @@ pub(super) fn print_report(r: &MeshReport) {
         println!("  stored nodes by source (rotation 0): {}", src.join(", "));
     }
 }
-

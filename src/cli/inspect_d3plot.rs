@@ -2,9 +2,9 @@
 //! (nodes, shells and the triangles among them, other elements, parts),
 //! its states and times, and which components cosma makes of it.
 
+use anyhow::{Context, Result};
 use cosma::mesh::io::d3plot::{D3plot, Deletion};
 use cosma::source::parts::{components, PartInfo, PartSelection, ShellRef};
-use anyhow::{Context, Result};
 use serde::Serialize;
 use std::path::Path;
 

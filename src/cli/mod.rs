@@ -3,10 +3,10 @@
 //! `main.rs` parses, sets up logging and calls [`run`]; errors travel up as
 //! `anyhow` with context and are printed once.
 
-use cosma::mesh::{io, TriMesh};
-use cosma::semireg::{ingest, SemiRegular};
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use cosma::mesh::{io, TriMesh};
+use cosma::semireg::{ingest, SemiRegular};
 use std::path::Path;
 
 mod analyze;
@@ -142,10 +142,14 @@ pub(crate) fn read(path: &Path) -> Result<TriMesh> {
 }
 
 /// Reads `base_path` and the semi-regular structure of `mesh` over it.
-pub(crate) fn structure(mesh: &TriMesh, mesh_path: &Path, base_path: &Path, level: Option<u32>) -> Result<(TriMesh, SemiRegular)> {
+pub(crate) fn structure(
+    mesh: &TriMesh,
+    mesh_path: &Path,
+    base_path: &Path,
+    level: Option<u32>,
+) -> Result<(TriMesh, SemiRegular)> {
     let base = read(base_path)?;
     let sr = ingest(mesh, &base, level)
         .with_context(|| format!("{} is not semi-regular over {}", mesh_path.display(), base_path.display()))?;
     Ok((base, sr))
 }
-

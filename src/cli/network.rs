@@ -1,13 +1,13 @@
 //! The network commands: `train`, `eval gallop`, `encode`, `p2s`.
 
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
 use cosma::gallop::{self, Gallop};
 use cosma::mesh::io;
 use cosma::model::codec::MeshCodec;
 use cosma::model::train::{load_model, LrSchedule, TrainConfig, Trainer};
 use cosma::model::{Cosma, ModelConfig};
 use cosma::semireg::{ingest, PaddedLayout, Rotation};
-use anyhow::{bail, Context, Result};
-use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::Path;
 

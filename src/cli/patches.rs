@@ -3,8 +3,8 @@
 
 use super::inspect::structure_report;
 use super::{read, structure};
-use cosma::semireg::{PatchSet, Rotation};
 use anyhow::{Context, Result};
+use cosma::semireg::{PatchSet, Rotation};
 use serde::Serialize;
 use std::path::PathBuf;
 
@@ -68,4 +68,3 @@ pub fn run(args: &PatchesArgs) -> Result<()> {
     }
     Ok(())
 }
-

@@ -8,11 +8,11 @@
 //! (components, runs, alerts, failures). `follow` prints each new alert of
 //! `/alerts/stream` as it is raised, until Ctrl-C.
 
+use anyhow::{anyhow, bail, Context, Result};
 use cosma::api::types::{
     Alert, ComponentDetail, ComponentSummary, Embedding, ErrorAnswer, Failure, Health, RunSummary, Scores,
 };
 use cosma::config::{Config, TOKEN_ENV};
-use anyhow::{anyhow, bail, Context, Result};
 use serde::{de::DeserializeOwned, Serialize};
 use std::io::{BufRead, BufReader, Write};
 use std::net::SocketAddr;

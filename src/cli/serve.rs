@@ -1,10 +1,10 @@
 //! `cosma serve`: runs the daemon until SIGINT or SIGTERM.
 
-use cosma::config::Config;
+use anyhow::{Context, Result};
 use cosma::api::metrics::Counters;
+use cosma::config::Config;
 use cosma::daemon::Daemon;
 use cosma::model::train::ModelSource;
-use anyhow::{Context, Result};
 use std::path::Path;
 use std::sync::Arc;
 

@@ -235,17 +235,11 @@ pub struct ChebBench {
 /// reference layer (dense candle ops), index-based candle ops. `threads`
 /// is not used: the engine's layer runs on the calling thread, candle on
 /// its own threads (`CANDLE_NUM_THREADS`, which `cosma` sets to 1).
-pub fn cheb(
-    batch: usize,
-    cin: usize,
-    cout: usize,
-    k: usize,
-    iterations: usize,
-) -> candle_core::Result<ChebBench> {
+pub fn cheb(batch: usize, cin: usize, cout: usize, k: usize, iterations: usize) -> candle_core::Result<ChebBench> {
+    use candle_core::{Device, Module, Tensor, Var, D};
     use cosma::model::cheb_conv::ChebConv;
     use cosma::model::engine::ChebLayer;
     use cosma::model::graph::cheb_laplacian;
-    use candle_core::{Device, Module, Tensor, Var, D};
     let dev = Device::Cpu;
     let lap = std::sync::Arc::new(cheb_laplacian(23));
     let n = lap.rows();

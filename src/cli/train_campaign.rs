@@ -5,13 +5,13 @@
 //! default crash model in `models/` is made.
 
 use super::network::{fit, TrainArgs};
+use anyhow::{bail, Context, Result};
 use cosma::component::Component;
 use cosma::mesh::io;
 use cosma::model::train::{load_model, loss, PatchData, Trainer};
 use cosma::model::ModelConfig;
 use cosma::semireg::{PaddedLayout, PatchSet, RemeshOptions};
 use cosma::source::files::scan;
-use anyhow::{bail, Context, Result};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 use std::time::Instant;

@@ -1,8 +1,8 @@
 //! `cosma validate CONFIG [--json]`: checks a daemon configuration file and
 //! says what the daemon would do with it, without starting anything.
 
-use cosma::config::{Completion, Config, Finished, TOKEN_ENV};
 use anyhow::Result;
+use cosma::config::{Completion, Config, Finished, TOKEN_ENV};
 use std::path::{Path, PathBuf};
 
 /// The configuration file `cosma validate` checks.

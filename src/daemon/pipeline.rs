@@ -401,10 +401,8 @@ impl Pipeline {
                             continue;
                         }
                         Job::State { ev, run, component, t } => {
-                            let read = run
-                                .read()
-                                .map_err(poisoned)
-                                .and_then(|r| Ok(r.read(ev.step as usize, component)?));
+                            let read =
+                                run.read().map_err(poisoned).and_then(|r| Ok(r.read(ev.step as usize, component)?));
                             match read {
                                 Ok(state) => {
                                     let facts =
@@ -934,10 +932,9 @@ impl<'a> Encoder<'a> {
                 Ok(()) => {
                     let mesh = match (p.mesh, &p.origin) {
                         (Some(mesh), _) => Ok(mesh),
-                        (None, Origin::Family { run, component }) => run
-                            .read()
-                            .map_err(poisoned)
-                            .and_then(|r| Ok(r.read(p.ev.step as usize, *component)?.mesh)),
+                        (None, Origin::Family { run, component }) => {
+                            run.read().map_err(poisoned).and_then(|r| Ok(r.read(p.ev.step as usize, *component)?.mesh))
+                        }
                         (None, Origin::File) => io::read_mesh(&p.ev.path).map_err(StepError::from),
                         (None, Origin::Model { split, component }) => {
                             model_files::read_state(&p.ev.path, split).map_err(StepError::from).and_then(|mut s| {
@@ -1008,10 +1005,9 @@ impl<'a> Encoder<'a> {
         let live = self.live.get_mut(&ev.component).expect("prepared");
         let mut positions = Vec::new();
         let mapped = match live.variants.get(&fingerprint) {
-            None => live
-                .component
-                .network_positions(&mesh, &mut self.scratch, &mut positions)
-                .map_err(StepError::Misfit),
+            None => {
+                live.component.network_positions(&mesh, &mut self.scratch, &mut positions).map_err(StepError::Misfit)
+            }
             Some(VariantMap::Mapped(map)) => {
                 variant_positions(&live.component, map, &mesh, &mut self.scratch, &mut positions)
             }
@@ -1215,7 +1211,10 @@ impl Encoder<'_> {
                 let map = TransferMap::from_bytes(&rec.map)
                     .ok()
                     .filter(|m| m.input_fingerprint() == fingerprint && m.len() == live.component.num_vertices())
-                    .ok_or_else(|| StepError::DamagedVariant { component: ev.component.clone(), fingerprint: key.clone() })?;
+                    .ok_or_else(|| StepError::DamagedVariant {
+                        component: ev.component.clone(),
+                        fingerprint: key.clone(),
+                    })?;
                 VariantMap::Mapped(map)
             }
             Err(why) => VariantMap::Refused(why.to_string()),

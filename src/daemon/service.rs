@@ -367,7 +367,8 @@ fn create_roots(roots: &[std::path::PathBuf]) {
 /// The API's listener, non-blocking for tokio, and its address.
 fn bind(address: SocketAddr) -> Result<(std::net::TcpListener, SocketAddr), ServeError> {
     let http = |source| ServeError::Http { address, source };
-    let listener = std::net::TcpListener::bind(address).and_then(|l| l.set_nonblocking(true).map(|()| l)).map_err(http)?;
+    let listener =
+        std::net::TcpListener::bind(address).and_then(|l| l.set_nonblocking(true).map(|()| l)).map_err(http)?;
     let bound = listener.local_addr().map_err(http)?;
     Ok((listener, bound))
 }

@@ -39,4 +39,3 @@ pub fn refine(positions: &mut Vec<[f64; 3]>, faces: &[[u32; 3]]) -> (Vec<[u32; 3
 pub fn patch_of_refined(face: usize, base_faces: usize) -> u32 {
     (face % base_faces.max(1)) as u32
 }
-

@@ -758,8 +758,8 @@ pub fn simplify(mesh: &TriMesh, opts: &SimplifyOptions) -> Result<Simplified, Si
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mesh::shapes::icosphere;
     use crate::mesh::geometry::dot;
+    use crate::mesh::shapes::icosphere;
 
     fn opts(target: usize) -> SimplifyOptions {
         SimplifyOptions { target_faces: target, ..Default::default() }

@@ -126,7 +126,8 @@ impl<'a> MeshCodec<'a> {
         let p = self.set.num_patches();
         if enc.latent != self.model.config().latent || enc.latents.len() != p * enc.latent {
             let want = (p, self.model.config().latent);
-            let msg = format!("{} latents of {} values for {} patches of {}", enc.latents.len(), enc.latent, want.0, want.1);
+            let msg =
+                format!("{} latents of {} values for {} patches of {}", enc.latents.len(), enc.latent, want.0, want.1);
             return Err(candle_core::Error::Msg(msg).into());
         }
         let out = self.net.decode(&enc.latents)?;

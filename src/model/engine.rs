@@ -43,8 +43,8 @@
 //! step's result is the same bit for bit for any number of threads.
 
 use super::kernels::{self, padded, Extra, Isa, Seg, Sub};
-use super::profile::{timed, Kind};
 use super::patches::PatchData;
+use super::profile::{timed, Kind};
 use super::sparse::Csr;
 use super::Cosma;
 use candle_core::{Device, Result, Tensor};

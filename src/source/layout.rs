@@ -192,9 +192,7 @@ pub fn classify(rel: &Path, is_dir: bool, marker: Option<&str>, family_run: impl
         // One file per state holding the whole model (anim_to_vtk): the
         // pipeline splits it into the run's components.
         (2, false) => match (is_model_name(last), step_number(Path::new(last))) {
-            (true, Some(step)) => {
-                Entry::Step { run: run(), component: WHOLE_MODEL.to_string(), step }
-            }
+            (true, Some(step)) => Entry::Step { run: run(), component: WHOLE_MODEL.to_string(), step },
             _ => outside(rel.to_path_buf(), Misplaced::InRun),
         },
         (3, false) => match (MeshFormat::from_path(Path::new(last)), step_number(Path::new(last))) {

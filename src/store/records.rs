@@ -169,7 +169,6 @@ pub struct VariantRecord {
     pub created: u64,
 }
 
-
 /// Why a stored component cannot be rebuilt.
 #[derive(Debug, thiserror::Error)]
 #[allow(missing_docs)] // variant fields are named in the messages

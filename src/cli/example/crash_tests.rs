@@ -4,10 +4,10 @@
 
 use super::crash::*;
 use cosma::mesh::geometry::dist2;
+use cosma::mesh::geometry::{area_vector, dot, face_normals, norm, normalize, sub};
 use cosma::mesh::io::d3plot::write::WriteOptions;
 use cosma::mesh::TriMesh;
 use std::collections::BTreeMap;
-use cosma::mesh::geometry::{area_vector, dot, face_normals, norm, normalize, sub};
 use std::collections::{BTreeSet, HashSet};
 
 fn small() -> CampaignSpec {
@@ -268,8 +268,7 @@ fn far_from_the_region_the_branches_move_identically() {
     assert!(near_moved > 0);
     // A face whose centroid is far has every corner unmoved by the dent.
     for f in &rest.faces {
-        let c: [f64; 3] =
-            std::array::from_fn(|a| f.iter().map(|&v| rest.positions[v as usize][a]).sum::<f64>() / 3.0);
+        let c: [f64; 3] = std::array::from_fn(|a| f.iter().map(|&v| rest.positions[v as usize][a]).sum::<f64>() / 3.0);
         if region.distance(c) > region.influence {
             for &v in f {
                 assert_eq!(runs[0][steps - 1][v as usize], runs[1][steps - 1][v as usize]);

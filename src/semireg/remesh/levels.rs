@@ -25,10 +25,10 @@ use rayon::prelude::*;
 use super::target::Target;
 use super::untangle::{untangle, Aim, RESHAPE_ROUNDS, UNTANGLE_ROUNDS};
 use crate::mesh::geometry::{add, dist2, dot, mean_edge_lengths, scale, sub, vertex_normals, Vec3};
+use crate::mesh::refine::refine;
 use crate::mesh::{Topology, TriMesh};
 use crate::semireg::fit::{fit_global, FitTarget, FitWeights};
 use crate::semireg::regions::vertex_patches;
-use crate::mesh::refine::refine;
 
 /// Where a vertex of the refined mesh lies on the base mesh, which decides
 /// what it may move along.

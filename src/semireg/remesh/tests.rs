@@ -2,8 +2,8 @@
 //! shapes (a sphere, a cube, an open cylinder, a plate of slivers).
 
 use super::*;
-use crate::mesh::shapes::icosphere;
 use crate::mesh::geometry::{dot, Vec3};
+use crate::mesh::shapes::icosphere;
 
 /// A grid of `n × n` cells on the square `[-1, 1]²` mapped by `f`,
 /// appended to `m`.
