@@ -29,7 +29,7 @@ use std::path::{Component, Path, PathBuf};
 pub const WHOLE_MODEL: &str = "*";
 
 /// The step number of a file name: the last run of digits in its stem
-/// (`step-012.obj` → 12, `gallop-07.obj` → 7, `t1e3.obj` → 3). None if the
+/// (`step-012.obj` is step 12, `gallop-07.obj` step 7, `t1e3.obj` step 3). None if the
 /// stem has no digits.
 pub fn step_number(path: &Path) -> Option<u64> {
     let stem = path.file_stem()?.to_str()?;
