@@ -747,14 +747,7 @@ mod tests {
         ];
         poll(&mut m, &disk, ms(t0, 200));
         let got = m.flush(ms(t0, 200));
-        let r1: Vec<_> = got
-            .iter()
-            .filter(|e| match e {
-                WatchEvent::Step(s) => s.run == "r1",
-                WatchEvent::RunFinished { run, .. } => run == "r1",
-                _ => true,
-            })
-            .collect();
+        let r1 = super::super::for_run(&got, "r1");
         assert_eq!(r1.len(), 3, "{got:?}");
         assert!(matches!(r1[2], WatchEvent::RunFinished { root: r, run } if *r == root() && run == "r1"), "{got:?}");
         assert_eq!(finished(&got), ["r1"], "r2 has no marker");

@@ -136,6 +136,21 @@ mod shell;
 #[cfg(test)]
 mod tests;
 
+/// The events of `events` that concern `run`, with the events of no run
+/// (problems, refusals) kept: what the ordering tests of the machine and of
+/// the shell look at.
+#[cfg(test)]
+fn for_run<'a>(events: &'a [WatchEvent], run: &str) -> Vec<&'a WatchEvent> {
+    events
+        .iter()
+        .filter(|e| match e {
+            WatchEvent::Step(s) => s.run == run,
+            WatchEvent::RunFinished { run: r, .. } => r == run,
+            _ => true,
+        })
+        .collect()
+}
+
 use crossbeam::channel::{self, Sender};
 use notify::{EventKindMask, RecommendedWatcher, RecursiveMode};
 use notify_debouncer_full::{new_debouncer_opt, DebounceEventResult, Debouncer, RecommendedCache};

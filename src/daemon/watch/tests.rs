@@ -295,14 +295,7 @@ fn marker_file_finishes_a_run_after_its_steps() {
     assert!(ok, "{got:?}");
     let later = during(&rx, Duration::from_millis(300));
     let all: Vec<_> = got.iter().chain(&later).cloned().collect();
-    let r1: Vec<_> = all
-        .iter()
-        .filter(|e| match e {
-            WatchEvent::Step(s) => s.run == "r1",
-            WatchEvent::RunFinished { run, .. } => run == "r1",
-            _ => true,
-        })
-        .collect();
+    let r1 = super::for_run(&all, "r1");
     assert_eq!(r1.len(), 3, "{all:?}");
     assert!(matches!(r1[2], WatchEvent::RunFinished { root: r, run } if *r == root && run == "r1"), "{all:?}");
     assert_eq!(step_ids(&all).iter().filter(|i| i.0 == "r1").count(), 2);
