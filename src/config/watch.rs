@@ -9,9 +9,7 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-/// The per-component mesh-file layout under a watched root, as `cosma
-/// validate` and the daemon's log name it; [`crate::source::files`] reads it.
-pub const FILE_LAYOUT: &str = "<root>/<run>/<component>/<step>.{obj,ply,vtk}";
+pub use crate::source::layout::FILE_LAYOUT;
 
 /// `[watch]` as written; every key may be left out.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

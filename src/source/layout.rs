@@ -23,6 +23,10 @@
 use crate::mesh::MeshFormat;
 use std::path::{Component, Path, PathBuf};
 
+/// The per-component mesh-file layout under a watched root, as `cosma
+/// validate` and the daemon's log name it ([`classify`] is the rule).
+pub const FILE_LAYOUT: &str = "<root>/<run>/<component>/<step>.{obj,ply,vtk}";
+
 /// The component name a whole-model state file (one file per state holding
 /// every part, [`super::model_files`]) gets: the pipeline splits it into the
 /// run's components.
