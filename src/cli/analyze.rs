@@ -10,7 +10,7 @@ use cosma::analysis::{
     adjusted_rand_index, patch_vs_shape, BranchOptions, Branches, Embeddings, PatchScores, RunEmbedding,
     TrajectoryOptions,
 };
-use cosma::component::{Component, Frame};
+use cosma::component::{Component, ComponentEncoder, Frame, Preparation};
 use cosma::mesh::{io, Scalars, TriMesh};
 use cosma::model::codec::MeshCodec;
 use cosma::model::train::load_model;
@@ -353,15 +353,17 @@ fn analyze_component(
                 FrameArg::UnitBox => Frame::unit_box(&reference),
                 FrameArg::Auto | FrameArg::AsIs => Frame::IDENTITY,
             };
-            let c = Component::semi_regular(&reference, &base, Some(level), frame)
+            let how = Preparation::SemiRegular { base: &base, level: Some(level), frame };
+            let (c, _) = Component::prepare(&reference, how)
                 .with_context(|| format!("{reference_path} is not semi-regular over {}", base_path.display()))?;
             (c, format!("semi-regular over {}", base_path.display()))
         }
         None => {
             let opts = RemeshOptions { level, base_faces: args.base_faces, ..RemeshOptions::default() };
             let t = Instant::now();
-            let (mut c, r) =
-                Component::remesh(&reference, &opts).with_context(|| format!("remeshing {reference_path}"))?;
+            let (mut c, r) = Component::prepare(&reference, Preparation::Remesh(&opts))
+                .with_context(|| format!("remeshing {reference_path}"))?;
+            let r = r.expect("a remeshed component has its remeshing's report");
             timing.remesh_s = t.elapsed().as_secs_f64();
             if args.frame == FrameArg::AsIs {
                 c.frame = Frame::IDENTITY;
@@ -382,8 +384,8 @@ fn analyze_component(
             (c, format!("remeshed from {reference_path} (run {first_run})"))
         }
     };
-    let mut codec = MeshCodec::new(net, &component.semireg)?;
-    let mut emb = Embeddings::new(codec.num_patches(), net.config().latent);
+    let mut encoder = ComponentEncoder::new(net, component)?;
+    let mut emb = Embeddings::new(encoder.num_patches(), net.config().latent);
     let mut skipped = Vec::new();
     let batch = args.batch.max(1);
     for (run, steps) in runs {
@@ -395,7 +397,7 @@ fn analyze_component(
             .map(|s| {
                 let r = s.read().and_then(|m| {
                     let (mut scratch, mut out) = (Vec::new(), Vec::new());
-                    component.network_positions(&m, &mut scratch, &mut out)?;
+                    encoder.component().network_positions(&m, &mut scratch, &mut out)?;
                     Ok(out)
                 });
                 (s.step(), r.with_context(|| s.label()))
@@ -415,19 +417,24 @@ fn analyze_component(
         }
         let t = Instant::now();
         let mut latents = Vec::with_capacity(good.len() * emb.width());
-        for chunk in good.chunks(batch) {
-            let views: Vec<&[f32]> = chunk.iter().map(|(_, p)| p.as_slice()).collect();
-            for e in codec.encode_batch(&views)? {
-                latents.extend_from_slice(&e.latents);
+        let mut step_ids = Vec::with_capacity(good.len());
+        for (step, positions) in good {
+            if encoder.push_positions(step as u32, positions) >= batch {
+                let b = encoder.encode_pending();
+                step_ids.extend(b.tags);
+                b.encoded?.iter().for_each(|e| latents.extend_from_slice(&e.latents));
             }
         }
+        let b = encoder.encode_pending();
+        step_ids.extend(b.tags);
+        b.encoded?.iter().for_each(|e| latents.extend_from_slice(&e.latents));
         timing.encode_s += t.elapsed().as_secs_f64();
-        let step_ids = good.iter().map(|(s, _)| *s as u32).collect();
         emb.push(RunEmbedding { name: run.to_string(), steps: step_ids, latents })?;
     }
     if emb.runs().is_empty() {
         bail!("no run of {name} could be read: {}", skipped.join("; "));
     }
+    let component = encoder.component();
 
     let t = Instant::now();
     let shape = emb.shape_pca()?;

@@ -353,15 +353,20 @@ pub fn bench_encode(model: &Path, data: &Path, iterations: usize, threads: usize
     times.sort_by(f64::total_cmp);
     let mut dec: Vec<f64> = Vec::new();
     let enc = codec.encode(&positions)?;
+    cosma::model::profile::reset();
     for _ in 0..iterations.max(1) {
         let t = std::time::Instant::now();
         codec.decode(&enc)?;
         dec.push(t.elapsed().as_secs_f64() * 1e3);
     }
+    // Where a decode's time goes (summed over threads, so with several
+    // threads the parts add up to more than the wall time).
+    let [lap, dense, pool, _] = cosma::model::profile::seconds().map(|s| s * 1e3 / iterations.max(1) as f64);
     dec.sort_by(f64::total_cmp);
     println!(
         "encode one horse timestep ({} patches, {} thread(s)): {:.2} ms median, {:.2} ms min; \
-         decode {:.2} ms median, {:.2} ms min",
+         decode {:.2} ms median, {:.2} ms min (per decode: Laplacian {lap:.2} ms, dense {dense:.2} ms, \
+         unpooling {pool:.2} ms)",
         codec.num_patches(),
         threads,
         times[times.len() / 2],

@@ -46,10 +46,10 @@
 
 use super::watch::{StepEvent, WatchEvent};
 use crate::api::metrics::QueueDepths;
-use crate::component::{Component, ComponentError};
+use crate::component::{Component, ComponentEncoder, ComponentError, Preparation};
 use crate::mesh::io::{self, IoError};
 use crate::mesh::TriMesh;
-use crate::model::codec::{CodecError, MeshCodec};
+use crate::model::codec::CodecError;
 use crate::model::train::load_model;
 use crate::semireg::{variant, Fingerprint, VariantError};
 use crate::semireg::{RemeshOptions, TransferError, TransferMap};
@@ -664,12 +664,19 @@ impl Dispatcher {
     }
 }
 
-/// A component's state in the encoder: its structure, its codec and the
-/// batch being filled.
+/// A step waiting in its component's batch: what its record and report
+/// need once it is encoded.
+struct PendingStep {
+    ev: StepEvent,
+    t: Instant,
+    facts: StateFacts,
+}
+
+/// A component's state in the encoder: its structure, codec and the batch
+/// being filled (the component pipeline `cosma analyze` runs too), and
+/// what the daemon adds around it.
 struct Live<'m> {
-    component: Component,
-    codec: MeshCodec<'m>,
-    pending: Vec<(StepEvent, Vec<f32>, Instant, StateFacts)>,
+    enc: ComponentEncoder<'m, PendingStep>,
     /// The reference's connectivity.
     fingerprint: Fingerprint,
     /// The variants met so far (other connectivity), by connectivity.
@@ -733,7 +740,6 @@ struct Encoder<'a> {
     remeshing: usize,
     remeshed_tx: Sender<Remeshed>,
     remeshed_rx: Receiver<Remeshed>,
-    scratch: Vec<[f64; 3]>,
 }
 
 /// Remeshings at once: each is one thread of closest-point queries, so
@@ -767,7 +773,6 @@ impl<'a> Encoder<'a> {
             remeshing: 0,
             remeshed_tx,
             remeshed_rx,
-            scratch: Vec::new(),
         }
     }
 
@@ -799,7 +804,7 @@ impl<'a> Encoder<'a> {
             };
             let depths = &self.opts.depths;
             depths.encode.store(rx.len(), Ordering::Relaxed);
-            depths.batch.store(self.live.values().map(|l| l.pending.len()).sum(), Ordering::Relaxed);
+            depths.batch.store(self.live.values().map(|l| l.enc.pending()).sum(), Ordering::Relaxed);
             match got {
                 Ok(Parsed::Mesh(ev, mesh, t, origin, facts)) => {
                     self.accept(ev, mesh, t, origin, facts);
@@ -895,7 +900,8 @@ impl<'a> Encoder<'a> {
             let started = Instant::now();
             let spawned = std::thread::Builder::new().name(format!("cosma-remesh-{name}")).spawn(move || {
                 let result = reference(&mesh, &path, &origin).and_then(|(reference, reference_path)| {
-                    let (c, _) = Component::remesh(&reference, &opts).map_err(StepError::Remesh)?;
+                    let (c, _) =
+                        Component::prepare(&reference, Preparation::Remesh(&opts)).map_err(StepError::Remesh)?;
                     Ok((c, reference_path))
                 });
                 let _ = tx.send(Remeshed { name, result, started });
@@ -955,11 +961,11 @@ impl<'a> Encoder<'a> {
 
     /// Makes a component live: its codec built, reported ready.
     fn make_live(&mut self, name: &str, component: Component, remeshed: bool, t: Instant) -> Result<(), StepError> {
-        let codec = MeshCodec::new(self.model, &component.semireg)?;
-        let patches = codec.num_patches();
         let fingerprint =
             component.map.as_ref().map_or_else(|| Fingerprint::of(&component.rest), TransferMap::input_fingerprint);
-        let live = Live { component, codec, pending: Vec::new(), fingerprint, variants: HashMap::new() };
+        let enc = ComponentEncoder::new(self.model, component)?;
+        let patches = enc.num_patches();
+        let live = Live { enc, fingerprint, variants: HashMap::new() };
         self.live.insert(name.to_string(), live);
         self.report(Report::ComponentReady {
             component: name.to_string(),
@@ -1003,25 +1009,18 @@ impl<'a> Encoder<'a> {
             }
         }
         let live = self.live.get_mut(&ev.component).expect("prepared");
-        let mut positions = Vec::new();
-        let mapped = match live.variants.get(&fingerprint) {
-            None => {
-                live.component.network_positions(&mesh, &mut self.scratch, &mut positions).map_err(StepError::Misfit)
-            }
-            Some(VariantMap::Mapped(map)) => {
-                variant_positions(&live.component, map, &mesh, &mut self.scratch, &mut positions)
-            }
+        let step = PendingStep { ev: ev.clone(), t, facts };
+        let queued = match live.variants.get(&fingerprint) {
+            None => live.enc.push(step, &mesh).map_err(StepError::Misfit),
+            Some(VariantMap::Mapped(map)) => live.enc.push_variant(step, map, &mesh).map_err(variant_error),
             Some(VariantMap::Refused(why)) => {
                 Err(StepError::NewVariant { run: ev.run.clone(), component: ev.component.clone(), why: why.clone() })
             }
         };
-        match mapped {
-            Ok(()) => live.pending.push((ev.clone(), positions, t, facts)),
-            Err(e) => return self.fail(ev, e),
-        }
-        if live.pending.len() >= self.opts.batch.max(1) {
-            let name = ev.component.clone();
-            self.flush(&name);
+        match queued {
+            Ok(waiting) if waiting >= self.opts.batch.max(1) => self.flush(&ev.component),
+            Ok(_) => {}
+            Err(e) => self.fail(ev, e),
         }
     }
 
@@ -1044,7 +1043,7 @@ impl<'a> Encoder<'a> {
 
     fn flush_all(&mut self) {
         let names: Vec<String> =
-            self.live.iter().filter(|(_, l)| !l.pending.is_empty()).map(|(n, _)| n.clone()).collect();
+            self.live.iter().filter(|(_, l)| l.enc.pending() > 0).map(|(n, _)| n.clone()).collect();
         for n in names {
             self.flush(&n);
         }
@@ -1054,19 +1053,17 @@ impl<'a> Encoder<'a> {
     /// store: only a flushed step counts as ingested across a crash.
     fn flush(&mut self, name: &str) {
         let Some(live) = self.live.get_mut(name) else { return };
-        let batch = std::mem::take(&mut live.pending);
-        if batch.is_empty() {
+        if live.enc.pending() == 0 {
             return;
         }
-        let views: Vec<&[f32]> = batch.iter().map(|(_, p, _, _)| p.as_slice()).collect();
         let t_encode = Instant::now();
-        let encoded = live.codec.encode_batch(&views);
-        let encode = t_encode.elapsed().as_secs_f64() / batch.len() as f64;
-        let mut reports = Vec::with_capacity(batch.len());
+        let batch = live.enc.encode_pending();
+        let encode = t_encode.elapsed().as_secs_f64() / batch.tags.len() as f64;
+        let mut reports = Vec::with_capacity(batch.tags.len());
         let flush_start = Instant::now();
-        match encoded {
+        match batch.encoded {
             Ok(encs) => {
-                for ((ev, _, t, facts), enc) in batch.into_iter().zip(encs) {
+                for (PendingStep { ev, t, facts }, enc) in batch.tags.into_iter().zip(encs) {
                     let rec = StepRecord {
                         latents: enc.latents,
                         size: ev.size,
@@ -1096,7 +1093,7 @@ impl<'a> Encoder<'a> {
                 }
             }
             Err(e) => {
-                for (ev, _, _, _) in batch {
+                for PendingStep { ev, .. } in batch.tags {
                     *self.done.entry(ev.run.clone()).or_default() += 1;
                     reports.push(Report::Failed { path: ev.path, error: format!("encoding: {e}") });
                 }
@@ -1190,7 +1187,7 @@ impl Encoder<'_> {
                     Some(rest) => rest,
                     None => self.rest_shape(ev, mesh, fingerprint, live)?,
                 };
-                let v = variant::project(&live.component.rest, &rest).map_err(StepError::Unmappable)?;
+                let v = variant::project(&live.enc.component().rest, &rest).map_err(StepError::Unmappable)?;
                 let rec = VariantRecord {
                     component: ev.component.clone(),
                     fingerprint: key.clone(),
@@ -1210,7 +1207,7 @@ impl Encoder<'_> {
             Ok(()) => {
                 let map = TransferMap::from_bytes(&rec.map)
                     .ok()
-                    .filter(|m| m.input_fingerprint() == fingerprint && m.len() == live.component.num_vertices())
+                    .filter(|m| m.input_fingerprint() == fingerprint && m.len() == live.enc.component().num_vertices())
                     .ok_or_else(|| StepError::DamagedVariant {
                         component: ev.component.clone(),
                         fingerprint: key.clone(),
@@ -1354,21 +1351,13 @@ fn earliest_step(dir: &std::path::Path) -> Option<(PathBuf, u64)> {
         .min_by(|a, b| (a.1, &a.0).cmp(&(b.1, &b.0)))
 }
 
-/// A variant's timestep as the network reads it: its map onto the
-/// template, then the component's frame (what
-/// [`Component::network_positions`] does with the reference's map).
-fn variant_positions(
-    c: &Component,
-    map: &TransferMap,
-    mesh: &TriMesh,
-    scratch: &mut Vec<[f64; 3]>,
-    out: &mut Vec<f32>,
-) -> Result<(), StepError> {
-    if let Some(v) = mesh.positions.iter().position(|p| p.iter().any(|x| !x.is_finite())) {
-        return Err(StepError::NonFinite(v));
+/// A variant step's mapping error, in the words the daemon has always
+/// used for it (a refused step of the reference's own connectivity is a
+/// [`StepError::Misfit`] instead).
+fn variant_error(e: ComponentError) -> StepError {
+    match e {
+        ComponentError::NonFinite { vertex } => StepError::NonFinite(vertex),
+        ComponentError::Transfer(e) => StepError::Transfer(e),
+        e => StepError::Misfit(e),
     }
-    map.apply_positions(&mesh.positions, scratch)?;
-    out.clear();
-    out.extend(scratch.iter().flat_map(|&p| c.frame.apply(p)).map(|v| v as f32));
-    Ok(())
 }

@@ -699,23 +699,15 @@ unsafe fn spmm_impl<S: Simd>(
     add: *const f32,
     elu: bool,
 ) {
-    // Chunk by chunk over all rows, not row by row: a row's neighbours are
-    // within a triangle row or two of it, so one chunk of their values (the
-    // rows of a 16-patch block are 1-2 KB) is still in L1 when the next
-    // output row reads it. Eight vectors per chunk: each is a chain of
-    // dependent FMAs over the row's entries, and with four the FMA
-    // latency, not the throughput, set the pace. The rest of the row is
-    // one chunk.
+    // Row by row, each row in chunks of eight vectors: each vector is a
+    // chain of dependent FMAs over the row's entries, and with fewer the
+    // FMA latency, not the throughput, sets the pace. The rest of the row
+    // is one chunk. (Chunk by chunk over all rows, for L1 reuse of the
+    // neighbours' values, is slower on the top level's 256-value rows.)
     let row = |p: *const f32, i: usize| if p.is_null() { p } else { p.add(i * width) };
     for i in 0..m.rows() {
         let (cols, vals) = m.row_parts(i);
         let (o, s, a) = (out.add(i * width), row(sub, i), row(add, i));
-        // Eight vectors per chunk: each is a chain of dependent FMAs over
-        // the row's entries, and with four the FMA latency, not the
-        // throughput, set the pace. The rest of the row is one chunk. (Going
-        // chunk by chunk over all rows instead, for L1 reuse of the
-        // neighbours' values, was slower: 37 against 47 GFLOP/s on the top
-        // level's 256-value rows.)
         let mut j = 0;
         while j + 64 <= width {
             spmm_chunk::<S, 8>(cols, vals, x, width, j, 8, scale, s, a, elu, o);
