@@ -1040,6 +1040,20 @@ impl Folded {
     }
 }
 
+/// Patches per block of inference on `n` patches over `threads`: as few
+/// blocks of at most [`BLOCK`] as there can be, their number a multiple of
+/// the threads, all of one size (the last smaller by what is left). With
+/// blocks of [`BLOCK`] a horse step's 115 patches are seven full blocks and
+/// one of three, and on two threads one thread does four full ones while
+/// the other waits; as eight blocks of 15 both do the same work. A patch's
+/// arithmetic does not depend on its block, so neither do the results.
+fn block_size(n: usize, threads: usize) -> usize {
+    let threads = threads.max(1);
+    let blocks = n.div_ceil(BLOCK).max(1);
+    let blocks = if threads > 1 { blocks.div_ceil(threads) * threads } else { blocks };
+    n.div_ceil(blocks).clamp(1, BLOCK)
+}
+
 /// The network with fixed weights, for whole timesteps: encoding,
 /// decoding and reconstruction by blocks of [`BLOCK`] patches in
 /// per-thread buffers (what [`super::codec`] runs). The weights are read
@@ -1067,18 +1081,20 @@ impl Inference {
         Ok(Self { plan, w, folded, isa, threads: model.threads })
     }
 
-    /// Runs `f(patches, their rows of out, buffers)` for each block of
-    /// [`BLOCK`] of the `n` patches, `out` holding `per` values a patch.
+    /// Runs `f(patches, their rows of out, buffers)` for each block of the
+    /// `n` patches (at most [`BLOCK`] each, see [`block_size`]), `out`
+    /// holding `per` values a patch.
     fn blocks(&self, n: usize, out: &mut [f32], per: usize, f: impl Fn(Range<usize>, &mut [f32], &mut Work) + Sync) {
+        let size = block_size(n, self.threads);
         let run = |(bi, dst): (usize, &mut [f32])| {
-            let ids = bi * BLOCK..((bi + 1) * BLOCK).min(n);
+            let ids = bi * size..((bi + 1) * size).min(n);
             WORK.with(|wk| f(ids, dst, &mut wk.borrow_mut()))
         };
-        if self.threads > 1 && n > BLOCK {
+        if self.threads > 1 && n > size {
             use rayon::prelude::*;
-            out.par_chunks_mut(BLOCK * per).enumerate().for_each(run);
+            out.par_chunks_mut(size * per).enumerate().for_each(run);
         } else {
-            out.chunks_mut(BLOCK * per).enumerate().for_each(run);
+            out.chunks_mut(size * per).enumerate().for_each(run);
         }
     }
 
@@ -1380,6 +1396,30 @@ mod tests {
         assert!(net.encode(none, 1).is_err());
         assert!(net.encode(Patches { data: &[], ..none }, 0).unwrap().is_empty());
         assert!(net.decode(&[0.0; 7]).is_err());
+    }
+
+    #[test]
+    fn inference_blocks_are_balanced_over_the_threads() {
+        // A horse step: eight blocks of 15 (the last of 10), on any threads up to two.
+        assert_eq!((block_size(115, 1), block_size(115, 2)), (15, 15));
+        // Three threads: nine blocks of 13.
+        assert_eq!(block_size(115, 3), 13);
+        // Fewer patches than threads: one a block; none at all: a size that divides.
+        assert_eq!((block_size(5, 8), block_size(0, 2)), (1, 1));
+        assert_eq!((block_size(16, 1), block_size(16, 2), block_size(17, 1)), (16, 8, 9));
+    }
+
+    #[test]
+    fn inference_results_do_not_depend_on_the_blocks() {
+        let (model, _, data) = setup(ModelConfig::default(), 37);
+        let input = Patches::network_order(&data);
+        let mut net = Inference::new(&model).unwrap();
+        let (z, out) = (net.encode(input, 37).unwrap(), net.decode(&net.encode(input, 37).unwrap()).unwrap());
+        for threads in [2, 3, 5] {
+            net.threads = threads;
+            assert_eq!(net.encode(input, 37).unwrap(), z, "{threads} threads");
+            assert_eq!(net.decode(&z).unwrap(), out, "{threads} threads");
+        }
     }
 
     #[test]
