@@ -90,7 +90,7 @@ pub enum BenchCommand {
         /// Timed repetitions.
         #[arg(long, default_value_t = 50)]
         iterations: usize,
-        /// Threads.
+        /// Threads of the network's blocks (the daemon's `model.threads`).
         #[arg(long, default_value_t = 1)]
         threads: usize,
     },

@@ -42,7 +42,7 @@ pub struct Cli {
     pub command: Command,
 }
 
-/// The commands.
+/// cosma's subcommands, one file each under `cli/`.
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Counts, boundary, non-manifold edges and valences of a mesh; with a

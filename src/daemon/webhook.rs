@@ -68,7 +68,7 @@ impl Default for NotifierOptions {
 pub struct StatsHandle(Arc<Counters>);
 
 impl StatsHandle {
-    /// The counters now.
+    /// Deliveries and failures so far, for `/metrics`.
     pub fn stats(&self) -> WebhookStats {
         self.0.snapshot()
     }
@@ -235,7 +235,8 @@ impl Notifier {
         tracing::warn!(webhook = %q.url, "alert {} not queued for this webhook", job.id);
     }
 
-    /// The counters so far.
+    /// Deliveries, failures and drops so far, read where the notifier is
+    /// (other threads read them through a [`StatsHandle`]).
     pub fn stats(&self) -> WebhookStats {
         self.counters.snapshot()
     }

@@ -571,7 +571,7 @@ fn to_node_major(src: &[f32], nodes: usize, b: usize, c: usize, dst: &mut [f32])
 /// into a second buffer first).
 #[derive(Clone, Copy)]
 pub struct Patches<'a> {
-    /// The values.
+    /// `patches x slots x channels` values, patch-major.
     pub data: &'a [f32],
     /// Node slots per patch.
     pub slots: usize,

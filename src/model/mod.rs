@@ -113,7 +113,7 @@ impl<'a> Params<'a> {
         self.insert(name, t)
     }
 
-    /// A zero variable.
+    /// A variable of `len` zeros under `name` (biases start at zero).
     pub fn zeros(&mut self, name: &str, len: usize) -> Result<Tensor> {
         let t = Tensor::zeros(len, DType::F32, &self.device)?;
         self.insert(name, t)
@@ -198,7 +198,8 @@ impl Cosma {
         })
     }
 
-    /// The architecture.
+    /// The architecture the weights were made for (level, K, channels,
+    /// latent size).
     pub fn config(&self) -> &ModelConfig {
         &self.config
     }

@@ -60,7 +60,8 @@ impl Csr {
         (&self.col[a..b], &self.val[a..b])
     }
 
-    /// The transpose.
+    /// `A^T`, for the backward of a product with `A` (pooling maps are
+    /// not symmetric).
     pub fn transpose(&self) -> Self {
         let mut rows = vec![Vec::new(); self.cols];
         for i in 0..self.rows() {

@@ -135,7 +135,7 @@ pub enum Entry {
     Outside {
         /// The path the problem is about, relative to the root.
         at: PathBuf,
-        /// Why.
+        /// Why the path is not a step of the layout, for the log.
         why: Misplaced,
     },
 }
