@@ -42,6 +42,10 @@ pub struct Counters {
     pub api_connections: AtomicU64,
     /// API connections refused with 503 because the cap was reached.
     pub api_refused: AtomicU64,
+    /// API connections cut because the client stalled: no whole request
+    /// head within the header timeout, or no byte of an answer taken within
+    /// the write timeout.
+    pub api_timed_out: AtomicU64,
 }
 
 /// What the webhooks have done so far, summed over all hooks.
