@@ -2,10 +2,11 @@
 //! subdivided icosahedron, 20 patches), two runs of random latents, an
 //! analysis and an alert; raw HTTP/1.1 requests check the token, the JSON
 //! endpoints, the metrics, the VTK file, the alert stream and the graceful
-//! shutdown.
+//! shutdown; hostile clients (stalled heads, clients that never read, idle
+//! kept-alive connections) check the server's limits.
 
 use cosma::api::metrics::Counters;
-use cosma::api::{serve, ApiState};
+use cosma::api::{serve, serve_with, ApiState, Limits};
 use cosma::component::Frame;
 use cosma::store::{Alert, AnalysisRecord, ComponentRecord, RunRecord, StepRecord, Store};
 use rand::{rngs::StdRng, Rng, SeedableRng};
@@ -311,31 +312,187 @@ async fn without_a_token_everything_is_open_and_missing_scores_are_409() {
     tokio::time::timeout(Duration::from_secs(5), server).await.expect("serve returns").unwrap().unwrap();
 }
 
-/// A server on a fresh store with no token; returns its address, its
-/// counters and the way to stop it.
-async fn open_server() -> (SocketAddr, Arc<Counters>, tokio::sync::oneshot::Sender<()>, tokio::task::JoinHandle<()>) {
+/// A server on a fresh store with no token, under `limits`.
+struct Server {
+    addr: SocketAddr,
+    counters: Arc<Counters>,
+    store: Arc<Store>,
+    /// The alert channel the stream subscribes to (capacity 1024).
+    alerts: tokio::sync::broadcast::Sender<Alert>,
+    stop: tokio::sync::oneshot::Sender<()>,
+    task: tokio::task::JoinHandle<()>,
+}
+
+async fn server(limits: Limits) -> Server {
     let dir = tempfile::tempdir().unwrap();
     let store = Arc::new(Store::open(dir.path().join("store")).unwrap());
-    let (alerts, _) = tokio::sync::broadcast::channel(4);
+    let (alerts, _) = tokio::sync::broadcast::channel(1024);
     let counters = Arc::new(Counters::default());
-    let state = ApiState { store, counters: counters.clone(), token: None, alerts, stop: None };
+    let state =
+        ApiState { store: store.clone(), counters: counters.clone(), token: None, alerts: alerts.clone(), stop: None };
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(async move {
-        serve(listener, state, async {
+    let task = tokio::spawn(async move {
+        serve_with(listener, state, limits, async {
             let _ = stopped.await;
         })
         .await
         .unwrap();
         drop(dir);
     });
-    (addr, counters, stop, server)
+    Server { addr, counters, store, alerts, stop, task }
+}
+
+impl Server {
+    async fn stop(self) {
+        let _ = self.stop.send(());
+        tokio::time::timeout(Duration::from_secs(5), self.task).await.expect("serve returns").unwrap();
+    }
+
+    /// Waits until the server counts `n` open connections.
+    async fn wait_connections(&self, n: u64, within: Duration) {
+        let t = std::time::Instant::now();
+        while self.counters.api_connections.load(Ordering::Relaxed) != n {
+            assert!(
+                t.elapsed() < within,
+                "{} connections open after {within:?}, not {n}",
+                self.counters.api_connections.load(Ordering::Relaxed)
+            );
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    }
+}
+
+/// A server on a fresh store with no token; returns its address, its
+/// counters and the way to stop it.
+async fn open_server() -> (SocketAddr, Arc<Counters>, tokio::sync::oneshot::Sender<()>, tokio::task::JoinHandle<()>) {
+    let s = server(Limits::default()).await;
+    (s.addr, s.counters, s.stop, s.task)
+}
+
+/// A client with a small receive buffer that sends `GET path` (kept
+/// alive) and then never reads.
+async fn non_reader(addr: SocketAddr, path: &str) -> TcpStream {
+    let socket = tokio::net::TcpSocket::new_v4().unwrap();
+    // Before connecting, so the window it offers stays small.
+    socket.set_recv_buffer_size(4096).unwrap();
+    let mut s = socket.connect(addr).await.unwrap();
+    s.write_all(format!("GET {path} HTTP/1.1\r\nHost: test\r\n\r\n").as_bytes()).await.unwrap();
+    s
+}
+
+/// An alert of about 10 kB.
+fn big_alert(id: u64) -> Alert {
+    Alert { message: format!("alert {id} ").repeat(1000), ..alert(id, "run-big") }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_client_that_never_reads_its_answer_is_dropped_after_the_write_timeout_and_frees_its_slot() {
+    let write_timeout = Duration::from_millis(1500);
+    let limits = Limits { write_timeout, max_connections: 4, ..Limits::default() };
+    let server = server(limits).await;
+    // `/alerts` of 400 alerts of 10 kB: 4 MB, more than the sockets buffer.
+    for id in 0..400 {
+        server.store.push_alert(&big_alert(id)).unwrap();
+    }
+    let mut stalled = Vec::new();
+    for _ in 0..limits.max_connections {
+        stalled.push(non_reader(server.addr, "/alerts").await);
+    }
+    server.wait_connections(limits.max_connections as u64, Duration::from_secs(5)).await;
+    let t = std::time::Instant::now();
+    let (status, _, _) = request(server.addr, "/health", None).await;
+    assert_eq!(status, 503, "the non-readers hold every slot");
+    // Every slot comes free once the writes have stalled for the timeout,
+    // while the clients are still connected.
+    loop {
+        let (status, _, body) = request(server.addr, "/health", None).await;
+        if status == 200 {
+            break;
+        }
+        assert_eq!(status, 503, "{body}");
+        assert!(t.elapsed() < write_timeout + Duration::from_secs(10), "no slot freed after {:?}", t.elapsed());
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let freed = t.elapsed();
+    assert!(freed >= write_timeout / 2, "freed after {freed:?}, well before the timeout");
+    server.wait_connections(0, Duration::from_secs(5)).await;
+    assert_eq!(server.counters.api_timed_out.load(Ordering::Relaxed), limits.max_connections as u64);
+    println!("slots held by non-reading clients freed {freed:?} after they filled them (write timeout {write_timeout:?})");
+    // The server closed them: a client that reads now finds the end of
+    // the answer cut short.
+    let mut s = stalled.pop().unwrap();
+    let mut got = Vec::new();
+    let _ = tokio::time::timeout(Duration::from_secs(5), s.read_to_end(&mut got)).await.expect("the connection is closed");
+    assert!(got.len() < 4_000_000, "{} bytes: the whole answer", got.len());
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_idle_keep_alive_connection_is_closed_after_the_idle_timeout() {
+    let idle_timeout = Duration::from_millis(1500);
+    let server = server(Limits { idle_timeout, ..Limits::default() }).await;
+    let mut s = TcpStream::connect(server.addr).await.unwrap();
+    let mut seen = String::new();
+    // Two requests on the one connection: it is kept alive, and a request
+    // within the idle timeout keeps it so.
+    for round in 0..2 {
+        s.write_all(b"GET /health HTTP/1.1\r\nHost: test\r\n\r\n").await.unwrap();
+        read_until(&mut s, &mut seen, "\"status\":\"ok\"").await;
+        assert!(!seen.to_ascii_lowercase().contains("connection: close"), "{seen}");
+        seen.clear();
+        if round == 0 {
+            tokio::time::sleep(idle_timeout / 2).await;
+        }
+    }
+    let t = std::time::Instant::now();
+    let mut rest = Vec::new();
+    tokio::time::timeout(idle_timeout + Duration::from_secs(5), s.read_to_end(&mut rest))
+        .await
+        .expect("the server closes an idle connection")
+        .unwrap();
+    let closed = t.elapsed();
+    assert!(rest.is_empty(), "{}", String::from_utf8_lossy(&rest));
+    assert!(closed >= idle_timeout - Duration::from_millis(100), "closed after {closed:?}");
+    server.wait_connections(0, Duration::from_secs(2)).await;
+    // Closing an idle connection is routine, not a client at fault.
+    assert_eq!(server.counters.api_timed_out.load(Ordering::Relaxed), 0);
+    println!("an idle kept-alive connection closed {closed:?} after its last answer (idle timeout {idle_timeout:?})");
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_sse_client_that_stops_reading_is_dropped() {
+    let write_timeout = Duration::from_millis(1500);
+    let server = server(Limits { write_timeout, ..Limits::default() }).await;
+    let mut s = non_reader(server.addr, "/alerts/stream").await;
+    let mut seen = String::new();
+    read_until(&mut s, &mut seen, ": connected").await;
+    assert_eq!(server.alerts.receiver_count(), 1);
+    // The client stops reading; alerts keep coming, 4 MB in all, more than
+    // the sockets buffer, until the stream is gone.
+    let t = std::time::Instant::now();
+    let mut sent = 0;
+    while server.alerts.receiver_count() > 0 {
+        assert!(t.elapsed() < write_timeout + Duration::from_secs(10), "the stream is still served after {:?}", t.elapsed());
+        if sent < 400 {
+            let _ = server.alerts.send(big_alert(sent));
+            sent += 1;
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    let dropped = t.elapsed();
+    assert!(dropped >= write_timeout, "dropped after {dropped:?}");
+    server.wait_connections(0, Duration::from_secs(2)).await;
+    assert_eq!(server.counters.api_timed_out.load(Ordering::Relaxed), 1);
+    println!("a stream that stopped being read dropped {dropped:?} after the first alert (write timeout {write_timeout:?})");
+    server.stop().await;
 }
 
 #[tokio::test]
 async fn a_half_sent_request_head_is_closed_after_the_header_timeout() {
-    let (addr, _, stop, server) = open_server().await;
+    let (addr, counters, stop, server) = open_server().await;
     let mut s = TcpStream::connect(addr).await.unwrap();
     s.write_all(b"GET /health HTTP/1.1\r\nHost: x\r\n").await.unwrap();
     let t = std::time::Instant::now();
@@ -343,6 +500,7 @@ async fn a_half_sent_request_head_is_closed_after_the_header_timeout() {
     let read = tokio::time::timeout(cosma::api::HEADER_TIMEOUT + Duration::from_secs(5), s.read_to_end(&mut rest));
     read.await.expect("the server closes a stalled connection").ok();
     assert!(t.elapsed() >= cosma::api::HEADER_TIMEOUT - Duration::from_millis(500), "{:?}", t.elapsed());
+    assert_eq!(counters.api_timed_out.load(Ordering::Relaxed), 1);
     let _ = stop.send(());
     server.await.unwrap();
 }

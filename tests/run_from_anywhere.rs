@@ -183,3 +183,68 @@ fn bench_ingest_checks_the_model_before_writing() {
     assert!(err.contains("no/such.safetensors does not exist") && err.contains("--model"), "{err}");
     assert!(!dir.path().join("bench").exists(), "wrote before checking the model");
 }
+
+#[test]
+fn serve_with_a_missing_explicit_model_path_names_the_key() {
+    // A path the user chose that names no file: serving the built-in model
+    // instead would be serving another model than configured.
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(
+        dir.path().join("cosma.toml"),
+        "[watch]\nroots = [\"runs\"]\n[model]\npath = \"my/model.safetensors\"\n[store]\npath = \"store\"\n\
+         [http]\naddress = \"127.0.0.1:0\"\n",
+    )
+    .unwrap();
+    let mut child = cosma(dir.path())
+        .args(["serve", "--config", "cosma.toml"])
+        .env("NO_COLOR", "1")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("cosma serve is still running on a missing model");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut err = String::new();
+    child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    assert!(!status.success(), "{err}");
+    assert!(err.contains("model.path: my/model.safetensors does not exist"), "{err}");
+    assert!(err.contains(&dir.path().display().to_string()), "the relative path's directory: {err}");
+    assert!(!dir.path().join("store").exists(), "the store was created before the model was checked");
+    assert!(!dir.path().join("runs").exists(), "the root was created before the model was checked");
+}
+
+#[test]
+fn validate_outside_the_checkout_says_the_built_in_model_serves() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("cosma.toml"), "[runs]\nmarker = \"FINISHED\"\n").unwrap();
+    let out = run(cosma(dir.path()).args(["validate", "cosma.toml"]));
+    let stdout = text(&out.stdout);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(!stdout.contains("warning: model.path"), "{stdout}");
+    assert!(
+        stdout.contains("Encodes with the model built into cosma (models/crash-r4.safetensors; no such file here)"),
+        "{stdout}"
+    );
+
+    // A path of the user's that names no file: a warning that serve
+    // refuses it, and the summary says so too.
+    std::fs::write(dir.path().join("mine.toml"), "[model]\npath = \"my/model.safetensors\"\n").unwrap();
+    let out = run(cosma(dir.path()).args(["validate", "mine.toml"]));
+    let stdout = text(&out.stdout);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(
+        stdout.contains("warning: model.path: my/model.safetensors does not exist")
+            && stdout.contains("`cosma serve` refuses to start without it"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("Encodes with my/model.safetensors (missing: cosma serve refuses to start)"), "{stdout}");
+}

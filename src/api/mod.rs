@@ -9,16 +9,16 @@
 //! 409 (the component exists but has no analysis / too few timesteps yet),
 //! 500 (the store failed).
 //!
-//! Every response carries `Connection: close`: one request per connection.
-//! The API is low-traffic, so the cost of a new connection per request
-//! does not matter, and a connection never idles between requests.
-//!
-//! Every peer is treated as hostile ([`serve`]): a request head must arrive
-//! within [`HEADER_TIMEOUT`], at most [`MAX_CONNECTIONS`] connections are
-//! served at once (past that a connection gets a 503 at once and is
-//! closed, counted in `cosma_api_refused_total`), and the alert stream
-//! (axum's `Sse`) ends at shutdown.
+//! Every peer is treated as hostile ([`serve_with`], [`Limits`]): a request
+//! head must arrive within the header timeout, a kept-alive connection
+//! waiting for its next request is closed after the idle timeout, one
+//! whose client takes no byte of an answer (or of the alert stream) for
+//! the write timeout is dropped, and at most `max_connections` are served
+//! at once (past that a connection gets a 503 at once and is closed,
+//! counted in `cosma_api_refused_total`). The alert stream (axum's `Sse`)
+//! ends at shutdown.
 
+mod conn;
 pub mod metrics;
 pub mod types;
 
@@ -120,38 +120,87 @@ pub fn router(state: ApiState) -> Router {
         .route("/health", get(health))
         .merge(protected)
         .fallback(|| async { ApiError::new(StatusCode::NOT_FOUND, "no such endpoint") })
-        .layer(middleware::from_fn(close_connection))
         .with_state(state)
 }
 
-/// Connections served at once. A request is answered in milliseconds, so
-/// this many open at once means clients that hold connections (alert
-/// streams, or a flood): the rest get a 503 rather than the daemon running
-/// out of file descriptors, which its watcher needs too.
+/// Connections served at once by default (`http.max_connections`). A
+/// request is answered in milliseconds, so this many open at once means
+/// clients that hold connections (alert streams, or a flood): the rest get
+/// a 503 rather than the daemon running out of file descriptors, which its
+/// watcher needs too.
 pub const MAX_CONNECTIONS: usize = 256;
 
-/// How long a client may take to send its request head. A head is a few
-/// hundred bytes; a connection that has not sent one by then is closed.
+/// How long a client may take to send a request head by default
+/// (`http.header_timeout_s`). A head is a few hundred bytes.
 pub const HEADER_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// How long a kept-alive connection may wait for its next request by
+/// default (`http.idle_timeout_s`).
+pub const IDLE_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// How long a client may take no byte of an answer by default
+/// (`http.write_timeout_s`). It counts only while the socket's send buffer
+/// is full: a client that reads takes bytes within milliseconds.
+pub const WRITE_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// What a connection may cost the daemon (`[http]` of the configuration).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Limits {
+    /// A request head must be complete within this, counted from the
+    /// connection opening or from the end of the previous answer.
+    pub header_timeout: Duration,
+    /// A connection with no byte of a new request for this long, after it
+    /// opened or after its last answer, is closed. hyper's header timeout
+    /// runs over the same wait, so more than `header_timeout` changes
+    /// nothing.
+    pub idle_timeout: Duration,
+    /// A connection whose socket takes no byte of an answer for this long
+    /// (the client does not read) is dropped, a stream included.
+    pub write_timeout: Duration,
+    /// Connections served at once; past them a connection gets a 503.
+    pub max_connections: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            header_timeout: HEADER_TIMEOUT,
+            idle_timeout: IDLE_TIMEOUT,
+            write_timeout: WRITE_TIMEOUT,
+            max_connections: MAX_CONNECTIONS,
+        }
+    }
+}
 
 /// How long requests in flight (and alert streams) get to end at shutdown.
 const SHUTDOWN_GRACE: Duration = Duration::from_secs(2);
 
-/// Serves the API on `listener` until `shutdown` resolves, then stops
-/// accepting, ends the alert streams and waits (at most
-/// two seconds) for the requests in flight.
-///
-/// Each connection is served by hyper's HTTP/1 server with
-/// [`HEADER_TIMEOUT`], under one of [`MAX_CONNECTIONS`] permits; one that
-/// finds no permit free gets `503 Service Unavailable` and is closed.
+/// [`serve_with`] under the default [`Limits`].
 pub async fn serve(
     listener: TcpListener,
     state: ApiState,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
+    serve_with(listener, state, Limits::default(), shutdown).await
+}
+
+/// Serves the API on `listener` until `shutdown` resolves, then stops
+/// accepting, ends the alert streams and waits (at most
+/// two seconds) for the requests in flight.
+///
+/// Each connection is served by hyper's HTTP/1 server (keep-alive on)
+/// under one of `limits.max_connections` permits and the timeouts of
+/// `limits`; one that finds no permit free gets `503 Service Unavailable`
+/// and is closed.
+pub async fn serve_with(
+    listener: TcpListener,
+    state: ApiState,
+    limits: Limits,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
     let (stop_tx, stop_rx) = watch::channel(false);
     let app = router(ApiState { stop: Some(stop_rx.clone()), ..state.clone() });
-    let permits = Arc::new(Semaphore::new(MAX_CONNECTIONS));
+    let permits = Arc::new(Semaphore::new(limits.max_connections.max(1)));
     let mut tasks = tokio::task::JoinSet::new();
     tokio::pin!(shutdown);
     loop {
@@ -161,7 +210,7 @@ pub async fn serve(
                 Ok((stream, _)) => match permits.clone().try_acquire_owned() {
                     Ok(permit) => {
                         let (app, stop, counters) = (app.clone(), stop_rx.clone(), state.counters.clone());
-                        tasks.spawn(connection(stream, app, stop, permit, counters));
+                        tasks.spawn(connection(stream, app, stop, permit, counters, limits));
                     }
                     Err(_) => {
                         state.counters.api_refused.fetch_add(1, Ordering::Relaxed);
@@ -187,32 +236,61 @@ pub async fn serve(
     Ok(())
 }
 
-/// One connection: one request (every answer closes it), its head within
-/// [`HEADER_TIMEOUT`]; at shutdown it is asked to end gracefully and cut
-/// after [`SHUTDOWN_GRACE`].
+/// One connection, kept alive between requests, under `limits`: closed
+/// once idle for the idle timeout, dropped when a write stalls for the
+/// write timeout (the error ends hyper's connection); at shutdown it is
+/// asked to end gracefully and cut after [`SHUTDOWN_GRACE`].
 async fn connection(
     stream: TcpStream,
     app: Router,
     mut stop: watch::Receiver<bool>,
     _permit: OwnedSemaphorePermit,
     counters: Arc<Counters>,
+    limits: Limits,
 ) {
     counters.api_connections.fetch_add(1, Ordering::Relaxed);
-    let service = hyper_util::service::TowerToHyperService::new(app);
+    let activity = conn::Activity::new();
+    let io = conn::Guarded::new(stream, limits.write_timeout, activity.clone());
+    let app = hyper_util::service::TowerToHyperService::new(app);
+    let busy = activity.clone();
+    let service = hyper::service::service_fn(move |request| {
+        // Busy from the request until hyper drops the answer's body.
+        let guard = busy.begin();
+        let answer = hyper::service::Service::call(&app, request);
+        async move { answer.await.map(|r: Response| r.map(|body| conn::Tracked { body, _busy: guard })) }
+    });
     let conn = hyper::server::conn::http1::Builder::new()
         .timer(hyper_util::rt::TokioTimer::new())
-        .header_read_timeout(HEADER_TIMEOUT)
-        .keep_alive(false)
-        .serve_connection(hyper_util::rt::TokioIo::new(stream), service);
+        .header_read_timeout(limits.header_timeout)
+        .serve_connection(hyper_util::rt::TokioIo::new(io), service);
     tokio::pin!(conn);
-    tokio::select! {
-        _ = conn.as_mut() => {}
-        _ = stopped(&mut stop) => {
-            conn.as_mut().graceful_shutdown();
-            let _ = tokio::time::timeout(SHUTDOWN_GRACE, conn).await;
+    let ended = tokio::select! {
+        r = conn.as_mut() => {
+            if let Err(e) = r {
+                if timed_out(&e) {
+                    counters.api_timed_out.fetch_add(1, Ordering::Relaxed);
+                }
+                // Debug only: a flood of stalled clients would fill the log.
+                tracing::debug!("API connection ended: {e}");
+            }
+            true
         }
+        _ = stopped(&mut stop) => false,
+        _ = activity.idle_for(limits.idle_timeout) => false,
+    };
+    if !ended {
+        // Idle: closes at once; at shutdown: the answer in flight first.
+        conn.as_mut().graceful_shutdown();
+        let _ = tokio::time::timeout(SHUTDOWN_GRACE, conn).await;
     }
     counters.api_connections.fetch_sub(1, Ordering::Relaxed);
+}
+
+/// Whether hyper ended a connection for a timeout: its own header timeout,
+/// or the write timeout of [`conn::Guarded`] (an I/O error under it).
+fn timed_out(e: &hyper::Error) -> bool {
+    let io = std::error::Error::source(e).and_then(|s| s.downcast_ref::<std::io::Error>());
+    e.is_timeout() || io.is_some_and(|io| io.kind() == std::io::ErrorKind::TimedOut)
 }
 
 /// Answers a connection past the cap: 503, then closed (the write given a
@@ -306,13 +384,6 @@ async fn auth(State(state): State<ApiState>, headers: HeaderMap, request: Reques
     next.run(request).await
 }
 
-/// `Connection: close` on every answer (see the module doc).
-async fn close_connection(request: Request, next: Next) -> Response {
-    let mut r = next.run(request).await;
-    r.headers_mut().insert(header::CONNECTION, HeaderValue::from_static("close"));
-    r
-}
-
 /// Runs store work that can take a while (scans of every step, remeshing
 /// structures, PCA) on the blocking pool, so it does not hold up the
 /// runtime's worker threads and with them every other request.
@@ -362,8 +433,15 @@ async fn metrics(State(state): State<ApiState>) -> Response {
         &mut out,
         "cosma_api_refused_total",
         "counter",
-        "API connections refused with 503 because MAX_CONNECTIONS were open.",
+        "API connections refused with 503 because http.max_connections were open.",
         load(&c.api_refused),
+    );
+    metric(
+        &mut out,
+        "cosma_api_timed_out_total",
+        "counter",
+        "API connections cut because the client sent no request head in time or took no byte of an answer.",
+        load(&c.api_timed_out),
     );
     metric(&mut out, "cosma_store_timesteps", "gauge", "Timesteps in the store.", state.store.num_steps() as u64);
     c.ingest_latency.render(

@@ -4,7 +4,6 @@ use anyhow::{Context, Result};
 use cosma::api::metrics::Counters;
 use cosma::config::Config;
 use cosma::daemon::Daemon;
-use cosma::model::train::ModelSource;
 use std::path::Path;
 use std::sync::Arc;
 
@@ -50,15 +49,8 @@ pub fn run(config: Option<&Path>) -> Result<()> {
     let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_ansi(ansi).try_init();
     let (cfg, origin) = load_config(config)?;
     tracing::info!("configuration: {origin}");
-    let builtin_model = matches!(ModelSource::of(&cfg.model.path), ModelSource::Builtin(_));
     for w in &cfg.warnings {
-        // The configuration knows files only; a shipped model's default
-        // path with no such file here is the model built into the binary.
-        if builtin_model && w.starts_with("model.path:") {
-            tracing::info!("model.path: {} is not a file here: the built-in model is used", cfg.model.path.display());
-        } else {
-            tracing::warn!("{origin}: {w}");
-        }
+        tracing::warn!("{origin}: {w}");
     }
     let stop = signals();
     tracing::info!(

@@ -3,6 +3,7 @@
 
 use anyhow::Result;
 use cosma::config::{Completion, Config, Finished, TOKEN_ENV};
+use cosma::model::train::ModelSource;
 use std::path::{Path, PathBuf};
 
 /// The configuration file `cosma validate` checks.
@@ -73,6 +74,13 @@ fn summary(c: &Config) -> String {
     } else {
         "no token".to_string()
     };
+    // Which model serves, not only the path: outside the checkout the
+    // default path is the copy built into the binary.
+    let model = match c.model.source() {
+        ModelSource::Builtin(name) => format!("the model built into cosma ({name}; no such file here)"),
+        ModelSource::File(p) if !p.exists() => format!("{} (missing: cosma serve refuses to start)", p.display()),
+        ModelSource::File(p) => p.display().to_string(),
+    };
     let hooks = match c.webhooks.len() {
         0 => "no webhooks".to_string(),
         1 => "1 webhook".to_string(),
@@ -80,10 +88,12 @@ fn summary(c: &Config) -> String {
     };
     format!(
         "Watches {} for {} ({complete}; {scan}); {finished}. Encodes with {} ({} threads, batches of {}, {} \
-         parser{}), remeshing at level {} with {} base faces. Keeps results in {}. Serves HTTP on {} ({token}); {hooks}.",
+         parser{}), remeshing at level {} with {} base faces. Keeps results in {}. Serves HTTP on {} ({token}; at \
+         most {} connections, heads within {} s, idle connections closed after {} s, clients that stop reading \
+         after {} s); {hooks}.",
         roots.join(", "),
         cosma::config::FILE_LAYOUT,
-        c.model.path.display(),
+        model,
         c.model.threads,
         c.model.batch,
         c.pipeline.workers,
@@ -92,5 +102,9 @@ fn summary(c: &Config) -> String {
         c.remesh.base_faces,
         c.store.path.display(),
         c.http.address,
+        c.http.limits.max_connections,
+        c.http.limits.header_timeout.as_secs(),
+        c.http.limits.idle_timeout.as_secs(),
+        c.http.limits.write_timeout.as_secs(),
     )
 }

@@ -1,9 +1,21 @@
-//! `[http]`: where the HTTP API listens and the bearer token it asks for
-//! (which [`TOKEN_ENV`] may supply instead, so it need not be in the file).
+//! `[http]`: where the HTTP API listens, the bearer token it asks for
+//! (which [`TOKEN_ENV`] may supply instead, so it need not be in the file),
+//! and what one connection may cost (timeouts, connections at once).
 
 use super::check::Check;
+use crate::api::Limits;
 use serde::{Deserialize, Serialize};
 use std::net::SocketAddr;
+use std::time::Duration;
+
+/// The longest any of the `[http]` timeouts may be, in seconds: a
+/// connection held longer by a stalled peer is a connection lost to
+/// everybody else.
+pub const MAX_TIMEOUT_S: u64 = 3600;
+
+/// The most `http.max_connections` may be: each connection is a file
+/// descriptor, and the watcher needs some too.
+pub const MAX_CONNECTIONS: usize = 65_536;
 
 /// The environment variable the HTTP bearer token may come from instead of
 /// `http.token` (it wins over the file, so a secret need not be written there).
@@ -18,11 +30,28 @@ pub struct HttpTable {
     /// Bearer token; default none (no authentication).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub token: Option<String>,
+    /// Seconds a client may take to send a request head; default 10.
+    pub header_timeout_s: u64,
+    /// Seconds a kept-alive connection may wait for its next request;
+    /// default 5.
+    pub idle_timeout_s: u64,
+    /// Seconds a client may take no byte of an answer; default 30.
+    pub write_timeout_s: u64,
+    /// Connections served at once; default 256.
+    pub max_connections: usize,
 }
 
 impl Default for HttpTable {
     fn default() -> Self {
-        Self { address: "127.0.0.1:8080".into(), token: None }
+        let limits = Limits::default();
+        Self {
+            address: "127.0.0.1:8080".into(),
+            token: None,
+            header_timeout_s: limits.header_timeout.as_secs(),
+            idle_timeout_s: limits.idle_timeout.as_secs(),
+            write_timeout_s: limits.write_timeout.as_secs(),
+            max_connections: limits.max_connections,
+        }
     }
 }
 
@@ -33,6 +62,8 @@ pub struct Http {
     pub address: SocketAddr,
     /// Bearer token from the file; see [`Http::effective_token`].
     pub token: Option<String>,
+    /// Timeouts and the connection cap of the API's server.
+    pub limits: Limits,
 }
 
 impl Http {
@@ -43,7 +74,14 @@ impl Http {
     }
 
     pub(super) fn to_table(&self) -> HttpTable {
-        HttpTable { address: self.address.to_string(), token: self.token.clone() }
+        HttpTable {
+            address: self.address.to_string(),
+            token: self.token.clone(),
+            header_timeout_s: self.limits.header_timeout.as_secs(),
+            idle_timeout_s: self.limits.idle_timeout.as_secs(),
+            write_timeout_s: self.limits.write_timeout.as_secs(),
+            max_connections: self.limits.max_connections,
+        }
     }
 }
 
@@ -81,7 +119,30 @@ impl HttpTable {
                 c.error("http.token", "must not contain spaces or control characters");
             }
         }
-        Some(Http { address: address?, token: self.token.clone() })
+        c.range("http.header_timeout_s", self.header_timeout_s, 1, MAX_TIMEOUT_S);
+        c.range("http.write_timeout_s", self.write_timeout_s, 1, MAX_TIMEOUT_S);
+        if self.idle_timeout_s == 0 {
+            c.error("http.idle_timeout_s", "0 must be at least 1");
+        } else if self.idle_timeout_s > self.header_timeout_s {
+            // hyper's header timeout starts when a kept-alive connection
+            // goes idle, so it would close the connection first.
+            c.error(
+                "http.idle_timeout_s",
+                format!(
+                    "{} is more than http.header_timeout_s ({}): the header timeout also runs while a kept-alive \
+                     connection waits for its next request",
+                    self.idle_timeout_s, self.header_timeout_s
+                ),
+            );
+        }
+        c.range("http.max_connections", self.max_connections as u64, 1, MAX_CONNECTIONS as u64);
+        let limits = Limits {
+            header_timeout: Duration::from_secs(self.header_timeout_s),
+            idle_timeout: Duration::from_secs(self.idle_timeout_s),
+            write_timeout: Duration::from_secs(self.write_timeout_s),
+            max_connections: self.max_connections,
+        };
+        Some(Http { address: address?, token: self.token.clone(), limits })
     }
 }
 
@@ -106,6 +167,28 @@ mod tests {
             "http.address: \"localhost:8080\" is not an IP address and port (e.g. 127.0.0.1:8080)"
         );
         assert!(one_problem("[http]\naddress = \"127.0.0.1\"\n").starts_with("http.address: \"127.0.0.1\" is not"));
+    }
+
+    #[test]
+    fn connection_limits_are_read_and_checked_by_key() {
+        let c = parse("[http]\nheader_timeout_s = 20\nidle_timeout_s = 20\nwrite_timeout_s = 2\nmax_connections = 8\n")
+            .unwrap();
+        let l = c.http.limits;
+        assert_eq!((l.header_timeout.as_secs(), l.idle_timeout.as_secs(), l.write_timeout.as_secs()), (20, 20, 2));
+        assert_eq!(l.max_connections, 8);
+        assert_eq!(parse("").unwrap().http.limits, crate::api::Limits::default());
+        assert_eq!(one_problem("[http]\nwrite_timeout_s = 0\n"), "http.write_timeout_s: 0 is out of range (1 to 3600)");
+        assert_eq!(
+            one_problem("[http]\nheader_timeout_s = 3601\nidle_timeout_s = 1\n"),
+            "http.header_timeout_s: 3601 is out of range (1 to 3600)"
+        );
+        assert_eq!(one_problem("[http]\nidle_timeout_s = 0\n"), "http.idle_timeout_s: 0 must be at least 1");
+        assert_eq!(
+            one_problem("[http]\nidle_timeout_s = 11\n"),
+            "http.idle_timeout_s: 11 is more than http.header_timeout_s (10): the header timeout also runs while a \
+             kept-alive connection waits for its next request"
+        );
+        assert_eq!(one_problem("[http]\nmax_connections = 0\n"), "http.max_connections: 0 is out of range (1 to 65536)");
     }
 
     #[test]

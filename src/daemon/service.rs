@@ -67,6 +67,22 @@ use std::time::Duration;
 /// Why the daemon could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum ServeError {
+    /// `model.path` names no file, and is not the default path of a model
+    /// built into the binary: the daemon does not serve another model than
+    /// the one configured.
+    #[error(
+        "model.path: {} does not exist{}; install the model there, or leave model.path out for the model built \
+         into cosma ({})",
+        path.display(),
+        cwd.as_ref().map(|d| format!(" (relative to the current directory, {})", d.display())).unwrap_or_default(),
+        crate::model::train::BUILTIN_MODELS.iter().map(|(name, _, _)| *name).collect::<Vec<_>>().join(", ")
+    )]
+    ModelMissing {
+        /// `model.path` as configured.
+        path: std::path::PathBuf,
+        /// The current directory, where the path is relative.
+        cwd: Option<std::path::PathBuf>,
+    },
     /// The store could not be opened.
     #[error(transparent)]
     Store(#[from] StoreError),
@@ -158,6 +174,8 @@ impl Daemon {
         counters: Arc<Counters>,
         on_report: impl FnMut(&Report) + Send + 'static,
     ) -> Result<Daemon, ServeError> {
+        // Before anything is created: a refusal leaves nothing behind.
+        check_model(&cfg.model.path)?;
         let store = Arc::new(Store::open(&cfg.store.path)?);
         size_compute_pool(cfg.model.threads);
         let depth = cfg.pipeline.queue_depth.max(1);
@@ -198,7 +216,7 @@ impl Daemon {
             alerts: alerts_tx.clone(),
             stop: None,
         };
-        let (api, api_stop) = match start_api(http, state) {
+        let (api, api_stop) = match start_api(http, state, cfg.http.limits) {
             Ok(api) => api,
             Err(e) => {
                 stop_early(watcher, pipeline);
@@ -305,6 +323,27 @@ fn spawn<T: Send + 'static>(
     std::thread::Builder::new().name(name.into()).spawn(f).map_err(|source| ServeError::Thread { what: name, source })
 }
 
+/// The model `model.path` names is a file, or the default path of a
+/// built-in model with no such file here (the built-in one is then used,
+/// and the log says so); anything else is refused.
+fn check_model(path: &std::path::Path) -> Result<(), ServeError> {
+    use crate::model::train::ModelSource;
+    match ModelSource::of(path) {
+        ModelSource::Builtin(name) => {
+            tracing::info!("model.path: {name} is not a file here: the model built into cosma is used");
+            Ok(())
+        }
+        ModelSource::File(p) if !p.exists() => Err(ServeError::ModelMissing {
+            path: p,
+            cwd: path.is_relative().then(|| std::env::current_dir().ok()).flatten(),
+        }),
+        ModelSource::File(p) => {
+            tracing::info!("model: {}", p.display());
+            Ok(())
+        }
+    }
+}
+
 /// The network's products run on rayon's global pool, which otherwise
 /// takes every core: beside a solver, `model.threads` is what cosma may
 /// use. Only the first call in a process sizes it (tests serve many
@@ -373,19 +412,20 @@ fn bind(address: SocketAddr) -> Result<(std::net::TcpListener, SocketAddr), Serv
     Ok((listener, bound))
 }
 
-/// Serves the API on `listener` from a thread with a one-worker runtime of
-/// its own (the rest of the daemon is threads) until the returned sender
-/// fires.
+/// Serves the API on `listener` under `limits` from a thread with a
+/// one-worker runtime of its own (the rest of the daemon is threads) until
+/// the returned sender fires.
 fn start_api(
     listener: std::net::TcpListener,
     state: ApiState,
+    limits: crate::api::Limits,
 ) -> Result<(JoinHandle<std::io::Result<()>>, tokio::sync::oneshot::Sender<()>), ServeError> {
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
     let api = spawn("cosma-api", move || -> std::io::Result<()> {
         let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(1).enable_all().build()?;
         rt.block_on(async move {
             let listener = tokio::net::TcpListener::from_std(listener)?;
-            crate::api::serve(listener, state, async move {
+            crate::api::serve_with(listener, state, limits, async move {
                 let _ = stopped.await;
             })
             .await
