@@ -419,12 +419,15 @@ async fn a_client_that_never_reads_its_answer_is_dropped_after_the_write_timeout
     assert!(freed >= write_timeout / 2, "freed after {freed:?}, well before the timeout");
     server.wait_connections(0, Duration::from_secs(5)).await;
     assert_eq!(server.counters.api_timed_out.load(Ordering::Relaxed), limits.max_connections as u64);
-    println!("slots held by non-reading clients freed {freed:?} after they filled them (write timeout {write_timeout:?})");
+    println!(
+        "slots held by non-reading clients freed {freed:?} after they filled them (write timeout {write_timeout:?})"
+    );
     // The server closed them: a client that reads now finds the end of
     // the answer cut short.
     let mut s = stalled.pop().unwrap();
     let mut got = Vec::new();
-    let _ = tokio::time::timeout(Duration::from_secs(5), s.read_to_end(&mut got)).await.expect("the connection is closed");
+    let _ =
+        tokio::time::timeout(Duration::from_secs(5), s.read_to_end(&mut got)).await.expect("the connection is closed");
     assert!(got.len() < 4_000_000, "{} bytes: the whole answer", got.len());
     server.stop().await;
 }
@@ -475,7 +478,11 @@ async fn an_sse_client_that_stops_reading_is_dropped() {
     let t = std::time::Instant::now();
     let mut sent = 0;
     while server.alerts.receiver_count() > 0 {
-        assert!(t.elapsed() < write_timeout + Duration::from_secs(10), "the stream is still served after {:?}", t.elapsed());
+        assert!(
+            t.elapsed() < write_timeout + Duration::from_secs(10),
+            "the stream is still served after {:?}",
+            t.elapsed()
+        );
         if sent < 400 {
             let _ = server.alerts.send(big_alert(sent));
             sent += 1;
@@ -486,7 +493,9 @@ async fn an_sse_client_that_stops_reading_is_dropped() {
     assert!(dropped >= write_timeout, "dropped after {dropped:?}");
     server.wait_connections(0, Duration::from_secs(2)).await;
     assert_eq!(server.counters.api_timed_out.load(Ordering::Relaxed), 1);
-    println!("a stream that stopped being read dropped {dropped:?} after the first alert (write timeout {write_timeout:?})");
+    println!(
+        "a stream that stopped being read dropped {dropped:?} after the first alert (write timeout {write_timeout:?})"
+    );
     server.stop().await;
 }
 

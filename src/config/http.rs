@@ -188,7 +188,10 @@ mod tests {
             "http.idle_timeout_s: 11 is more than http.header_timeout_s (10): the header timeout also runs while a \
              kept-alive connection waits for its next request"
         );
-        assert_eq!(one_problem("[http]\nmax_connections = 0\n"), "http.max_connections: 0 is out of range (1 to 65536)");
+        assert_eq!(
+            one_problem("[http]\nmax_connections = 0\n"),
+            "http.max_connections: 0 is out of range (1 to 65536)"
+        );
     }
 
     #[test]
