@@ -50,6 +50,11 @@ pub(super) fn is_d3plot(path: &Path) -> bool {
     if name.starts_with(cosma::source::FAMILY_BASE) {
         return true;
     }
+    // Only a regular file is opened to look: opening a FIFO waits for a
+    // writer, and the mesh reader refuses anything else with a clear error.
+    if !std::fs::metadata(path).is_ok_and(|m| m.is_file()) {
+        return false;
+    }
     let mut head = [0u8; 512];
     let n = std::fs::File::open(path).and_then(|mut f| std::io::Read::read(&mut f, &mut head)).unwrap_or(0);
     cosma::mesh::io::d3plot::is_femzip(&head[..n])

@@ -35,6 +35,8 @@ pub struct WatchTable {
     /// Events of one file closer than this are merged, milliseconds;
     /// default 20.
     pub debounce_ms: u64,
+    /// Largest input file read, MiB; default 512.
+    pub max_file_mb: u64,
 }
 
 impl Default for WatchTable {
@@ -47,9 +49,18 @@ impl Default for WatchTable {
             scan_on_start: true,
             rescan_s: 0,
             debounce_ms: 20,
+            max_file_mb: DEFAULT_MAX_FILE_MB,
         }
     }
 }
+
+/// `watch.max_file_mb`'s default, the readers' own limit
+/// ([`crate::mesh::io::DEFAULT_MAX_FILE_BYTES`]) in MiB.
+const DEFAULT_MAX_FILE_MB: u64 = crate::mesh::io::DEFAULT_MAX_FILE_BYTES >> 20;
+
+/// The largest `watch.max_file_mb`: 1 TiB, so that the limit in bytes
+/// cannot overflow and a typo of many digits is caught.
+const MAX_FILE_MB: u64 = 1 << 20;
 
 /// `watch.complete` as written: the choice behind [`Completion`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -92,6 +103,9 @@ pub struct Watch {
     pub rescan: Option<Duration>,
     /// File events closer than this are merged.
     pub debounce: Duration,
+    /// The largest input file read, in bytes: larger files (by their size,
+    /// or by what reading them gives) are refused and recorded as failed.
+    pub max_file_bytes: u64,
 }
 
 impl WatchTable {
@@ -151,12 +165,14 @@ impl WatchTable {
                 Completion::Settle { settle: Duration::from_millis(self.settle_ms) }
             }
         };
+        c.range("watch.max_file_mb", self.max_file_mb, 1, MAX_FILE_MB);
         let watch = Watch {
             roots,
             complete,
             scan_on_start: self.scan_on_start,
             rescan: (self.rescan_s > 0).then(|| Duration::from_secs(self.rescan_s)),
             debounce: Duration::from_millis(self.debounce_ms),
+            max_file_bytes: self.max_file_mb.clamp(1, MAX_FILE_MB) << 20,
         };
         (watch, resolved)
     }
@@ -177,6 +193,7 @@ impl Watch {
             scan_on_start: self.scan_on_start,
             rescan_s: self.rescan.map_or(0, |d| d.as_secs()),
             debounce_ms: millis(self.debounce),
+            max_file_mb: self.max_file_bytes >> 20,
         }
     }
 }
@@ -196,6 +213,19 @@ mod tests {
             one_problem("[watch]\ncomplete = \"settle\"\nsettle_ms = 0\n"),
             "watch.settle_ms: 0 must be at least 1"
         );
+    }
+
+    #[test]
+    fn max_file_mb_is_a_limit_in_mib_from_1_to_1_tib() {
+        assert_eq!(parse("").unwrap().watch.max_file_bytes, 512 << 20);
+        assert_eq!(parse("[watch]\nmax_file_mb = 3\n").unwrap().watch.max_file_bytes, 3 << 20);
+        assert_eq!(one_problem("[watch]\nmax_file_mb = 0\n"), "watch.max_file_mb: 0 is out of range (1 to 1048576)");
+        assert_eq!(
+            one_problem("[watch]\nmax_file_mb = 1048577\n"),
+            "watch.max_file_mb: 1048577 is out of range (1 to 1048576)"
+        );
+        let c = parse("[watch]\nmax_file_mb = 7\n").unwrap();
+        assert_eq!(c.watch.to_table().max_file_mb, 7);
     }
 
     #[test]

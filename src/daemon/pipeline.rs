@@ -90,6 +90,8 @@ pub struct PipelineOptions {
     pub depths: Arc<QueueDepths>,
     /// Which shell parts of a d3plot run become components.
     pub parts: PartSelection,
+    /// The largest input file read, in bytes (`watch.max_file_mb`).
+    pub max_file_bytes: u64,
 }
 
 /// What the pipeline did, for logs, metrics and tests.
@@ -356,7 +358,7 @@ impl Pipeline {
         // finished run is complete (parsers reorder files).
         let tx = parsed_tx.clone();
         let depths = opts.depths.clone();
-        let (dispatch_store, parts) = (store.clone(), opts.parts.clone());
+        let (dispatch_store, parts, max_file_bytes) = (store.clone(), opts.parts.clone(), opts.max_file_bytes);
         threads.push(std::thread::spawn(move || {
             let mut d = Dispatcher {
                 steps_of: HashMap::new(),
@@ -364,6 +366,7 @@ impl Pipeline {
                 splits: HashMap::new(),
                 store: dispatch_store,
                 parts,
+                max_file_bytes,
                 parse_tx,
                 tx,
                 depths,
@@ -387,10 +390,11 @@ impl Pipeline {
         for _ in 0..opts.workers.max(1) {
             let (rx, tx) = (parse_rx.clone(), parsed_tx.clone());
             let worker_store = store.clone();
+            let limit = opts.max_file_bytes;
             threads.push(std::thread::spawn(move || {
                 for job in rx {
                     let msg = match job {
-                        Job::File(ev, t) => match io::read_mesh(&ev.path) {
+                        Job::File(ev, t) => match io::read_mesh_limited(&ev.path, limit) {
                             Ok(mesh) => Parsed::Mesh(ev, mesh, t, Origin::File, StateFacts::default()),
                             Err(e) => Parsed::Failed(ev, e.into()),
                         },
@@ -465,6 +469,8 @@ struct Dispatcher {
     splits: HashMap<(PathBuf, String), Arc<ModelSplit>>,
     store: Arc<Store>,
     parts: PartSelection,
+    /// [`PipelineOptions::max_file_bytes`].
+    max_file_bytes: u64,
     parse_tx: Sender<Job>,
     tx: Sender<Parsed>,
     depths: Arc<QueueDepths>,
@@ -515,7 +521,7 @@ impl Dispatcher {
             .filter_map(|p| crate::source::files::step_number(&p).map(|n| (n, p)))
             .min()
             .map_or_else(|| s.path.clone(), |(_, p)| p);
-        let split = Arc::new(model_files::split(&first, &self.parts)?);
+        let split = Arc::new(model_files::split_limited(&first, &self.parts, self.max_file_bytes)?);
         for skipped in &split.components.skipped {
             let message = format!(
                 "part {} (ids {:?}) of run {} is not analysed: {}",
@@ -935,7 +941,9 @@ impl<'a> Encoder<'a> {
                         (None, Origin::Family { run, component }) => {
                             run.read().map_err(poisoned).and_then(|r| Ok(r.read(p.ev.step as usize, *component)?.mesh))
                         }
-                        (None, Origin::File) => io::read_mesh(&p.ev.path).map_err(StepError::from),
+                        (None, Origin::File) => {
+                            io::read_mesh_limited(&p.ev.path, self.opts.max_file_bytes).map_err(StepError::from)
+                        }
                         (None, Origin::Model { split, component }) => {
                             model_files::read_state(&p.ev.path, split).map_err(StepError::from).and_then(|mut s| {
                                 (*component < s.len()).then(|| s.swap_remove(*component).mesh).ok_or_else(|| {
@@ -1250,7 +1258,7 @@ impl Encoder<'_> {
         let Some((path, _)) = ev.path.parent().and_then(earliest_step).filter(|&(_, step)| step < ev.step) else {
             return Ok((mesh.clone(), ev.path.clone()));
         };
-        let rest = match io::read_mesh(&path) {
+        let rest = match io::read_mesh_limited(&path, self.opts.max_file_bytes) {
             Ok(rest) => rest,
             Err(source) => return Err(StepError::RestUnreadable { path, source }),
         };

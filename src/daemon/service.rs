@@ -56,7 +56,7 @@ use crate::api::ApiState;
 use crate::config::{self, Config};
 use crate::decisions;
 use crate::semireg::RemeshOptions;
-use crate::store::{Alert, RecordError, Store, StoreError};
+use crate::store::{Alert, FileStamp, RecordError, Store, StoreError};
 use crossbeam::channel::{bounded, unbounded, Receiver, Sender};
 use std::net::SocketAddr;
 use std::sync::atomic::Ordering;
@@ -177,7 +177,13 @@ impl Daemon {
         // store already holds.
         let seen_store = store.clone();
         let seen = Arc::new(move |k: &StepKey| seen_store.has_step(&k.component, &k.run, k.step).unwrap_or(false));
-        let watcher = Watcher::start(watch_options(cfg), seen, events_tx)?;
+        // A file that failed is not read again (at a restart, a rescan)
+        // until it changes.
+        let failed_store = store.clone();
+        let failed = Arc::new(move |path: &std::path::Path, size, mtime| {
+            FileStamp::new(size, mtime).is_some_and(|stamp| failed_store.failed_as(path, stamp).unwrap_or(false))
+        });
+        let watcher = Watcher::start(watch_options(cfg), seen, failed, events_tx)?;
         let stop_early = |watcher: Watcher, pipeline: Pipeline| {
             watcher.stop();
             pipeline.join();
@@ -331,6 +337,7 @@ fn pipeline_options(cfg: &Config, counters: &Counters) -> PipelineOptions {
         queue_depth: cfg.pipeline.queue_depth.max(1),
         depths: counters.queues.clone(),
         parts: cfg.parts.clone(),
+        max_file_bytes: cfg.watch.max_file_bytes,
     }
 }
 
@@ -410,7 +417,8 @@ impl Desk {
             desk_report(&r, &self.counters);
             if let Report::Failed { path, error } = &r {
                 // Kept so `/failures` can show it after the log scrolled.
-                if let Err(e) = self.store.record_failure(path, error, crate::store::now_secs()) {
+                let stamp = failure_stamp(path, error);
+                if let Err(e) = self.store.record_failure(path, error, crate::store::now_secs(), stamp) {
                     tracing::warn!(path = %path.display(), "recording the failure: {e}");
                 }
             }
@@ -423,6 +431,20 @@ impl Desk {
         }
         // Dropping `finished` here lets the analyst finish.
     }
+}
+
+/// The stamp a failure of `path` is recorded with, so that the file is not
+/// read again until it changes: its size and mtime now, if it is a regular
+/// file and the error is about its content. An error of the operating
+/// system (too many open files, permission denied: `(os error N)` is how
+/// every one of them ends) is no fault of the file, and gets none, so that
+/// it is tried again.
+fn failure_stamp(path: &std::path::Path, error: &str) -> Option<FileStamp> {
+    if error.contains("(os error ") {
+        return None;
+    }
+    let meta = std::fs::metadata(path).ok().filter(|m| m.is_file())?;
+    FileStamp::new(meta.len(), meta.modified().ok()?)
 }
 
 /// The analyst: each finished run's [`update`], in finishing order, and

@@ -13,6 +13,7 @@
 use super::parts::{components, ModelComponents, PartInfo, PartSelection, ShellRef};
 use super::ComponentState;
 use crate::mesh::io::vtk_read::{parse_vtk, part_ids, VtkError, VtkModel};
+use crate::mesh::io::{read_limited, IoError, DEFAULT_MAX_FILE_BYTES};
 use std::path::{Path, PathBuf};
 
 pub use super::layout::WHOLE_MODEL;
@@ -21,9 +22,10 @@ pub use super::layout::WHOLE_MODEL;
 #[derive(Debug, thiserror::Error)]
 #[allow(missing_docs)] // variant fields are named in the messages
 pub enum ModelFileError {
-    /// The file system failed.
-    #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    /// The file cannot be read: the file system failed, it is no regular
+    /// file, or it is larger than the per-file limit.
+    #[error(transparent)]
+    File(#[from] IoError),
     /// The file is not legacy VTK as the reader understands it.
     #[error(transparent)]
     Vtk(#[from] VtkError),
@@ -50,6 +52,9 @@ pub struct ModelSplit {
     pub points: usize,
     /// Cells of that file.
     pub cells: usize,
+    /// The largest state file read, in bytes (see
+    /// [`crate::mesh::io::read_limited`]).
+    pub max_file_bytes: u64,
     /// The components and the parts left out.
     pub components: ModelComponents,
 }
@@ -60,8 +65,8 @@ pub fn is_model_file(path: &Path) -> bool {
     path.extension().is_some_and(|e| e.eq_ignore_ascii_case("vtk")) && super::layout::step_number(path).is_some()
 }
 
-fn read(path: &Path) -> Result<VtkModel, ModelFileError> {
-    let bytes = std::fs::read(path).map_err(|source| ModelFileError::Io { path: path.to_path_buf(), source })?;
+fn read(path: &Path, limit: u64) -> Result<VtkModel, ModelFileError> {
+    let bytes = read_limited(path, limit)?;
     Ok(parse_vtk(&bytes, &path.display().to_string())?)
 }
 
@@ -96,18 +101,30 @@ fn shells(model: &VtkModel, path: &Path) -> Result<(Vec<PartInfo>, Vec<ShellRef>
     Ok((parts.into_iter().map(|id| PartInfo { id, title: None }).collect(), shells))
 }
 
-/// Splits the run's first state file into components.
+/// Splits the run's first state file into components; state files of at
+/// most [`DEFAULT_MAX_FILE_BYTES`] are read.
 pub fn split(first: &Path, selection: &PartSelection) -> Result<ModelSplit, ModelFileError> {
-    let model = read(first)?;
+    split_limited(first, selection, DEFAULT_MAX_FILE_BYTES)
+}
+
+/// [`split`] with another per-file limit, which [`read_state`] keeps to.
+pub fn split_limited(first: &Path, selection: &PartSelection, limit: u64) -> Result<ModelSplit, ModelFileError> {
+    let model = read(first, limit)?;
     let (parts, shells) = shells(&model, first)?;
     let components = components(&parts, &shells, &model.points, selection)
         .map_err(|source| ModelFileError::Parts { path: first.to_path_buf(), source })?;
-    Ok(ModelSplit { first: first.to_path_buf(), points: model.points.len(), cells: model.num_cells, components })
+    Ok(ModelSplit {
+        first: first.to_path_buf(),
+        points: model.points.len(),
+        cells: model.num_cells,
+        max_file_bytes: limit,
+        components,
+    })
 }
 
 /// Every component's shape in the state file `path`, by the run's split.
 pub fn read_state(path: &Path, split: &ModelSplit) -> Result<Vec<ComponentState>, ModelFileError> {
-    let model = read(path)?;
+    let model = read(path, split.max_file_bytes)?;
     let mismatch = |what, got, expected| ModelFileError::Mismatch {
         path: path.to_path_buf(),
         first: split.first.clone(),
@@ -195,5 +212,19 @@ mod tests {
         assert!(e.contains("s2.vtk") && e.contains("points: 3") && e.contains("has 6"), "{e}");
         let e = super::split(&other, &PartSelection::default()).unwrap_err().to_string();
         assert!(e.contains("s2.vtk") && e.contains("PART_ID"), "{e}");
+    }
+
+    #[test]
+    fn whole_model_files_over_the_limit_are_refused_split_and_states_alike() {
+        let dir = tempfile::tempdir().unwrap();
+        let first = file(dir.path(), "s1.vtk", 0.0, false);
+        let size = std::fs::metadata(&first).unwrap().len();
+        let e = split_limited(&first, &PartSelection::default(), size - 1).unwrap_err();
+        assert!(matches!(e, ModelFileError::File(IoError::TooLargeFile { .. })), "{e:?}");
+        let split = split_limited(&first, &PartSelection::default(), size).unwrap();
+        let later = dir.path().join("s2.vtk");
+        std::fs::write(&later, format!("{}\n", std::fs::read_to_string(&first).unwrap())).unwrap();
+        let e = read_state(&later, &split).unwrap_err().to_string();
+        assert!(e.contains("s2.vtk") && e.contains("watch.max_file_mb"), "{e}");
     }
 }

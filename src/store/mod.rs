@@ -13,8 +13,8 @@
 mod records;
 
 pub use records::{
-    Alert, AnalysisRecord, BranchesRecord, CandidateRecord, ComparisonRecord, ComponentRecord, Failure, RecordError,
-    RunRecord, ScoresRecord, StepRecord, VariantRecord,
+    Alert, AnalysisRecord, BranchesRecord, CandidateRecord, ComparisonRecord, ComponentRecord, Failure, FileStamp,
+    RecordError, RunRecord, ScoresRecord, StepRecord, VariantRecord,
 };
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -298,15 +298,37 @@ impl Store {
     }
 
     /// Records that `path` failed with `error` at `time` (seconds since the
-    /// epoch); returns the updated record.
-    pub fn record_failure(&self, path: &Path, error: &str, time: u64) -> Result<Failure, StoreError> {
+    /// epoch), as the file was then (`stamp`: None when the file is not
+    /// to blame, so it is tried again); returns the updated record.
+    pub fn record_failure(
+        &self,
+        path: &Path,
+        error: &str,
+        time: u64,
+        stamp: Option<FileStamp>,
+    ) -> Result<Failure, StoreError> {
         let key = path.to_string_lossy().into_owned();
         let f = match self.get_json::<Failure>("failures", &self.failures, key.as_bytes())? {
-            Some(old) => Failure { error: error.to_string(), last: time, count: old.count + 1, ..old },
-            None => Failure { path: path.to_path_buf(), error: error.to_string(), first: time, last: time, count: 1 },
+            Some(old) => Failure { error: error.to_string(), last: time, count: old.count + 1, stamp, ..old },
+            None => Failure {
+                path: path.to_path_buf(),
+                error: error.to_string(),
+                first: time,
+                last: time,
+                count: 1,
+                stamp,
+            },
         };
         self.put_json(&self.failures, key.as_bytes(), &f)?;
         Ok(f)
+    }
+
+    /// Whether `path` failed as it is now: its last failure recorded this
+    /// stamp. Such a file is not read again until it changes.
+    pub fn failed_as(&self, path: &Path, stamp: FileStamp) -> Result<bool, StoreError> {
+        let key = path.to_string_lossy().into_owned();
+        let f = self.get_json::<Failure>("failures", &self.failures, key.as_bytes())?;
+        Ok(f.is_some_and(|f| f.stamp == Some(stamp)))
     }
 
     /// Every failed file, by path.
@@ -545,14 +567,29 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let s = Store::open(dir.path().join("db")).unwrap();
         let p = Path::new("/runs/r1/rail/step-003.obj");
-        s.record_failure(p, "line 7: not a number", 10).unwrap();
-        s.record_failure(Path::new("/runs/r1/rail/step-004.obj"), "truncated", 11).unwrap();
-        let again = s.record_failure(p, "line 9: not a number", 20).unwrap();
-        assert_eq!((again.first, again.last, again.count), (10, 20, 2));
+        let (old, new) = (FileStamp { size: 5, mtime_ns: 7 }, FileStamp { size: 6, mtime_ns: 8 });
+        s.record_failure(p, "line 7: not a number", 10, Some(old)).unwrap();
+        s.record_failure(Path::new("/runs/r1/rail/step-004.obj"), "truncated", 11, None).unwrap();
+        assert!(s.failed_as(p, old).unwrap());
+        let again = s.record_failure(p, "line 9: not a number", 20, Some(new)).unwrap();
+        assert_eq!((again.first, again.last, again.count, again.stamp), (10, 20, 2, Some(new)));
+        assert!(!s.failed_as(p, old).unwrap() && s.failed_as(p, new).unwrap(), "the last failure's stamp counts");
+        assert!(!s.failed_as(Path::new("/runs/r1/rail/step-004.obj"), new).unwrap(), "no stamp: tried again");
+        assert!(!s.failed_as(Path::new("/runs/other.obj"), new).unwrap());
         let all = s.failures().unwrap();
         assert_eq!(all.len(), 2);
         assert_eq!(all[0], again);
         assert_eq!(all[1].error, "truncated");
+    }
+
+    #[test]
+    fn a_failure_record_of_an_older_store_has_no_stamp() {
+        let old = r#"{"path":"/runs/r1/rail/step-003.obj","error":"bad","first":1,"last":2,"count":2}"#;
+        let f: Failure = serde_json::from_str(old).unwrap();
+        assert_eq!((f.stamp, f.count), (None, 2));
+        let t = std::time::UNIX_EPOCH + std::time::Duration::new(3, 4);
+        assert_eq!(FileStamp::new(9, t), Some(FileStamp { size: 9, mtime_ns: 3_000_000_004 }));
+        assert_eq!(FileStamp::new(9, std::time::UNIX_EPOCH - std::time::Duration::from_secs(1)), None);
     }
 
     #[test]

@@ -131,6 +131,12 @@ pub struct Alert {
 /// a file that fails again (after a restart) updates its record.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Failure {
+    /// The file's size and modification time at its last failure, when the
+    /// fault was in the file (not in reading it): while they stay the same
+    /// it is not read again. None in records of older stores, and for a
+    /// failure of the file system, which is tried again.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stamp: Option<FileStamp>,
     /// The file that failed (a d3plot state's family's first file, or a run
     /// directory the watcher refused).
     pub path: PathBuf,
@@ -142,6 +148,24 @@ pub struct Failure {
     pub last: u64,
     /// How many times it failed.
     pub count: u64,
+}
+
+/// What tells one version of a file from another without reading it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FileStamp {
+    /// Size in bytes.
+    pub size: u64,
+    /// Modification time, nanoseconds since the epoch.
+    pub mtime_ns: u64,
+}
+
+impl FileStamp {
+    /// The stamp of a file of `size` bytes modified at `mtime`; None for a
+    /// time before the epoch (or past 2554), which no stamp can tell apart.
+    pub fn new(size: u64, mtime: std::time::SystemTime) -> Option<FileStamp> {
+        let ns = mtime.duration_since(std::time::UNIX_EPOCH).ok()?.as_nanos();
+        Some(FileStamp { size, mtime_ns: u64::try_from(ns).ok()? })
+    }
 }
 
 /// A variant of a component: a mesh of it with other connectivity than its

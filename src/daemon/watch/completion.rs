@@ -18,11 +18,22 @@
 //!   reopens it;
 //! - which root a run name belongs to, and that the same name under
 //!   another root is refused once;
-//! - that each problem is told once per path and kind.
+//! - that each problem is told once per path and kind;
+//! - when a path that could not be read (a directory listing or a file's
+//!   metadata failing: too many open files, permission denied for a
+//!   moment) is looked at again ([`Machine::due`]): after [`RETRY_FIRST`],
+//!   then twice as long each time up to [`RETRY_MAX`], until it is read,
+//!   so that a transient error never hides its files for good. At most
+//!   [`RETRY_PATHS`] paths are kept; past that, the roots are scanned
+//!   again on the same schedule. A directory read again after an error
+//!   may have lost its file-system watch for good (notify could not set
+//!   it either), so from then on it is looked at every [`RETRY_MAX`];
+//! - that a step file which failed before, and has not changed since (the
+//!   caller's [`FailedFilter`]), is not sent again, while a changed one is.
 //!
 //! [`flush`]: Machine::flush
 
-use super::{Completion, Finished, SeenFilter, StepEvent, StepKey, WatchEvent};
+use super::{Completion, FailedFilter, Finished, SeenFilter, StepEvent, StepKey, WatchEvent};
 use crate::source::layout::Entry;
 use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
 use std::path::{Path, PathBuf};
@@ -85,9 +96,21 @@ pub(super) enum Observation {
     /// A path (file or directory) is gone: what was waiting at or under
     /// it is forgotten.
     Gone(PathBuf),
-    /// Something the operator should see, found by the shell (an
-    /// unreadable directory, a link leaving the root, a directory outside
-    /// the layout, a watcher error): one line per path and kind.
+    /// A path the shell could not read (its metadata, or a directory's
+    /// listing, failed with another error than "not found"): told once,
+    /// and looked at again ([`Machine::due`]) until it is read.
+    Unreadable {
+        /// The file or directory concerned.
+        path: PathBuf,
+        /// What failed, one line for the log.
+        message: String,
+    },
+    /// A path the shell read: its metadata, and for a directory its
+    /// listing. Ends the retries of the path, if it had any.
+    Read(PathBuf),
+    /// Something the operator should see, found by the shell (a link
+    /// leaving the root, a directory outside the layout, a watcher
+    /// error): one line per path and kind.
     Problem {
         /// The file or directory concerned.
         path: PathBuf,
@@ -112,6 +135,59 @@ pub(super) const EMPTY: &str = "empty file: not a timestep until it has content"
 
 /// The kind of the problem line of a run refused for its name.
 const RUN_NAME_TAKEN: &str = "run name taken by another root";
+
+/// The kind of the problem line of a path that could not be read.
+pub(super) const UNREADABLE: &str = "unreadable";
+
+/// How long after a failed read a path is looked at again, the first time.
+pub(super) const RETRY_FIRST: Duration = Duration::from_secs(1);
+
+/// The longest wait between two looks at a path that stays unreadable:
+/// an error that lasts is retried twice a minute, not given up.
+pub(super) const RETRY_MAX: Duration = Duration::from_secs(30);
+
+/// The most unreadable paths retried one by one. A flood of errors (every
+/// directory failing while file descriptors are exhausted) keeps no more;
+/// the paths past it are covered by a scan of every root instead.
+pub(super) const RETRY_PATHS: usize = 1024;
+
+/// When an unreadable path is looked at next.
+#[derive(Debug, Clone, Copy)]
+struct Retry {
+    next: Instant,
+    /// The wait before `next`; doubled at each look.
+    delay: Duration,
+    /// When it was first found unreadable, and how often looked at since:
+    /// for the recovery's log line.
+    since: Instant,
+    looks: u32,
+}
+
+impl Retry {
+    fn new(now: Instant) -> Retry {
+        Retry { next: now + RETRY_FIRST, delay: RETRY_FIRST, since: now, looks: 0 }
+    }
+
+    /// Due at `now`? Then the next look is scheduled, twice as far off.
+    fn take(&mut self, now: Instant) -> bool {
+        if now < self.next {
+            return false;
+        }
+        self.delay = (self.delay * 2).min(RETRY_MAX);
+        self.next = now + self.delay;
+        self.looks += 1;
+        true
+    }
+}
+
+/// What [`Machine::due`] asks the shell to look at again.
+#[derive(Debug, Default, PartialEq, Eq)]
+pub(super) struct Due {
+    /// Paths to read again (visited as by a scan).
+    pub paths: Vec<PathBuf>,
+    /// Scan every root: more paths failed than [`RETRY_PATHS`].
+    pub roots: bool,
+}
 
 /// What completes a candidate.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -172,12 +248,31 @@ pub(super) struct Machine {
     /// Events waiting for the flush (problems as they came; the flush adds
     /// steps, families and finished runs).
     out: Vec<WatchEvent>,
+    /// "Failed before, and unchanged?", asked when a step file completes.
+    failed: FailedFilter,
+    /// Step files that completed unchanged since they failed: not sent,
+    /// with the size and mtime they failed with. A change sends them.
+    skipped: HashMap<PathBuf, Stat>,
+    /// Paths that could not be read, looked at again on a backoff.
+    retries: BTreeMap<PathBuf, Retry>,
+    /// Set when an unreadable path found [`Machine::retries`] full: every
+    /// root is scanned again then.
+    overflow: Option<Retry>,
+    /// Paths read again after an error, and when each is looked at next:
+    /// their watch may be gone, so they are listed every [`RETRY_MAX`].
+    relisted: BTreeMap<PathBuf, Instant>,
 }
 
 impl Machine {
     /// A machine that has seen nothing yet. `debounce` is the notify
     /// window (Rename mode's quiet time is [`QUIET_WINDOWS`] of them).
-    pub fn new(completion: Completion, finished: Finished, debounce: Duration, seen: SeenFilter) -> Machine {
+    pub fn new(
+        completion: Completion,
+        finished: Finished,
+        debounce: Duration,
+        seen: SeenFilter,
+        failed: FailedFilter,
+    ) -> Machine {
         Machine {
             completion,
             finished,
@@ -192,6 +287,11 @@ impl Machine {
             completed: Vec::new(),
             families: BTreeSet::new(),
             out: Vec::new(),
+            failed,
+            skipped: HashMap::new(),
+            retries: BTreeMap::new(),
+            overflow: None,
+            relisted: BTreeMap::new(),
         }
     }
 
@@ -214,8 +314,66 @@ impl Machine {
         match observation {
             Observation::File { root, path, entry, stat, cause } => self.on_file(root, &path, entry, stat, cause, now),
             Observation::Polled { path, stat } => self.on_polled(&path, stat, now),
-            Observation::Gone(path) => self.candidates.retain(|p, _| !p.starts_with(&path)),
+            Observation::Gone(path) => {
+                self.candidates.retain(|p, _| !p.starts_with(&path));
+                self.skipped.retain(|p, _| !p.starts_with(&path));
+                self.retries.retain(|p, _| !p.starts_with(&path));
+                self.relisted.retain(|p, _| !p.starts_with(&path));
+            }
+            Observation::Unreadable { path, message } => self.on_unreadable(path, message, now),
+            Observation::Read(path) => self.on_read(&path, now),
             Observation::Problem { path, kind, message } => self.problem(&path, kind, message),
+        }
+    }
+
+    /// What is due for another look at `now`: each path handed out is
+    /// looked at again later (twice the wait) unless it is read meanwhile.
+    pub fn due(&mut self, now: Instant) -> Due {
+        let mut paths: Vec<PathBuf> =
+            self.retries.iter_mut().filter_map(|(p, r)| r.take(now).then(|| p.clone())).collect();
+        for (path, next) in self.relisted.iter_mut() {
+            if *next <= now && !self.retries.contains_key(path) {
+                *next = now + RETRY_MAX;
+                paths.push(path.clone());
+            }
+        }
+        let roots = self.overflow.as_mut().is_some_and(|r| r.take(now));
+        if roots {
+            // The scan finds whatever is still unreadable, which fills the
+            // retries again (and, if they are full, sets this again).
+            self.overflow = None;
+        }
+        Due { paths, roots }
+    }
+
+    fn on_unreadable(&mut self, path: PathBuf, message: String, now: Instant) {
+        if !self.retries.contains_key(&path) {
+            if self.retries.len() < RETRY_PATHS {
+                self.retries.insert(path.clone(), Retry::new(now));
+            } else if self.overflow.is_none() {
+                self.overflow = Some(Retry::new(now));
+            }
+        }
+        let message = format!("{message}; looked at again until it can be read");
+        if self.problems.insert((path.clone(), UNREADABLE)) {
+            tracing::warn!(path = %path.display(), "{message}");
+            self.out.push(WatchEvent::Problem { path, message });
+        }
+    }
+
+    fn on_read(&mut self, path: &Path, now: Instant) {
+        if let Some(r) = self.retries.remove(path) {
+            tracing::info!(
+                path = %path.display(),
+                "readable again after {:.1} s and {} more looks: its files are taken now",
+                now.duration_since(r.since).as_secs_f64(),
+                r.looks
+            );
+            // Should it fail again later, that is told again.
+            self.problems.remove(&(path.to_path_buf(), UNREADABLE));
+            if self.relisted.len() < RETRY_PATHS {
+                self.relisted.insert(path.to_path_buf(), now + RETRY_MAX);
+            }
         }
     }
 
@@ -353,7 +511,13 @@ impl Machine {
                 self.problem(path, "duplicate step", message);
             } else if let Some(&was) = self.reported.get(path) {
                 // Late events about the write we reported change nothing;
-                // a real change is a solver or copy problem to show.
+                // a real change is a solver or copy problem to show, unless
+                // the file failed as it was reported: then it is tried again.
+                if was != stat && (self.failed)(path, was.size, was.mtime) {
+                    self.done.remove(&key);
+                    self.reported.remove(path);
+                    return self.on_step_file(path, key, stat, cause, now);
+                }
                 if was != stat {
                     let message = format!(
                         "changed after it was reported complete ({} → {} bytes); the change is not ingested",
@@ -363,6 +527,13 @@ impl Machine {
                 }
             }
             return;
+        }
+        if let Some(&failed) = self.skipped.get(path) {
+            if failed == stat {
+                return; // Failed as it is: still in the failures, not read again.
+            }
+            // Changed since it failed: tried again, as a new file.
+            self.skipped.remove(path);
         }
         if !self.candidates.contains_key(path) {
             if (self.seen)(&key) {
@@ -458,6 +629,18 @@ impl Machine {
     /// it was last seen with.
     fn complete(&mut self, path: &Path) {
         let Some(c) = self.candidates.remove(path) else { return };
+        if (self.failed)(path, c.stat.size, c.stat.mtime) {
+            tracing::info!(
+                path = %path.display(),
+                "failed before and unchanged since (size and modification time): not read again until it changes"
+            );
+            // It counts for its run's timeout as a step does.
+            if let Some(run) = self.runs.get_mut(&(c.key.root.clone(), c.key.run.clone())) {
+                run.has_steps = true;
+            }
+            self.skipped.insert(path.to_path_buf(), c.stat);
+            return;
+        }
         self.done.insert(c.key.clone(), path.to_path_buf());
         self.reported.insert(path.to_path_buf(), c.stat);
         let StepKey { root, run, component, step } = c.key;
@@ -489,7 +672,7 @@ mod tests {
     }
 
     fn machine(completion: Completion, finished: Finished) -> Machine {
-        Machine::new(completion, finished, DEBOUNCE, super::super::nothing_seen())
+        Machine::new(completion, finished, DEBOUNCE, super::super::nothing_seen(), super::super::nothing_failed())
     }
 
     fn root() -> PathBuf {
@@ -700,7 +883,7 @@ mod tests {
     fn seen_steps_are_not_sent_and_a_change_after_a_report_is_a_problem() {
         let t0 = Instant::now();
         let seen: SeenFilter = Arc::new(|k: &StepKey| k.step <= 1);
-        let mut m = Machine::new(Completion::Rename, never(), DEBOUNCE, seen);
+        let mut m = Machine::new(Completion::Rename, never(), DEBOUNCE, seen, super::super::nothing_failed());
         for step in 0..3 {
             m.observe(file(&format!("r1/rail/step-{step}.obj"), stat(4, 1), Cause::Arrived), t0);
         }
@@ -723,7 +906,7 @@ mod tests {
     fn a_seen_step_keeps_its_run_s_timeout_clock() {
         let t0 = Instant::now();
         let seen: SeenFilter = Arc::new(|_: &StepKey| true);
-        let mut m = Machine::new(Completion::Rename, Finished::Timeout(Duration::from_millis(300)), DEBOUNCE, seen);
+        let mut m = Machine::new(Completion::Rename, Finished::Timeout(Duration::from_millis(300)), DEBOUNCE, seen, super::super::nothing_failed());
         m.observe(file("r1/rail/step-0.obj", stat(4, 1), Cause::Scan), t0);
         assert!(m.flush(ms(t0, 299)).is_empty());
         assert_eq!(finished(&m.flush(ms(t0, 300))), ["r1"]);
@@ -872,6 +1055,101 @@ mod tests {
         assert!(finished(&got).is_empty(), "the refused run's marker does not finish anything: {got:?}");
         let families: Vec<_> = got.iter().filter(|e| matches!(e, WatchEvent::Family { .. })).collect();
         assert_eq!(families, [&WatchEvent::Family { root: b.clone(), run: "crash".into(), dir: b.join("crash") }]);
+    }
+
+    fn unreadable(rel: &str) -> Observation {
+        Observation::Unreadable { path: root().join(rel), message: "cannot read the directory: Too many open files".into() }
+    }
+
+    #[test]
+    fn an_unreadable_directory_is_looked_at_again_with_backoff_until_it_is_read() {
+        let t0 = Instant::now();
+        let mut m = machine(Completion::Rename, never());
+        m.observe(unreadable("r1"), t0);
+        let p = problems(&m.flush(t0));
+        assert_eq!(p.len(), 1);
+        assert_eq!(p[0].1, "cannot read the directory: Too many open files; looked at again until it can be read");
+        // 1 s, then 2, 4, 8, 16 and 30 s apart, 30 s at most.
+        let mut looks = Vec::new();
+        for tick in (0..=120_000).step_by(250) {
+            if m.due(ms(t0, tick)).paths == [root().join("r1")] {
+                looks.push(tick);
+                // Still failing: no second line.
+                m.observe(unreadable("r1"), ms(t0, tick));
+            }
+        }
+        assert_eq!(looks, [1000, 3000, 7000, 15_000, 31_000, 61_000, 91_000]);
+        assert!(m.flush(ms(t0, 120_000)).is_empty(), "told once");
+        m.observe(Observation::Read(root().join("r1")), ms(t0, 120_000));
+        assert_eq!(m.due(ms(t0, 149_999)), Due::default(), "read: no more retries");
+        // Its watch may be lost: listed every 30 s from now on.
+        assert_eq!(m.due(ms(t0, 150_000)).paths, [root().join("r1")]);
+        assert_eq!(m.due(ms(t0, 179_999)), Due::default());
+        assert_eq!(m.due(ms(t0, 180_000)).paths, [root().join("r1")]);
+        // Failing again later is told again, and retried from 1 s.
+        m.observe(unreadable("r1"), ms(t0, 2_000_000));
+        assert_eq!(problems(&m.flush(ms(t0, 2_000_000))).len(), 1);
+        assert_eq!(m.due(ms(t0, 2_001_000)).paths, [root().join("r1")], "once, not once per list");
+        // A path gone is not looked for.
+        m.observe(Observation::Gone(root().join("r1")), ms(t0, 2_001_000));
+        assert_eq!(m.due(ms(t0, 3_000_000)), Due::default());
+    }
+
+    #[test]
+    fn more_unreadable_paths_than_are_kept_make_the_roots_scanned_again() {
+        let t0 = Instant::now();
+        let mut m = machine(Completion::Rename, never());
+        for i in 0..RETRY_PATHS + 5 {
+            m.observe(unreadable(&format!("r{i}")), t0);
+        }
+        let due = m.due(ms(t0, 1000));
+        assert_eq!((due.paths.len(), due.roots), (RETRY_PATHS, true));
+        assert!(!m.due(ms(t0, 1000)).roots, "once, until a path finds the list full again");
+        m.observe(unreadable("r-again"), ms(t0, 1000));
+        assert!(!m.due(ms(t0, 1999)).roots && m.due(ms(t0, 2000)).roots);
+    }
+
+    #[test]
+    fn a_step_file_that_failed_unchanged_is_not_sent_and_is_sent_once_changed() {
+        let t0 = Instant::now();
+        let bad = stat(10, 1);
+        let failed: FailedFilter = Arc::new(move |p: &Path, size, mtime| {
+            p == root().join("r1/rail/step-1.obj") && Stat { size, mtime } == bad
+        });
+        let mut m = Machine::new(Completion::Rename, never(), DEBOUNCE, super::super::nothing_seen(), failed);
+        m.observe(file("r1/rail/step-1.obj", bad, Cause::Scan), t0);
+        m.observe(file("r1/rail/step-2.obj", bad, Cause::Scan), t0);
+        let disk = [("r1/rail/step-1.obj", bad), ("r1/rail/step-2.obj", bad)];
+        poll(&mut m, &disk, ms(t0, 1000));
+        assert_eq!(steps(&m.flush(ms(t0, 1000))), [step("r1", "rail", 2, 10)], "step 1 failed as it is");
+        // A rescan sees it again, unchanged: nothing.
+        m.observe(file("r1/rail/step-1.obj", bad, Cause::Scan), ms(t0, 2000));
+        poll(&mut m, &disk, ms(t0, 3000));
+        assert!(m.flush(ms(t0, 3000)).is_empty());
+        // Rewritten: tried again.
+        m.observe(file("r1/rail/step-1.obj", stat(12, 2), Cause::Closed), ms(t0, 4000));
+        assert_eq!(steps(&m.flush(ms(t0, 4000))), [step("r1", "rail", 1, 12)]);
+    }
+
+    #[test]
+    fn a_step_that_failed_as_it_was_sent_is_sent_again_once_changed() {
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let t0 = Instant::now();
+        let failed_now = Arc::new(AtomicBool::new(false));
+        let f = failed_now.clone();
+        let failed: FailedFilter = Arc::new(move |_: &Path, size, _| f.load(Ordering::Relaxed) && size == 10);
+        let mut m = Machine::new(Completion::Rename, never(), DEBOUNCE, super::super::nothing_seen(), failed);
+        m.observe(file("r1/rail/step-1.obj", stat(10, 1), Cause::Arrived), t0);
+        m.observe(file("r1/rail/step-2.obj", stat(10, 1), Cause::Arrived), t0);
+        assert_eq!(steps(&m.flush(t0)).len(), 2);
+        // The pipeline failed both as they were sent.
+        failed_now.store(true, Ordering::Relaxed);
+        m.observe(file("r1/rail/step-1.obj", stat(10, 1), Cause::Closed), ms(t0, 10));
+        assert!(m.flush(ms(t0, 10)).is_empty(), "a late event about the same write");
+        m.observe(file("r1/rail/step-1.obj", stat(11, 2), Cause::Closed), ms(t0, 20));
+        let got = m.flush(ms(t0, 20));
+        assert_eq!(steps(&got), [step("r1", "rail", 1, 11)], "{got:?}");
+        assert!(problems(&got).is_empty(), "{got:?}");
     }
 
     #[test]

@@ -118,13 +118,25 @@
 //! finding is checked against what was sent, so a rescan sends nothing
 //! twice.
 //!
+//! # Failed files
+//!
+//! A step file the daemon failed to ingest before (its [`FailedFilter`]:
+//! the store's failure records, with the size and mtime the file had
+//! then) is not sent again while it is unchanged, at the start-up scan
+//! and at rescans: it stays listed in `/failures`. Once its size or mtime
+//! changes it is sent as a new file. A file whose read failed in the file
+//! system (the failure records no size then) is tried again.
+//!
 //! # Errors
 //!
 //! Only starting can fail ([`WatchError`]: no roots, a root missing or not
 //! a directory, a zero duration, a bad marker name, notify or the thread
 //! not starting); nothing is running then. Once running, nothing is fatal,
 //! and each error is one [`WatchEvent::Problem`] per path and kind, never
-//! repeated: an unreadable file or directory, a link leaving the root, a
+//! repeated: an unreadable file or directory (looked at again after 1 s,
+//! then twice as long each time up to 30 s, until it is read: a transient
+//! error, too many open files or a permission denied for a moment, never
+//! hides its files for good; the recovery is logged), a link leaving the root, a
 //! file outside the layout, a removed root, an error from notify (then the
 //! path it names, or every root, is scanned again, since the error may
 //! have hidden files). A run name taken by another root is a
@@ -302,6 +314,19 @@ pub fn nothing_seen() -> SeenFilter {
     Arc::new(|_| false)
 }
 
+/// "Failed before with this size and modification time?" (the daemon's
+/// recorded failures): a step file it answers true for, called with the
+/// size and mtime it completed with, is not sent, and is sent once it
+/// changes. Called from the watcher thread when a step file completes, and
+/// when a file that was sent changes (with the size and mtime it was sent
+/// with: a file that failed as it was sent is tried again once changed).
+pub type FailedFilter = Arc<dyn Fn(&Path, u64, SystemTime) -> bool + Send + Sync>;
+
+/// A [`FailedFilter`] for a fresh store: nothing failed yet.
+pub fn nothing_failed() -> FailedFilter {
+    Arc::new(|_, _, _| false)
+}
+
 /// Why watching cannot start.
 #[derive(Debug, thiserror::Error)]
 pub enum WatchError {
@@ -383,7 +408,12 @@ impl Watcher {
     /// so every file present when `start` returns is known; what it found
     /// is sent from the watcher thread, so `start` never blocks on a full
     /// channel.
-    pub fn start(opts: WatchOptions, seen: SeenFilter, tx: Sender<WatchEvent>) -> Result<Watcher, WatchError> {
+    pub fn start(
+        opts: WatchOptions,
+        seen: SeenFilter,
+        failed: FailedFilter,
+        tx: Sender<WatchEvent>,
+    ) -> Result<Watcher, WatchError> {
         if opts.roots.is_empty() {
             return Err(WatchError::NoRoots);
         }
@@ -437,7 +467,7 @@ impl Watcher {
         }
 
         let (stop_tx, stop_rx) = channel::bounded::<()>(0);
-        let mut shell = Shell::new(opts, roots, seen, tx, stop_rx);
+        let mut shell = Shell::new(opts, roots, seen, failed, tx, stop_rx);
         if shell.scan_on_start() {
             shell.rescan(Instant::now());
         }

@@ -12,14 +12,15 @@
 //!     stop disconnected   -> return              (Watcher::stop / drop)
 //!     rescan tick         -> scan every root
 //!     notify batch        -> observe each event   (debouncer gone -> return)
-//!     poll tick           -> re-stat the files that complete by staying quiet
+//!     poll tick           -> re-stat the files that complete by staying quiet,
+//!                            look again at what could not be read
 //! }
 //! flush the machine; send each event, blocking while the caller's channel
 //! is full, unless stop fires (return) or the receiver is gone (return)
 //! ```
 
 use super::completion::{Cause, Machine, Observation, Stat};
-use super::{SeenFilter, WatchEvent, WatchOptions};
+use super::{FailedFilter, SeenFilter, WatchEvent, WatchOptions};
 use crate::source::files::link_leaving_root;
 use crate::source::layout::{classify, Entry, LINK_LEAVES_ROOT};
 use crossbeam::channel::{self, Receiver, Sender, TryRecvError};
@@ -53,6 +54,7 @@ impl Shell {
         opts: WatchOptions,
         roots: Vec<PathBuf>,
         seen: SeenFilter,
+        failed: FailedFilter,
         tx: Sender<WatchEvent>,
         stop: Receiver<()>,
     ) -> Shell {
@@ -61,7 +63,7 @@ impl Shell {
             super::Finished::Timeout(_) => None,
         };
         Shell {
-            machine: Machine::new(opts.completion, opts.finished, opts.debounce, seen),
+            machine: Machine::new(opts.completion, opts.finished, opts.debounce, seen, failed),
             marker,
             scan_on_start: opts.scan_on_start,
             rescan: opts.rescan,
@@ -159,6 +161,14 @@ impl Shell {
         self.observe(Observation::Gone(path.to_path_buf()), Instant::now());
     }
 
+    fn unreadable(&mut self, path: &Path, message: String) {
+        self.observe(Observation::Unreadable { path: path.to_path_buf(), message }, Instant::now());
+    }
+
+    fn read(&mut self, path: &Path) {
+        self.observe(Observation::Read(path.to_path_buf()), Instant::now());
+    }
+
     /// The root holding `path` (the longest, roots may nest).
     fn root_of(&self, path: &Path) -> Option<&PathBuf> {
         self.roots.iter().filter(|r| path.starts_with(r)).max_by_key(|r| r.components().count())
@@ -254,23 +264,29 @@ impl Shell {
         let meta = match std::fs::metadata(path) {
             Ok(meta) => meta,
             Err(e) if e.kind() == io::ErrorKind::NotFound => return self.forget(path),
-            Err(e) => return self.problem(path, "unreadable", format!("cannot read its metadata: {e}")),
+            Err(e) => return self.unreadable(path, format!("cannot read its metadata: {e}")),
         };
         if meta.is_dir() {
             match self.classify(path, true) {
                 // A directory that appeared (created, moved in, or a scan):
                 // its files may predate our watch on it, so look inside.
                 Some((_, Entry::Dir)) if matches!(cause, Cause::Scan | Cause::Created | Cause::Arrived) => {
-                    self.scan_dir(path, now)
+                    return self.scan_dir(path, now)
                 }
                 Some((root, Entry::Outside { at, why })) => {
                     self.problem(&root.join(at), why.message(), why.message().into())
                 }
                 _ => {}
             }
-            return;
+            return self.read(path);
         }
-        if !meta.is_file() {
+        self.read(path);
+        if let Some(kind) = crate::mesh::io::not_regular(&meta) {
+            // A FIFO or a device in a step's place is never read: reading
+            // it could wait for a writer, or go on for ever (/dev/zero).
+            if let Some((_, Entry::Step { .. })) = self.classify(path, false) {
+                self.problem(path, NOT_REGULAR, format!("a {kind}, not a regular file: not read"));
+            }
             return;
         }
         if let Some((root, entry)) = self.classify(path, false) {
@@ -285,16 +301,17 @@ impl Shell {
         }
         let entries = match std::fs::read_dir(dir) {
             Ok(entries) => entries,
-            Err(e) if e.kind() == io::ErrorKind::NotFound => return,
-            Err(e) => return self.problem(dir, "unreadable", format!("cannot read the directory: {e}")),
+            Err(e) if e.kind() == io::ErrorKind::NotFound => return self.forget(dir),
+            Err(e) => return self.unreadable(dir, format!("cannot read the directory: {e}")),
         };
         let mut paths = Vec::new();
         for entry in entries {
             match entry {
                 Ok(entry) => paths.push(entry.path()),
-                Err(e) => return self.problem(dir, "unreadable", format!("cannot read the directory: {e}")),
+                Err(e) => return self.unreadable(dir, format!("cannot read the directory: {e}")),
             }
         }
+        self.read(dir);
         paths.sort();
         // Depth is bounded by the layout: `classify` stops at component
         // directories, so symlink loops cannot make this recurse forever.
@@ -303,7 +320,8 @@ impl Shell {
         }
     }
 
-    /// The timer: re-reads the files that complete by staying unchanged.
+    /// The timer: re-reads the files that complete by staying unchanged,
+    /// and looks again at the paths that could not be read when due.
     fn poll(&mut self, now: Instant) {
         for path in self.machine.to_poll() {
             let stat = match std::fs::metadata(&path) {
@@ -312,8 +330,18 @@ impl Shell {
             };
             self.observe(Observation::Polled { path, stat }, now);
         }
+        let due = self.machine.due(now);
+        if due.roots {
+            self.rescan(now);
+        }
+        for path in due.paths {
+            self.visit(&path, Cause::Scan, now);
+        }
     }
 }
+
+/// The kind of the problem line of a step name that is no regular file.
+const NOT_REGULAR: &str = "not a regular file";
 
 fn stat(meta: &Metadata) -> Stat {
     Stat { size: meta.len(), mtime: meta.modified().unwrap_or(SystemTime::UNIX_EPOCH) }

@@ -28,7 +28,7 @@ fn never() -> Finished {
 
 fn start(opts: WatchOptions, seen: SeenFilter) -> (Watcher, Receiver<WatchEvent>) {
     let (tx, rx) = channel::bounded(16);
-    (Watcher::start(opts, seen, tx).unwrap(), rx)
+    (Watcher::start(opts, seen, nothing_failed(), tx).unwrap(), rx)
 }
 
 fn write(path: &Path, bytes: &[u8]) {
@@ -98,7 +98,7 @@ fn start_deaf(opts: WatchOptions) -> (Receiver<WatchEvent>, Sender<()>, std::thr
     let (stop_tx, stop_rx) = channel::bounded::<()>(0);
     let (raw_tx, raw_rx) = channel::bounded::<DebounceEventResult>(1);
     let roots = opts.roots.clone();
-    let mut shell = Shell::new(opts, roots, nothing_seen(), tx, stop_rx);
+    let mut shell = Shell::new(opts, roots, nothing_seen(), nothing_failed(), tx, stop_rx);
     if shell.scan_on_start() {
         shell.rescan(Instant::now());
     }
@@ -396,7 +396,7 @@ fn stop_returns_promptly_and_disconnects_even_with_a_full_channel() {
     }
     std::thread::sleep(DEBOUNCE * 2);
     let (tx, rx) = channel::bounded(1);
-    let watcher = Watcher::start(options(&root, Completion::Rename, never()), nothing_seen(), tx).unwrap();
+    let watcher = Watcher::start(options(&root, Completion::Rename, never()), nothing_seen(), nothing_failed(), tx).unwrap();
     // Nobody reads: the watcher thread blocks on the second step.
     let deadline = Instant::now() + PATIENCE;
     while rx.is_empty() && Instant::now() < deadline {
@@ -424,7 +424,7 @@ fn missing_root_is_an_error_naming_it() {
     let missing = dir.path().join("no-such-campaign");
     let opts = options(&missing, Completion::Rename, never());
     let (tx, _rx) = channel::bounded(1);
-    let err = Watcher::start(opts, nothing_seen(), tx).err().expect("a missing root fails");
+    let err = Watcher::start(opts, nothing_seen(), nothing_failed(), tx).err().expect("a missing root fails");
     assert!(matches!(&err, WatchError::Root { root, .. } if *root == missing), "{err:?}");
     assert!(err.to_string().contains("no-such-campaign"), "{err}");
 }

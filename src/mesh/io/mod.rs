@@ -26,8 +26,8 @@ mod ply;
 mod vtk;
 pub mod vtk_read;
 
-use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::fs::{File, Metadata};
+use std::io::{BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
 use super::{MeshError, TriMesh};
@@ -125,6 +125,60 @@ pub enum IoError {
     /// and the line or byte).
     #[error(transparent)]
     Vtk(#[from] vtk_read::VtkError),
+    /// The file is larger than the per-file limit: not read at all.
+    #[error(
+        "{}: {size} bytes, more than the limit of {limit} bytes ({FILE_LIMIT_KEY} = {}): not read",
+        path.display(),
+        mib(*limit)
+    )]
+    TooLargeFile {
+        /// The file concerned.
+        path: PathBuf,
+        /// Its size when it was looked at.
+        size: u64,
+        /// The limit in bytes.
+        limit: u64,
+    },
+    /// The file grew past the per-file limit while it was read: reading
+    /// stopped there.
+    #[error(
+        "{}: grew past the limit of {limit} bytes ({FILE_LIMIT_KEY} = {}) while it was read: reading stopped there",
+        path.display(),
+        mib(*limit)
+    )]
+    GrewPastLimit {
+        /// The file concerned.
+        path: PathBuf,
+        /// The limit in bytes.
+        limit: u64,
+    },
+    /// The path is not a regular file (a FIFO, a device, a socket, a
+    /// directory): refused before reading, which could wait or go on for ever.
+    #[error("{}: a {kind}, not a regular file: not read", path.display())]
+    NotRegular {
+        /// The file concerned.
+        path: PathBuf,
+        /// What it is instead (`"FIFO"`, `"character device"`, ...).
+        kind: &'static str,
+    },
+}
+
+/// The configuration key of the per-file limit, named in its errors.
+pub const FILE_LIMIT_KEY: &str = "watch.max_file_mb";
+
+/// The per-file limit of the readers that are given none
+/// ([`read_mesh`] and the other `read_*` helpers, the CLI): 512 MiB, the
+/// default of [`FILE_LIMIT_KEY`].
+pub const DEFAULT_MAX_FILE_BYTES: u64 = 512 << 20;
+
+/// A limit in bytes as the key writes it: MiB, with three decimals when
+/// the limit is not a whole number of them (tests set small limits).
+fn mib(bytes: u64) -> String {
+    if bytes % (1 << 20) == 0 {
+        (bytes >> 20).to_string()
+    } else {
+        format!("{:.3}", bytes as f64 / (1u64 << 20) as f64)
+    }
 }
 
 /// Where the values of a [`Scalars`] field live.
@@ -260,19 +314,102 @@ fn origin_of(path: &Path) -> String {
     path.display().to_string()
 }
 
+/// What a file that is not a regular file is (`"FIFO (named pipe)"`,
+/// `"character device"`, ...), as [`IoError::NotRegular`] says it; None
+/// for a regular file.
+pub fn not_regular(meta: &Metadata) -> Option<&'static str> {
+    let t = meta.file_type();
+    if t.is_file() {
+        return None;
+    }
+    if t.is_dir() {
+        return Some("directory");
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        if t.is_fifo() {
+            return Some("FIFO (named pipe)");
+        }
+        if t.is_char_device() {
+            return Some("character device");
+        }
+        if t.is_block_device() {
+            return Some("block device");
+        }
+        if t.is_socket() {
+            return Some("socket");
+        }
+    }
+    Some("special file")
+}
+
+/// Refuses what is not a regular file of at most `limit` bytes.
+fn check_file(path: &Path, meta: &Metadata, limit: u64) -> Result<(), IoError> {
+    if let Some(kind) = not_regular(meta) {
+        return Err(IoError::NotRegular { path: path.to_path_buf(), kind });
+    }
+    if meta.len() > limit {
+        return Err(IoError::TooLargeFile { path: path.to_path_buf(), size: meta.len(), limit });
+    }
+    Ok(())
+}
+
+/// Opens `path` for reading without waiting: opening a FIFO for reading
+/// blocks until a writer comes, and the name may have been replaced by one
+/// since it was looked at. On a regular file the flag changes nothing.
+fn open_for_reading(path: &Path) -> std::io::Result<File> {
+    let mut options = std::fs::OpenOptions::new();
+    options.read(true);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        options.custom_flags(libc::O_NONBLOCK);
+    }
+    options.open(path)
+}
+
+/// The bytes of the regular file `path`, if it has at most `limit` of
+/// them. Its size is checked before it is opened and again on the open
+/// file (the name may have been replaced meanwhile), and the read stops at
+/// `limit + 1` bytes, so a file that grows while it is read costs at most
+/// the limit: whatever lies at `path` (a FIFO, `/dev/zero`, a file being
+/// appended to), no more than `limit` bytes are read, and nothing waits
+/// for a writer.
+pub fn read_limited(path: &Path, limit: u64) -> Result<Vec<u8>, IoError> {
+    let io = |source| IoError::Io { path: path.to_path_buf(), source };
+    check_file(path, &std::fs::metadata(path).map_err(io)?, limit)?;
+    let file = open_for_reading(path).map_err(io)?;
+    let meta = file.metadata().map_err(io)?;
+    check_file(path, &meta, limit)?;
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    file.take(limit.saturating_add(1)).read_to_end(&mut bytes).map_err(io)?;
+    if bytes.len() as u64 > limit {
+        return Err(IoError::GrewPastLimit { path: path.to_path_buf(), limit });
+    }
+    Ok(bytes)
+}
+
 fn read_bytes(path: &Path) -> Result<Vec<u8>, IoError> {
-    std::fs::read(path).map_err(|source| IoError::Io { path: path.to_path_buf(), source })
+    read_limited(path, DEFAULT_MAX_FILE_BYTES)
 }
 
 /// Reads an OBJ, PLY or legacy VTK file, chosen by extension (`.obj`,
-/// `.ply`, `.vtk`).
+/// `.ply`, `.vtk`), of at most [`DEFAULT_MAX_FILE_BYTES`].
 pub fn read_mesh(path: impl AsRef<Path>) -> Result<TriMesh, IoError> {
+    read_mesh_limited(path, DEFAULT_MAX_FILE_BYTES)
+}
+
+/// [`read_mesh`] with another per-file limit (see [`read_limited`]).
+pub fn read_mesh_limited(path: impl AsRef<Path>, limit: u64) -> Result<TriMesh, IoError> {
     let path = path.as_ref();
-    match MeshFormat::from_path(path) {
-        Some(MeshFormat::Obj) => read_obj(path),
-        Some(MeshFormat::Ply) => read_ply(path),
-        Some(MeshFormat::Vtk) => read_vtk(path),
-        None => Err(IoError::UnsupportedFormat { path: path.to_path_buf(), supported: ".obj, .ply or .vtk" }),
+    let format = MeshFormat::from_path(path)
+        .ok_or_else(|| IoError::UnsupportedFormat { path: path.to_path_buf(), supported: ".obj, .ply or .vtk" })?;
+    let (bytes, origin) = (read_limited(path, limit)?, origin_of(path));
+    match format {
+        MeshFormat::Obj => parse_obj(&bytes, &origin),
+        MeshFormat::Ply => parse_ply(&bytes, &origin),
+        MeshFormat::Vtk => vtk_mesh(&vtk_read::parse_vtk(&bytes, &origin)?, &origin),
     }
 }
 
@@ -441,6 +578,47 @@ mod tests {
         assert!(write_mesh(&p, &m, Some(&Scalars::per_face("err", vec![1.0]))).is_err());
         assert!(!p.exists());
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_file_over_the_limit_is_refused_by_its_size_before_it_is_opened() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("big.obj");
+        std::fs::write(&p, "v 0 0 0\n".repeat(1000)).unwrap();
+        let e = read_mesh_limited(&p, 7999).unwrap_err();
+        assert!(matches!(e, IoError::TooLargeFile { size: 8000, limit: 7999, .. }), "{e:?}");
+        let e = e.to_string();
+        assert!(e.starts_with(&p.display().to_string()) && e.contains("8000 bytes"), "{e}");
+        assert!(e.contains("limit of 7999 bytes (watch.max_file_mb = 0.008)"), "{e}");
+        assert!(read_limited(&p, 8000).is_ok_and(|b| b.len() == 8000));
+        let e = read_mesh_limited(&p, 1 << 20).unwrap_err().to_string();
+        assert!(!e.contains("limit"), "within the limit it is parsed: {e}");
+    }
+
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn a_file_that_reads_longer_than_its_size_stops_at_the_limit() {
+        // /proc files say they are empty and hold more: as a file that
+        // grows while it is read.
+        let status = Path::new("/proc/self/status");
+        assert_eq!(std::fs::metadata(status).unwrap().len(), 0);
+        let e = read_limited(status, 100).unwrap_err();
+        assert!(matches!(e, IoError::GrewPastLimit { limit: 100, .. }), "{e:?}");
+        assert!(e.to_string().contains("grew past the limit of 100 bytes"), "{e}");
+        assert!(read_limited(status, 1 << 20).is_ok());
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn devices_and_directories_are_not_regular_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let zero = dir.path().join("zero.obj");
+        std::os::unix::fs::symlink("/dev/zero", &zero).unwrap();
+        let e = read_mesh(&zero).unwrap_err();
+        assert!(matches!(e, IoError::NotRegular { kind: "character device", .. }), "{e:?}");
+        assert_eq!(e.to_string(), format!("{}: a character device, not a regular file: not read", zero.display()));
+        let e = read_limited(dir.path(), 10).unwrap_err();
+        assert!(matches!(e, IoError::NotRegular { kind: "directory", .. }), "{e:?}");
     }
 
     #[test]
