@@ -143,9 +143,8 @@ fn a_fifo_or_device_file_is_refused_not_read_forever() {
             let _ = tx.send(cosma::mesh::io::read_mesh(&path).map(|_| ()).map_err(|e| e.to_string()));
         });
     }
-    let mut errors: Vec<String> = (0..2)
-        .map(|_| rx.recv_timeout(Duration::from_secs(10)).expect("a reader is stuck").unwrap_err())
-        .collect();
+    let mut errors: Vec<String> =
+        (0..2).map(|_| rx.recv_timeout(Duration::from_secs(10)).expect("a reader is stuck").unwrap_err()).collect();
     errors.sort();
     assert_eq!(
         errors,
@@ -196,7 +195,10 @@ fn cosma_inspect_refuses_dev_zero() {
     let out = child.wait_with_output().unwrap();
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains(&format!("{}: a character device, not a regular file: not read", zero.display())), "{stderr}");
+    assert!(
+        stderr.contains(&format!("{}: a character device, not a regular file: not read", zero.display())),
+        "{stderr}"
+    );
 }
 
 #[test]

@@ -576,7 +576,7 @@ impl Dispatcher {
             if size.is_some() && size == state.failed_at && !finished {
                 return true;
             }
-            match FamilyRun::open(dir, &self.parts) {
+            match FamilyRun::open_limited(dir, &self.parts, self.max_file_bytes) {
                 // Only the first member, no state yet: its part titles may
                 // still be on their way (see FamilyRun::settled).
                 Ok(f) if !f.settled() && !finished => return true,

@@ -180,7 +180,7 @@ impl Daemon {
         // A file that failed is not read again (at a restart, a rescan)
         // until it changes.
         let failed_store = store.clone();
-        let failed = Arc::new(move |path: &std::path::Path, size, mtime| {
+        let failed = Arc::new(move |path: &std::path::Path, size: u64, mtime: std::time::SystemTime| {
             FileStamp::new(size, mtime).is_some_and(|stamp| failed_store.failed_as(path, stamp).unwrap_or(false))
         });
         let watcher = Watcher::start(watch_options(cfg), seen, failed, events_tx)?;

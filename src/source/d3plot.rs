@@ -64,8 +64,14 @@ impl FamilyRun {
     /// Opens the family whose first member is `<dir>/d3plot` and splits its
     /// model into components by `selection`.
     pub fn open(dir: &Path, selection: &PartSelection) -> Result<Self, FamilyError> {
+        Self::open_limited(dir, selection, crate::mesh::io::DEFAULT_MAX_FILE_BYTES)
+    }
+
+    /// [`FamilyRun::open`] with another per-member limit (see
+    /// [`D3plot::open_limited`]).
+    pub fn open_limited(dir: &Path, selection: &PartSelection, max_member: u64) -> Result<Self, FamilyError> {
         let path = dir.join(super::FAMILY_BASE);
-        let mut reader = D3plot::open(&path)?;
+        let mut reader = D3plot::open_limited(&path, max_member)?;
         reader.refresh()?;
         let model = reader.model();
         let parts: Vec<PartInfo> = model.parts.iter().map(|p| PartInfo { id: p.id, title: p.title.clone() }).collect();

@@ -310,14 +310,9 @@ impl Store {
         let key = path.to_string_lossy().into_owned();
         let f = match self.get_json::<Failure>("failures", &self.failures, key.as_bytes())? {
             Some(old) => Failure { error: error.to_string(), last: time, count: old.count + 1, stamp, ..old },
-            None => Failure {
-                path: path.to_path_buf(),
-                error: error.to_string(),
-                first: time,
-                last: time,
-                count: 1,
-                stamp,
-            },
+            None => {
+                Failure { path: path.to_path_buf(), error: error.to_string(), first: time, last: time, count: 1, stamp }
+            }
         };
         self.put_json(&self.failures, key.as_bytes(), &f)?;
         Ok(f)

@@ -257,7 +257,10 @@ pub(super) struct Machine {
     retries: BTreeMap<PathBuf, Retry>,
     /// Set when an unreadable path found [`Machine::retries`] full: every
     /// root is scanned again then.
-    overflow: Option<Retry>,
+    overflow: Option<Instant>,
+    /// The wait before the next such scan: doubled at each, up to
+    /// [`RETRY_MAX`], while the errors go on; reset once none is left.
+    overflow_delay: Duration,
     /// Paths read again after an error, and when each is looked at next:
     /// their watch may be gone, so they are listed every [`RETRY_MAX`].
     relisted: BTreeMap<PathBuf, Instant>,
@@ -291,6 +294,7 @@ impl Machine {
             skipped: HashMap::new(),
             retries: BTreeMap::new(),
             overflow: None,
+            overflow_delay: RETRY_FIRST,
             relisted: BTreeMap::new(),
         }
     }
@@ -337,11 +341,12 @@ impl Machine {
                 paths.push(path.clone());
             }
         }
-        let roots = self.overflow.as_mut().is_some_and(|r| r.take(now));
+        let roots = self.overflow.is_some_and(|next| next <= now);
         if roots {
             // The scan finds whatever is still unreadable, which fills the
             // retries again (and, if they are full, sets this again).
             self.overflow = None;
+            self.overflow_delay = (self.overflow_delay * 2).min(RETRY_MAX);
         }
         Due { paths, roots }
     }
@@ -351,7 +356,7 @@ impl Machine {
             if self.retries.len() < RETRY_PATHS {
                 self.retries.insert(path.clone(), Retry::new(now));
             } else if self.overflow.is_none() {
-                self.overflow = Some(Retry::new(now));
+                self.overflow = Some(now + self.overflow_delay);
             }
         }
         let message = format!("{message}; looked at again until it can be read");
@@ -373,6 +378,9 @@ impl Machine {
             self.problems.remove(&(path.to_path_buf(), UNREADABLE));
             if self.relisted.len() < RETRY_PATHS {
                 self.relisted.insert(path.to_path_buf(), now + RETRY_MAX);
+            }
+            if self.retries.is_empty() && self.overflow.is_none() {
+                self.overflow_delay = RETRY_FIRST;
             }
         }
     }
@@ -906,7 +914,13 @@ mod tests {
     fn a_seen_step_keeps_its_run_s_timeout_clock() {
         let t0 = Instant::now();
         let seen: SeenFilter = Arc::new(|_: &StepKey| true);
-        let mut m = Machine::new(Completion::Rename, Finished::Timeout(Duration::from_millis(300)), DEBOUNCE, seen, super::super::nothing_failed());
+        let mut m = Machine::new(
+            Completion::Rename,
+            Finished::Timeout(Duration::from_millis(300)),
+            DEBOUNCE,
+            seen,
+            super::super::nothing_failed(),
+        );
         m.observe(file("r1/rail/step-0.obj", stat(4, 1), Cause::Scan), t0);
         assert!(m.flush(ms(t0, 299)).is_empty());
         assert_eq!(finished(&m.flush(ms(t0, 300))), ["r1"]);
@@ -1058,7 +1072,10 @@ mod tests {
     }
 
     fn unreadable(rel: &str) -> Observation {
-        Observation::Unreadable { path: root().join(rel), message: "cannot read the directory: Too many open files".into() }
+        Observation::Unreadable {
+            path: root().join(rel),
+            message: "cannot read the directory: Too many open files".into(),
+        }
     }
 
     #[test]
@@ -1105,15 +1122,16 @@ mod tests {
         let due = m.due(ms(t0, 1000));
         assert_eq!((due.paths.len(), due.roots), (RETRY_PATHS, true));
         assert!(!m.due(ms(t0, 1000)).roots, "once, until a path finds the list full again");
+        // Still failing: the next scan of the roots waits twice as long.
         m.observe(unreadable("r-again"), ms(t0, 1000));
-        assert!(!m.due(ms(t0, 1999)).roots && m.due(ms(t0, 2000)).roots);
+        assert!(!m.due(ms(t0, 2999)).roots && m.due(ms(t0, 3000)).roots);
     }
 
     #[test]
     fn a_step_file_that_failed_unchanged_is_not_sent_and_is_sent_once_changed() {
         let t0 = Instant::now();
         let bad = stat(10, 1);
-        let failed: FailedFilter = Arc::new(move |p: &Path, size, mtime| {
+        let failed: FailedFilter = Arc::new(move |p: &Path, size: u64, mtime: SystemTime| {
             p == root().join("r1/rail/step-1.obj") && Stat { size, mtime } == bad
         });
         let mut m = Machine::new(Completion::Rename, never(), DEBOUNCE, super::super::nothing_seen(), failed);
@@ -1137,7 +1155,8 @@ mod tests {
         let t0 = Instant::now();
         let failed_now = Arc::new(AtomicBool::new(false));
         let f = failed_now.clone();
-        let failed: FailedFilter = Arc::new(move |_: &Path, size, _| f.load(Ordering::Relaxed) && size == 10);
+        let failed: FailedFilter =
+            Arc::new(move |_: &Path, size: u64, _: SystemTime| f.load(Ordering::Relaxed) && size == 10);
         let mut m = Machine::new(Completion::Rename, never(), DEBOUNCE, super::super::nothing_seen(), failed);
         m.observe(file("r1/rail/step-1.obj", stat(10, 1), Cause::Arrived), t0);
         m.observe(file("r1/rail/step-2.obj", stat(10, 1), Cause::Arrived), t0);

@@ -278,7 +278,9 @@ impl Shell {
                 }
                 _ => {}
             }
-            return self.read(path);
+            // Read only once listed: a directory retried after an error
+            // keeps its retries until a scan lists it.
+            return;
         }
         self.read(path);
         if let Some(kind) = crate::mesh::io::not_regular(&meta) {

@@ -396,7 +396,8 @@ fn stop_returns_promptly_and_disconnects_even_with_a_full_channel() {
     }
     std::thread::sleep(DEBOUNCE * 2);
     let (tx, rx) = channel::bounded(1);
-    let watcher = Watcher::start(options(&root, Completion::Rename, never()), nothing_seen(), nothing_failed(), tx).unwrap();
+    let watcher =
+        Watcher::start(options(&root, Completion::Rename, never()), nothing_seen(), nothing_failed(), tx).unwrap();
     // Nobody reads: the watcher thread blocks on the second step.
     let deadline = Instant::now() + PATIENCE;
     while rx.is_empty() && Instant::now() < deadline {

@@ -344,8 +344,9 @@ pub fn not_regular(meta: &Metadata) -> Option<&'static str> {
     Some("special file")
 }
 
-/// Refuses what is not a regular file of at most `limit` bytes.
-fn check_file(path: &Path, meta: &Metadata, limit: u64) -> Result<(), IoError> {
+/// Refuses what is not a regular file of at most `limit` bytes
+/// ([`IoError::NotRegular`], [`IoError::TooLargeFile`]).
+pub fn check_file(path: &Path, meta: &Metadata, limit: u64) -> Result<(), IoError> {
     if let Some(kind) = not_regular(meta) {
         return Err(IoError::NotRegular { path: path.to_path_buf(), kind });
     }

@@ -6,6 +6,7 @@ use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use super::super::{check_file, DEFAULT_MAX_FILE_BYTES};
 use super::control::Layout;
 use super::states::{MemberLen, StateScanner};
 use super::{parse_model_prefix, D3plotError, Deletion, Model, StateInfo};
@@ -74,6 +75,14 @@ pub struct D3plot {
     model: Model,
     scanner: StateScanner,
     bytes_read: AtomicU64,
+    /// The largest member read, in bytes: a member is refused whole when
+    /// larger, the family may be larger in all.
+    max_member: u64,
+}
+
+/// Refuses a member that is no regular file or larger than `limit`.
+fn check_member(path: &Path, meta: &std::fs::Metadata, limit: u64) -> Result<(), D3plotError> {
+    check_file(path, meta, limit).map_err(|e| D3plotError::Member(Box::new(e)))
 }
 
 impl D3plot {
@@ -81,10 +90,22 @@ impl D3plot {
     /// model (reading only as much of the member as the geometry needs)
     /// and finds the states complete so far (as [`D3plot::refresh`]).
     pub fn open(first_member: &Path) -> Result<Self, D3plotError> {
+        Self::open_limited(first_member, DEFAULT_MAX_FILE_BYTES)
+    }
+
+    /// [`D3plot::open`] with another per-member limit: a member larger
+    /// than `max_member` bytes (or no regular file) is an error, at the
+    /// opening and at each [`D3plot::refresh`]. Only the first member's
+    /// geometry is read whole, so it bounds what opening holds in memory.
+    pub fn open_limited(first_member: &Path, max_member: u64) -> Result<Self, D3plotError> {
         let origin = first_member.display().to_string();
         let io = |source| D3plotError::Io { path: first_member.to_path_buf(), source };
+        // Before opening: opening a FIFO waits for a writer.
+        check_member(first_member, &std::fs::metadata(first_member).map_err(io)?, max_member)?;
         let file = File::open(first_member).map_err(io)?;
-        let len = file.metadata().map_err(io)?.len();
+        let meta = file.metadata().map_err(io)?;
+        check_member(first_member, &meta, max_member)?;
+        let len = meta.len();
         let bytes_read = AtomicU64::new(0);
         let mut buf = Vec::new();
         let mut want = len.min(FIRST_READ);
@@ -123,6 +144,7 @@ impl D3plot {
             model,
             scanner,
             bytes_read,
+            max_member,
         };
         family.refresh()?;
         Ok(family)
@@ -173,7 +195,10 @@ impl D3plot {
                 continue;
             }
             let len = match std::fs::metadata(path) {
-                Ok(m) => m.len(),
+                Ok(m) => {
+                    check_member(path, &m, self.max_member)?;
+                    m.len()
+                }
                 Err(source) if source.kind() == std::io::ErrorKind::NotFound => {
                     return Err(D3plotError::FamilyChanged {
                         origin: self.names[i].clone(),

@@ -99,6 +99,9 @@ pub use states::{list_states, state_coordinates, MemberEnd, MemberLen, StateList
 #[derive(Debug, thiserror::Error)]
 #[allow(missing_docs)] // variant fields are named in the messages
 pub enum D3plotError {
+    /// A member is no regular file, or is larger than the per-file limit.
+    #[error(transparent)]
+    Member(Box<super::IoError>),
     /// The file system failed while opening or listing a member.
     #[error("{}: {source}", path.display())]
     Io {

@@ -595,6 +595,33 @@ fn the_file_layer_streams_a_growing_family() {
 }
 
 #[test]
+fn a_member_over_the_limit_or_not_a_regular_file_is_refused() {
+    use crate::mesh::io::IoError;
+    let dir = tempfile::tempdir().unwrap();
+    let t = Tiny { per_member: 2, times: vec![0.0, 0.1, 0.2], ..Tiny::new(4, true) };
+    let members = build(&t).members;
+    let (first, second) = (dir.path().join("d3plot"), dir.path().join("d3plot01"));
+    std::fs::write(&first, &members[0]).unwrap();
+    let len = members[0].len() as u64;
+    let err = D3plot::open_limited(&first, len - 1).unwrap_err();
+    assert!(matches!(&err, D3plotError::Member(e) if matches!(**e, IoError::TooLargeFile { .. })), "{err:?}");
+    assert!(err.to_string().contains("watch.max_file_mb"), "{err}");
+    // A later member larger than the limit: the family is larger in all,
+    // but the member is refused.
+    let mut f = D3plot::open_limited(&first, len).unwrap();
+    std::fs::write(&second, [members[1].as_slice(), &vec![0; len as usize]].concat()).unwrap();
+    let err = f.refresh().unwrap_err().to_string();
+    assert!(err.starts_with(&second.display().to_string()) && err.contains("more than the limit"), "{err}");
+    // A FIFO is refused, not waited on.
+    std::fs::remove_file(&first).unwrap();
+    let c = std::ffi::CString::new(first.to_str().unwrap()).unwrap();
+    // SAFETY: a valid NUL-terminated path.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o644) }, 0);
+    let err = D3plot::open(&first).unwrap_err().to_string();
+    assert!(err.contains("a FIFO (named pipe), not a regular file"), "{err}");
+}
+
+#[test]
 fn family_members_sort_numerically() {
     let dir = tempfile::tempdir().unwrap();
     for name in
