@@ -78,7 +78,7 @@ fn a_directory_unreadable_for_a_moment_is_ingested_once_readable() {
     let root = root.canonicalize().unwrap();
     // The run is written beside the root and moved in whole: its files
     // raise no event under the root.
-    let campaign = Campaign::new(&CampaignSpec { runs: 1, steps: 1, seed: 4, branches: 1, vertices: 1500 }).unwrap();
+    let campaign = Campaign::new(&CampaignSpec { runs: 1, steps: 2, seed: 4, branches: 1, vertices: 1500 }).unwrap();
     std::fs::create_dir_all(staging.join("r1/rail")).unwrap();
     write_mesh(staging.join("r1/rail/step-000.obj"), &campaign.mesh(0, 0, 0), None).unwrap();
     std::fs::write(staging.join("r1/DONE"), b"").unwrap();
