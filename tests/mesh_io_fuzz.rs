@@ -292,16 +292,36 @@ fn mesh_strategy() -> impl Strategy<Value = TriMesh> {
     })
 }
 
-proptest! {
-    // 1024 cases each (about a second in debug builds); set PROPTEST_CASES
-    // for a longer hunt. A failing case is saved next to this file as
-    // `mesh_io_fuzz.regressions` (the default location needs a lib.rs beside
-    // the test).
-    #![proptest_config(ProptestConfig {
-        cases: std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(1024),
+/// 1024 inputs per test (about a second in debug builds). A failing case
+/// is saved next to this file as `mesh_io_fuzz.regressions` (the default
+/// location needs a lib.rs beside the test).
+fn config() -> ProptestConfig {
+    ProptestConfig {
+        cases: 1024,
         failure_persistence: Some(Box::new(FileFailurePersistence::WithSource("regressions"))),
         ..ProptestConfig::default()
-    })]
+    }
+}
+
+/// Property tests like `proptest!`'s, each printing how many inputs it
+/// tried once all passed (`--nocapture` shows it). `PROPTEST_CASES` sets
+/// the number of inputs per test (proptest applies it over [`config`]);
+/// `deploy/soak.sh` runs them with many more.
+macro_rules! fuzz {
+    ($(#[test] fn $name:ident($($parm:pat in $strategy:expr),+ $(,)?) $body:block)*) => {$(
+        #[test]
+        fn $name() {
+            let tried = std::sync::atomic::AtomicUsize::new(0);
+            proptest!(config(), |($($parm in $strategy),+)| {
+                tried.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                $body
+            });
+            eprintln!("{}: {} inputs tried, panics: 0", stringify!($name), tried.into_inner());
+        }
+    )*};
+}
+
+fuzz! {
 
     #[test]
     fn random_bytes(bytes in prop::collection::vec(any::<u8>(), 0..512)) {

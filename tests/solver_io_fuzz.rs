@@ -115,8 +115,30 @@ fn cosmas_own_vtk_reads_back_as_the_mesh_it_wrote() {
     assert_eq!(read_mesh(&path).unwrap().faces, [[0, 1, 2], [0, 2, 3], [1, 4, 2]]);
 }
 
-proptest! {
-    #![proptest_config(ProptestConfig { cases: 400, ..ProptestConfig::default() })]
+/// 400 inputs per test.
+fn config() -> ProptestConfig {
+    ProptestConfig { cases: 400, ..ProptestConfig::default() }
+}
+
+/// Property tests like `proptest!`'s, each printing how many inputs it
+/// tried once all passed (`--nocapture` shows it). `PROPTEST_CASES` sets
+/// the number of inputs per test (proptest applies it over [`config`]);
+/// `deploy/soak.sh` runs them with many more.
+macro_rules! fuzz {
+    ($(#[test] fn $name:ident($($parm:pat in $strategy:expr),+ $(,)?) $body:block)*) => {$(
+        #[test]
+        fn $name() {
+            let tried = std::sync::atomic::AtomicUsize::new(0);
+            proptest!(config(), |($($parm in $strategy),+)| {
+                tried.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                $body
+            });
+            eprintln!("{}: {} inputs tried, panics: 0", stringify!($name), tried.into_inner());
+        }
+    )*};
+}
+
+fuzz! {
 
     #[test]
     fn random_bytes_never_panic(bytes in prop::collection::vec(any::<u8>(), 0..2048)) {
