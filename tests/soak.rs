@@ -261,9 +261,15 @@ fn request(address: SocketAddr, path: &str, timeout: Duration) -> (Result<u16, S
         let mut s = TcpStream::connect_timeout(&address, timeout)?;
         s.set_read_timeout(Some(timeout))?;
         s.set_write_timeout(Some(timeout))?;
-        write!(s, "GET {path} HTTP/1.1\r\nHost: cosma\r\nConnection: close\r\n\r\n")?;
+        // A daemon past its connection cap may answer 503 and close before
+        // the request is written: the answer is read all the same.
+        let sent = write!(s, "GET {path} HTTP/1.1\r\nHost: cosma\r\nConnection: close\r\n\r\n");
         let mut bytes = Vec::new();
-        s.read_to_end(&mut bytes)?;
+        let read = s.read_to_end(&mut bytes);
+        if bytes.is_empty() {
+            sent?;
+            read?;
+        }
         let text = String::from_utf8_lossy(&bytes).into_owned();
         let code = text
             .strip_prefix("HTTP/1.1 ")
