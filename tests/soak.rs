@@ -62,12 +62,12 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-/// Default peak-memory bound (MB of VmHWM) at scale 1. A debug daemon at
-/// scale 1 peaked at about half of it; more stalled connections and runs
-/// add to it per [`RSS_MB_PER_SCALE`].
-const MAX_RSS_MB: u64 = 400;
-/// What each further step of `COSMA_SOAK_SCALE` adds to the default bound.
-const RSS_MB_PER_SCALE: u64 = 100;
+/// Default peak-memory bound (MB of VmHWM) at scale 1: about 2.5 times
+/// what a debug daemon peaked at there (the figure is in the commit log).
+const MAX_RSS_MB: u64 = 150;
+/// What each further step of `COSMA_SOAK_SCALE` (more runs, more held
+/// connections) adds to the default bound.
+const RSS_MB_PER_SCALE: u64 = 50;
 
 /// The request heads of the stalled connections: one never finished, one
 /// that grows by a byte a second and never ends.
