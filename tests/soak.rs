@@ -156,10 +156,9 @@ impl Daemon {
             .unwrap();
         let log = Arc::new(Mutex::new(Vec::new()));
         let mut readers = Vec::new();
-        for stream in [
-            Box::new(child.stderr.take().unwrap()) as Box<dyn Read + Send>,
-            Box::new(child.stdout.take().unwrap()),
-        ] {
+        for stream in
+            [Box::new(child.stderr.take().unwrap()) as Box<dyn Read + Send>, Box::new(child.stdout.take().unwrap())]
+        {
             let log = log.clone();
             readers.push(std::thread::spawn(move || {
                 for line in BufReader::new(stream).lines().map_while(Result::ok) {
@@ -443,7 +442,13 @@ struct Bad {
 /// Writes one bad file of each kind into `rail` (a valid run's component
 /// directory); returns them (the link to `/etc/passwd` separately: it must
 /// not reach `/failures` at all).
-fn write_bad_files(rail: &Path, scratch: &Path, valid: &TriMesh, oversize_mb: u64, limited: bool) -> (Vec<Bad>, PathBuf) {
+fn write_bad_files(
+    rail: &Path,
+    scratch: &Path,
+    valid: &TriMesh,
+    oversize_mb: u64,
+    limited: bool,
+) -> (Vec<Bad>, PathBuf) {
     let mut bad = Vec::new();
     let obj = mesh_bytes(scratch, valid, "valid.obj");
     // Cut inside the vertex lines: no face survives, whatever the parser.
@@ -461,7 +466,11 @@ fn write_bad_files(rail: &Path, scratch: &Path, valid: &TriMesh, oversize_mb: u6
         .lines()
         .map(|l| {
             seen += l.starts_with("v ") as usize;
-            if l.starts_with("v ") && seen == 10 { "v nan 0 inf".to_string() } else { l.to_string() }
+            if l.starts_with("v ") && seen == 10 {
+                "v nan 0 inf".to_string()
+            } else {
+                l.to_string()
+            }
         })
         .collect::<Vec<_>>()
         .join("\n");
