@@ -20,6 +20,7 @@
 //! (axum's `Sse`) ends at shutdown.
 
 pub mod metrics;
+pub mod operator;
 pub mod types;
 
 use crate::analysis::Embeddings;
@@ -58,6 +59,9 @@ pub struct ApiState {
     /// Becomes true at shutdown, ending the alert streams; [`serve`] sets
     /// it (None: a router used without [`serve`]).
     pub stop: Option<watch::Receiver<bool>>,
+    /// The pipeline's operator channel (`POST /components/{c}/remesh`);
+    /// None: a router without a pipeline, which answers 503 there.
+    pub remesh: Option<operator::Remesher>,
 }
 
 /// An error answer: a status and `{"error": message}`.
@@ -112,6 +116,7 @@ pub fn router(state: ApiState) -> Router {
         .route("/components/{component}/scores", get(scores))
         .route("/components/{component}/scores.vtk", get(scores_vtk))
         .route("/components/{component}/embedding", get(embedding))
+        .route("/components/{component}/remesh", axum::routing::post(operator::remesh))
         .route("/alerts", get(alerts))
         .route("/failures", get(failures))
         .route("/alerts/stream", get(alert_stream))

@@ -139,3 +139,73 @@ pub struct Embedding {
     /// Every run with steps, by name.
     pub runs: Vec<RunPoints>,
 }
+
+/// `POST /components/{c}/remesh`'s body: the run and step whose mesh
+/// becomes the component's new template.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RemeshRequestBody {
+    /// The run directory's name under its watch root.
+    pub run: String,
+    /// The step number (a mesh file's number, a d3plot state's index).
+    pub step: u64,
+}
+
+/// What replacing a component's template did (`POST
+/// /components/{c}/remesh` and `cosma retemplate`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Retemplated {
+    /// The component.
+    pub component: String,
+    /// The run the new template was made from.
+    pub run: String,
+    /// The step of that run.
+    pub step: u64,
+    /// The file the new template's reference came from.
+    pub reference: PathBuf,
+    /// Patches of the new template.
+    pub patches: usize,
+    /// Wall-clock seconds of the remeshing.
+    pub remesh_seconds: f64,
+    /// Stored steps read again from their source and encoded anew.
+    pub reencoded: usize,
+    /// Stored steps removed: their source cannot be read any more, or their
+    /// mesh does not fit the new template (a new variant of it).
+    pub dropped: usize,
+    /// The first of those, with why.
+    pub dropped_first: Vec<DroppedStep>,
+    /// Meshes of other connectivity than the new reference mapped onto the
+    /// new template (one per connectivity).
+    pub variants: usize,
+    /// Branches of the recomputed analysis (None: too few finished runs,
+    /// or it could not be computed, see `analysis_error`).
+    pub branches: Option<usize>,
+    /// Why the analysis could not be recomputed, if it could not.
+    pub analysis_error: Option<String>,
+    /// Steps that had failed against the old template and were given
+    /// another chance (the daemon only; 0 from the command line, where the
+    /// next `cosma serve` reads them again).
+    pub retried: usize,
+    /// Wall-clock seconds of the whole operation.
+    pub seconds: f64,
+}
+
+/// A stored step that [`Retemplated`] removed.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DroppedStep {
+    /// The run.
+    pub run: String,
+    /// The step.
+    pub step: u64,
+    /// Why, for a human.
+    pub error: String,
+}
+
+/// `202 Accepted` of `POST /components/{c}/remesh`: the work goes on after
+/// the API stopped waiting for it.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StillRunning {
+    /// The component.
+    pub component: String,
+    /// What to do next, for a human.
+    pub message: String,
+}

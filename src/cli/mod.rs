@@ -27,6 +27,7 @@ mod p2s;
 mod patches;
 mod query;
 mod remesh;
+mod retemplate;
 mod serve;
 mod timing;
 mod train;
@@ -91,6 +92,11 @@ pub enum Command {
     /// Carry one timestep of a remeshed component over to its semi-regular
     /// mesh with the saved map.
     Transfer(remesh::TransferArgs),
+    /// Replace a stored component's template by its mesh at a chosen run
+    /// and step, keeping its runs (every stored step encoded again), on a
+    /// store no daemon holds; a running daemon: `POST
+    /// /components/{c}/remesh`.
+    Retemplate(retemplate::RetemplateArgs),
     /// Generate example data sets: `cosma example crash` writes a synthetic
     /// crash campaign (runs x steps of irregular meshes and its ground truth).
     Example(example_cmd::ExampleArgs),
@@ -130,6 +136,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::P2s(args) => p2s::run(args),
         Command::Remesh(args) => remesh::run(args),
         Command::Transfer(args) => remesh::run_transfer(args),
+        Command::Retemplate(args) => retemplate::run(args),
         Command::Example(args) => example_cmd::run(args),
         Command::Validate(args) => validate::run(args),
         Command::Demo(args) => demo::run_args(args),

@@ -7,11 +7,14 @@
 //! - [`service`]: the [`Daemon`] value: watcher + pipeline + analysis as
 //!   runs finish + API, started together, one shutdown path.
 //! - [`webhook`]: alerts POSTed to the configured webhooks, never blocking.
+//! - [`retemplate`]: the operator's new template for a component, keeping
+//!   its runs (`cosma retemplate`, `POST /components/{c}/remesh`).
 //!
 //! What the daemon decides (branches, scores, alerts) is not here but in
 //! [`crate::decisions`], pure functions over the store's records.
 
 pub mod pipeline;
+pub mod retemplate;
 pub mod service;
 pub mod watch;
 pub mod webhook;

@@ -44,8 +44,11 @@
 //! or it was never reported as ingested, and the next start finds it again
 //! (the watcher skips steps the store already holds, so none is doubled).
 
+use super::retemplate::{self, RetemplateError, RetemplateOptions, StepReader};
 use super::watch::{StepEvent, WatchEvent};
 use crate::api::metrics::QueueDepths;
+use crate::api::operator::{OperatorError, RemeshRequest};
+use crate::api::types::Retemplated;
 use crate::component::{Component, ComponentError};
 use crate::mesh::io::{self, IoError};
 use crate::mesh::TriMesh;
@@ -90,6 +93,11 @@ pub struct PipelineOptions {
     pub depths: Arc<QueueDepths>,
     /// Which shell parts of a d3plot run become components.
     pub parts: PartSelection,
+    /// The watched roots (where an operator's new template is looked for
+    /// when its step is not stored).
+    pub roots: Vec<PathBuf>,
+    /// The analysis recomputed after an operator's new template.
+    pub analysis: crate::config::Analysis,
 }
 
 /// What the pipeline did, for logs, metrics and tests.
@@ -175,6 +183,9 @@ pub enum Report {
     /// A finished run falls in no existing branch (reported by the service
     /// after the run's analysis).
     Alert(crate::store::Alert),
+    /// The operator replaced a component's template (`POST
+    /// /components/{c}/remesh`): what was done.
+    Retemplated(Retemplated),
     /// Something the watcher noticed.
     Problem {
         /// The file or directory concerned; empty for the pipeline's own trouble
@@ -340,11 +351,14 @@ pub struct Pipeline {
 impl Pipeline {
     /// Loads the model and starts the stages. Returns once the model is
     /// loaded (a bad model file is an error here, not a dead thread).
+    /// `requests` are the operator's new templates, done by the encoder
+    /// (where the components live) between steps.
     pub fn start(
         store: Arc<Store>,
         opts: PipelineOptions,
         events: Receiver<WatchEvent>,
         reports: Sender<Report>,
+        requests: Receiver<RemeshRequest>,
     ) -> Result<Pipeline, PipelineError> {
         let depth = opts.queue_depth.max(1);
         // Each file carries the moment the pipeline took it, for latency.
@@ -433,7 +447,7 @@ impl Pipeline {
                     return;
                 }
             };
-            Encoder::new(&model, &store, &opts, &reports).run(parsed_rx);
+            Encoder::new(&model, &store, &opts, &reports).run(parsed_rx, requests);
         }));
         match ready_rx.recv() {
             Ok(Ok(())) => Ok(Pipeline { threads }),
@@ -734,7 +748,22 @@ struct Encoder<'a> {
     remeshed_tx: Sender<Remeshed>,
     remeshed_rx: Receiver<Remeshed>,
     scratch: Vec<[f64; 3]>,
+    /// Steps of live components that failed against their template (a new
+    /// variant, a misfit), by component: a new template
+    /// ([`Encoder::retemplate`]) gives them another chance.
+    refused: HashMap<String, Vec<StepEvent>>,
+    /// How many steps `refused` holds (at most [`MAX_REFUSED`]).
+    refused_len: usize,
+    /// Runs finished so far, with the solver's error if it ended with one:
+    /// a run whose steps come again after a new template is finished
+    /// again once they are through.
+    finished: HashMap<String, Option<String>>,
 }
+
+/// Refused steps remembered for a new template: a few hundred bytes each.
+/// Past this the oldest are forgotten; the watcher reports them again at
+/// the next start (they are not stored).
+const MAX_REFUSED: usize = 100_000;
 
 /// Remeshings at once: each is one thread of closest-point queries, so
 /// two keep the cores of this kind of machine busy while the encoder goes
@@ -768,6 +797,9 @@ impl<'a> Encoder<'a> {
             remeshed_tx,
             remeshed_rx,
             scratch: Vec::new(),
+            refused: HashMap::new(),
+            refused_len: 0,
+            finished: HashMap::new(),
         }
     }
 
@@ -785,13 +817,22 @@ impl<'a> Encoder<'a> {
         let _ = self.reports.send(r);
     }
 
-    fn run(mut self, rx: Receiver<Parsed>) {
+    fn run(mut self, rx: Receiver<Parsed>, mut requests: Receiver<RemeshRequest>) {
         loop {
             let got = crossbeam::select! {
                 recv(rx) -> msg => msg.map_err(|_| RecvTimeoutError::Disconnected),
                 recv(self.remeshed_rx) -> done => {
                     if let Ok(done) = done {
                         self.remeshed(done);
+                    }
+                    continue;
+                }
+                recv(requests) -> request => {
+                    match request {
+                        Ok(request) => self.retemplate(request),
+                        // The API is gone: no more requests, and a
+                        // disconnected channel must not wake the loop.
+                        Err(_) => requests = crossbeam::channel::never(),
                     }
                     continue;
                 }
@@ -813,7 +854,8 @@ impl<'a> Encoder<'a> {
                         self.flush_all();
                     }
                 }
-                Ok(Parsed::Failed(ev, error)) => self.fail(ev, error),
+                // Unreadable: no other template helps, nothing to remember.
+                Ok(Parsed::Failed(ev, error)) => self.fail_unread(ev, error),
                 Ok(Parsed::Finished { run, expected }) => {
                     self.waiting.insert(run, expected);
                     self.flush_all();
@@ -849,7 +891,16 @@ impl<'a> Encoder<'a> {
         }
     }
 
+    /// A step that failed with its component live failed against the
+    /// template: remembered for a new one ([`Encoder::retemplate`]).
     fn fail(&mut self, ev: StepEvent, error: impl ToString) {
+        if self.live.contains_key(&ev.component) {
+            self.remember_refused(&ev);
+        }
+        self.fail_unread(ev, error);
+    }
+
+    fn fail_unread(&mut self, ev: StepEvent, error: impl ToString) {
         *self.done.entry(ev.run.clone()).or_default() += 1;
         self.report(Report::Failed { path: ev.path, error: error.to_string() });
     }
@@ -1136,6 +1187,7 @@ impl<'a> Encoder<'a> {
         for run in ready {
             self.waiting.remove(&run);
             let failed = self.failed_runs.remove(&run);
+            self.finished.insert(run.clone(), failed.clone());
             let mut components = Vec::new();
             let names: Vec<String> = self.store.component_names().unwrap_or_default();
             for c in names {
@@ -1264,6 +1316,113 @@ impl Encoder<'_> {
             });
         }
         Ok((rest, path))
+    }
+}
+
+impl Encoder<'_> {
+    /// The operator's new template for a component: its pending steps are
+    /// stored first, then [`retemplate::retemplate`] runs here, where the
+    /// component's codec lives; the component leaves `live` (its next step
+    /// loads the new one from the store) and the steps it refused get
+    /// another chance. Ingest of every component waits meanwhile: the
+    /// encoder is one thread.
+    fn retemplate(&mut self, request: RemeshRequest) {
+        let answer = self.replace_template(&request.component, &request.run, request.step);
+        // Nobody waiting any more (the API answered 202) is fine. The
+        // component stays marked running until `request` is dropped here.
+        let _ = request.reply.send(answer);
+    }
+
+    fn replace_template(&mut self, component: &str, run: &str, step: u64) -> Result<Retemplated, OperatorError> {
+        let t = Instant::now();
+        if self.parked.contains_key(component) {
+            let why = format!("component {component:?} is being remeshed from its first step; try again when it is ready");
+            return Err(OperatorError::Busy(why));
+        }
+        self.flush(component);
+        let opts = RetemplateOptions {
+            remesh: self.opts.remesh.clone(),
+            variant_tolerance: self.opts.variant_tolerance,
+            parts: self.opts.parts.clone(),
+            roots: self.opts.roots.clone(),
+            analysis: self.opts.analysis.clone(),
+        };
+        match retemplate::retemplate(self.store, self.model, &opts, component, run, step) {
+            Ok(mut done) => {
+                self.live.remove(component);
+                done.retried = self.retry(component);
+                done.seconds = t.elapsed().as_secs_f64();
+                self.report(Report::Retemplated(done.clone()));
+                Ok(done)
+            }
+            Err(e) => {
+                let message = e.to_string();
+                self.report(Report::Problem { path: PathBuf::new(), message: format!("new template: {message}") });
+                Err(match e {
+                    RetemplateError::UnknownComponent { .. } => OperatorError::UnknownComponent(message),
+                    e if e.is_bad_request() => OperatorError::BadRequest(message),
+                    _ => OperatorError::Failed(message),
+                })
+            }
+        }
+    }
+
+    fn remember_refused(&mut self, ev: &StepEvent) {
+        if self.refused_len >= MAX_REFUSED {
+            let Some(oldest) = self.refused.values_mut().find(|v| !v.is_empty()) else { return };
+            oldest.remove(0);
+            self.refused_len -= 1;
+        }
+        self.refused.entry(ev.component.clone()).or_default().push(ev.clone());
+        self.refused_len += 1;
+    }
+
+    /// Reads the steps `component` refused again and takes them as new
+    /// (each counts once more for its run, so the one count is taken back
+    /// first); a run that was finished is finished again once they are
+    /// through. Returns how many were tried.
+    fn retry(&mut self, component: &str) -> usize {
+        let steps = self.refused.remove(component).unwrap_or_default();
+        self.refused_len -= steps.len();
+        let parts = self.opts.parts.clone();
+        let mut reader = StepReader::new(&parts);
+        let mut runs = std::collections::BTreeSet::new();
+        for ev in &steps {
+            if let Some(n) = self.done.get_mut(&ev.run) {
+                *n = n.saturating_sub(1);
+            }
+            runs.insert(ev.run.clone());
+        }
+        let tried = steps.len();
+        for ev in steps {
+            if self.store.has_step(&ev.component, &ev.run, ev.step).unwrap_or(false) {
+                *self.done.entry(ev.run.clone()).or_default() += 1;
+                continue;
+            }
+            match reader.read(&ev.path, &ev.component, ev.step) {
+                // The rest shape of a variant is then looked for beside a
+                // mesh file, or taken from this step.
+                Ok(read) => {
+                    let facts = StateFacts { time: read.time, deleted_area: read.deleted_area };
+                    self.accept(ev, read.mesh, Instant::now(), Origin::File, facts);
+                }
+                Err(e) => self.fail_unread(ev, e),
+            }
+        }
+        self.flush(component);
+        for run in runs {
+            if self.waiting.contains_key(&run) {
+                continue;
+            }
+            if let Some(failed) = self.finished.get(&run).cloned() {
+                if let Some(message) = failed {
+                    self.failed_runs.insert(run.clone(), message);
+                }
+                self.waiting.insert(run, 0);
+            }
+        }
+        self.check_finished();
+        tried
     }
 }
 

@@ -55,7 +55,6 @@ use crate::api::metrics::{Counters, WebhookSource};
 use crate::api::ApiState;
 use crate::config::{self, Config};
 use crate::decisions;
-use crate::semireg::RemeshOptions;
 use crate::store::{Alert, RecordError, Store, StoreError};
 use crossbeam::channel::{bounded, unbounded, Receiver, Sender};
 use std::net::SocketAddr;
@@ -169,7 +168,10 @@ impl Daemon {
             tracing::warn!("looking for interrupted analyses: {e}");
             Vec::new()
         });
-        let pipeline = Pipeline::start(store.clone(), pipeline_options(cfg, &counters), events_rx, reports_tx)?;
+        // The operator's new templates: API -> the pipeline's encoder.
+        let (remesher, remesh_rx) = crate::api::operator::Remesher::new();
+        let pipeline =
+            Pipeline::start(store.clone(), pipeline_options(cfg, &counters), events_rx, reports_tx, remesh_rx)?;
         // On an error from here on, dropping `events_tx` (or the watcher,
         // which holds it) lets the pipeline drain and end.
         create_roots(&cfg.watch.roots);
@@ -197,6 +199,7 @@ impl Daemon {
             token: cfg.http.effective_token(),
             alerts: alerts_tx.clone(),
             stop: None,
+            remesh: Some(remesher),
         };
         let (api, api_stop) = match start_api(http, state) {
             Ok(api) => api,
@@ -319,18 +322,15 @@ fn pipeline_options(cfg: &Config, counters: &Counters) -> PipelineOptions {
     PipelineOptions {
         model: cfg.model.path.clone(),
         threads: cfg.model.threads,
-        remesh: RemeshOptions {
-            level: cfg.remesh.level,
-            base_faces: cfg.remesh.base_faces,
-            crease_angle_deg: Some(cfg.remesh.crease_angle_deg).filter(|a| *a < 180.0),
-            ..RemeshOptions::default()
-        },
+        remesh: super::retemplate::remesh_options(cfg),
         variant_tolerance: cfg.remesh.variant_tolerance,
         batch: cfg.model.batch,
         workers: cfg.pipeline.workers,
         queue_depth: cfg.pipeline.queue_depth.max(1),
         depths: counters.queues.clone(),
         parts: cfg.parts.clone(),
+        roots: cfg.watch.roots.clone(),
+        analysis: cfg.analysis.clone(),
     }
 }
 
@@ -517,6 +517,11 @@ fn desk_report(r: &Report, c: &Counters) {
                 tracing::warn!(%component, %run, %fingerprint, %source, "run {run} of component {component} is a new variant ({how}): its rest shape is {d:.3e} from the template (tolerance {t:.3e}); its steps are not ingested");
             }
         }
+        Report::Retemplated(r) => tracing::info!(
+            component = %r.component,
+            "new template from step {} of run {} ({} patches, remeshed in {:.1} s): {} stored steps encoded again, {} dropped, {} refused steps tried again, {:.1} s in all",
+            r.step, r.run, r.patches, r.remesh_seconds, r.reencoded, r.dropped, r.retried, r.seconds
+        ),
         Report::Listening { .. } | Report::Alert(_) => {}
     }
 }

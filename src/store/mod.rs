@@ -147,8 +147,7 @@ impl Store {
     }
 
     fn put_json<T: Serialize>(&self, tree: &sled::Tree, key: &[u8], record: &T) -> Result<(), StoreError> {
-        let bytes = serde_json::to_vec(&Envelope { v: SCHEMA, record }).expect("records serialise");
-        self.sled(tree.insert(key, bytes))?;
+        self.sled(tree.insert(key, json_bytes(record)))?;
         Ok(())
     }
 
@@ -330,12 +329,67 @@ impl Store {
         self.component_json("variants", &self.variants, component)
     }
 
+    /// Replaces a component's template in one sled transaction (a crash
+    /// leaves the old state or the new one, never a mix of latents made
+    /// under two templates): stores `rec`, removes every variant of the
+    /// component and its analysis, stores `variants`, overwrites each of
+    /// `steps` (component, run, step, record) and removes `deleted` (run,
+    /// step). Not flushed: the caller flushes.
+    pub fn replace_template(
+        &self,
+        rec: &ComponentRecord,
+        variants: &[VariantRecord],
+        steps: &[(String, u64, StepRecord)],
+        deleted: &[(String, u64)],
+    ) -> Result<(), StoreError> {
+        use sled::transaction::{ConflictableTransactionError, TransactionError};
+        use sled::Transactional;
+        let name = rec.name.as_str();
+        let mut prefix = name.as_bytes().to_vec();
+        prefix.push(0);
+        let old_variants: Vec<sled::IVec> = self.sled(self.variants.scan_prefix(&prefix).keys().collect())?;
+        let component = json_bytes(rec);
+        let new_variants: Vec<(Vec<u8>, Vec<u8>)> =
+            variants.iter().map(|v| (key2(&v.component, &v.fingerprint), json_bytes(v))).collect();
+        let new_steps: Vec<(Vec<u8>, Vec<u8>)> =
+            steps.iter().map(|(run, step, r)| (step_key(name, run, *step), encode_step(r))).collect();
+        let result = (&self.components, &self.variants, &self.steps, &self.analysis).transaction(
+            |(components, vars, stps, analysis)| {
+                components.insert(name.as_bytes(), component.as_slice())?;
+                for k in &old_variants {
+                    vars.remove(k)?;
+                }
+                for (k, v) in &new_variants {
+                    vars.insert(k.as_slice(), v.as_slice())?;
+                }
+                for (k, v) in &new_steps {
+                    stps.insert(k.as_slice(), v.as_slice())?;
+                }
+                for (run, step) in deleted {
+                    stps.remove(step_key(name, run, *step))?;
+                }
+                analysis.remove(name.as_bytes())?;
+                Ok::<(), ConflictableTransactionError<std::convert::Infallible>>(())
+            },
+        );
+        match result {
+            Ok(()) => Ok(()),
+            Err(TransactionError::Storage(source)) => Err(StoreError::Sled { path: self.path.clone(), source }),
+            Err(TransactionError::Abort(never)) => match never {},
+        }
+    }
+
     /// Writes everything to disk. The pipeline calls it after each batch
     /// of steps: only then does a step count as ingested across a crash.
     pub fn flush(&self) -> Result<(), StoreError> {
         self.sled(self.db.flush())?;
         Ok(())
     }
+}
+
+/// A JSON record in its envelope, as stored.
+fn json_bytes<T: Serialize>(record: &T) -> Vec<u8> {
+    serde_json::to_vec(&Envelope { v: SCHEMA, record }).expect("records serialise")
 }
 
 fn decode_json<T: DeserializeOwned>(tree: &'static str, key: &[u8], bytes: &[u8]) -> Result<T, StoreError> {
@@ -584,6 +638,49 @@ mod tests {
         assert_eq!(all.iter().map(|r| r.fingerprint.as_str()).collect::<Vec<_>>(), vec!["4v2fab", "5v3fcd"]);
         s.variants.insert(key2("rail", "old"), br#"{"v": 0, "record": {}}"#.to_vec()).unwrap();
         assert!(matches!(s.variant("rail", "old"), Err(StoreError::Version { tree: "variants", found: 0, .. })));
+    }
+
+    #[test]
+    fn replacing_a_template_rewrites_the_steps_and_drops_the_old_variants_and_analysis() {
+        use crate::semireg::variant::Distances;
+        let dir = tempfile::tempdir().unwrap();
+        let d = Distances { max: 0.0, mean: 0.0, count: 6 };
+        let v = |component: &str, fingerprint: &str| VariantRecord {
+            component: component.into(),
+            fingerprint: fingerprint.into(),
+            run: "run-7".into(),
+            source: PathBuf::from("/r/run-7/rail/step-000.obj"),
+            map: vec![1, 2, 3],
+            agreement: Agreement { diagonal: 2.0, template_to_mesh: d, mesh_to_template: d },
+            created: 3,
+        };
+        let s = Store::open(dir.path()).unwrap();
+        s.put_component(&component()).unwrap();
+        s.put_variant(&v("rail", "old-1")).unwrap();
+        s.put_variant(&v("rail", "old-2")).unwrap();
+        s.put_variant(&v("rail-2", "kept")).unwrap();
+        s.put_analysis("rail", &analysis()).unwrap();
+        s.put_analysis("rail-2", &analysis()).unwrap();
+        s.put_run("rail", &RunRecord::new("run-1")).unwrap();
+        for step_no in 0..3 {
+            s.put_step("rail", "run-1", step_no, &step(1.0)).unwrap();
+        }
+        s.put_step("rail-2", "run-1", 0, &step(1.0)).unwrap();
+
+        let new = ComponentRecord { reference: PathBuf::from("/r/run-1/rail/step-000.obj"), ..component() };
+        let steps = vec![("run-1".to_string(), 0, step(5.0)), ("run-1".to_string(), 2, step(6.0))];
+        s.replace_template(&new, &[v("rail", "new")], &steps, &[("run-1".into(), 1)]).unwrap();
+
+        assert_eq!(s.component("rail").unwrap().unwrap(), new);
+        let fingerprints: Vec<String> = s.variants("rail").unwrap().into_iter().map(|v| v.fingerprint).collect();
+        assert_eq!(fingerprints, vec!["new"]);
+        assert_eq!(s.variants("rail-2").unwrap().len(), 1, "another component's variants stay");
+        assert!(s.analysis("rail").unwrap().is_none());
+        assert!(s.analysis("rail-2").unwrap().is_some(), "another component's analysis stays");
+        let kept = s.steps("rail", "run-1").unwrap();
+        assert_eq!(kept, vec![(0, step(5.0)), (2, step(6.0))]);
+        assert_eq!(s.steps("rail-2", "run-1").unwrap(), vec![(0, step(1.0))]);
+        assert_eq!(s.runs("rail").unwrap(), vec![RunRecord::new("run-1")], "runs are kept");
     }
 
     #[test]
