@@ -158,7 +158,8 @@ async fn api_serves_the_store_with_a_token_and_streams_alerts() {
     counters.ingested.store(9, Ordering::Relaxed);
     counters.alerts.store(1, Ordering::Relaxed);
     let (alerts, _) = tokio::sync::broadcast::channel(16);
-    let state = ApiState { store, counters, token: Some(TOKEN.into()), alerts: alerts.clone(), stop: None, remesh: None };
+    let state =
+        ApiState { store, counters, token: Some(TOKEN.into()), alerts: alerts.clone(), stop: None, remesh: None };
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
@@ -291,7 +292,8 @@ async fn without_a_token_everything_is_open_and_missing_scores_are_409() {
         )
         .unwrap();
     let (alerts, _) = tokio::sync::broadcast::channel(4);
-    let state = ApiState { store, counters: Arc::new(Counters::default()), token: None, alerts, stop: None, remesh: None };
+    let state =
+        ApiState { store, counters: Arc::new(Counters::default()), token: None, alerts, stop: None, remesh: None };
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();

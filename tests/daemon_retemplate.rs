@@ -131,9 +131,8 @@ fn a_bad_first_step_template_can_be_replaced_from_a_chosen_run_and_step_keeping_
     // run-b: a valid rail meshed again: measured against the wrong template
     // and refused.
     write_steps(&root, "run-b", 0..STEPS, true, |s| other.mesh(1, 0, s));
-    let refused = |r: &[Report]| {
-        completed(r, "run-a") == 1 && completed(r, "run-c") == 1 && failures(r, "run-b").len() == STEPS
-    };
+    let refused =
+        |r: &[Report]| completed(r, "run-a") == 1 && completed(r, "run-c") == 1 && failures(r, "run-b").len() == STEPS;
     wait_for(&reports, "run-b refused", Duration::from_secs(300), refused);
     for e in failures(&reports.lock().unwrap(), "run-b") {
         assert!(e.starts_with("run run-b of component rail is a new variant"), "{e}");
@@ -142,16 +141,13 @@ fn a_bad_first_step_template_can_be_replaced_from_a_chosen_run_and_step_keeping_
 
     // The operator: a new template from run-b's step 0.
     let seen = reports.lock().unwrap().len();
-    let (status, body) =
-        request(address, "POST", "/components/rail/remesh", r#"{"run": "run-b", "step": 0}"#, None);
+    let (status, body) = request(address, "POST", "/components/rail/remesh", r#"{"run": "run-b", "step": 0}"#, None);
     assert!(status == 200 || status == 202, "{status} {body}");
     let done = |r: &[Report]| r.iter().any(|x| matches!(x, Report::Retemplated(_))) && completed(r, "run-b") == 1;
     wait_for(&reports, "the new template and run-b through", Duration::from_secs(300), done);
     let r = reports.lock().unwrap().clone();
-    let report: Retemplated = r
-        .iter()
-        .find_map(|x| if let Report::Retemplated(t) = x { Some(t.clone()) } else { None })
-        .unwrap();
+    let report: Retemplated =
+        r.iter().find_map(|x| if let Report::Retemplated(t) = x { Some(t.clone()) } else { None }).unwrap();
     eprintln!("{report:#?}");
     if status == 200 {
         assert_eq!(serde_json::from_str::<Retemplated>(&body).unwrap(), report);

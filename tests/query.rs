@@ -100,7 +100,14 @@ impl Daemon {
         let counters = Arc::new(Counters::default());
         counters.ingested.store(9, Ordering::Relaxed);
         let (alerts, _) = tokio::sync::broadcast::channel(16);
-        let state = ApiState { store, counters, token: token.map(str::to_string), alerts: alerts.clone(), stop: None, remesh: None };
+        let state = ApiState {
+            store,
+            counters,
+            token: token.map(str::to_string),
+            alerts: alerts.clone(),
+            stop: None,
+            remesh: None,
+        };
         let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
         listener.set_nonblocking(true).unwrap();
         let addr = listener.local_addr().unwrap();

@@ -101,8 +101,13 @@ impl Remesher {
         }
         let running = Running { component: component.to_string(), busy: self.busy.clone() };
         let (reply, answer) = tokio::sync::oneshot::channel();
-        let request =
-            RemeshRequest { component: component.to_string(), run: body.run, step: body.step, reply, _running: running };
+        let request = RemeshRequest {
+            component: component.to_string(),
+            run: body.run,
+            step: body.step,
+            reply,
+            _running: running,
+        };
         match self.tx.try_send(request) {
             Ok(()) => Ok(answer),
             Err(TrySendError::Full(_)) => Err(ApiError::new(

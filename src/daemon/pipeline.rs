@@ -1336,7 +1336,8 @@ impl Encoder<'_> {
     fn replace_template(&mut self, component: &str, run: &str, step: u64) -> Result<Retemplated, OperatorError> {
         let t = Instant::now();
         if self.parked.contains_key(component) {
-            let why = format!("component {component:?} is being remeshed from its first step; try again when it is ready");
+            let why =
+                format!("component {component:?} is being remeshed from its first step; try again when it is ready");
             return Err(OperatorError::Busy(why));
         }
         self.flush(component);

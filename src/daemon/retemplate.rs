@@ -242,8 +242,10 @@ impl<'a> StepReader<'a> {
                     self.families.insert(dir.clone(), FamilyRun::open(dir, self.parts)?);
                 }
                 let family = &self.families[dir];
-                let no_component = || SourceError::NoComponent { path: family.path().to_path_buf(), component: component.into() };
-                let index = family.components().components.iter().position(|c| c.name == component).ok_or_else(no_component)?;
+                let no_component =
+                    || SourceError::NoComponent { path: family.path().to_path_buf(), component: component.into() };
+                let index =
+                    family.components().components.iter().position(|c| c.name == component).ok_or_else(no_component)?;
                 let states = family.num_states();
                 if step as usize >= states {
                     return Err(SourceError::NoState { path: family.path().to_path_buf(), step, states });
@@ -257,9 +259,12 @@ impl<'a> StepReader<'a> {
                     self.splits.insert(dir.clone(), model_files::split(&first, self.parts)?);
                 }
                 let split = &self.splits[&dir];
-                let index = split.components.components.iter().position(|c| c.name == component).ok_or_else(|| {
-                    SourceError::NoComponent { path: path.clone(), component: component.into() }
-                })?;
+                let index = split
+                    .components
+                    .components
+                    .iter()
+                    .position(|c| c.name == component)
+                    .ok_or_else(|| SourceError::NoComponent { path: path.clone(), component: component.into() })?;
                 let mut states = model_files::read_state(path, split)?;
                 if index >= states.len() {
                     return Err(SourceError::NoComponent { path: path.clone(), component: component.into() });
@@ -316,12 +321,10 @@ pub fn retemplate(
             why: "it is not stored, and no file of it is under the watched roots".into(),
         })?,
     };
-    let reference = reader.read_source(&source, component, step).map(|s| s.mesh).map_err(|source| RetemplateError::Unreadable {
-        component: name.clone(),
-        run: run.into(),
-        step,
-        source,
-    })?;
+    let reference = reader
+        .read_source(&source, component, step)
+        .map(|s| s.mesh)
+        .map_err(|source| RetemplateError::Unreadable { component: name.clone(), run: run.into(), step, source })?;
     let t_remesh = Instant::now();
     let remesh = RemeshOptions { level: model.config().level, ..opts.remesh.clone() };
     let (new, _) = Component::remesh(&reference, &remesh).map_err(|source| RetemplateError::Remesh {
@@ -486,12 +489,7 @@ fn encode(
 /// were judged when they finished). Every run's branch is cleared first:
 /// those of the old template's analysis are stale. Returns the number of
 /// branches (None: too few finished runs), or why it failed.
-fn reanalyse(
-    store: &Store,
-    component: &str,
-    c: &Component,
-    cfg: &config::Analysis,
-) -> Result<Option<usize>, String> {
+fn reanalyse(store: &Store, component: &str, c: &Component, cfg: &config::Analysis) -> Result<Option<usize>, String> {
     let runs = store.runs(component).map_err(|e| e.to_string())?;
     for mut r in runs.iter().cloned() {
         if r.branch.is_some() || r.distance.is_some() {
@@ -554,10 +552,7 @@ mod tests {
         std::fs::create_dir_all(a.join("run-3")).unwrap();
         std::fs::write(a.join("run-3/d3plot"), b"").unwrap();
         let roots = [a.clone(), b.clone()];
-        assert_eq!(
-            Source::find(&roots, "rail", "run-2", 1),
-            Some(Source::File(b.join("run-2/rail/step-001.obj")))
-        );
+        assert_eq!(Source::find(&roots, "rail", "run-2", 1), Some(Source::File(b.join("run-2/rail/step-001.obj"))));
         // A temporary name is no step.
         assert_eq!(Source::find(&roots, "rail", "run-2", 2), None);
         assert_eq!(Source::find(&roots, "rail", "run-3", 5), Some(Source::Family(a.join("run-3"))));
