@@ -350,7 +350,10 @@ pub fn retemplate(
     };
 
     let fingerprint = Fingerprint::of(&reference);
-    let mut fits: HashMap<Fingerprint, Fit> = HashMap::new();
+    // Measured per run and connectivity: one run's wrong shape (often the
+    // old template's own run) must not refuse another run on the same mesh.
+    let mut fits: HashMap<(String, Fingerprint), Fit> = HashMap::new();
+    let mut stored_variants = std::collections::HashSet::new();
     let mut variants = Vec::new();
     let mut rewritten: Vec<(String, u64, StepRecord)> = Vec::new();
     let mut dropped: Vec<DroppedStep> = Vec::new();
@@ -371,13 +374,15 @@ pub fn retemplate(
             let placed = if fp == fingerprint {
                 new.network_positions(&mesh, &mut scratch, &mut positions).map_err(|e| e.to_string())
             } else {
-                let fit = fits.entry(fp).or_insert_with(|| {
-                    // The first stored mesh of this connectivity (the
-                    // earliest step of the first run that has it) is its
-                    // rest shape, as in the pipeline.
+                let fit = fits.entry((r.name.clone(), fp)).or_insert_with(|| {
+                    // The run's earliest stored step of this connectivity
+                    // is its rest shape, as in the pipeline; the first
+                    // accepted one is stored for the pipeline's later steps.
                     match measure(&new, &mesh, &r.name, &old.source, fp, opts.variant_tolerance, component) {
                         Ok((map, vrec)) => {
-                            variants.push(vrec);
+                            if stored_variants.insert(fp) {
+                                variants.push(vrec);
+                            }
                             Fit::Map(map)
                         }
                         Err(why) => Fit::Refused(why),
