@@ -20,14 +20,14 @@
 //! lives (`POST /components/{c}/remesh`, [`crate::api`]).
 
 use crate::api::types::{DroppedStep, Retemplated};
-use crate::component::{Component, ComponentError};
+use crate::component::{Component, ComponentEncoder, ComponentError, Preparation};
 use crate::config::{self, Config};
 use crate::decisions;
 use crate::mesh::io::{self, IoError};
 use crate::mesh::{MeshFormat, TriMesh};
-use crate::model::codec::{CodecError, MeshCodec};
+use crate::model::codec::CodecError;
 use crate::model::Cosma;
-use crate::semireg::{variant, Fingerprint, RemeshOptions, TransferError, TransferMap, VariantError};
+use crate::semireg::{variant, Fingerprint, RemeshOptions, TransferMap, VariantError};
 use crate::source::d3plot::{FamilyError, FamilyRun};
 use crate::source::model_files::{self, ModelFileError, ModelSplit};
 use crate::source::parts::PartSelection;
@@ -327,15 +327,10 @@ pub fn retemplate(
         .map_err(|source| RetemplateError::Unreadable { component: name.clone(), run: run.into(), step, source })?;
     let t_remesh = Instant::now();
     let remesh = RemeshOptions { level: model.config().level, ..opts.remesh.clone() };
-    let (new, _) = Component::remesh(&reference, &remesh).map_err(|source| RetemplateError::Remesh {
-        component: name.clone(),
-        run: run.into(),
-        step,
-        source,
-    })?;
+    let (new, _) = Component::prepare(&reference, Preparation::Remesh(&remesh))
+        .map_err(|source| RetemplateError::Remesh { component: name.clone(), run: run.into(), step, source })?;
     let remesh_seconds = t_remesh.elapsed().as_secs_f64();
     let codec_error = |source| RetemplateError::Codec { component: name.clone(), source };
-    let mut codec = MeshCodec::new(model, &new.semireg).map_err(codec_error)?;
     let rec = ComponentRecord {
         name: name.clone(),
         reference: source.reference(step),
@@ -348,6 +343,9 @@ pub fn retemplate(
         frame: new.frame,
         created: crate::store::now_secs(),
     };
+    // The component pipeline the daemon runs (crate::component), each step
+    // tagged with its run, number and old record.
+    let mut enc = ComponentEncoder::<(String, u64, StepRecord)>::new(model, new).map_err(codec_error)?;
 
     let fingerprint = Fingerprint::of(&reference);
     // Measured per run and connectivity: one run's wrong shape (often the
@@ -357,8 +355,6 @@ pub fn retemplate(
     let mut variants = Vec::new();
     let mut rewritten: Vec<(String, u64, StepRecord)> = Vec::new();
     let mut dropped: Vec<DroppedStep> = Vec::new();
-    let mut batch: Vec<(String, u64, StepRecord, Vec<f32>)> = Vec::new();
-    let mut scratch = Vec::new();
     for r in store.runs(component)? {
         for (s, old) in store.steps(component, &r.name)? {
             let gone = |error: String| DroppedStep { run: r.name.clone(), step: s, error };
@@ -370,15 +366,15 @@ pub fn retemplate(
                 }
             };
             let fp = Fingerprint::of(&mesh);
-            let mut positions = Vec::new();
+            let tag = (r.name.clone(), s, old.clone());
             let placed = if fp == fingerprint {
-                new.network_positions(&mesh, &mut scratch, &mut positions).map_err(|e| e.to_string())
+                enc.push(tag, &mesh).map_err(|e| e.to_string())
             } else {
                 let fit = fits.entry((r.name.clone(), fp)).or_insert_with(|| {
                     // The run's earliest stored step of this connectivity
                     // is its rest shape, as in the pipeline; the first
                     // accepted one is stored for the pipeline's later steps.
-                    match measure(&new, &mesh, &r.name, &old.source, fp, opts.variant_tolerance, component) {
+                    match measure(enc.component(), &mesh, &r.name, &old.source, fp, opts.variant_tolerance, component) {
                         Ok((map, vrec)) => {
                             if stored_variants.insert(fp) {
                                 variants.push(vrec);
@@ -389,25 +385,27 @@ pub fn retemplate(
                     }
                 });
                 match fit {
-                    Fit::Map(map) => place(&new, map, &mesh, &mut scratch, &mut positions).map_err(|e| e.to_string()),
+                    Fit::Map(map) => enc.push_variant(tag, map, &mesh).map_err(|e| e.to_string()),
                     Fit::Refused(why) => Err(why.clone()),
                 }
             };
             match placed {
-                Ok(()) => batch.push((r.name.clone(), s, old, positions)),
+                Ok(waiting) if waiting >= BATCH => encode(&mut enc, &mut rewritten).map_err(codec_error)?,
+                Ok(_) => {}
                 Err(e) => dropped.push(gone(format!("does not fit the new template: {e}"))),
-            }
-            if batch.len() >= BATCH {
-                encode(&mut codec, &mut batch, &mut rewritten).map_err(codec_error)?;
             }
         }
     }
-    encode(&mut codec, &mut batch, &mut rewritten).map_err(codec_error)?;
+    encode(&mut enc, &mut rewritten).map_err(codec_error)?;
     let deleted: Vec<(String, u64)> = dropped.iter().map(|d| (d.run.clone(), d.step)).collect();
     store.replace_template(&rec, &variants, &rewritten, &deleted)?;
+    // Files refused under the old template (new variants, misfits) are
+    // read again at the next start, also once this process is gone: their
+    // failures were the template's, not theirs.
+    store.retry_failures(|f| of_component(&f.path, component) || f.error.contains(component))?;
     store.flush()?;
 
-    let (branches, analysis_error) = match reanalyse(store, component, &new, &opts.analysis) {
+    let (branches, analysis_error) = match reanalyse(store, component, enc.component(), &opts.analysis) {
         Ok(b) => (b, None),
         Err(e) => (None, Some(e)),
     };
@@ -418,7 +416,7 @@ pub fn retemplate(
         run: run.to_string(),
         step,
         reference: rec.reference,
-        patches: codec.num_patches(),
+        patches: enc.num_patches(),
         remesh_seconds,
         reencoded: rewritten.len(),
         dropped: dropped_count,
@@ -457,34 +455,20 @@ fn measure(
     Ok((v.map, rec))
 }
 
-/// A variant's step as the network reads it: mapped onto the template,
-/// then into the component's frame.
-fn place(
-    c: &Component,
-    map: &TransferMap,
-    mesh: &TriMesh,
-    scratch: &mut Vec<[f64; 3]>,
-    out: &mut Vec<f32>,
-) -> Result<(), TransferError> {
-    map.apply_positions(&mesh.positions, scratch)?;
-    out.clear();
-    out.extend(scratch.iter().flat_map(|&p| c.frame.apply(p)).map(|v| v as f32));
-    Ok(())
+/// Whether `path` is a step file of `component` in the per-component
+/// layout (`<run>/<component>/<step file>`).
+fn of_component(path: &Path, component: &str) -> bool {
+    path.parent().and_then(Path::file_name).is_some_and(|d| d == component)
 }
 
 /// Encodes the batch and moves it, with its new latents, to `out`.
 fn encode(
-    codec: &mut MeshCodec<'_>,
-    batch: &mut Vec<(String, u64, StepRecord, Vec<f32>)>,
+    enc: &mut ComponentEncoder<'_, (String, u64, StepRecord)>,
     out: &mut Vec<(String, u64, StepRecord)>,
 ) -> Result<(), CodecError> {
-    if batch.is_empty() {
-        return Ok(());
-    }
-    let views: Vec<&[f32]> = batch.iter().map(|(_, _, _, p)| p.as_slice()).collect();
-    let encoded = codec.encode_batch(&views)?;
-    for ((run, step, old, _), enc) in batch.drain(..).zip(encoded) {
-        out.push((run, step, StepRecord { latents: enc.latents, ..old }));
+    let batch = enc.encode_pending();
+    for ((run, step, old), e) in batch.tags.into_iter().zip(batch.encoded?) {
+        out.push((run, step, StepRecord { latents: e.latents, ..old }));
     }
     Ok(())
 }

@@ -325,6 +325,23 @@ impl Store {
         Ok(f.is_some_and(|f| f.stamp == Some(stamp)))
     }
 
+    /// Makes the failed files that `retry` picks readable again (their
+    /// records stay, for `/failures`, without the stamp that kept them from
+    /// being read): for failures that were not the file's fault after all,
+    /// such as steps refused by a template an operator has since replaced.
+    /// Returns how many.
+    pub fn retry_failures(&self, retry: impl Fn(&Failure) -> bool) -> Result<usize, StoreError> {
+        let mut n = 0;
+        for mut f in self.failures()? {
+            if f.stamp.is_some() && retry(&f) {
+                f.stamp = None;
+                self.put_json(&self.failures, f.path.to_string_lossy().as_bytes(), &f)?;
+                n += 1;
+            }
+        }
+        Ok(n)
+    }
+
     /// Every failed file, by path.
     pub fn failures(&self) -> Result<Vec<Failure>, StoreError> {
         self.all_json("failures", self.failures.iter())
@@ -629,6 +646,21 @@ mod tests {
         assert_eq!(all.len(), 2);
         assert_eq!(all[0], again);
         assert_eq!(all[1].error, "truncated");
+    }
+
+    #[test]
+    fn failures_picked_for_a_retry_lose_their_stamp_and_keep_their_record() {
+        let dir = tempfile::tempdir().unwrap();
+        let s = Store::open(dir.path().join("db")).unwrap();
+        let st = FileStamp { size: 5, mtime_ns: 7 };
+        let (rail, beam) = (Path::new("/runs/r1/rail/step-003.obj"), Path::new("/runs/r1/beam/step-003.obj"));
+        s.record_failure(rail, "a new variant", 10, Some(st)).unwrap();
+        s.record_failure(beam, "a new variant", 10, Some(st)).unwrap();
+        let n = s.retry_failures(|f| f.path.parent().and_then(|d| d.file_name()) == Some("rail".as_ref())).unwrap();
+        assert_eq!(n, 1);
+        assert!(!s.failed_as(rail, st).unwrap() && s.failed_as(beam, st).unwrap());
+        assert_eq!(s.failures().unwrap().len(), 2, "the records stay");
+        assert_eq!(s.retry_failures(|_| true).unwrap(), 1, "only stamped ones count");
     }
 
     #[test]
