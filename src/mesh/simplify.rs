@@ -34,6 +34,14 @@
 //! hole in a hoof's scan), and both kept they make a base edge of a
 //! hundredth of the target length.
 //!
+//! A vertex with more than 32 faces around it neither moves nor takes a
+//! collapse until the collapses around it bring it below that: weighing
+//! its collapses costs the square of its valence, and every collapse next
+//! to it weighs them again (the centre of a fan-triangulated disc, touched
+//! by every collapse on its rim), which made the whole cubic in the fan's
+//! size. Surfaces meshed for simulation or scanned never come near it
+//! (the GALLOP references collapse nothing above 13).
+//!
 //! Creases are edges whose faces meet at more than `crease_angle_deg`
 //! (dihedral angle between normals); chains of crease edges shorter than the
 //! target edge length are ignored, so that scan noise does not pin vertices,
@@ -274,6 +282,9 @@ pub struct Simplified {
     pub face_owner: Vec<u32>,
 }
 
+/// Most faces around either end of a collapse (see the module docs).
+const MAX_VALENCE: usize = 32;
+
 /// Symmetric 4×4 quadric `[a², ab, ac, ad, b², bc, bd, c², cd, d²]`.
 #[derive(Debug, Clone, Copy, Default)]
 struct Quadric([f64; 10]);
@@ -378,6 +389,9 @@ impl State<'_> {
     /// [`Self::evaluate`] with `u`'s neighbours (sorted) given: [`Self::best`]
     /// tries every neighbour of `u` and lists them once.
     fn evaluate_with(&self, u: u32, v: u32, nu: &[u32]) -> Option<f64> {
+        if self.vf[u as usize].len() > MAX_VALENCE || self.vf[v as usize].len() > MAX_VALENCE {
+            return None;
+        }
         let fd = self.fdeg[u as usize];
         if self.locked[u as usize] || fd != 0 && (fd != 2 || !self.feature.contains(&key(u, v))) {
             return None;
@@ -465,6 +479,9 @@ impl State<'_> {
     }
 
     fn best(&self, u: u32) -> Option<Candidate> {
+        if self.vf[u as usize].len() > MAX_VALENCE {
+            return None;
+        }
         let mut best: Option<Candidate> = None;
         let nu = self.neighbours(u);
         for &v in &nu {

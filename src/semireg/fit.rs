@@ -251,28 +251,37 @@ impl System<'_> {
                         }
                     }
                 }
+                let identity = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
                 if !self.free[v] || m[0][0] <= 0.0 {
-                    return [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+                    return identity;
                 }
-                invert3(m)
+                // A block can be singular: a vertex with no umbrella row and
+                // no surface point, held by one face's orientation residual
+                // (rank one). Its inverse would make the whole step NaN.
+                invert3(m).unwrap_or(identity)
             })
             .collect()
     }
 }
 
-fn invert3(m: [[f64; 3]; 3]) -> [[f64; 3]; 3] {
+/// The inverse of `m`, `None` when it is singular (or not finite).
+fn invert3(m: [[f64; 3]; 3]) -> Option<[[f64; 3]; 3]> {
     let c = |i: usize, j: usize| {
         let (i1, i2, j1, j2) = ((i + 1) % 3, (i + 2) % 3, (j + 1) % 3, (j + 2) % 3);
         m[i1][j1] * m[i2][j2] - m[i1][j2] * m[i2][j1]
     };
     let det = m[0][0] * c(0, 0) + m[0][1] * c(0, 1) + m[0][2] * c(0, 2);
+    let scale = m.iter().flatten().fold(0.0f64, |s, x| s.max(x.abs()));
+    if !(det.abs() > 1e-12 * scale.powi(3)) {
+        return None;
+    }
     let mut out = [[0.0; 3]; 3];
     for (i, row) in out.iter_mut().enumerate() {
         for (j, e) in row.iter_mut().enumerate() {
             *e = c(j, i) / det;
         }
     }
-    out
+    out.iter().flatten().all(|x| x.is_finite()).then_some(out)
 }
 
 fn mul3(m: &[[f64; 3]; 3], v: Vec3) -> Vec3 {
@@ -437,7 +446,7 @@ pub(crate) fn fit_global(
             }
         }
         for v in 0..n {
-            if free[v] {
+            if free[v] && delta[v].iter().all(|x| x.is_finite()) {
                 let mut d = delta[v];
                 let (l, m) = (dot(d, d).sqrt(), w.max_step * edge[v]);
                 if l > m {
@@ -599,12 +608,23 @@ mod tests {
     #[test]
     fn inverse_of_a_symmetric_block() {
         let m = [[2.0, 1.0, 0.0], [1.0, 3.0, 1.0], [0.0, 1.0, 4.0]];
-        let i = invert3(m);
+        let i = invert3(m).unwrap();
         for (a, row) in m.iter().enumerate() {
             let product = mul3(&i, *row);
             for (b, e) in product.iter().enumerate() {
                 assert!((e - if a == b { 1.0 } else { 0.0 }).abs() < 1e-12);
             }
         }
+    }
+
+    /// A block held by one orientation residual alone is `g gᵀ`, rank one:
+    /// it has no inverse, and one made by dividing by its zero determinant
+    /// turned a whole fit step into NaN.
+    #[test]
+    fn a_singular_block_has_no_inverse() {
+        let g = [0.3, -0.2, 0.5];
+        let m = [0, 1, 2].map(|i| [0, 1, 2].map(|j| g[i] * g[j]));
+        assert!(invert3(m).is_none());
+        assert!(invert3([[0.0; 3]; 3]).is_none());
     }
 }

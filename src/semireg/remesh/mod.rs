@@ -4,7 +4,15 @@
 //! 1. [`repair`] the input (welds, duplicate and degenerate faces,
 //!    non-manifold edges, orientation), reported. Pieces too small to be a
 //!    patch and handles smaller than a quarter of a base edge are cut out
-//!    there too.
+//!    there too. A degenerate input is refused here, before any work:
+//!    one whose faces cover less than [`MIN_AREA_RATIO`] times its bounding
+//!    box diagonal squared (collinear or coincident corners:
+//!    [`RemeshError::NoArea`]), and one with fewer faces than half the
+//!    patches asked for ([`RemeshError::TooFewFaces`]: its base mesh could
+//!    have no more faces than it has, so a three-triangle step would become
+//!    a template of three patches). Edges longer than half a base edge are
+//!    then split (`split.rs`), so that long slivers leave the
+//!    simplification something to work with.
 //! 2. [`simplify`] it to the base mesh: quadric-error half-edge collapses,
 //!    so base vertices are input vertices and lie on the surface;
 //!    boundaries and creases are kept as base edges.
@@ -36,6 +44,7 @@
 //! - `target.rs`: what a vertex is projected onto (the input surface, its
 //!   feature lines, the region of its patch) and the projections.
 //! - `levels.rs`: subdivision and fit, level by level (step 3).
+//! - `split.rs`: splitting the input's long edges before simplification.
 //! - `untangle.rs`: moving the corners of folded faces (and, after the last
 //!   level, of slivers) one at a time until fewer fold.
 //! - `quality.rs`: the measurements of the result: folds by two tests,
@@ -43,6 +52,7 @@
 
 mod levels;
 mod quality;
+mod split;
 mod target;
 #[cfg(test)]
 mod tests;
@@ -101,6 +111,63 @@ pub enum RemeshError {
     /// The transfer map is inconsistent (a bug: it is built here).
     #[error("transfer map: {0}")]
     Transfer(#[from] TransferError),
+    /// The input covers (next to) no area: its faces are collinear or
+    /// their corners coincide (see the module docs for the rule).
+    #[error(
+        "input mesh has no area to remesh: its faces cover {area:.3e}, under {MIN_AREA_RATIO:.0e} of its bounding \
+         box diagonal squared ({diagonal:.3e}^2); its faces are collinear or coincident"
+    )]
+    NoArea {
+        /// Total area of the (repaired) faces.
+        area: f64,
+        /// Diagonal of the bounding box of their corners.
+        diagonal: f64,
+    },
+    /// The input has too few faces to make a base mesh of the patches
+    /// asked for (see the module docs for the rule).
+    #[error(
+        "input mesh has {faces} faces after repair, too few for a template of {base_faces} patches \
+         (at least {min} needed: one per two patches)"
+    )]
+    TooFewFaces {
+        /// Faces left after repair.
+        faces: usize,
+        /// Patches asked for.
+        base_faces: usize,
+        /// Fewest faces accepted for that many patches.
+        min: usize,
+    },
+}
+
+/// Smallest area of an input, as a fraction of its bounding box diagonal
+/// squared (see the module docs).
+pub const MIN_AREA_RATIO: f64 = 1e-9;
+
+/// Checks that `mesh` (repaired) is fit to be a template of `base_faces`
+/// patches (see the module docs).
+fn check_not_degenerate(mesh: &TriMesh, base_faces: usize) -> Result<(), RemeshError> {
+    let p = &mesh.positions;
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    let mut area = 0.0;
+    for t in &mesh.faces {
+        for &v in t {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[v as usize][k]);
+                hi[k] = hi[k].max(p[v as usize][k]);
+            }
+        }
+        area += crate::mesh::geometry::area(p[t[0] as usize], p[t[1] as usize], p[t[2] as usize]);
+    }
+    let diagonal = if mesh.faces.is_empty() { 0.0 } else { dist2(lo, hi).sqrt() };
+    if !(area > MIN_AREA_RATIO * diagonal * diagonal) {
+        return Err(RemeshError::NoArea { area, diagonal });
+    }
+    let min = base_faces.div_ceil(2);
+    if mesh.faces.len() < min {
+        return Err(RemeshError::TooFewFaces { faces: mesh.faces.len(), base_faces, min });
+    }
+    Ok(())
 }
 
 /// The result of [`remesh`].
@@ -135,6 +202,7 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
     }
     let mut warnings = Vec::new();
     let fixed = drop_small_pieces(input, opts, &mut warnings)?;
+    check_not_degenerate(&fixed.mesh, opts.base_faces)?;
     // Handles smaller than a quarter of a base edge cannot be patches of
     // their own; kept, each would hold a torus of base vertices.
     let max_radius = 0.25 * target_edge(&fixed.mesh, opts.base_faces);
@@ -147,7 +215,11 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
             handles.genus_left
         ));
     }
-    let mesh = &fixed.mesh;
+    // Faces longer than half a base edge are split first (`split.rs`).
+    let max_faces =
+        split::SPLIT_FACES_PER_FACE * fixed.mesh.faces.len() + split::SPLIT_FACES_PER_PATCH * opts.base_faces;
+    let split = split::split_long_edges(&fixed.mesh, 0.5 * target_edge(&fixed.mesh, opts.base_faces), max_faces);
+    let mesh = split.as_ref().map_or(&fixed.mesh, |s| &s.mesh);
     let sopts = SimplifyOptions {
         target_faces: opts.base_faces,
         crease_angle_deg: opts.crease_angle_deg,
@@ -222,10 +294,12 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
         })
         .collect();
     // Anchors in the caller's ids: faces and corners of the original input
-    // (repaired vertices sit exactly where their originals are, so the map
-    // applied to the input is the fitted mesh).
+    // (repaired vertices sit exactly where their originals are, and split
+    // faces lie in their parents, so the map applied to the input is the
+    // fitted mesh).
     let input_anchors = anchors
         .into_iter()
+        .map(|a| split.as_ref().map_or(a, |s| s.to_parent(a, &fixed.mesh.faces)))
         .map(|a| Anchor {
             face: fixed.face_origin[a.face as usize],
             corners: a.corners.map(|c| fixed.vertex_origin[c as usize]),

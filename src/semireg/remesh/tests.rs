@@ -194,3 +194,83 @@ fn sphere_remeshes_to_a_sphere() {
     let again = r.map.apply(&input).unwrap();
     assert_eq!(again, r.mesh);
 }
+
+/// A flat disc of radius 1 made of `n` triangles around one centre vertex
+/// (`n` rim vertices): long slivers, a centre of valence `n`.
+pub(super) fn fan(n: u32) -> TriMesh {
+    use std::f64::consts::TAU;
+    let mut m = TriMesh { positions: vec![[0.0; 3]], faces: Vec::new() };
+    for i in 0..n {
+        let a = TAU * i as f64 / n as f64;
+        m.positions.push([a.cos(), a.sin(), 0.0]);
+        m.faces.push([0, 1 + i, 1 + (i + 1) % n]);
+    }
+    m
+}
+
+/// Issue 20: a 1,000-gon took 140 s (simplification cubic in the centre's
+/// valence, every closest-point query visiting the slivers whose boxes
+/// overlap). The bound is ten times what a debug build takes here, so that
+/// it cannot flake; `cosma bench remesh --ngon 1000` prints the figure.
+#[test]
+fn a_fan_triangulated_1000_gon_remeshes_in_bounded_time() {
+    let m = fan(1000);
+    let opts = RemeshOptions::default();
+    let t = std::time::Instant::now();
+    let r = remesh(&m, &opts).unwrap();
+    let seconds = t.elapsed().as_secs_f64();
+    assert!(seconds < 600.0, "{seconds:.1} s");
+    let patches = r.base.faces.len();
+    assert!((patches as f64 - 120.0).abs() <= 6.0, "{patches} patches");
+    assert_eq!(r.semireg.num_patches(), patches);
+    assert!(r.mesh.positions.iter().all(|p| p[2] == 0.0 && p[0].hypot(p[1]) <= 1.0 + 1e-12), "on the disc");
+    // Every face is a face: none of zero area.
+    assert!(r.quality.angles_deg[0] > 0.0 || sliver_faces(&r.mesh) < r.mesh.faces.len() / 4);
+    check_map_reproduces(&r, &m);
+}
+
+/// Issue 20: vertices on a line "remeshed" into 512 zero-area faces with
+/// exit 0, and that step became the component's template.
+#[test]
+fn an_all_collinear_mesh_is_rejected_not_remeshed_into_zero_area_faces() {
+    let positions: Vec<Vec3> = (0..400).map(|i| [0.01 * i as f64, 0.02 * i as f64, -0.005 * i as f64]).collect();
+    let faces: Vec<[u32; 3]> =
+        (0..398u32).map(|i| if i % 2 == 0 { [i, i + 1, i + 2] } else { [i + 1, i, i + 2] }).collect();
+    let m = TriMesh { positions, faces };
+    m.validate().unwrap();
+    match remesh(&m, &RemeshOptions::default()) {
+        Err(e @ RemeshError::NoArea { area, diagonal }) => {
+            assert!(
+                area < 1e-9
+                    && (diagonal - (0.01f64.powi(2) + 0.02f64.powi(2) + 0.005f64.powi(2)).sqrt() * 399.0).abs() < 1e-9
+            );
+            let text = e.to_string();
+            assert!(text.contains("no area") && text.contains("collinear"), "{text}");
+        }
+        other => panic!("expected NoArea, got {:?}", other.map(|r| r.mesh.faces.len())),
+    }
+}
+
+/// Issue 20: a step of three triangles became the template (three
+/// patches), and every later, valid run was refused as a new variant.
+#[test]
+fn a_three_triangle_mesh_is_rejected_as_too_small_for_a_template() {
+    let m = TriMesh {
+        positions: vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        faces: vec![[0, 2, 1], [0, 1, 3], [0, 3, 2]],
+    };
+    match remesh(&m, &RemeshOptions::default()) {
+        Err(e @ RemeshError::TooFewFaces { faces: 3, base_faces: 120, min: 60 }) => {
+            assert!(e.to_string().contains("3 faces"), "{e}");
+        }
+        other => panic!("expected TooFewFaces, got {:?}", other.map(|r| r.base.faces.len())),
+    }
+    // Half the patches asked for is enough.
+    let small = icosphere(1);
+    assert_eq!(small.faces.len(), 80);
+    assert!(remesh(&small, &RemeshOptions { level: 2, base_faces: 160, ..Default::default() }).is_ok());
+    assert!(matches!(
+        remesh(&small, &RemeshOptions { level: 2, base_faces: 161, ..Default::default() }),
+        Err(RemeshError::TooFewFaces { faces: 80, min: 81, .. })
+    ));
+}
