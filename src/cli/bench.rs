@@ -41,6 +41,11 @@ pub enum BenchCommand {
         /// Timed repetitions of the transfer.
         #[arg(long, default_value_t = 200)]
         iterations: usize,
+        /// Remesh a flat disc of N long slivers around one centre vertex
+        /// (a fan-triangulated N-gon) instead of a file: the worst case of
+        /// issue 20.
+        #[arg(long, value_name = "N", conflicts_with = "input", value_parser = clap::value_parser!(u32).range(3..))]
+        ngon: Option<u32>,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -130,9 +135,15 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             }
             Ok(())
         }
-        BenchCommand::Remesh { input, data, level, base_faces, iterations, json } => {
-            let path = input.clone().unwrap_or_else(|| data.join("reference/elephant.obj"));
-            let mesh = read(&path)?;
+        BenchCommand::Remesh { input, data, level, base_faces, iterations, ngon, json } => {
+            let (path, mesh) = match ngon {
+                Some(n) => (PathBuf::from(format!("fan-triangulated {n}-gon")), fan(*n)),
+                None => {
+                    let path = input.clone().unwrap_or_else(|| data.join("reference/elephant.obj"));
+                    let mesh = read(&path)?;
+                    (path, mesh)
+                }
+            };
             let opts = cosma::semireg::RemeshOptions { level: *level, base_faces: *base_faces, ..Default::default() };
             let b =
                 timing::remesh(&mesh, &opts, *iterations).with_context(|| format!("remeshing {}", path.display()))?;
@@ -151,6 +162,17 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             network::bench_encode(model, data, *iterations, *threads)
         }
     }
+}
+
+/// A flat unit disc of `n` triangles around one centre vertex.
+fn fan(n: u32) -> cosma::mesh::TriMesh {
+    let mut m = cosma::mesh::TriMesh { positions: vec![[0.0; 3]], faces: Vec::new() };
+    for i in 0..n {
+        let a = std::f64::consts::TAU * i as f64 / n as f64;
+        m.positions.push([a.cos(), a.sin(), 0.0]);
+        m.faces.push([0, 1 + i, 1 + (i + 1) % n]);
+    }
+    m
 }
 
 fn patches(mesh: Option<PathBuf>, base: Option<PathBuf>, data: &Path, iterations: usize, json: bool) -> Result<()> {
