@@ -210,8 +210,8 @@ pub(super) fn fan(n: u32) -> TriMesh {
 
 /// Issue 20: a 1,000-gon took 140 s (simplification cubic in the centre's
 /// valence, every closest-point query visiting the slivers whose boxes
-/// overlap). The bound is ten times what a debug build takes here, so that
-/// it cannot flake; `cosma bench remesh --ngon 1000` prints the figure.
+/// overlap; a release build took 78 s on this input). The bound is ten
+/// times what a debug build takes here, so that it cannot flake; `cosma bench remesh --ngon 1000` prints the figure.
 #[test]
 fn a_fan_triangulated_1000_gon_remeshes_in_bounded_time() {
     let m = fan(1000);
@@ -219,7 +219,7 @@ fn a_fan_triangulated_1000_gon_remeshes_in_bounded_time() {
     let t = std::time::Instant::now();
     let r = remesh(&m, &opts).unwrap();
     let seconds = t.elapsed().as_secs_f64();
-    assert!(seconds < 600.0, "{seconds:.1} s");
+    assert!(seconds < 120.0, "{seconds:.1} s");
     let patches = r.base.faces.len();
     assert!((patches as f64 - 120.0).abs() <= 6.0, "{patches} patches");
     assert_eq!(r.semireg.num_patches(), patches);
@@ -260,8 +260,9 @@ fn a_three_triangle_mesh_is_rejected_as_too_small_for_a_template() {
         faces: vec![[0, 2, 1], [0, 1, 3], [0, 3, 2]],
     };
     match remesh(&m, &RemeshOptions::default()) {
-        Err(e @ RemeshError::TooFewFaces { faces: 3, base_faces: 120, min: 60 }) => {
-            assert!(e.to_string().contains("3 faces"), "{e}");
+        // Repair closes the three-edge hole: four faces.
+        Err(e @ RemeshError::TooFewFaces { faces: 4, base_faces: 120, min: 60 }) => {
+            assert!(e.to_string().contains("4 faces"), "{e}");
         }
         other => panic!("expected TooFewFaces, got {:?}", other.map(|r| r.base.faces.len())),
     }
