@@ -160,7 +160,7 @@ fn check_not_degenerate(mesh: &TriMesh, base_faces: usize) -> Result<(), RemeshE
         area += crate::mesh::geometry::area(p[t[0] as usize], p[t[1] as usize], p[t[2] as usize]);
     }
     let diagonal = if mesh.faces.is_empty() { 0.0 } else { dist2(lo, hi).sqrt() };
-    if !(area > MIN_AREA_RATIO * diagonal * diagonal) {
+    if area.is_nan() || area <= MIN_AREA_RATIO * diagonal * diagonal {
         return Err(RemeshError::NoArea { area, diagonal });
     }
     let min = base_faces.div_ceil(2);

@@ -206,9 +206,9 @@ mod tests {
         // The corners' weights in the parent give the corners back.
         for (f, t) in s.mesh.faces.iter().enumerate() {
             let [a, b, c] = m.faces[s.parent[f] as usize].map(|v| m.positions[v as usize]);
-            for k in 0..3 {
+            for (k, &v) in t.iter().enumerate() {
                 let p = interpolate(s.corners[f][k], a, b, c);
-                assert!(dist2(p, s.mesh.positions[t[k] as usize]) < 1e-24, "face {f} corner {k}");
+                assert!(dist2(p, s.mesh.positions[v as usize]) < 1e-24, "face {f} corner {k}");
             }
         }
     }
