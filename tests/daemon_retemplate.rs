@@ -13,14 +13,12 @@ mod crash;
 
 mod common;
 
-use common::{api_address, wait_for};
+use common::{api_address, wait_for, write_steps};
 use cosma::api::metrics::Counters;
 use cosma::api::types::{Failure, Retemplated};
 use cosma::config::Config;
 use cosma::daemon::pipeline::Report;
 use cosma::daemon::service::{serve, Summary};
-use cosma::mesh::io::write_mesh;
-use cosma::mesh::TriMesh;
 use cosma::store::Store;
 use crash::{Campaign, CampaignSpec};
 use std::net::SocketAddr;
@@ -43,21 +41,6 @@ fn start(cfg: &Config, reports: &Reports) -> Service {
     });
     wait_for(reports, "the API", Duration::from_secs(60), |r| r.iter().any(|x| matches!(x, Report::Listening { .. })));
     (service, stop_tx)
-}
-
-/// Writes `steps` of a run as `<root>/<run>/rail/step-NNN.obj` with rename
-/// on close, then the run marker when `done`.
-fn write_steps(root: &Path, run: &str, steps: std::ops::Range<usize>, done: bool, mesh: impl Fn(usize) -> TriMesh) {
-    let dir = root.join(run).join("rail");
-    std::fs::create_dir_all(&dir).unwrap();
-    for step in steps {
-        let tmp = dir.join(format!(".step-{step:03}.obj"));
-        write_mesh(&tmp, &mesh(step), None).unwrap();
-        std::fs::rename(&tmp, dir.join(format!("step-{step:03}.obj"))).unwrap();
-    }
-    if done {
-        std::fs::write(root.join(run).join("DONE"), b"").unwrap();
-    }
 }
 
 fn completed(r: &[Report], run: &str) -> usize {

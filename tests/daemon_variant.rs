@@ -17,8 +17,6 @@ use cosma::api::metrics::Counters;
 use cosma::config::Config;
 use cosma::daemon::pipeline::Report;
 use cosma::daemon::service::serve;
-use cosma::mesh::io::write_mesh;
-use cosma::mesh::TriMesh;
 use cosma::store::Store;
 use crash::{Campaign, CampaignSpec};
 use std::path::Path;
@@ -32,22 +30,7 @@ fn config(root: &Path, store: &Path) -> Config {
     common::daemon_config(root, store, "variant_tolerance = 0.01", "min_runs = 1000", "")
 }
 
-/// Writes `steps` of a run as `<root>/<run>/rail/step-NNN.obj` with rename
-/// on close, then the run marker when `done`.
-fn write_steps(root: &Path, run: &str, steps: std::ops::Range<usize>, done: bool, mesh: impl Fn(usize) -> TriMesh) {
-    let dir = root.join(run).join("rail");
-    std::fs::create_dir_all(&dir).unwrap();
-    for step in steps {
-        let tmp = dir.join(format!(".step-{step:03}.obj"));
-        write_mesh(&tmp, &mesh(step), None).unwrap();
-        std::fs::rename(&tmp, dir.join(format!("step-{step:03}.obj"))).unwrap();
-    }
-    if done {
-        std::fs::write(root.join(run).join("DONE"), b"").unwrap();
-    }
-}
-
-use common::wait_for;
+use common::{wait_for, write_steps};
 
 type Service = (std::thread::JoinHandle<cosma::daemon::service::Summary>, crossbeam::channel::Sender<()>);
 
@@ -213,20 +196,23 @@ fn a_remeshed_run_is_mapped_onto_the_template_and_a_longer_rail_is_a_new_variant
         assert!(worst < 0.05 * norm(&b[last], &b[0]), "worst {worst}");
     }
 
-    // Restart: the failed steps are reported again (they are not stored),
-    // the longer rail's measurement is loaded, not rebuilt, and a new run
-    // on the re-meshed rail goes through the stored map.
+    // Restart: a failed step is not read again while its file is as it
+    // was (run-t's damaged step stays in the store's failures, unread),
+    // one that changed is (run-l's step 0, written again: refused by the
+    // longer rail's measurement, loaded, not rebuilt), and a new run on the
+    // re-meshed rail goes through the stored map.
     let t1 = Instant::now();
+    write_steps(&root, "run-l", 0..1, true, |s| longer(3, s));
     let reports = Arc::new(Mutex::new(Vec::new()));
     let (service, stop) = start(&cfg, &reports);
     write_steps(&root, "run-x", 0..STEPS, true, |s| other.mesh(3, 0, s));
-    let through =
-        |r: &[Report]| completed(r, "run-x") && failures(r, "run-l").len() == STEPS && failures(r, "run-t").len() == 1;
+    let through = |r: &[Report]| completed(r, "run-x") && failures(r, "run-l").len() == 1;
     wait_for(&reports, "the restart", Duration::from_secs(300), through);
     stop.send(()).unwrap();
     let summary = service.join().unwrap();
     let r = reports.lock().unwrap().clone();
     assert_eq!(summary.ingested as usize, STEPS, "{summary:?}");
+    assert!(failures(&r, "run-t").is_empty(), "an unchanged failed file was read again: {r:#?}");
     assert!(!r.iter().any(|x| matches!(x, Report::ComponentReady { remeshed: true, .. })));
     let mut v = variants(&r);
     v.sort_by_key(|x| std::cmp::Reverse(x.0));
@@ -234,5 +220,7 @@ fn a_remeshed_run_is_mapped_onto_the_template_and_a_longer_rail_is_a_new_variant
     let store = Store::open(&store_path).unwrap();
     assert_eq!(store.count_steps("rail", "run-x").unwrap(), STEPS);
     assert_eq!(store.variants("rail").unwrap().len(), 2);
+    let listed = store.failures().unwrap();
+    assert!(listed.iter().any(|f| f.path.to_string_lossy().contains("run-t")), "{listed:?}");
     eprintln!("first life {first_life:.1} s, restart {:.1} s", t1.elapsed().as_secs_f64());
 }

@@ -8,6 +8,10 @@ use proptest::prelude::*;
 use proptest::sample::{select, Index};
 use proptest::test_runner::FileFailurePersistence;
 
+#[path = "common/fuzz.rs"]
+#[macro_use]
+mod fuzz;
+
 /// Feeds `bytes` to both parsers; a panic fails the test by itself.
 fn check(bytes: &[u8]) {
     for (name, result) in [("obj", parse_obj(bytes, "fuzz.obj")), ("ply", parse_ply(bytes, "fuzz.ply"))] {
@@ -301,24 +305,6 @@ fn config() -> ProptestConfig {
         failure_persistence: Some(Box::new(FileFailurePersistence::WithSource("regressions"))),
         ..ProptestConfig::default()
     }
-}
-
-/// Property tests like `proptest!`'s, each printing how many inputs it
-/// tried once all passed (`--nocapture` shows it). `PROPTEST_CASES` sets
-/// the number of inputs per test (proptest applies it over [`config`]);
-/// `deploy/soak.sh` runs them with many more.
-macro_rules! fuzz {
-    ($(#[test] fn $name:ident($($parm:pat in $strategy:expr),+ $(,)?) $body:block)*) => {$(
-        #[test]
-        fn $name() {
-            let tried = std::sync::atomic::AtomicUsize::new(0);
-            proptest!(config(), |($($parm in $strategy),+)| {
-                tried.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                $body
-            });
-            eprintln!("{}: {} inputs tried, panics: 0", stringify!($name), tried.into_inner());
-        }
-    )*};
 }
 
 fuzz! {

@@ -12,6 +12,10 @@ use cosma::mesh::TriMesh;
 use proptest::prelude::*;
 use proptest::sample::Index;
 
+#[path = "common/fuzz.rs"]
+#[macro_use]
+mod fuzz;
+
 /// A two-part shell model of 3 x 3 quads (16 nodes) and a triangle.
 fn model() -> ShellModel {
     let mut m = ShellModel { title: "fuzz".into(), ..ShellModel::default() };
@@ -118,24 +122,6 @@ fn cosmas_own_vtk_reads_back_as_the_mesh_it_wrote() {
 /// 400 inputs per test.
 fn config() -> ProptestConfig {
     ProptestConfig { cases: 400, ..ProptestConfig::default() }
-}
-
-/// Property tests like `proptest!`'s, each printing how many inputs it
-/// tried once all passed (`--nocapture` shows it). `PROPTEST_CASES` sets
-/// the number of inputs per test (proptest applies it over [`config`]);
-/// `deploy/soak.sh` runs them with many more.
-macro_rules! fuzz {
-    ($(#[test] fn $name:ident($($parm:pat in $strategy:expr),+ $(,)?) $body:block)*) => {$(
-        #[test]
-        fn $name() {
-            let tried = std::sync::atomic::AtomicUsize::new(0);
-            proptest!(config(), |($($parm in $strategy),+)| {
-                tried.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                $body
-            });
-            eprintln!("{}: {} inputs tried, panics: 0", stringify!($name), tried.into_inner());
-        }
-    )*};
 }
 
 fuzz! {

@@ -466,7 +466,7 @@ fn analyze_component(
     top_patches.sort_by(|a, b| b.score.total_cmp(&a.score).then(a.patch.cmp(&b.patch)));
     top_patches.truncate(10);
 
-    let truth_check = truth.and_then(|t| check_truth(t, name, &emb, &branches, headline.as_deref(), &component));
+    let truth_check = truth.and_then(|t| check_truth(t, name, &emb, &branches, headline.as_deref(), component));
 
     // Files.
     let t = Instant::now();

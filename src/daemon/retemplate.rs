@@ -94,7 +94,7 @@ pub enum RetemplateError {
     #[error("component {component:?} has no step {step} of run {run:?}: {why}")]
     NoSuchStep { component: String, run: String, step: u64, why: String },
     #[error("step {step} of run {run:?} of component {component:?} cannot be read: {source}")]
-    Unreadable { component: String, run: String, step: u64, source: SourceError },
+    Unreadable { component: String, run: String, step: u64, source: Box<SourceError> },
     #[error("remeshing component {component:?} from step {step} of run {run:?}: {source}")]
     Remesh { component: String, run: String, step: u64, source: ComponentError },
     #[error(transparent)]
@@ -321,10 +321,9 @@ pub fn retemplate(
             why: "it is not stored, and no file of it is under the watched roots".into(),
         })?,
     };
-    let reference = reader
-        .read_source(&source, component, step)
-        .map(|s| s.mesh)
-        .map_err(|source| RetemplateError::Unreadable { component: name.clone(), run: run.into(), step, source })?;
+    let reference = reader.read_source(&source, component, step).map(|s| s.mesh).map_err(|source| {
+        RetemplateError::Unreadable { component: name.clone(), run: run.into(), step, source: Box::new(source) }
+    })?;
     let t_remesh = Instant::now();
     let remesh = RemeshOptions { level: model.config().level, ..opts.remesh.clone() };
     let (new, _) = Component::prepare(&reference, Preparation::Remesh(&remesh))

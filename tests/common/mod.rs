@@ -112,3 +112,24 @@ pub fn api_address(reports: &std::sync::Mutex<Vec<cosma::daemon::pipeline::Repor
         )
         .expect("the API reported its address")
 }
+
+/// Writes `steps` of a run as `<root>/<run>/rail/step-NNN.obj` with rename
+/// on close, then the run marker when `done`.
+pub fn write_steps(
+    root: &Path,
+    run: &str,
+    steps: std::ops::Range<usize>,
+    done: bool,
+    mesh: impl Fn(usize) -> cosma::mesh::TriMesh,
+) {
+    let dir = root.join(run).join("rail");
+    std::fs::create_dir_all(&dir).unwrap();
+    for step in steps {
+        let tmp = dir.join(format!(".step-{step:03}.obj"));
+        cosma::mesh::io::write_mesh(&tmp, &mesh(step), None).unwrap();
+        std::fs::rename(&tmp, dir.join(format!("step-{step:03}.obj"))).unwrap();
+    }
+    if done {
+        std::fs::write(root.join(run).join("DONE"), b"").unwrap();
+    }
+}
