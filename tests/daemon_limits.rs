@@ -159,14 +159,12 @@ fn a_fifo_or_device_file_is_refused_not_read_forever() {
     let daemon = Daemon::start(common::daemon_config(&root, &store, "", "", ""));
     let garbage = root.join("r1/rail/step-001.obj");
     publish(&garbage, b"not a mesh\n");
-    daemon.wait("the FIFO's problem line", |r| {
-        r.iter().any(|r| {
-            matches!(r, Report::Problem { path, message }
-                if *path == fifo && message == "a FIFO (named pipe), not a regular file: not read")
-        })
-    });
+    // A recorded failure (it is listed in /failures), in the watcher's
+    // words: a reader's would start with the path.
+    daemon.wait("the FIFO's failure", |r| !failures_of(r, &fifo).is_empty());
     daemon.wait("the next file", |r| !failures_of(r, &garbage).is_empty());
-    assert!(failures_of(&daemon.reports(), &fifo).is_empty(), "never handed to a reader");
+    let said = failures_of(&daemon.reports(), &fifo);
+    assert_eq!(said, ["a FIFO (named pipe), not a regular file: not read"], "once, never handed to a reader");
     daemon.stop();
 }
 

@@ -128,54 +128,9 @@ pub fn router(state: ApiState) -> Router {
         .with_state(state)
 }
 
-/// Connections served at once by default (`http.max_connections`). A
-/// request is answered in milliseconds, so this many open at once means
-/// clients that hold connections (alert streams, or a flood): the rest get
-/// a 503 rather than the daemon running out of file descriptors, which its
-/// watcher needs too.
-pub const MAX_CONNECTIONS: usize = 256;
-
-/// How long a client may take to send a request head by default
-/// (`http.header_timeout_s`). A head is a few hundred bytes.
-pub const HEADER_TIMEOUT: Duration = Duration::from_secs(10);
-
-/// How long a kept-alive connection may wait for its next request by
-/// default (`http.idle_timeout_s`).
-pub const IDLE_TIMEOUT: Duration = Duration::from_secs(5);
-
-/// How long a client may take no byte of an answer by default
-/// (`http.write_timeout_s`). It counts only while the socket's send buffer
-/// is full: a client that reads takes bytes within milliseconds.
-pub const WRITE_TIMEOUT: Duration = Duration::from_secs(30);
-
-/// What a connection may cost the daemon (`[http]` of the configuration).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Limits {
-    /// A request head must be complete within this, counted from the
-    /// connection opening or from the end of the previous answer.
-    pub header_timeout: Duration,
-    /// A connection with no byte of a new request for this long, after it
-    /// opened or after its last answer, is closed. hyper's header timeout
-    /// runs over the same wait, so more than `header_timeout` changes
-    /// nothing.
-    pub idle_timeout: Duration,
-    /// A connection whose socket takes no byte of an answer for this long
-    /// (the client does not read) is dropped, a stream included.
-    pub write_timeout: Duration,
-    /// Connections served at once; past them a connection gets a 503.
-    pub max_connections: usize,
-}
-
-impl Default for Limits {
-    fn default() -> Self {
-        Self {
-            header_timeout: HEADER_TIMEOUT,
-            idle_timeout: IDLE_TIMEOUT,
-            write_timeout: WRITE_TIMEOUT,
-            max_connections: MAX_CONNECTIONS,
-        }
-    }
-}
+// The defaults and the type of what a connection may cost live with the
+// `[http]` table that sets them (the configuration is the lower layer).
+pub use crate::config::{Limits, HEADER_TIMEOUT, IDLE_TIMEOUT, MAX_CONNECTIONS, WRITE_TIMEOUT};
 
 /// How long requests in flight (and alert streams) get to end at shutdown.
 const SHUTDOWN_GRACE: Duration = Duration::from_secs(2);

@@ -3,10 +3,58 @@
 //! and what one connection may cost (timeouts, connections at once).
 
 use super::check::Check;
-use crate::api::Limits;
 use serde::{Deserialize, Serialize};
 use std::net::SocketAddr;
 use std::time::Duration;
+
+/// Connections served at once by default (`http.max_connections`). A
+/// request is answered in milliseconds, so this many open at once means
+/// clients that hold connections (alert streams, or a flood): the rest get
+/// a 503 rather than the daemon running out of file descriptors, which its
+/// watcher needs too.
+pub const MAX_CONNECTIONS: usize = 256;
+
+/// How long a client may take to send a request head by default
+/// (`http.header_timeout_s`). A head is a few hundred bytes.
+pub const HEADER_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// How long a kept-alive connection may wait for its next request by
+/// default (`http.idle_timeout_s`).
+pub const IDLE_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// How long a client may take no byte of an answer by default
+/// (`http.write_timeout_s`). It counts only while the socket's send buffer
+/// is full: a client that reads takes bytes within milliseconds.
+pub const WRITE_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// What a connection may cost the daemon (`[http]` of the configuration).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Limits {
+    /// A request head must be complete within this, counted from the
+    /// connection opening or from the end of the previous answer.
+    pub header_timeout: Duration,
+    /// A connection with no byte of a new request for this long, after it
+    /// opened or after its last answer, is closed. hyper's header timeout
+    /// runs over the same wait, so more than `header_timeout` changes
+    /// nothing.
+    pub idle_timeout: Duration,
+    /// A connection whose socket takes no byte of an answer for this long
+    /// (the client does not read) is dropped, a stream included.
+    pub write_timeout: Duration,
+    /// Connections served at once; past them a connection gets a 503.
+    pub max_connections: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            header_timeout: HEADER_TIMEOUT,
+            idle_timeout: IDLE_TIMEOUT,
+            write_timeout: WRITE_TIMEOUT,
+            max_connections: MAX_CONNECTIONS,
+        }
+    }
+}
 
 /// The longest any of the `[http]` timeouts may be, in seconds: a
 /// connection held longer by a stalled peer is a connection lost to
@@ -15,7 +63,7 @@ pub const MAX_TIMEOUT_S: u64 = 3600;
 
 /// The most `http.max_connections` may be: each connection is a file
 /// descriptor, and the watcher needs some too.
-pub const MAX_CONNECTIONS: usize = 65_536;
+pub const MOST_CONNECTIONS: usize = 65_536;
 
 /// The environment variable the HTTP bearer token may come from instead of
 /// `http.token` (it wins over the file, so a secret need not be written there).
@@ -135,7 +183,7 @@ impl HttpTable {
                 ),
             );
         }
-        c.range("http.max_connections", self.max_connections as u64, 1, MAX_CONNECTIONS as u64);
+        c.range("http.max_connections", self.max_connections as u64, 1, MOST_CONNECTIONS as u64);
         let limits = Limits {
             header_timeout: Duration::from_secs(self.header_timeout_s),
             idle_timeout: Duration::from_secs(self.idle_timeout_s),
@@ -148,6 +196,7 @@ impl HttpTable {
 
 #[cfg(test)]
 mod tests {
+    use super::Limits;
     use crate::config::testing::{one_problem, parse};
 
     #[test]
@@ -176,7 +225,7 @@ mod tests {
         let l = c.http.limits;
         assert_eq!((l.header_timeout.as_secs(), l.idle_timeout.as_secs(), l.write_timeout.as_secs()), (20, 20, 2));
         assert_eq!(l.max_connections, 8);
-        assert_eq!(parse("").unwrap().http.limits, crate::api::Limits::default());
+        assert_eq!(parse("").unwrap().http.limits, Limits::default());
         assert_eq!(one_problem("[http]\nwrite_timeout_s = 0\n"), "http.write_timeout_s: 0 is out of range (1 to 3600)");
         assert_eq!(
             one_problem("[http]\nheader_timeout_s = 3601\nidle_timeout_s = 1\n"),

@@ -55,7 +55,7 @@ mod webhooks;
 pub use analysis::{Analysis, AnalysisTable};
 pub use check::MAX_THREADS;
 pub use error::{ConfigError, Problem};
-pub use http::{Http, HttpTable, TOKEN_ENV};
+pub use http::{Http, HttpTable, Limits, HEADER_TIMEOUT, IDLE_TIMEOUT, MAX_CONNECTIONS, TOKEN_ENV, WRITE_TIMEOUT};
 pub use model::{Model, ModelTable};
 pub use parts::{PartGroupTable, PartsTable};
 pub use pipeline::{Pipeline, PipelineTable};

@@ -108,6 +108,14 @@ pub(super) enum Observation {
     /// A path the shell read: its metadata, and for a directory its
     /// listing. Ends the retries of the path, if it had any.
     Read(PathBuf),
+    /// A file in a step's place that is never read (a FIFO, a device):
+    /// recorded as a failure ([`WatchEvent::Refused`]), once per path.
+    NotRegular {
+        /// The file concerned.
+        path: PathBuf,
+        /// What it is and that it is not read, one line.
+        message: String,
+    },
     /// Something the operator should see, found by the shell (a link
     /// leaving the root, a directory outside the layout, a watcher
     /// error): one line per path and kind.
@@ -327,6 +335,11 @@ impl Machine {
             Observation::Unreadable { path, message } => self.on_unreadable(path, message, now),
             Observation::Read(path) => self.on_read(&path, now),
             Observation::Problem { path, kind, message } => self.problem(&path, kind, message),
+            Observation::NotRegular { path, message } => {
+                if self.problems.insert((path.clone(), "not a regular file")) {
+                    self.out.push(WatchEvent::Refused { path, message });
+                }
+            }
         }
     }
 
@@ -1033,6 +1046,23 @@ mod tests {
             m.observe(link, ms(t0, 20));
         }
         assert_eq!(problems(&m.flush(ms(t0, 20))), [(root().join("r9"), LINK_LEAVES_ROOT.to_string())]);
+    }
+
+    #[test]
+    fn a_fifo_in_a_steps_place_is_refused_once_as_a_failure() {
+        let t0 = Instant::now();
+        let mut m = machine(Completion::Rename, Finished::Marker("DONE".into()));
+        let fifo = root().join("r1/rail/step-005.obj");
+        let seen = Observation::NotRegular { path: fifo.clone(), message: "a FIFO (named pipe), not read".into() };
+        m.observe(seen, t0);
+        m.observe(Observation::NotRegular { path: fifo.clone(), message: "again".into() }, ms(t0, 5));
+        let got = m.flush(ms(t0, 10));
+        let refused: Vec<_> = got
+            .iter()
+            .filter_map(|e| if let WatchEvent::Refused { path, message } = e { Some((path, message)) } else { None })
+            .collect();
+        assert_eq!(refused, [(&fifo, &"a FIFO (named pipe), not read".to_string())], "{got:?}");
+        assert!(problems(&got).is_empty());
     }
 
     #[test]

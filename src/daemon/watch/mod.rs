@@ -294,8 +294,8 @@ pub enum WatchEvent {
     },
     /// Files that are in the layout but will not be ingested, and must be
     /// recorded as a failure, not only logged: a run directory whose name
-    /// already belongs to a run under another root (see the module doc).
-    /// Once per run directory and process.
+    /// already belongs to a run under another root (see the module doc),
+    /// a FIFO or device in a step's place. Once per path and process.
     Refused {
         /// The run directory that is not ingested.
         path: PathBuf,

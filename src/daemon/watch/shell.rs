@@ -287,7 +287,8 @@ impl Shell {
             // A FIFO or a device in a step's place is never read: reading
             // it could wait for a writer, or go on for ever (/dev/zero).
             if let Some((_, Entry::Step { .. })) = self.classify(path, false) {
-                self.problem(path, NOT_REGULAR, format!("a {kind}, not a regular file: not read"));
+                let message = format!("a {kind}, not a regular file: not read");
+                self.observe(Observation::NotRegular { path: path.to_path_buf(), message }, now);
             }
             return;
         }
@@ -341,9 +342,6 @@ impl Shell {
         }
     }
 }
-
-/// The kind of the problem line of a step name that is no regular file.
-const NOT_REGULAR: &str = "not a regular file";
 
 fn stat(meta: &Metadata) -> Stat {
     Stat { size: meta.len(), mtime: meta.modified().unwrap_or(SystemTime::UNIX_EPOCH) }
