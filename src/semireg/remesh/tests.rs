@@ -208,10 +208,11 @@ pub(super) fn fan(n: u32) -> TriMesh {
     m
 }
 
-/// Issue 20: a 1,000-gon took 140 s (simplification cubic in the centre's
-/// valence, every closest-point query visiting the slivers whose boxes
-/// overlap; a release build took 78 s on this input). The bound is ten
-/// times what a debug build takes here, so that it cannot flake; `cosma bench remesh --ngon 1000` prints the figure.
+/// A fan of slivers is the worst case of two costs that grow faster than
+/// the input: simplification around a vertex of high valence, and
+/// closest-point queries against slivers whose boxes span the disc. The
+/// bound is generous, so that it cannot flake; `cosma bench remesh --ngon
+/// 1000` prints the figure.
 #[test]
 fn a_fan_triangulated_1000_gon_remeshes_in_bounded_time() {
     let m = fan(1000);
