@@ -13,7 +13,7 @@ mod crash;
 
 mod common;
 
-use common::{api_address, wait_for, write_steps};
+use common::{api_address, run_failures as failures, wait_for, write_steps};
 use cosma::api::metrics::Counters;
 use cosma::api::types::{Failure, Retemplated};
 use cosma::config::Config;
@@ -45,17 +45,6 @@ fn start(cfg: &Config, reports: &Reports) -> Service {
 
 fn completed(r: &[Report], run: &str) -> usize {
     r.iter().filter(|x| matches!(x, Report::RunComplete { run: n, .. } if n == run)).count()
-}
-
-/// The failures reported for files of `run`, with their messages.
-fn failures<'a>(r: &'a [Report], run: &str) -> Vec<&'a str> {
-    let dir = format!("/{run}/");
-    r.iter()
-        .filter_map(|x| match x {
-            Report::Failed { path, error } if path.to_string_lossy().contains(&dir) => Some(error.as_str()),
-            _ => None,
-        })
-        .collect()
 }
 
 /// A plain HTTP/1.1 request to the daemon's API: (status, body).

@@ -30,7 +30,7 @@ fn config(root: &Path, store: &Path) -> Config {
     common::daemon_config(root, store, "variant_tolerance = 0.01", "min_runs = 1000", "")
 }
 
-use common::{wait_for, write_steps};
+use common::{run_failures as failures, wait_for, write_steps};
 
 type Service = (std::thread::JoinHandle<cosma::daemon::service::Summary>, crossbeam::channel::Sender<()>);
 
@@ -45,17 +45,6 @@ fn start(cfg: &Config, reports: &Arc<Mutex<Vec<Report>>>) -> Service {
 
 fn completed(r: &[Report], run: &str) -> bool {
     r.iter().any(|x| matches!(x, Report::RunComplete { run: n, .. } if n == run))
-}
-
-/// The failures reported for files of `run`, with their messages.
-fn failures<'a>(r: &'a [Report], run: &str) -> Vec<&'a str> {
-    let dir = format!("/{run}/");
-    r.iter()
-        .filter_map(|x| match x {
-            Report::Failed { path, error } if path.to_string_lossy().contains(&dir) => Some(error.as_str()),
-            _ => None,
-        })
-        .collect()
 }
 
 /// (accepted, built, run, distance, tolerance) of every variant report.

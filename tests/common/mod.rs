@@ -133,3 +133,16 @@ pub fn write_steps(
         std::fs::write(root.join(run).join("DONE"), b"").unwrap();
     }
 }
+
+/// The failures reported for files of `run`, with their messages.
+pub fn run_failures<'a>(r: &'a [cosma::daemon::pipeline::Report], run: &str) -> Vec<&'a str> {
+    let dir = format!("/{run}/");
+    r.iter()
+        .filter_map(|x| match x {
+            cosma::daemon::pipeline::Report::Failed { path, error } if path.to_string_lossy().contains(&dir) => {
+                Some(error.as_str())
+            }
+            _ => None,
+        })
+        .collect()
+}
