@@ -528,11 +528,9 @@ impl Dispatcher {
             return Ok(split.clone());
         }
         let dir = s.root.join(&s.run);
-        let first = std::fs::read_dir(&dir)
+        let first = crate::source::files::step_files(&dir, model_files::is_model_file)
             .map_err(|source| StepError::ReadDir { dir: dir.clone(), source })?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.is_file() && model_files::is_model_file(p) && !crate::source::files::is_temporary(p))
-            .filter_map(|p| crate::source::files::step_number(&p).map(|n| (n, p)))
+            .into_iter()
             .min()
             .map_or_else(|| s.path.clone(), |(_, p)| p);
         let split = Arc::new(model_files::split_limited(&first, &self.parts, self.max_file_bytes)?);
@@ -1509,14 +1507,8 @@ fn origin_rest(origin: &Origin) -> Result<Option<(TriMesh, PathBuf)>, StepError>
 /// The lowest-numbered complete timestep file in a run's component
 /// directory (temporary names are not steps), and its number.
 fn earliest_step(dir: &std::path::Path) -> Option<(PathBuf, u64)> {
-    std::fs::read_dir(dir)
-        .ok()?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.is_file() && !crate::source::files::is_temporary(p) && crate::mesh::MeshFormat::from_path(p).is_some()
-        })
-        .filter_map(|p| crate::source::files::step_number(&p).map(|s| (p, s)))
-        .min_by(|a, b| (a.1, &a.0).cmp(&(b.1, &b.0)))
+    let steps = crate::source::files::step_files(dir, |p| crate::mesh::MeshFormat::from_path(p).is_some()).ok()?;
+    steps.into_iter().min().map(|(s, p)| (p, s))
 }
 
 /// A variant step's mapping error, in the words the daemon has always

@@ -162,12 +162,7 @@ impl Source {
     /// `roots`, by the layouts of [`crate::source`].
     fn find(roots: &[PathBuf], component: &str, run: &str, step: u64) -> Option<Source> {
         let steps_in = |dir: &Path, keep: fn(&Path) -> bool| -> Option<PathBuf> {
-            std::fs::read_dir(dir)
-                .ok()?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| p.is_file() && !files::is_temporary(p) && keep(p))
-                .filter(|p| files::step_number(p) == Some(step))
-                .min()
+            files::step_files(dir, keep).ok()?.into_iter().filter(|&(s, _)| s == step).map(|(_, p)| p).min()
         };
         for root in roots {
             let dir = root.join(run);
@@ -278,13 +273,7 @@ impl<'a> StepReader<'a> {
 /// The lowest-numbered whole-model state file of a run directory: the
 /// pipeline splits every state of the run by it.
 fn first_model_file(dir: &Path) -> Option<PathBuf> {
-    std::fs::read_dir(dir)
-        .ok()?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.is_file() && model_files::is_model_file(p) && !files::is_temporary(p))
-        .filter_map(|p| files::step_number(&p).map(|n| (n, p)))
-        .min()
-        .map(|(_, p)| p)
+    files::step_files(dir, model_files::is_model_file).ok()?.into_iter().min().map(|(_, p)| p)
 }
 
 /// How a mesh of the component reaches the new template: directly (the

@@ -102,6 +102,26 @@ pub fn link_leaving_root(root: &Path, path: &Path) -> Option<PathBuf> {
     None
 }
 
+/// The step files directly in `dir` that `keep` takes: regular files, not
+/// temporary, with a step number in their name, as `(step, path)` in that
+/// order (so `min` is the earliest step). For the pipeline's and the
+/// operator's look at one run directory, where [`scan`] would read a
+/// whole root.
+pub fn step_files(dir: &Path, keep: impl Fn(&Path) -> bool) -> std::io::Result<Vec<(u64, PathBuf)>> {
+    let mut steps = Vec::new();
+    // An entry that cannot be read is left out, as a file that is not there
+    // yet: the watcher reports the directory's trouble.
+    for entry in std::fs::read_dir(dir)?.flatten() {
+        let p = entry.path();
+        if p.is_file() && !is_temporary(&p) && keep(&p) {
+            if let Some(n) = step_number(&p) {
+                steps.push((n, p));
+            }
+        }
+    }
+    Ok(steps)
+}
+
 fn read_dir(path: &Path) -> Result<Vec<PathBuf>, CampaignError> {
     let io = |source| CampaignError::Io { path: path.to_path_buf(), source };
     let mut out = Vec::new();
@@ -208,6 +228,19 @@ fn name(p: &Path) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn step_files_are_numbered_regular_files_that_are_kept() {
+        let d = tempfile::tempdir().unwrap();
+        for f in ["step-3.obj", "step-1.obj", ".step-0.obj.tmp", "notes.txt", "step-2.ply"] {
+            std::fs::write(d.path().join(f), b"").unwrap();
+        }
+        std::fs::create_dir(d.path().join("step-0.obj")).unwrap();
+        let mut got = step_files(d.path(), |p| p.extension().is_some_and(|e| e == "obj")).unwrap();
+        got.sort();
+        assert_eq!(got, [(1, d.path().join("step-1.obj")), (3, d.path().join("step-3.obj"))]);
+        assert!(step_files(&d.path().join("none"), |_| true).is_err());
+    }
 
     #[test]
     fn scan_finds_runs_components_and_orders_steps() {
