@@ -1350,6 +1350,7 @@ impl Encoder<'_> {
             parts: self.opts.parts.clone(),
             roots: self.opts.roots.clone(),
             analysis: self.opts.analysis.clone(),
+            max_file_bytes: self.opts.max_file_bytes,
         };
         match retemplate::retemplate(self.store, self.model, &opts, component, run, step) {
             Ok(mut done) => {
@@ -1389,7 +1390,7 @@ impl Encoder<'_> {
         let steps = self.refused.remove(component).unwrap_or_default();
         self.refused_len -= steps.len();
         let parts = self.opts.parts.clone();
-        let mut reader = StepReader::new(&parts);
+        let mut reader = StepReader::new(&parts, self.opts.max_file_bytes);
         let mut runs = std::collections::BTreeSet::new();
         for ev in &steps {
             if let Some(n) = self.done.get_mut(&ev.run) {

@@ -52,6 +52,8 @@ pub struct RetemplateOptions {
     pub roots: Vec<PathBuf>,
     /// The analysis recomputed afterwards.
     pub analysis: config::Analysis,
+    /// The largest file read, in bytes (`watch.max_file_mb`), as for ingest.
+    pub max_file_bytes: u64,
 }
 
 impl RetemplateOptions {
@@ -63,6 +65,7 @@ impl RetemplateOptions {
             parts: cfg.parts.clone(),
             roots: cfg.watch.roots.clone(),
             analysis: cfg.analysis.clone(),
+            max_file_bytes: cfg.watch.max_file_bytes,
         }
     }
 }
@@ -212,14 +215,16 @@ impl From<crate::source::ComponentState> for StepMesh {
 /// open for the steps after.
 pub struct StepReader<'a> {
     parts: &'a PartSelection,
+    max_file_bytes: u64,
     families: HashMap<PathBuf, FamilyRun>,
     splits: HashMap<PathBuf, ModelSplit>,
 }
 
 impl<'a> StepReader<'a> {
-    /// A reader splitting d3plot and whole-model runs by `parts`.
-    pub fn new(parts: &'a PartSelection) -> Self {
-        StepReader { parts, families: HashMap::new(), splits: HashMap::new() }
+    /// A reader splitting d3plot and whole-model runs by `parts`, reading
+    /// no file (or d3plot member) of more than `max_file_bytes`.
+    pub fn new(parts: &'a PartSelection, max_file_bytes: u64) -> Self {
+        StepReader { parts, max_file_bytes, families: HashMap::new(), splits: HashMap::new() }
     }
 
     /// Step `step` of `component` from `path`: a mesh file, a d3plot
@@ -231,10 +236,12 @@ impl<'a> StepReader<'a> {
 
     fn read_source(&mut self, source: &Source, component: &str, step: u64) -> Result<StepMesh, SourceError> {
         match source {
-            Source::File(path) => Ok(StepMesh { mesh: io::read_mesh(path)?, time: None, deleted_area: None }),
+            Source::File(path) => {
+                Ok(StepMesh { mesh: io::read_mesh_limited(path, self.max_file_bytes)?, time: None, deleted_area: None })
+            }
             Source::Family(dir) => {
                 if !self.families.contains_key(dir) {
-                    self.families.insert(dir.clone(), FamilyRun::open(dir, self.parts)?);
+                    self.families.insert(dir.clone(), FamilyRun::open_limited(dir, self.parts, self.max_file_bytes)?);
                 }
                 let family = &self.families[dir];
                 let no_component =
@@ -251,7 +258,8 @@ impl<'a> StepReader<'a> {
                 let dir = path.parent().unwrap_or(Path::new("")).to_path_buf();
                 if !self.splits.contains_key(&dir) {
                     let first = first_model_file(&dir).ok_or_else(|| SourceError::NoFirstState { dir: dir.clone() })?;
-                    self.splits.insert(dir.clone(), model_files::split(&first, self.parts)?);
+                    self.splits
+                        .insert(dir.clone(), model_files::split_limited(&first, self.parts, self.max_file_bytes)?);
                 }
                 let split = &self.splits[&dir];
                 let index = split
@@ -299,7 +307,7 @@ pub fn retemplate(
     if store.component(component)?.is_none() {
         return Err(RetemplateError::UnknownComponent { component: name });
     }
-    let mut reader = StepReader::new(&opts.parts);
+    let mut reader = StepReader::new(&opts.parts, opts.max_file_bytes);
     let stored = store.steps(component, run)?.into_iter().find(|(s, _)| *s == step);
     let source = match &stored {
         Some((_, rec)) => Source::of_record(&rec.source, component),
