@@ -10,9 +10,11 @@
 //!    [`RemeshError::NoArea`]), and one with fewer faces than half the
 //!    patches asked for ([`RemeshError::TooFewFaces`]: its base mesh could
 //!    have no more faces than it has, so a three-triangle step would become
-//!    a template of three patches). Edges longer than half a base edge are
-//!    then split (`split.rs`), so that long slivers leave the
-//!    simplification something to work with.
+//!    a template of three patches). Flat regions holding slivers are then
+//!    triangulated anew in their planes (`flat.rs`), and edges still longer
+//!    than half a base edge split (`split.rs`), so that slivers neither
+//!    slow every closest-point query near them nor leave the simplification
+//!    nothing to work with.
 //! 2. [`simplify`] it to the base mesh: quadric-error half-edge collapses,
 //!    so base vertices are input vertices and lie on the surface;
 //!    boundaries and creases are kept as base edges.
@@ -44,12 +46,15 @@
 //! - `target.rs`: what a vertex is projected onto (the input surface, its
 //!   feature lines, the region of its patch) and the projections.
 //! - `levels.rs`: subdivision and fit, level by level (step 3).
+//! - `flat.rs`: retriangulating flat regions with slivers, and carrying
+//!   points on the new faces back to the input's.
 //! - `split.rs`: splitting the input's long edges before simplification.
 //! - `untangle.rs`: moving the corners of folded faces (and, after the last
 //!   level, of slivers) one at a time until fewer fold.
 //! - `quality.rs`: the measurements of the result: folds by two tests,
 //!   slivers, angle ranges, fold sites.
 
+mod flat;
 mod levels;
 mod quality;
 mod split;
@@ -215,11 +220,15 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
             handles.genus_left
         ));
     }
-    // Faces longer than half a base edge are split first (`split.rs`).
+    // Flat regions with slivers are triangulated anew (`flat.rs`), then
+    // faces longer than half a base edge are split (`split.rs`).
+    let half_edge = 0.5 * target_edge(&fixed.mesh, opts.base_faces);
+    let flat = flat::retriangulate_flat(&fixed.mesh, half_edge, opts.base_faces);
+    let flat_mesh = flat.as_ref().map_or(&fixed.mesh, |f| &f.mesh);
     let max_faces =
-        split::SPLIT_FACES_PER_FACE * fixed.mesh.faces.len() + split::SPLIT_FACES_PER_PATCH * opts.base_faces;
-    let split = split::split_long_edges(&fixed.mesh, 0.5 * target_edge(&fixed.mesh, opts.base_faces), max_faces);
-    let mesh = split.as_ref().map_or(&fixed.mesh, |s| &s.mesh);
+        split::SPLIT_FACES_PER_FACE * flat_mesh.faces.len() + split::SPLIT_FACES_PER_PATCH * opts.base_faces;
+    let split = split::split_long_edges(flat_mesh, half_edge, max_faces);
+    let mesh = split.as_ref().map_or(flat_mesh, |s| &s.mesh);
     let sopts = SimplifyOptions {
         target_faces: opts.base_faces,
         crease_angle_deg: opts.crease_angle_deg,
@@ -294,12 +303,13 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
         })
         .collect();
     // Anchors in the caller's ids: faces and corners of the original input
-    // (repaired vertices sit exactly where their originals are, and split
-    // faces lie in their parents, so the map applied to the input is the
-    // fitted mesh).
+    // (repaired vertices sit exactly where their originals are, split
+    // faces lie in their parents and retriangulated regions cover their
+    // faces, so the map applied to the input is the fitted mesh).
     let input_anchors = anchors
         .into_iter()
-        .map(|a| split.as_ref().map_or(a, |s| s.to_parent(a, &fixed.mesh.faces)))
+        .map(|a| split.as_ref().map_or(a, |s| s.to_parent(a, &flat_mesh.faces)))
+        .map(|a| flat.as_ref().map_or(a, |f| f.to_before(a, &fixed.mesh)))
         .map(|a| Anchor {
             face: fixed.face_origin[a.face as usize],
             corners: a.corners.map(|c| fixed.vertex_origin[c as usize]),

@@ -226,7 +226,12 @@ fn a_fan_triangulated_1000_gon_remeshes_in_bounded_time() {
     assert_eq!(r.semireg.num_patches(), patches);
     assert!(r.mesh.positions.iter().all(|p| p[2] == 0.0 && p[0].hypot(p[1]) <= 1.0 + 1e-12), "on the disc");
     // Every face is a face: none of zero area.
-    assert!(r.quality.angles_deg[0] > 0.0 || sliver_faces(&r.mesh) < r.mesh.faces.len() / 4);
+    // The disc is retriangulated before the fit (`flat.rs`): no fold, no
+    // sliver, and the base mesh as even as a well-shaped disc's.
+    assert!(r.warnings.is_empty(), "{:?}", r.warnings);
+    assert_eq!((r.quality.flipped_faces, r.quality.sliver_faces), (0, 0), "{:?}", r.quality);
+    assert!(r.quality.angles_deg[0] > 5.0 && r.quality.base_angles_deg[0] > 15.0, "{:?}", r.quality);
+    assert!(r.quality.reverse.max < 1e-6, "{:?}", r.quality.reverse);
     check_map_reproduces(&r, &m);
 }
 
