@@ -46,6 +46,10 @@ pub enum BenchCommand {
         /// issue 20.
         #[arg(long, value_name = "N", conflicts_with = "input", value_parser = clap::value_parser!(u32).range(3..))]
         ngon: Option<u32>,
+        /// With --ngon: lift the centre vertex to this height, making the
+        /// disc a cone (slivers on a curved surface, none coplanar).
+        #[arg(long, value_name = "H", requires = "ngon", default_value_t = 0.0)]
+        apex: f64,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -135,8 +139,16 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             }
             Ok(())
         }
-        BenchCommand::Remesh { input, data, level, base_faces, iterations, ngon, json } => {
+        BenchCommand::Remesh { input, data, level, base_faces, iterations, ngon, apex, json } => {
             let (path, mesh) = match ngon {
+                Some(n) if *apex != 0.0 => {
+                    if !apex.is_finite() {
+                        bail!("--apex {apex} is not a finite height");
+                    }
+                    let mut m = fan(*n);
+                    m.positions[0][2] = *apex;
+                    (PathBuf::from(format!("fan-triangulated cone of {n} slivers, apex at height {apex}")), m)
+                }
                 Some(n) => (PathBuf::from(format!("fan-triangulated {n}-gon")), fan(*n)),
                 None => {
                     let path = input.clone().unwrap_or_else(|| data.join("reference/elephant.obj"));

@@ -10,8 +10,8 @@
 //!    [`RemeshError::NoArea`]), and one with fewer faces than half the
 //!    patches asked for ([`RemeshError::TooFewFaces`]: its base mesh could
 //!    have no more faces than it has, so a three-triangle step would become
-//!    a template of three patches). Flat regions holding slivers are then
-//!    triangulated anew in their planes (`flat.rs`), and edges still longer
+//!    a template of three patches). Regions where slivers lie are then
+//!    triangulated anew over their planes (`retriangulate.rs`), and edges still longer
 //!    than half a base edge split (`split.rs`), so that slivers neither
 //!    slow every closest-point query near them nor leave the simplification
 //!    nothing to work with.
@@ -46,17 +46,17 @@
 //! - `target.rs`: what a vertex is projected onto (the input surface, its
 //!   feature lines, the region of its patch) and the projections.
 //! - `levels.rs`: subdivision and fit, level by level (step 3).
-//! - `flat.rs`: retriangulating flat regions with slivers, and carrying
-//!   points on the new faces back to the input's.
+//! - `retriangulate.rs`: triangulating the regions where slivers lie
+//!   anew, and carrying points on the new faces back to the input's.
 //! - `split.rs`: splitting the input's long edges before simplification.
 //! - `untangle.rs`: moving the corners of folded faces (and, after the last
 //!   level, of slivers) one at a time until fewer fold.
 //! - `quality.rs`: the measurements of the result: folds by two tests,
 //!   slivers, angle ranges, fold sites.
 
-mod flat;
 mod levels;
 mod quality;
+mod retriangulate;
 mod split;
 mod target;
 #[cfg(test)]
@@ -220,15 +220,15 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
             handles.genus_left
         ));
     }
-    // Flat regions with slivers are triangulated anew (`flat.rs`), then
+    // Regions of slivers are triangulated anew (`retriangulate.rs`), then
     // faces longer than half a base edge are split (`split.rs`).
     let half_edge = 0.5 * target_edge(&fixed.mesh, opts.base_faces);
-    let flat = flat::retriangulate_flat(&fixed.mesh, half_edge, opts.base_faces);
-    let flat_mesh = flat.as_ref().map_or(&fixed.mesh, |f| &f.mesh);
+    let retri = retriangulate::retriangulate(&fixed.mesh, half_edge, opts.base_faces);
+    let retri_mesh = retri.as_ref().map_or(&fixed.mesh, |r| &r.mesh);
     let max_faces =
-        split::SPLIT_FACES_PER_FACE * flat_mesh.faces.len() + split::SPLIT_FACES_PER_PATCH * opts.base_faces;
-    let split = split::split_long_edges(flat_mesh, half_edge, max_faces);
-    let mesh = split.as_ref().map_or(flat_mesh, |s| &s.mesh);
+        split::SPLIT_FACES_PER_FACE * retri_mesh.faces.len() + split::SPLIT_FACES_PER_PATCH * opts.base_faces;
+    let split = split::split_long_edges(retri_mesh, half_edge, max_faces);
+    let mesh = split.as_ref().map_or(retri_mesh, |s| &s.mesh);
     let sopts = SimplifyOptions {
         target_faces: opts.base_faces,
         crease_angle_deg: opts.crease_angle_deg,
@@ -308,8 +308,8 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
     // faces, so the map applied to the input is the fitted mesh).
     let input_anchors = anchors
         .into_iter()
-        .map(|a| split.as_ref().map_or(a, |s| s.to_parent(a, &flat_mesh.faces)))
-        .map(|a| flat.as_ref().map_or(a, |f| f.to_before(a, &fixed.mesh)))
+        .map(|a| split.as_ref().map_or(a, |s| s.to_parent(a, &retri_mesh.faces)))
+        .map(|a| retri.as_ref().map_or(a, |r| r.to_before(a, &fixed.mesh)))
         .map(|a| Anchor {
             face: fixed.face_origin[a.face as usize],
             corners: a.corners.map(|c| fixed.vertex_origin[c as usize]),
@@ -326,7 +326,8 @@ pub fn remesh(input: &TriMesh, opts: &RemeshOptions) -> Result<Remeshed, RemeshE
     let (semireg, check) = super::subdivide(&base, opts.level)?;
     debug_assert_eq!(check.faces, sr_mesh.faces);
 
-    let quality = quality::measure(mesh, input, &target, &sr_mesh, &base)?;
+    let repaired = retri.as_ref().map(|_| Surface::new(&fixed.mesh)).transpose()?;
+    let quality = quality::measure(mesh, input, &target, repaired.as_ref(), &sr_mesh, &base)?;
     if quality.flipped_faces > 0 {
         warnings.push(format!(
             "{} semi-regular faces face against the input surface (folds) at {} site(s), the largest {}; try another --base-faces",

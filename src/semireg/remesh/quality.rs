@@ -183,15 +183,20 @@ fn angle_range(mesh: &TriMesh) -> [f64; 2] {
 }
 
 /// Fit quality of `sr` against the repaired `input` (and, for the reverse
-/// direction, the caller's `original`).
+/// direction, the caller's `original`). Distances to the input are taken
+/// to `surface`: the repaired input's own where the mesh the fit ran on
+/// (`input`, `target`) has regions triangulated anew, whose faces are
+/// chords of it.
 pub(super) fn measure(
     input: &TriMesh,
     original: &TriMesh,
     target: &Target,
+    surface: Option<&Surface>,
     sr: &TriMesh,
     base: &TriMesh,
 ) -> Result<FitQuality, RemeshError> {
-    let forward = target.surface.p2s(&sr.positions)?;
+    let surface = surface.unwrap_or(&target.surface);
+    let forward = surface.p2s(&sr.positions)?;
     let centres: Vec<Vec3> = sr
         .faces
         .iter()
@@ -200,7 +205,7 @@ pub(super) fn measure(
             scale(add(add(a, b), c), 1.0 / 3.0)
         })
         .collect();
-    let face_centres = target.surface.p2s(&centres)?;
+    let face_centres = surface.p2s(&centres)?;
     let mut used = vec![false; original.positions.len()];
     original.faces.iter().flatten().for_each(|&v| used[v as usize] = true);
     let points: Vec<Vec3> = original.positions.iter().zip(&used).filter(|(_, &u)| u).map(|(&p, _)| p).collect();

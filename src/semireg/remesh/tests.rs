@@ -225,13 +225,29 @@ fn a_fan_triangulated_1000_gon_remeshes_in_bounded_time() {
     assert!((patches as f64 - 120.0).abs() <= 6.0, "{patches} patches");
     assert_eq!(r.semireg.num_patches(), patches);
     assert!(r.mesh.positions.iter().all(|p| p[2] == 0.0 && p[0].hypot(p[1]) <= 1.0 + 1e-12), "on the disc");
-    // Every face is a face: none of zero area.
-    // The disc is retriangulated before the fit (`flat.rs`): no fold, no
-    // sliver, and the base mesh as even as a well-shaped disc's.
+    // The disc is retriangulated before the fit (`retriangulate.rs`): no
+    // fold, no sliver, and the base mesh as even as a well-shaped disc's.
     assert!(r.warnings.is_empty(), "{:?}", r.warnings);
     assert_eq!((r.quality.flipped_faces, r.quality.sliver_faces), (0, 0), "{:?}", r.quality);
     assert!(r.quality.angles_deg[0] > 5.0 && r.quality.base_angles_deg[0] > 15.0, "{:?}", r.quality);
     assert!(r.quality.reverse.max < 1e-6, "{:?}", r.quality.reverse);
+    check_map_reproduces(&r, &m);
+}
+
+/// The fan with its centre lifted: the slivers lie on a cone, none
+/// coplanar, so they are retriangulated over the cone's plane and lifted
+/// back onto it rather than taken as a flat region.
+#[test]
+fn a_fan_triangulated_cone_of_1000_slivers_remeshes_onto_the_cone_without_folds() {
+    let mut m = fan(1000);
+    m.positions[0][2] = 0.3;
+    let r = remesh(&m, &RemeshOptions::default()).unwrap();
+    assert!(r.warnings.is_empty(), "{:?}", r.warnings);
+    assert_eq!((r.quality.flipped_faces, r.quality.sliver_faces), (0, 0), "{:?}", r.quality);
+    assert!(r.quality.base_angles_deg[0] > 15.0, "{:?}", r.quality);
+    // Every semi-regular vertex on the cone, measured against the input.
+    assert!(r.quality.forward.max < 1e-20, "{:?}", r.quality.forward);
+    assert!(r.quality.reverse.max < 1e-4, "{:?}", r.quality.reverse);
     check_map_reproduces(&r, &m);
 }
 
