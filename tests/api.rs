@@ -557,6 +557,43 @@ async fn connections_past_the_cap_get_503_and_the_api_still_answers_after() {
     server.await.unwrap();
 }
 
+#[tokio::test]
+async fn alert_streams_past_the_stream_cap_get_503_and_requests_are_still_served() {
+    let server = server(Limits { max_connections: 8, max_streams: 2, ..Limits::default() }).await;
+    let mut open = Vec::new();
+    for _ in 0..2 {
+        let mut s = TcpStream::connect(server.addr).await.unwrap();
+        s.write_all(b"GET /alerts/stream HTTP/1.1\r\nHost: test\r\n\r\n").await.unwrap();
+        let mut seen = String::new();
+        read_until(&mut s, &mut seen, ": connected").await;
+        open.push(s);
+    }
+    let (status, _, body) = request(server.addr, "/alerts/stream", None).await;
+    assert_eq!(status, 503, "{body}");
+    assert!(body.contains("http.max_streams"), "{body}");
+    assert_eq!(server.counters.api_streams_refused.load(Ordering::Relaxed), 1);
+    // The other connections still serve requests.
+    let (status, _, _) = request(server.addr, "/health", None).await;
+    assert_eq!(status, 200);
+    let (_, _, metrics) = request(server.addr, "/metrics", None).await;
+    assert!(metrics.contains("cosma_api_streams_refused_total 1"), "{metrics}");
+    // A stream that ends gives its place back.
+    drop(open.pop());
+    let t = std::time::Instant::now();
+    loop {
+        let mut s = TcpStream::connect(server.addr).await.unwrap();
+        s.write_all(b"GET /alerts/stream HTTP/1.1\r\nHost: test\r\n\r\n").await.unwrap();
+        let mut head = vec![0u8; 12];
+        s.read_exact(&mut head).await.unwrap();
+        if head.ends_with(b"200") {
+            break;
+        }
+        assert!(t.elapsed() < Duration::from_secs(5), "no stream place came free: {}", String::from_utf8_lossy(&head));
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    server.stop().await;
+}
+
 /// An analysis record from the JSON the store keeps.
 fn analysis(v: Value) -> AnalysisRecord {
     serde_json::from_value(v).unwrap()

@@ -42,6 +42,8 @@ pub struct Counters {
     pub api_connections: AtomicU64,
     /// API connections refused with 503 because the cap was reached.
     pub api_refused: AtomicU64,
+    /// Alert streams refused with 503 because `http.max_streams` were open.
+    pub api_streams_refused: AtomicU64,
     /// API connections cut because the client stalled: no whole request
     /// head within the header timeout, or no byte of an answer taken within
     /// the write timeout.

@@ -15,8 +15,10 @@
 //! whose client takes no byte of an answer (or of the alert stream) for
 //! the write timeout is dropped, and at most `max_connections` are served
 //! at once (past that a connection gets a 503 at once and is closed,
-//! counted in `cosma_api_refused_total`). The alert stream (axum's `Sse`)
-//! ends at shutdown.
+//! counted in `cosma_api_refused_total`). At most `max_streams` of them
+//! are alert streams (axum's `Sse`; past that `/alerts/stream` answers 503,
+//! counted in `cosma_api_streams_refused_total`), so streams never hold the
+//! connections requests need. The streams end at shutdown.
 
 mod conn;
 pub mod metrics;
@@ -159,7 +161,8 @@ pub async fn serve_with(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
     let (stop_tx, stop_rx) = watch::channel(false);
-    let app = router(ApiState { stop: Some(stop_rx.clone()), ..state.clone() });
+    let streams = StreamPermits(Arc::new(Semaphore::new(limits.max_streams.max(1))));
+    let app = router(ApiState { stop: Some(stop_rx.clone()), ..state.clone() }).layer(axum::Extension(streams));
     let permits = Arc::new(Semaphore::new(limits.max_connections.max(1)));
     let mut tasks = tokio::task::JoinSet::new();
     tokio::pin!(shutdown);
@@ -280,15 +283,33 @@ async fn stopped(stop: &mut watch::Receiver<bool>) {
 /// on the broadcast channel, `event: lagged` when a slow client missed
 /// some (they are in `/alerts`), and a keep-alive comment every 15 s, until
 /// the client goes, the channel closes or the server shuts down.
-async fn alert_stream(State(state): State<ApiState>) -> impl IntoResponse {
+/// The alert streams [`serve_with`] may serve at once (`Limits::max_streams`);
+/// a router used without it serves any number.
+#[derive(Clone)]
+struct StreamPermits(Arc<Semaphore>);
+
+async fn alert_stream(State(state): State<ApiState>, permits: Option<axum::Extension<StreamPermits>>) -> Response {
     use axum::response::sse::{Event, KeepAlive, Sse};
+    // Held by the stream for as long as it lasts.
+    let permit = match permits.map(|p| p.0 .0.clone().try_acquire_owned()) {
+        Some(Err(_)) => {
+            state.counters.api_streams_refused.fetch_add(1, Ordering::Relaxed);
+            return ApiError::new(
+                StatusCode::SERVICE_UNAVAILABLE,
+                "too many alert streams open (http.max_streams); try again later",
+            )
+            .into_response();
+        }
+        Some(Ok(p)) => Some(p),
+        None => None,
+    };
     // Subscribed before the answer goes out: an alert sent after the client
     // sees the headers is never missed.
     let alerts = state.alerts.subscribe();
     let stop = state.stop.clone();
     let first =
         futures_util::stream::once(async { Ok::<_, std::convert::Infallible>(Event::default().comment("connected")) });
-    let rest = futures_util::stream::unfold((alerts, stop), |(mut alerts, mut stop)| async move {
+    let rest = futures_util::stream::unfold((alerts, stop, permit), |(mut alerts, mut stop, permit)| async move {
         let next = tokio::select! {
             a = alerts.recv() => a,
             _ = async {
@@ -309,7 +330,7 @@ async fn alert_stream(State(state): State<ApiState>) -> impl IntoResponse {
             }
             Err(broadcast::error::RecvError::Closed) => return None,
         };
-        Some((Ok(event), (alerts, stop)))
+        Some((Ok(event), (alerts, stop, permit)))
     });
     let mut response = Sse::new(futures_util::StreamExt::chain(first, rest))
         .keep_alive(KeepAlive::new().interval(Duration::from_secs(15)).text("keep-alive"))
@@ -395,6 +416,13 @@ async fn metrics(State(state): State<ApiState>) -> Response {
         "counter",
         "API connections refused with 503 because http.max_connections were open.",
         load(&c.api_refused),
+    );
+    metric(
+        &mut out,
+        "cosma_api_streams_refused_total",
+        "counter",
+        "Alert streams refused with 503 because http.max_streams were open.",
+        load(&c.api_streams_refused),
     );
     metric(
         &mut out,

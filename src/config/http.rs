@@ -14,6 +14,13 @@ use std::time::Duration;
 /// watcher needs too.
 pub const MAX_CONNECTIONS: usize = 256;
 
+/// Alert streams served at once by default (`http.max_streams`): a stream
+/// holds its connection for as long as it lasts, so without a cap of its
+/// own, clients that open streams and never close them could take every
+/// connection and leave none for the requests operators and `cosma query`
+/// make.
+pub const MAX_STREAMS: usize = 64;
+
 /// How long a client may take to send a request head by default
 /// (`http.header_timeout_s`). A head is a few hundred bytes.
 pub const HEADER_TIMEOUT: Duration = Duration::from_secs(10);
@@ -43,6 +50,9 @@ pub struct Limits {
     pub write_timeout: Duration,
     /// Connections served at once; past them a connection gets a 503.
     pub max_connections: usize,
+    /// Alert streams served at once (each also holds a connection); past
+    /// them `/alerts/stream` answers 503.
+    pub max_streams: usize,
 }
 
 impl Default for Limits {
@@ -52,6 +62,7 @@ impl Default for Limits {
             idle_timeout: IDLE_TIMEOUT,
             write_timeout: WRITE_TIMEOUT,
             max_connections: MAX_CONNECTIONS,
+            max_streams: MAX_STREAMS,
         }
     }
 }
@@ -87,6 +98,10 @@ pub struct HttpTable {
     pub write_timeout_s: u64,
     /// Connections served at once; default 256.
     pub max_connections: usize,
+    /// Alert streams served at once, below `max_connections`; default 64,
+    /// or a quarter of `max_connections` (at least 1) when that is fewer.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_streams: Option<usize>,
 }
 
 impl Default for HttpTable {
@@ -99,6 +114,7 @@ impl Default for HttpTable {
             idle_timeout_s: limits.idle_timeout.as_secs(),
             write_timeout_s: limits.write_timeout.as_secs(),
             max_connections: limits.max_connections,
+            max_streams: None,
         }
     }
 }
@@ -129,6 +145,7 @@ impl Http {
             idle_timeout_s: self.limits.idle_timeout.as_secs(),
             write_timeout_s: self.limits.write_timeout.as_secs(),
             max_connections: self.limits.max_connections,
+            max_streams: Some(self.limits.max_streams),
         }
     }
 }
@@ -184,11 +201,23 @@ impl HttpTable {
             );
         }
         c.range("http.max_connections", self.max_connections as u64, 1, MOST_CONNECTIONS as u64);
+        let max_streams = self.max_streams.unwrap_or_else(|| MAX_STREAMS.min((self.max_connections / 4).max(1)));
+        if max_streams == 0 || (self.max_connections > 1 && max_streams >= self.max_connections) {
+            c.error(
+                "http.max_streams",
+                format!(
+                    "{max_streams} must be at least 1 and below http.max_connections ({}): streams may not hold \
+                     every connection",
+                    self.max_connections
+                ),
+            );
+        }
         let limits = Limits {
             header_timeout: Duration::from_secs(self.header_timeout_s),
             idle_timeout: Duration::from_secs(self.idle_timeout_s),
             write_timeout: Duration::from_secs(self.write_timeout_s),
             max_connections: self.max_connections,
+            max_streams,
         };
         Some(Http { address: address?, token: self.token.clone(), limits })
     }
@@ -241,6 +270,23 @@ mod tests {
             one_problem("[http]\nmax_connections = 0\n"),
             "http.max_connections: 0 is out of range (1 to 65536)"
         );
+    }
+
+    #[test]
+    fn max_streams_is_read_and_must_leave_connections_for_requests() {
+        let c = parse("[http]\nmax_connections = 8\nmax_streams = 3\n").unwrap();
+        assert_eq!((c.http.limits.max_connections, c.http.limits.max_streams), (8, 3));
+        assert_eq!(parse("").unwrap().http.limits.max_streams, super::MAX_STREAMS);
+        assert_eq!(
+            one_problem("[http]\nmax_connections = 8\nmax_streams = 8\n"),
+            "http.max_streams: 8 must be at least 1 and below http.max_connections (8): streams may not hold \
+             every connection"
+        );
+        // Left out, it is a quarter of fewer connections.
+        assert_eq!(parse("[http]\nmax_connections = 20\n").unwrap().http.limits.max_streams, 5);
+        assert!(one_problem("[http]\nmax_streams = 0\n").starts_with("http.max_streams: 0 must be at least 1"));
+        // One connection in all: its stream may take it.
+        assert_eq!(parse("[http]\nmax_connections = 1\nmax_streams = 1\n").unwrap().http.limits.max_streams, 1);
     }
 
     #[test]
