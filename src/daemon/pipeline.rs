@@ -721,6 +721,14 @@ struct Parked {
     facts: StateFacts,
 }
 
+/// A new template's remeshing, done on a thread of its own, with the
+/// operator's request it answers.
+struct Templated {
+    request: RemeshRequest,
+    result: Result<retemplate::Prepared, RetemplateError>,
+    started: Instant,
+}
+
 /// A component's remeshing, done on a thread of its own.
 struct Remeshed {
     name: String,
@@ -758,6 +766,10 @@ struct Encoder<'a> {
     remeshing: usize,
     remeshed_tx: Sender<Remeshed>,
     remeshed_rx: Receiver<Remeshed>,
+    /// Components whose new template is being remeshed.
+    templating: std::collections::HashSet<String>,
+    templated_tx: Sender<Templated>,
+    templated_rx: Receiver<Templated>,
     /// Steps of live components that failed against their template (a new
     /// variant, a misfit), by component: a new template
     /// ([`Encoder::retemplate`]) gives them another chance.
@@ -789,6 +801,8 @@ impl<'a> Encoder<'a> {
     ) -> Self {
         // Bounded by REMESH_THREADS: at most that many results in flight.
         let (remeshed_tx, remeshed_rx) = bounded(REMESH_THREADS);
+        // One replacement at a time per component (the API's busy marker).
+        let (templated_tx, templated_rx) = crossbeam::channel::unbounded();
         Encoder {
             model,
             store,
@@ -806,6 +820,9 @@ impl<'a> Encoder<'a> {
             remeshing: 0,
             remeshed_tx,
             remeshed_rx,
+            templating: std::collections::HashSet::new(),
+            templated_tx,
+            templated_rx,
             refused: HashMap::new(),
             refused_len: 0,
             finished: HashMap::new(),
@@ -833,6 +850,12 @@ impl<'a> Encoder<'a> {
                 recv(self.remeshed_rx) -> done => {
                     if let Ok(done) = done {
                         self.remeshed(done);
+                    }
+                    continue;
+                }
+                recv(self.templated_rx) -> done => {
+                    if let Ok(done) = done {
+                        self.templated(done);
                     }
                     continue;
                 }
@@ -890,6 +913,13 @@ impl<'a> Encoder<'a> {
         while self.remeshing > 0 {
             match self.remeshed_rx.recv() {
                 Ok(done) => self.remeshed(done),
+                Err(_) => break,
+            }
+        }
+        // So do the new templates being remeshed.
+        while !self.templating.is_empty() {
+            match self.templated_rx.recv() {
+                Ok(done) => self.templated(done),
                 Err(_) => break,
             }
         }
@@ -1324,51 +1354,96 @@ impl Encoder<'_> {
 
 impl Encoder<'_> {
     /// The operator's new template for a component: its pending steps are
-    /// stored first, then [`retemplate::retemplate`] runs here, where the
-    /// component's codec lives; the component leaves `live` (its next step
-    /// loads the new one from the store) and the steps it refused get
-    /// another chance. Ingest of every component waits meanwhile: the
-    /// encoder is one thread.
+    /// stored first, then the new reference is read and remeshed on a
+    /// thread of its own ([`retemplate::prepare`]) while ingest goes on,
+    /// every component's included (steps of this one are stored under the
+    /// old template meanwhile and encoded again with the rest). When it is
+    /// done, [`Encoder::templated`] applies it here, where the component's
+    /// codec lives. The component stays marked running (the API refuses a
+    /// second request) until `request` is dropped, once answered.
     fn retemplate(&mut self, request: RemeshRequest) {
-        let answer = self.replace_template(&request.component, &request.run, request.step);
-        // Nobody waiting any more (the API answered 202) is fine. The
-        // component stays marked running until `request` is dropped here.
-        let _ = request.reply.send(answer);
-    }
-
-    fn replace_template(&mut self, component: &str, run: &str, step: u64) -> Result<Retemplated, OperatorError> {
-        let t = Instant::now();
-        if self.parked.contains_key(component) {
+        let component = request.component.clone();
+        let refuse = |request: RemeshRequest, e: OperatorError| {
+            // Nobody waiting any more (the API answered 202) is fine.
+            let _ = request.reply.send(Err(e));
+        };
+        if self.parked.contains_key(&component) {
             let why =
                 format!("component {component:?} is being remeshed from its first step; try again when it is ready");
-            return Err(OperatorError::Busy(why));
+            return refuse(request, OperatorError::Busy(why));
         }
-        self.flush(component);
-        let opts = RetemplateOptions {
+        if self.templating.contains(&component) {
+            let why = format!("component {component:?} is being given a new template already");
+            return refuse(request, OperatorError::Busy(why));
+        }
+        self.flush(&component);
+        let opts = self.retemplate_options();
+        let located = match retemplate::locate(self.store, &opts, &component, &request.run, request.step) {
+            Ok(l) => l,
+            Err(e) => return refuse(request, self.template_failed(e)),
+        };
+        let (level, tx, started) = (self.model.config().level, self.templated_tx.clone(), Instant::now());
+        let thread = std::thread::Builder::new().name(format!("cosma-retemplate-{component}")).spawn(move || {
+            let result = retemplate::prepare(&opts, level, &request.component, &request.run, request.step, located);
+            // The encoder is gone only after the last of these ends.
+            let _ = tx.send(Templated { request, result, started });
+        });
+        match thread {
+            Ok(_) => {
+                self.templating.insert(component);
+            }
+            Err(e) => {
+                let message = format!("new template: cannot start a thread for it: {e}");
+                self.report(Report::Problem { path: PathBuf::new(), message: message.clone() });
+                tracing::error!("{message}");
+            }
+        }
+    }
+
+    fn retemplate_options(&self) -> RetemplateOptions {
+        RetemplateOptions {
             remesh: self.opts.remesh.clone(),
             variant_tolerance: self.opts.variant_tolerance,
             parts: self.opts.parts.clone(),
             roots: self.opts.roots.clone(),
             analysis: self.opts.analysis.clone(),
             max_file_bytes: self.opts.max_file_bytes,
-        };
-        match retemplate::retemplate(self.store, self.model, &opts, component, run, step) {
+        }
+    }
+
+    /// A new template remeshed ([`Encoder::retemplate`]): its component's
+    /// pending steps are stored, then it is applied (every stored step
+    /// encoded again under it); the component leaves `live` (its next step
+    /// loads the new one from the store) and the steps it refused get
+    /// another chance.
+    fn templated(&mut self, done: Templated) {
+        let Templated { request, result, started } = done;
+        self.templating.remove(&request.component);
+        let answer = result.and_then(|prepared| {
+            self.flush(prepared.component());
+            retemplate::apply(self.store, self.model, &self.retemplate_options(), prepared)
+        });
+        let answer = match answer {
             Ok(mut done) => {
-                self.live.remove(component);
-                done.retried = self.retry(component);
-                done.seconds = t.elapsed().as_secs_f64();
+                self.live.remove(&request.component);
+                done.retried = self.retry(&request.component);
+                done.seconds = started.elapsed().as_secs_f64();
                 self.report(Report::Retemplated(done.clone()));
                 Ok(done)
             }
-            Err(e) => {
-                let message = e.to_string();
-                self.report(Report::Problem { path: PathBuf::new(), message: format!("new template: {message}") });
-                Err(match e {
-                    RetemplateError::UnknownComponent { .. } => OperatorError::UnknownComponent(message),
-                    e if e.is_bad_request() => OperatorError::BadRequest(message),
-                    _ => OperatorError::Failed(message),
-                })
-            }
+            Err(e) => Err(self.template_failed(e)),
+        };
+        let _ = request.reply.send(answer);
+    }
+
+    /// Reports a replacement that failed, as the operator's error.
+    fn template_failed(&self, e: RetemplateError) -> OperatorError {
+        let message = e.to_string();
+        self.report(Report::Problem { path: PathBuf::new(), message: format!("new template: {message}") });
+        match e {
+            RetemplateError::UnknownComponent { .. } => OperatorError::UnknownComponent(message),
+            e if e.is_bad_request() => OperatorError::BadRequest(message),
+            _ => OperatorError::Failed(message),
         }
     }
 

@@ -292,8 +292,9 @@ enum Fit {
 }
 
 /// Replaces `component`'s template by its mesh at `step` of `run` and
-/// keeps the runs (see the module doc). `model` gives the level and
-/// encodes; the store is flushed before it returns.
+/// keeps the runs (see the module doc): [`locate`], [`prepare`] and
+/// [`apply`] in turn. `model` gives the level and encodes; the store is
+/// flushed before it returns.
 pub fn retemplate(
     store: &Store,
     model: &Cosma,
@@ -303,29 +304,110 @@ pub fn retemplate(
     step: u64,
 ) -> Result<Retemplated, RetemplateError> {
     let t = Instant::now();
+    let source = locate(store, opts, component, run, step)?;
+    let prepared = prepare(opts, model.config().level, component, run, step, source)?;
+    let mut done = apply(store, model, opts, prepared)?;
+    done.seconds = t.elapsed().as_secs_f64();
+    Ok(done)
+}
+
+/// Where the new reference of a replacement is read from: the stored
+/// step's source, else a file of it under the watched roots. Quick (the
+/// store and a directory listing): a daemon calls it before it hands the
+/// slow part, [`prepare`], to a thread.
+pub fn locate(
+    store: &Store,
+    opts: &RetemplateOptions,
+    component: &str,
+    run: &str,
+    step: u64,
+) -> Result<Located, RetemplateError> {
     let name = component.to_string();
     if store.component(component)?.is_none() {
         return Err(RetemplateError::UnknownComponent { component: name });
     }
-    let mut reader = StepReader::new(&opts.parts, opts.max_file_bytes);
     let stored = store.steps(component, run)?.into_iter().find(|(s, _)| *s == step);
-    let source = match &stored {
-        Some((_, rec)) => Source::of_record(&rec.source, component),
-        None => Source::find(&opts.roots, component, run, step).ok_or_else(|| RetemplateError::NoSuchStep {
-            component: name.clone(),
-            run: run.into(),
-            step,
-            why: "it is not stored, and no file of it is under the watched roots".into(),
-        })?,
-    };
+    match &stored {
+        Some((_, rec)) => Ok(Located(Source::of_record(&rec.source, component))),
+        None => {
+            Source::find(&opts.roots, component, run, step).map(Located).ok_or_else(|| RetemplateError::NoSuchStep {
+                component: name,
+                run: run.into(),
+                step,
+                why: "it is not stored, and no file of it is under the watched roots".into(),
+            })
+        }
+    }
+}
+
+/// Where a replacement's reference is ([`locate`]).
+#[derive(Debug, Clone)]
+pub struct Located(Source);
+
+/// A new template, remeshed and not yet applied ([`prepare`]).
+pub struct Prepared {
+    component: String,
+    run: String,
+    step: u64,
+    source: Source,
+    reference: Fingerprint,
+    new: Component,
+    remesh_seconds: f64,
+}
+
+impl Prepared {
+    /// The component whose template it replaces.
+    pub fn component(&self) -> &str {
+        &self.component
+    }
+}
+
+/// Reads the new reference and remeshes it at `level`: the slow part of a
+/// replacement (seconds), which needs neither the store nor the model, so
+/// a daemon runs it beside ingest.
+pub fn prepare(
+    opts: &RetemplateOptions,
+    level: u32,
+    component: &str,
+    run: &str,
+    step: u64,
+    located: Located,
+) -> Result<Prepared, RetemplateError> {
+    let name = component.to_string();
+    let source = located.0;
+    let mut reader = StepReader::new(&opts.parts, opts.max_file_bytes);
     let reference = reader.read_source(&source, component, step).map(|s| s.mesh).map_err(|source| {
         RetemplateError::Unreadable { component: name.clone(), run: run.into(), step, source: Box::new(source) }
     })?;
     let t_remesh = Instant::now();
-    let remesh = RemeshOptions { level: model.config().level, ..opts.remesh.clone() };
+    let remesh = RemeshOptions { level, ..opts.remesh.clone() };
     let (new, _) = Component::prepare(&reference, Preparation::Remesh(&remesh))
         .map_err(|source| RetemplateError::Remesh { component: name.clone(), run: run.into(), step, source })?;
-    let remesh_seconds = t_remesh.elapsed().as_secs_f64();
+    Ok(Prepared {
+        component: name,
+        run: run.into(),
+        step,
+        source,
+        reference: Fingerprint::of(&reference),
+        new,
+        remesh_seconds: t_remesh.elapsed().as_secs_f64(),
+    })
+}
+
+/// Makes `prepared` the component's template: every stored step of every
+/// run read again and encoded under it (or dropped), all stored in one
+/// transaction, the analysis recomputed. Every step stored before this
+/// call is included, those stored while [`prepare`] ran too.
+pub fn apply(
+    store: &Store,
+    model: &Cosma,
+    opts: &RetemplateOptions,
+    prepared: Prepared,
+) -> Result<Retemplated, RetemplateError> {
+    let t = Instant::now();
+    let Prepared { component: name, run, step, source, reference: fingerprint, new, remesh_seconds } = prepared;
+    let component = name.as_str();
+    let mut reader = StepReader::new(&opts.parts, opts.max_file_bytes);
     let codec_error = |source| RetemplateError::Codec { component: name.clone(), source };
     let rec = ComponentRecord {
         name: name.clone(),
@@ -343,7 +425,6 @@ pub fn retemplate(
     // tagged with its run, number and old record.
     let mut enc = ComponentEncoder::<(String, u64, StepRecord)>::new(model, new).map_err(codec_error)?;
 
-    let fingerprint = Fingerprint::of(&reference);
     // Measured per run and connectivity: one run's wrong shape (often the
     // old template's own run) must not refuse another run on the same mesh.
     let mut fits: HashMap<(String, Fingerprint), Fit> = HashMap::new();
@@ -409,7 +490,7 @@ pub fn retemplate(
     dropped.truncate(DROPPED_LISTED);
     Ok(Retemplated {
         component: name,
-        run: run.to_string(),
+        run,
         step,
         reference: rec.reference,
         patches: enc.num_patches(),
