@@ -366,10 +366,10 @@ fn clenshaw(isa: Isa, lap: &Csr, u: &mut [f32], k: usize, width: usize, out: &mu
     let (mut newer, mut older) = (newer, older);
     for kk in (1..k - 2).rev() {
         // b_kk over b_{kk+2}: each row reads only its own old value.
-        kernels::spmm(isa, lap, newer, width, older, 2.0, Extra { sub: Sub::InPlace, add: term(kk), elu: false });
+        kernels::spmm(isa, lap, newer, width, older, 2.0, Extra { sub: Sub::InPlace, add: term(kk), ..Extra::NONE });
         std::mem::swap(&mut newer, &mut older);
     }
-    kernels::spmm(isa, lap, newer, width, out, 1.0, Extra { sub: Sub::Other(older), add: term(0), elu });
+    kernels::spmm(isa, lap, newer, width, out, 1.0, Extra { sub: Sub::Other(older), add: term(0), elu, ..Extra::NONE });
 }
 
 /// Scratch a convolution borrows from [`Work`].
@@ -484,35 +484,31 @@ fn unpool_conv_forward(
     let bias = Some(&w.bias[..]);
     timed(Kind::Dense, || kernels::dense_split(isa, hs, coarse, &w.fwd, kc, c.cout, z, bias, false));
     // Clenshaw's recurrence as in `clenshaw`, each term `U Y_k` unpooled
-    // just before the step that adds it: all `K` of them on the fine level
-    // would not fit in L2 beside the rest.
+    // inside the step that adds it (a second sparse product of the step),
+    // so that no fine term is stored: all `K` of them on the fine level
+    // would not fit in L2 beside the rest, and even one costs a pass.
     let (len, width, k, lap) = (fine * c.cout, b * c.cout, c.k, &c.lap);
-    let (older, rest) = grow(s.y, 3 * len).split_at_mut(len);
-    let (newer, term) = rest.split_at_mut(len);
-    let unpool = |kk: usize, dst: &mut [f32]| {
-        let zk = &z[kk * coarse * c.cout..(kk + 1) * coarse * c.cout];
-        timed(Kind::Pool, || kernels::spmm(isa, u, zk, width, dst, 1.0, Extra::NONE));
-    };
+    let (older, newer) = grow(s.y, 2 * len).split_at_mut(len);
+    let zk = |kk: usize| &z[kk * coarse * c.cout..(kk + 1) * coarse * c.cout];
+    let term = |kk: usize| Some((u, zk(kk)));
     let out = &mut out[..len];
     let last = Extra { elu: c.elu, ..Extra::NONE };
-    // The output side has K > 1 (see `ConvPlan::new`).
-    unpool(k - 1, older);
+    // The output side has K > 1 (see `ConvPlan::new`); the last term
+    // starts the recurrence.
+    timed(Kind::Pool, || kernels::spmm(isa, u, zk(k - 1), width, older, 1.0, Extra::NONE));
     if k == 2 {
-        unpool(0, term);
-        timed(Kind::Laplacian, || kernels::spmm(isa, lap, older, width, out, 1.0, Extra { add: term, ..last }));
+        timed(Kind::Laplacian, || kernels::spmm(isa, lap, older, width, out, 1.0, Extra { product: term(0), ..last }));
         return;
     }
-    unpool(k - 2, term);
-    timed(Kind::Laplacian, || kernels::spmm(isa, lap, older, width, newer, 2.0, Extra { add: term, ..Extra::NONE }));
+    let step = Extra { product: term(k - 2), ..Extra::NONE };
+    timed(Kind::Laplacian, || kernels::spmm(isa, lap, older, width, newer, 2.0, step));
     let (mut newer, mut older) = (newer, older);
     for kk in (1..k - 2).rev() {
-        unpool(kk, term);
-        let step = Extra { sub: Sub::InPlace, add: term, elu: false };
+        let step = Extra { sub: Sub::InPlace, product: term(kk), ..Extra::NONE };
         timed(Kind::Laplacian, || kernels::spmm(isa, lap, newer, width, older, 2.0, step));
         std::mem::swap(&mut newer, &mut older);
     }
-    unpool(0, term);
-    let step = Extra { sub: Sub::Other(older), add: term, ..last };
+    let step = Extra { sub: Sub::Other(older), product: term(0), ..last };
     timed(Kind::Laplacian, || kernels::spmm(isa, lap, newer, width, out, 1.0, step));
 }
 

@@ -405,6 +405,19 @@ struct Out {
 #[inline(always)]
 unsafe fn dense_impl<S: Simd>(a: Seg, rows: usize, b: &[f32], n: usize, o: Out, bias: *const f32, elu: bool) {
     let mut c0 = 0;
+    if !o.offs.is_null() {
+        while c0 < n {
+            let lanes = (n - c0).min(24);
+            let last = lanes - 8 * ((lanes - 1) / 8);
+            match lanes.div_ceil(8) {
+                1 => dense_cols::<S, 1, 8>(a, rows, b, c0, last, o, bias, elu),
+                2 => dense_cols::<S, 2, 6>(a, rows, b, c0, last, o, bias, elu),
+                _ => dense_cols::<S, 3, 3>(a, rows, b, c0, last, o, bias, elu),
+            }
+            c0 += 24;
+        }
+        return;
+    }
     while c0 + 16 <= n {
         dense_cols::<S, 2, 6>(a, rows, b, c0, 8, o, bias, elu);
         c0 += 16;
@@ -438,9 +451,17 @@ unsafe fn dense_cols<S: Simd, const NV: usize, const R: usize>(
         dense_tile::<S, NV, R>(a, r0, b, c0, lanes, o, bias, elu);
         r0 += R;
     }
-    while r0 < rows {
-        dense_tile::<S, NV, 1>(a, r0, b, c0, lanes, o, bias, elu);
-        r0 += 1;
+    // The rest in one tile: a product of few rows (a block's patches) is
+    // a few tiles, and a row at a time loads a vector of `b` per FMA.
+    match rows - r0 {
+        0 => {}
+        1 => dense_tile::<S, NV, 1>(a, r0, b, c0, lanes, o, bias, elu),
+        2 => dense_tile::<S, NV, 2>(a, r0, b, c0, lanes, o, bias, elu),
+        3 => dense_tile::<S, NV, 3>(a, r0, b, c0, lanes, o, bias, elu),
+        4 => dense_tile::<S, NV, 4>(a, r0, b, c0, lanes, o, bias, elu),
+        5 => dense_tile::<S, NV, 5>(a, r0, b, c0, lanes, o, bias, elu),
+        6 => dense_tile::<S, NV, 6>(a, r0, b, c0, lanes, o, bias, elu),
+        _ => dense_tile::<S, NV, 7>(a, r0, b, c0, lanes, o, bias, elu),
     }
 }
 
@@ -481,28 +502,53 @@ unsafe fn dense_tile<S: Simd, const NV: usize, const R: usize>(
             }
         }
     }
-    for (r, row) in acc.iter().enumerate() {
-        let rr = r0 + r;
-        for (v, &x) in row.iter().enumerate() {
-            let x = if elu { S::elu(x) } else { x };
+    if o.offs.is_null() {
+        // Plain rows (split == n), or blocks of whole vectors.
+        for v in 0..NV {
             let col = c0 + 8 * v;
-            let valid = if v + 1 == NV { lanes } else { 8 };
-            if !o.offs.is_null() {
-                // Blocks narrower than a vector: lane by lane.
-                let mut tmp = [0f32; 8];
-                S::store(tmp.as_mut_ptr(), x);
-                for (l, &t) in tmp[..valid].iter().enumerate() {
-                    *o.ptr.add(*o.offs.add(col + l) + rr * o.split) = t;
+            let at = o.ptr.add(col / o.split * o.rows * o.split + r0 * o.split + col % o.split);
+            for (r, row) in acc.iter().enumerate() {
+                let x = if elu { S::elu(row[v]) } else { row[v] };
+                if v + 1 == NV && lanes < 8 {
+                    S::store_part(at.add(r * o.split), x, lanes);
+                } else {
+                    S::store(at.add(r * o.split), x);
                 }
-                continue;
             }
-            // Plain rows (split == n), or blocks of whole vectors.
-            let at = o.ptr.add(col / o.split * o.rows * o.split + rr * o.split + col % o.split);
-            if valid < 8 {
-                S::store_part(at, x, valid);
-            } else {
-                S::store(at, x);
+        }
+        return;
+    }
+    let mut acc = acc;
+    if elu {
+        for row in acc.iter_mut() {
+            for x in row.iter_mut() {
+                *x = S::elu(*x);
             }
+        }
+    }
+    // Blocks narrower than a vector: through a buffer, column by column
+    // (each column's rows are `split` apart in its block).
+    let mut tmp = [[[0f32; 8]; NV]; R];
+    for (t, row) in tmp.iter_mut().zip(&acc) {
+        for (t, &x) in t.iter_mut().zip(row) {
+            S::store(t.as_mut_ptr(), x);
+        }
+    }
+    let cols = 8 * (NV - 1) + lanes;
+    let flat = |r: usize| tmp[r].as_ptr() as *const f32;
+    if o.split == 3 && c0 % 3 == 0 && cols % 3 == 0 {
+        for q in (0..cols).step_by(3) {
+            let at = o.ptr.add(*o.offs.add(c0 + q) + r0 * 3);
+            for r in 0..R {
+                std::ptr::copy_nonoverlapping(flat(r).add(q), at.add(3 * r), 3);
+            }
+        }
+        return;
+    }
+    for l in 0..cols {
+        let at = o.ptr.add(*o.offs.add(c0 + l) + r0 * o.split);
+        for (r, t) in tmp.iter().enumerate() {
+            *at.add(r * o.split) = t[l / 8][l % 8];
         }
     }
 }
@@ -635,9 +681,11 @@ pub enum Sub<'a> {
 }
 
 /// The optional parts of a sparse product [`spmm`], which computes
-/// `out = act(scale * A x + add - sub)`; `add` is laid out like `out` (the
-/// Clenshaw recursion adds a term per step: fused, it saves a pass over
-/// the rows).
+/// `out = act(scale * A x + add + B y - sub)`; `add` is laid out like `out`
+/// (the Clenshaw recursion adds a term per step: fused, it saves a pass
+/// over the rows), `B y` is a second sparse product onto the same rows
+/// (a term that is an unpooled coarse one: fused, the fine term is never
+/// stored).
 #[derive(Clone, Copy)]
 pub struct Extra<'a> {
     /// What is subtracted: nothing, an array laid out like `out`, or `out`
@@ -645,16 +693,19 @@ pub struct Extra<'a> {
     pub sub: Sub<'a>,
     /// What is added (empty: nothing).
     pub add: &'a [f32],
+    /// `B` (with `A`'s rows) and `y` (`B`'s columns as node rows of the
+    /// same width), whose product is added, unscaled.
+    pub product: Option<(&'a Csr, &'a [f32])>,
     /// Whether `act` is ELU (else the identity).
     pub elu: bool,
 }
 
 impl Extra<'_> {
     /// No subtraction, addition or ELU: `out = scale * A x`.
-    pub const NONE: Extra<'static> = Extra { sub: Sub::None, add: &[], elu: false };
+    pub const NONE: Extra<'static> = Extra { sub: Sub::None, add: &[], product: None, elu: false };
 }
 
-/// `out_i = act(scale * sum_j A_ij x_j - sub_i + add_i)` over node rows of
+/// `out_i = act(scale * sum_j A_ij x_j - sub_i + add_i + sum_j B_ij y_j)` over node rows of
 /// `width` values (node-major blocks: every patch and channel of a node).
 /// Each row goes by chunks of 64 values and one chunk for the rest, each
 /// chunk in registers through all of the row's entries.
@@ -678,12 +729,26 @@ pub fn spmm(isa: Isa, m: &Csr, x: &[f32], width: usize, out: &mut [f32], scale: 
         assert!(extra.add.len() >= len, "spmm: addend");
         extra.add.as_ptr()
     };
-    let elu = extra.elu;
+    if let Some((b, y)) = extra.product {
+        assert_eq!(b.rows(), m.rows(), "spmm: rows of the second product");
+        assert!(y.len() >= b.cols() * width, "spmm: input of the second product");
+    }
+    let (elu, product) = (extra.elu, extra.product);
     dispatch!(
         isa,
         spmm_avx2,
-        (m: &Csr, x: &[f32], width: usize, out: *mut f32, scale: f32, sub: *const f32, add: *const f32, elu: bool),
-        spmm_impl::<S>(m, x, width, out, scale, sub, add, elu)
+        (
+            m: &Csr,
+            x: &[f32],
+            width: usize,
+            out: *mut f32,
+            scale: f32,
+            sub: *const f32,
+            add: *const f32,
+            product: Option<(&Csr, &[f32])>,
+            elu: bool
+        ),
+        spmm_impl::<S>(m, x, width, out, scale, sub, add, product, elu)
     )
 }
 
@@ -697,6 +762,7 @@ unsafe fn spmm_impl<S: Simd>(
     scale: f32,
     sub: *const f32,
     add: *const f32,
+    product: Option<(&Csr, &[f32])>,
     elu: bool,
 ) {
     // Row by row, each row in chunks of eight vectors: each vector is a
@@ -708,25 +774,36 @@ unsafe fn spmm_impl<S: Simd>(
     for i in 0..m.rows() {
         let (cols, vals) = m.row_parts(i);
         let (o, s, a) = (out.add(i * width), row(sub, i), row(add, i));
+        let e: (&[u32], &[f32]) = (&[], &[]);
+        let (b, y) = product.map_or((e, std::ptr::null()), |(b, y)| (b.row_parts(i), y.as_ptr()));
+        let p = Second { cols: b.0, vals: b.1, y };
         let mut j = 0;
         while j + 64 <= width {
-            spmm_chunk::<S, 8>(cols, vals, x, width, j, 8, scale, s, a, elu, o);
+            spmm_chunk::<S, 8>(cols, vals, x, width, j, 8, scale, s, a, p, elu, o);
             j += 64;
         }
         let rest = width - j;
         let lanes = if rest % 8 == 0 { 8 } else { rest % 8 };
         match rest.div_ceil(8) {
             0 => {}
-            1 => spmm_chunk::<S, 1>(cols, vals, x, width, j, lanes, scale, s, a, elu, o),
-            2 => spmm_chunk::<S, 2>(cols, vals, x, width, j, lanes, scale, s, a, elu, o),
-            3 => spmm_chunk::<S, 3>(cols, vals, x, width, j, lanes, scale, s, a, elu, o),
-            4 => spmm_chunk::<S, 4>(cols, vals, x, width, j, lanes, scale, s, a, elu, o),
-            5 => spmm_chunk::<S, 5>(cols, vals, x, width, j, lanes, scale, s, a, elu, o),
-            6 => spmm_chunk::<S, 6>(cols, vals, x, width, j, lanes, scale, s, a, elu, o),
-            7 => spmm_chunk::<S, 7>(cols, vals, x, width, j, lanes, scale, s, a, elu, o),
-            _ => spmm_chunk::<S, 8>(cols, vals, x, width, j, lanes, scale, s, a, elu, o),
+            1 => spmm_chunk::<S, 1>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
+            2 => spmm_chunk::<S, 2>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
+            3 => spmm_chunk::<S, 3>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
+            4 => spmm_chunk::<S, 4>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
+            5 => spmm_chunk::<S, 5>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
+            6 => spmm_chunk::<S, 6>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
+            7 => spmm_chunk::<S, 7>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
+            _ => spmm_chunk::<S, 8>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
         }
     }
+}
+
+/// A row of the second product of [`spmm`] (no entries without one).
+#[derive(Clone, Copy)]
+struct Second<'a> {
+    cols: &'a [u32],
+    vals: &'a [f32],
+    y: *const f32,
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -741,6 +818,7 @@ unsafe fn spmm_chunk<S: Simd, const NV: usize>(
     scale: f32,
     sub: *const f32,
     add: *const f32,
+    second: Second,
     elu: bool,
     o: *mut f32,
 ) {
@@ -750,6 +828,13 @@ unsafe fn spmm_chunk<S: Simd, const NV: usize>(
     if !add.is_null() {
         for (v, a) in acc.iter_mut().enumerate() {
             *a = load(add.add(j + 8 * v), v);
+        }
+    }
+    for (&c, &val) in second.cols.iter().zip(second.vals) {
+        let val = S::splat(val);
+        let yr = second.y.add(c as usize * width + j);
+        for (v, a) in acc.iter_mut().enumerate() {
+            *a = S::fma(val, load(yr.add(8 * v), v), *a);
         }
     }
     if !sub.is_null() {
@@ -1031,7 +1116,15 @@ mod tests {
                 close(&inplace, &want, 1e-5, "spmm in place");
                 // Plus a term, through the ELU.
                 let add = values(m.rows() * width, 9);
-                spmm(isa, &m, &x, width, &mut out, 2.0, Extra { sub: Sub::Other(&s), add: &add, elu: true });
+                spmm(
+                    isa,
+                    &m,
+                    &x,
+                    width,
+                    &mut out,
+                    2.0,
+                    Extra { sub: Sub::Other(&s), add: &add, elu: true, ..Extra::NONE },
+                );
                 let want: Vec<f32> = want
                     .iter()
                     .zip(&add)
