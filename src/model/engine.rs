@@ -197,6 +197,9 @@ struct ConvWeights {
     /// Input side: `W_k^T` for each `k`, `cout x cin` each. Output side:
     /// the `W_k^T` stacked, `(K * cout) x cin`.
     bwd: Vec<f32>,
+    /// Output side: each `W_k` alone, `cin x padded(cout)`, one after
+    /// another (for products one term at a time); empty on the input side.
+    terms: Vec<f32>,
     /// `padded(cout)` values; on the output side `padded(K * cout)`, zero
     /// beyond the first `cout` (the bias is added to `Y_0`).
     bias: Vec<f32>,
@@ -208,23 +211,24 @@ impl ConvWeights {
         let (k, cin, cout) = (c.k, c.cin, c.cout);
         // w[(k * cin + i) * cout + o] multiplies input channel i of T_k.
         let at = |kk: usize, i: usize, o: usize| w[(kk * cin + i) * cout + o];
-        let (fwd, bwd) = match c.side {
+        let (fwd, bwd, terms) = match c.side {
             Side::Input => {
                 let fwd = pack(k * cin, cout, |r, o| w[r * cout + o]);
                 let bwd = (0..k).flat_map(|kk| pack(cout, cin, |o, i| at(kk, i, o))).collect();
-                (fwd, bwd)
+                (fwd, bwd, Vec::new())
             }
             Side::Output => {
                 let fwd = pack(cin, k * cout, |i, col| at(col / cout, i, col % cout));
                 let bwd = pack(k * cout, cin, |row, i| at(row / cout, i, row % cout));
-                (fwd, bwd)
+                let terms = (0..k).flat_map(|kk| pack(cin, cout, |i, o| at(kk, i, o))).collect();
+                (fwd, bwd, terms)
             }
         };
         let bias = match c.side {
             Side::Input => pack(1, cout, |_, o| b[o]),
             Side::Output => pack(1, k * cout, |_, o| if o < cout { b[o] } else { 0.0 }),
         };
-        Self { fwd, bwd, bias }
+        Self { fwd, bwd, terms, bias }
     }
 }
 
@@ -466,6 +470,13 @@ fn conv_backward(
 /// nodes instead of the 276 fine ones (the bias rides on `Y_0`: each row of
 /// `U` sums to one). `h`: `(coarse nodes, b, cin)`; `out`: the activations
 /// on the fine level.
+///
+/// Clenshaw's recurrence as in [`clenshaw`], each term made just before
+/// the step that adds it: `Y_k` on the coarse nodes (one term's product),
+/// unpooled inside the step (a second sparse product of the step), so no
+/// fine term is stored, and `out` serves as one of the two recursion
+/// buffers. The block's buffers then stay within L2 (all `K` terms on the
+/// fine level, or even on the coarse one, would not).
 #[allow(clippy::too_many_arguments)]
 fn unpool_conv_forward(
     isa: Isa,
@@ -478,38 +489,45 @@ fn unpool_conv_forward(
     out: &mut [f32],
 ) {
     let (coarse, fine) = (u.cols() * b, c.nodes() * b);
-    let kc = c.k * c.cout;
-    let z = grow(s.d, coarse * kc);
-    let hs = Seg::rows(&h[..coarse * c.cin], c.cin);
-    let bias = Some(&w.bias[..]);
-    timed(Kind::Dense, || kernels::dense_split(isa, hs, coarse, &w.fwd, kc, c.cout, z, bias, false));
-    // Clenshaw's recurrence as in `clenshaw`, each term `U Y_k` unpooled
-    // inside the step that adds it (a second sparse product of the step),
-    // so that no fine term is stored: all `K` of them on the fine level
-    // would not fit in L2 beside the rest, and even one costs a pass.
     let (len, width, k, lap) = (fine * c.cout, b * c.cout, c.k, &c.lap);
-    let (older, newer) = grow(s.y, 2 * len).split_at_mut(len);
-    let zk = |kk: usize| &z[kk * coarse * c.cout..(kk + 1) * coarse * c.cout];
-    let term = |kk: usize| Some((u, zk(kk)));
+    let hs = Seg::rows(&h[..coarse * c.cin], c.cin);
+    let wt = c.cin * padded(c.cout);
+    // The bias is Y_0's (the first `padded(cout)` values of `w.bias`, zero
+    // beyond `cout`).
+    let bias = &w.bias[..padded(c.cout)];
+    let y = |kk: usize, yk: &mut [f32]| {
+        let wk = &w.terms[kk * wt..(kk + 1) * wt];
+        let bias = (kk == 0).then_some(bias);
+        timed(Kind::Dense, || kernels::dense(isa, hs, coarse, wk, c.cout, yk, bias, false));
+    };
+    let yk = grow(s.d, coarse * c.cout);
     let out = &mut out[..len];
+    let spare = grow(s.y, len);
     let last = Extra { elu: c.elu, ..Extra::NONE };
-    // The output side has K > 1 (see `ConvPlan::new`); the last term
-    // starts the recurrence.
-    timed(Kind::Pool, || kernels::spmm(isa, u, zk(k - 1), width, older, 1.0, Extra::NONE));
+    // b_j sits in `p` when K - 1 - j is even, in `q` otherwise, and the
+    // last step overwrites b_2 in place: `out` is b_2's buffer (for K = 2,
+    // the buffer the only step writes).
+    let (p, q): (&mut [f32], &mut [f32]) = if k % 2 == 1 { (out, spare) } else { (spare, out) };
+    // The output side has K > 1 (see `ConvPlan::new`).
+    y(k - 1, yk);
+    timed(Kind::Pool, || kernels::spmm(isa, u, yk, width, p, 1.0, Extra::NONE));
+    y(k - 2, yk);
     if k == 2 {
-        timed(Kind::Laplacian, || kernels::spmm(isa, lap, older, width, out, 1.0, Extra { product: term(0), ..last }));
+        let step = Extra { product: Some((u, &*yk)), ..last };
+        timed(Kind::Laplacian, || kernels::spmm(isa, lap, p, width, q, 1.0, step));
         return;
     }
-    let step = Extra { product: term(k - 2), ..Extra::NONE };
-    timed(Kind::Laplacian, || kernels::spmm(isa, lap, older, width, newer, 2.0, step));
-    let (mut newer, mut older) = (newer, older);
-    for kk in (1..k - 2).rev() {
-        let step = Extra { sub: Sub::InPlace, product: term(kk), ..Extra::NONE };
-        timed(Kind::Laplacian, || kernels::spmm(isa, lap, newer, width, older, 2.0, step));
+    let step = Extra { product: Some((u, &*yk)), ..Extra::NONE };
+    timed(Kind::Laplacian, || kernels::spmm(isa, lap, p, width, q, 2.0, step));
+    let (mut newer, mut older) = (q, p);
+    for kk in (0..k - 2).rev() {
+        y(kk, yk);
+        // b_kk over b_{kk+2}: each row reads only its own old value.
+        let (scale, end) = if kk == 0 { (1.0, last) } else { (2.0, Extra::NONE) };
+        let step = Extra { sub: Sub::InPlace, product: Some((u, &*yk)), ..end };
+        timed(Kind::Laplacian, || kernels::spmm(isa, lap, newer, width, older, scale, step));
         std::mem::swap(&mut newer, &mut older);
     }
-    let step = Extra { sub: Sub::Other(older), product: term(0), ..last };
-    timed(Kind::Laplacian, || kernels::spmm(isa, lap, newer, width, out, 1.0, step));
 }
 
 /// Backward of [`unpool_conv_forward`]: `g` holds the gradient at the
