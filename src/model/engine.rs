@@ -298,36 +298,65 @@ impl Weights {
 #[derive(Default)]
 struct Work {
     /// Each convolution's input (with room for its basis on the input side).
-    x: [Vec<f32>; 5],
+    x: [Buf; 5],
     /// Outputs of enc1, enc2, dec2 (dec1 writes `x[4]`, out writes `pred`).
-    h: [Vec<f32>; 3],
-    pred: Vec<f32>,
+    h: [Buf; 3],
+    pred: Buf,
     /// Loss weights, node-major `(nodes, patches)`.
-    wnode: Vec<f32>,
+    wnode: Buf,
     /// Pooled bottom level, the latents, the decoder's linear output
     /// (patch-major) and the same node-major.
-    p2: Vec<f32>,
-    z: Vec<f32>,
-    lin: Vec<f32>,
-    d0: Vec<f32>,
+    p2: Buf,
+    z: Buf,
+    lin: Buf,
+    d0: Buf,
     /// Output-side products `Y` (forward).
-    y: Vec<f32>,
+    y: Buf,
     /// Terms of the backward (`dT_k` or `G_k`) and a recursion buffer.
-    d: Vec<f32>,
-    t: Vec<f32>,
+    d: Buf,
+    t: Buf,
     /// Gradients flowing back, ping-pong.
-    ga: Vec<f32>,
-    gb: Vec<f32>,
-    dz: Vec<f32>,
+    ga: Buf,
+    gb: Buf,
+    dz: Buf,
 }
 
 thread_local! {
     static WORK: RefCell<Work> = RefCell::new(Work::default());
 }
 
-fn grow(v: &mut Vec<f32>, len: usize) -> &mut [f32] {
-    if v.len() < len {
-        v.resize(len, 0.0);
+/// A buffer of `f32` that starts on a cache line. Node rows of `b * c`
+/// values then start on lines too wherever `b * c` is a multiple of 16,
+/// and no vector load of them straddles two lines (a large buffer from
+/// the allocator starts 16 bytes past a line, and every other vector of
+/// a row then does, which costs the sparse products about a fifth).
+#[derive(Default)]
+struct Buf(Vec<Line>);
+
+/// Sixteen values on one 64-byte line.
+#[derive(Clone, Copy, Default)]
+#[repr(C, align(64))]
+struct Line([f32; 16]);
+
+impl std::ops::Deref for Buf {
+    type Target = [f32];
+    fn deref(&self) -> &[f32] {
+        // SAFETY: a `Line` is 16 `f32` and no padding (64 bytes, aligned to 64).
+        unsafe { std::slice::from_raw_parts(self.0.as_ptr().cast(), self.0.len() * 16) }
+    }
+}
+
+impl std::ops::DerefMut for Buf {
+    fn deref_mut(&mut self) -> &mut [f32] {
+        // SAFETY: as in `deref`.
+        unsafe { std::slice::from_raw_parts_mut(self.0.as_mut_ptr().cast(), self.0.len() * 16) }
+    }
+}
+
+fn grow(v: &mut Buf, len: usize) -> &mut [f32] {
+    let lines = len.div_ceil(16);
+    if v.0.len() < lines {
+        v.0.resize(lines, Line::default());
     }
     &mut v[..len]
 }
@@ -349,7 +378,7 @@ fn basis(isa: Isa, lap: &Csr, basis: &mut [f32], k: usize, len: usize, width: us
 /// another. The last term's block is overwritten (it serves as one of the
 /// two recursion buffers, `t` as the other). `elu` needs `k > 1`.
 #[allow(clippy::too_many_arguments)]
-fn clenshaw(isa: Isa, lap: &Csr, u: &mut [f32], k: usize, width: usize, out: &mut [f32], t: &mut Vec<f32>, elu: bool) {
+fn clenshaw(isa: Isa, lap: &Csr, u: &mut [f32], k: usize, width: usize, out: &mut [f32], t: &mut Buf, elu: bool) {
     let len = lap.rows() * width;
     let out = &mut out[..len];
     let last = Extra { elu, ..Extra::NONE };
@@ -378,12 +407,12 @@ fn clenshaw(isa: Isa, lap: &Csr, u: &mut [f32], k: usize, width: usize, out: &mu
 
 /// Scratch a convolution borrows from [`Work`].
 struct Scratch<'a> {
-    y: &'a mut Vec<f32>,
-    d: &'a mut Vec<f32>,
-    t: &'a mut Vec<f32>,
+    y: &'a mut Buf,
+    d: &'a mut Buf,
+    t: &'a mut Buf,
 }
 
-fn scratch<'a>(y: &'a mut Vec<f32>, d: &'a mut Vec<f32>, t: &'a mut Vec<f32>) -> Scratch<'a> {
+fn scratch<'a>(y: &'a mut Buf, d: &'a mut Buf, t: &'a mut Buf) -> Scratch<'a> {
     Scratch { y, d, t }
 }
 
@@ -716,9 +745,22 @@ fn forward_block(cx: Ctx, weights: &[f32], idx: &[usize], wk: &mut Work) {
 
 /// `b` patches node-major `(nodes, b, c)` to patch-major rows of `dst`.
 fn to_patch_major(src: &[f32], nodes: usize, b: usize, c: usize, dst: &mut [f32]) {
+    if c == 3 {
+        return to_patch_major_of::<3>(src, nodes, b, dst);
+    }
     for (i, node) in src[..nodes * b * c].chunks_exact(b * c).enumerate() {
         for (p, v) in node.chunks_exact(c).enumerate() {
             dst[(p * nodes + i) * c..(p * nodes + i + 1) * c].copy_from_slice(v);
+        }
+    }
+}
+
+/// [`to_patch_major`] for `C` channels known when compiled (positions):
+/// each node's values are then a few moves, not a call to memcpy.
+fn to_patch_major_of<const C: usize>(src: &[f32], nodes: usize, b: usize, dst: &mut [f32]) {
+    for (i, node) in src[..nodes * b * C].chunks_exact(b * C).enumerate() {
+        for (p, v) in node.chunks_exact(C).enumerate() {
+            dst[(p * nodes + i) * C..][..C].copy_from_slice(v);
         }
     }
 }
@@ -1030,7 +1072,7 @@ impl Folded {
             kernels::spmm(isa, &plan.maps[2], &d0, b * c2, &mut x2, 1.0, Extra::NONE);
             let plain = ConvPlan { elu: false, ..cv.clone() };
             let mut out = vec![0f32; n1 * b * c2];
-            let (mut y, mut d, mut t) = (Vec::new(), Vec::new(), Vec::new());
+            let (mut y, mut d, mut t) = (Buf::default(), Buf::default(), Buf::default());
             conv_forward(isa, &plain, conv, b, &mut x2, scratch(&mut y, &mut d, &mut t), &mut out);
             out
         };
