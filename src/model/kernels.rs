@@ -1195,7 +1195,18 @@ mod speed {
                 2.0 * (m.nnz() * width) as f64 / t * 1e-9
             );
         }
+        // A decoder step of dec1: the Laplacian of the top level and the
+        // unpooling of a coarse term as the second product.
+        let (m, u, width) = (super::super::graph::cheb_laplacian(23), super::super::graph::top_unpool(4), 256);
+        let (x, y) = (vec![0.5f32; m.cols() * width], vec![0.25f32; u.cols() * width]);
+        let mut o = vec![0.5f32; m.rows() * width];
+        let step = Extra { sub: Sub::InPlace, product: Some((&u, &y)), ..Extra::NONE };
+        let t = best(&mut || spmm(isa, &m, &x, width, &mut o, 2.0, step));
+        let flops = 2.0 * ((m.nnz() + u.nnz()) * width) as f64;
+        eprintln!("spmm {} rows x {width} + unpooling: {:.1} us, {:.1} GFLOP/s", m.rows(), t * 1e6, flops / t * 1e-9);
         for (what, segs, width, rows, n, split) in [
+            ("folded dec", 1, 10, 16, 2496, 32),
+            ("dec1 Y_k", 1, 32, 1248, 16, 16),
             ("enc1 fwd", 6, 3, 4416, 16, 16),
             ("enc2 fwd", 6, 16, 1248, 32, 32),
             ("dec2 fwd", 6, 32, 1248, 32, 32),
