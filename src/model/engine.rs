@@ -1479,6 +1479,20 @@ mod tests {
     }
 
     #[test]
+    fn buffers_start_on_cache_lines_and_keep_their_values() {
+        let mut b = Buf::default();
+        let mut mark = 0.0;
+        for len in [1usize, 15, 17, 100_000] {
+            let s = grow(&mut b, len);
+            assert_eq!((s.len(), s.as_ptr() as usize % 64), (len, 0), "{len} values");
+            assert_eq!(s[0], mark, "{len}: the first value survives growing");
+            mark = len as f32;
+            s[0] = mark;
+        }
+        assert!(b.len() >= 100_000);
+    }
+
+    #[test]
     fn rejects_data_of_another_level() {
         let (model, _, _) = setup(ModelConfig::default(), 1);
         let (_, _, other) = setup(ModelConfig { level: 3, ..ModelConfig::default() }, 2);

@@ -406,6 +406,9 @@ struct Out {
 unsafe fn dense_impl<S: Simd>(a: Seg, rows: usize, b: &[f32], n: usize, o: Out, bias: *const f32, elu: bool) {
     let mut c0 = 0;
     if !o.offs.is_null() {
+        // Blocks narrower than a vector (the out layer's 18 columns, six
+        // blocks of 3): all of a row's columns in one pass over `a`, three
+        // vectors by three rows (three by four spills an accumulator).
         while c0 < n {
             let lanes = (n - c0).min(24);
             let last = lanes - 8 * ((lanes - 1) / 8);
@@ -518,7 +521,6 @@ unsafe fn dense_tile<S: Simd, const NV: usize, const R: usize>(
         }
         return;
     }
-    let mut acc = acc;
     if elu {
         for row in acc.iter_mut() {
             for x in row.iter_mut() {
@@ -526,8 +528,10 @@ unsafe fn dense_tile<S: Simd, const NV: usize, const R: usize>(
             }
         }
     }
-    // Blocks narrower than a vector: through a buffer, column by column
-    // (each column's rows are `split` apart in its block).
+    // Blocks narrower than a vector: through a buffer. Blocks of three
+    // take a tile's rows three values at a time (they are consecutive in
+    // the block), others go column by column (each column's rows `split`
+    // apart).
     let mut tmp = [[[0f32; 8]; NV]; R];
     for (t, row) in tmp.iter_mut().zip(&acc) {
         for (t, &x) in t.iter_mut().zip(row) {
@@ -1090,6 +1094,52 @@ mod tests {
                         assert!((got - want).abs() <= 1e-4 * (1.0 + want.abs()), "c[{f},{col}] {got} vs {want}");
                     }
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn spmm_adds_a_second_product_as_a_stored_term() {
+        // The unpooling of the decoder fused into a step: `2 L x - s + U y`
+        // in one pass is the same, bit for bit, as `U y` stored and added.
+        let (l, u) = (super::super::graph::cheb_laplacian(11), super::super::graph::top_unpool(2));
+        assert_eq!(l.rows(), u.rows());
+        for isa in isas() {
+            for width in [3, 16, 45, 70] {
+                let x = values(l.cols() * width, 14);
+                let y = values(u.cols() * width, 15);
+                let s = values(l.rows() * width, 16);
+                let mut term = vec![0f32; u.rows() * width];
+                spmm(isa, &u, &y, width, &mut term, 1.0, Extra::NONE);
+                for elu in [false, true] {
+                    let mut want = s.clone();
+                    spmm(
+                        isa,
+                        &l,
+                        &x,
+                        width,
+                        &mut want,
+                        2.0,
+                        Extra { sub: Sub::InPlace, add: &term, elu, ..Extra::NONE },
+                    );
+                    let mut got = s.clone();
+                    let fused = Extra { sub: Sub::InPlace, product: Some((&u, &y)), elu, ..Extra::NONE };
+                    spmm(isa, &l, &x, width, &mut got, 2.0, fused);
+                    assert_eq!(got, want, "width {width}, elu {elu}");
+                }
+                // And against the dense matrices.
+                let (ld, ud) = (l.to_dense(), u.to_dense());
+                let mut got = vec![0f32; l.rows() * width];
+                spmm(isa, &l, &x, width, &mut got, 1.0, Extra { product: Some((&u, &y)), ..Extra::NONE });
+                let want: Vec<f32> = (0..l.rows() * width)
+                    .map(|i| {
+                        let (r, c) = (i / width, i % width);
+                        let lx: f32 = (0..l.cols()).map(|j| ld[r][j] * x[j * width + c]).sum();
+                        let uy: f32 = (0..u.cols()).map(|j| ud[r][j] * y[j * width + c]).sum();
+                        lx + uy
+                    })
+                    .collect();
+                close(&got, &want, 1e-5, "spmm with a second product");
             }
         }
     }
