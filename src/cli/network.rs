@@ -360,7 +360,8 @@ pub fn bench_encode(model: &Path, data: &Path, iterations: usize, threads: usize
         dec.push(t.elapsed().as_secs_f64() * 1e3);
     }
     // Where a decode's time goes (summed over threads, so with several
-    // threads the parts add up to more than the wall time).
+    // threads the parts add up to more than the wall time; the unpooling
+    // fused into the Clenshaw steps counts as Laplacian).
     let [lap, dense, pool, _] = cosma::model::profile::seconds().map(|s| s * 1e3 / iterations.max(1) as f64);
     dec.sort_by(f64::total_cmp);
     println!(

@@ -9,11 +9,12 @@ use std::time::Instant;
 /// The kinds of work that are timed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kind {
-    /// Sparse Laplacian products (Chebyshev basis and its adjoint).
+    /// Sparse Laplacian products (Chebyshev basis and its adjoint), with
+    /// the unpooling that the decoder's Clenshaw steps fuse into them.
     Laplacian = 0,
     /// Dense products of the convolutions and the linear layers.
     Dense = 1,
-    /// Pooling and unpooling node maps.
+    /// Pooling and unpooling node maps on their own.
     Pool = 2,
     /// Adam updates.
     Optimiser = 3,
