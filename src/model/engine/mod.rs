@@ -41,13 +41,24 @@
 //! Determinism: each block writes its own loss and gradient buffer, and
 //! the blocks are summed in block order after the parallel part, so a
 //! step's result is the same bit for bit for any number of threads.
+//!
+//! Files: `plan` (the network's structure and its packed weights),
+//! `forward` and `backward` (a block's two passes); this one holds the
+//! per-thread buffers and the two drivers, [`Engine`] and [`Inference`].
+
+mod backward;
+mod forward;
+mod plan;
 
 use super::kernels::{self, padded, Extra, Isa, Seg, Sub};
 use super::patches::PatchData;
 use super::profile::{timed, Kind};
 use super::sparse::Csr;
 use super::Cosma;
+use backward::*;
 use candle_core::{Device, Result, Tensor};
+use forward::*;
+use plan::*;
 use std::cell::RefCell;
 use std::collections::HashMap;
 use std::ops::Range;
@@ -62,507 +73,83 @@ pub const BLOCK: usize = 16;
 /// [`Engine::train_step`]).
 const STEP_BLOCKS: usize = 4;
 
-/// Where a convolution applies its Chebyshev polynomial (see the module doc).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Side {
-    Input,
-    Output,
-}
-
-/// One convolution's shape and graph.
-#[derive(Clone)]
-struct ConvPlan {
-    /// The variable prefix in the `VarMap` (`enc1`, ..., `out`).
-    name: &'static str,
-    lap: Csr,
-    k: usize,
-    cin: usize,
-    cout: usize,
-    elu: bool,
-    side: Side,
-}
-
-impl ConvPlan {
-    /// The plan of a layer; `first`: no input gradient is needed.
-    fn new(name: &'static str, lap: &Csr, k: usize, cin: usize, cout: usize, elu: bool, first: bool) -> Self {
-        // The input side costs `cin` channels of sparse work forward and
-        // again backward (unless no input gradient is needed); the output
-        // side `cout` channels both ways.
-        let back = if first { 0 } else { 1 };
-        let side = if k > 1 && 2 * cout < cin * (1 + back) { Side::Output } else { Side::Input };
-        Self { name, lap: lap.clone(), k, cin, cout, elu, side }
-    }
-
-    fn nodes(&self) -> usize {
-        self.lap.rows()
-    }
-
-    /// Values of the layer's input buffer for `b` patches: room for the
-    /// whole basis on the input side.
-    fn input_len(&self, b: usize) -> usize {
-        let x = self.nodes() * b * self.cin;
-        match self.side {
-            Side::Input => self.k * x,
-            Side::Output => x,
-        }
-    }
-
-    /// Rows `F` and columns `N` of the weight gradient as accumulated
-    /// (`F x padded(N)`): `(K * cin, cout)` on the input side, its
-    /// transpose per term `(K * cout, cin)` on the output side.
-    fn grad_shape(&self) -> (usize, usize) {
-        match self.side {
-            Side::Input => (self.k * self.cin, self.cout),
-            Side::Output => (self.k * self.cout, self.cin),
-        }
-    }
-}
-
-/// The network's fixed structure, from the model once.
-struct Plan {
-    nodes: [usize; 3],
-    cin0: usize,
-    c2: usize,
-    latent: usize,
-    /// enc1, enc2, dec2, dec1, out.
-    conv: [ConvPlan; 5],
-    /// pool1, pool2, unpool2, unpool1, and their transposes (backward).
-    maps: [Csr; 4],
-    maps_t: [Csr; 4],
-    grads: GradLayout,
-}
-
-/// Offsets of every gradient in a block's flat buffer.
-struct GradLayout {
-    /// Per convolution: (weight, bias) offsets.
-    conv: [(usize, usize); 5],
-    enc: (usize, usize),
-    dec: (usize, usize),
-    len: usize,
-}
-
-impl Plan {
-    fn new(model: &Cosma) -> Result<Self> {
-        let cfg = *model.config();
-        let [c1, c2] = cfg.channels;
-        let conv = |name: &'static str, layer: &super::cheb_conv::ChebConv, first: bool| -> Result<ConvPlan> {
-            let (w, _, lap, k, elu) = layer.parts();
-            let (kc, cout) = w.dims2()?;
-            Ok(ConvPlan::new(name, lap, k, kc / k, cout, elu, first))
-        };
-        let conv = [
-            conv("enc1", &model.enc1, true)?,
-            conv("enc2", &model.enc2, false)?,
-            conv("dec2", &model.dec2, false)?,
-            conv("dec1", &model.dec1, false)?,
-            conv("out", &model.out, false)?,
-        ];
-        let maps = [model.pool1.map(), model.pool2.map(), model.unpool2.map(), model.unpool1.map()].map(Csr::clone);
-        let maps_t = [0, 1, 2, 3].map(|i| maps[i].transpose());
-        let (nodes, latent) = (model.nodes, cfg.latent);
-        let feats = nodes[2] * c2;
-        let mut len = 0;
-        let mut take = |n: usize| {
-            let at = len;
-            len += n;
-            at
-        };
-        let conv_grads = [0, 1, 2, 3, 4].map(|i| {
-            let (f, n) = conv[i].grad_shape();
-            (take(f * padded(n)), take(conv[i].cout))
-        });
-        let enc = (take(feats * padded(latent)), take(latent));
-        let dec = (take(feats * padded(latent)), take(feats));
-        let grads = GradLayout { conv: conv_grads, enc, dec, len };
-        debug_assert_eq!(conv[0].cout, c1);
-        Ok(Self { nodes, cin0: cfg.in_channels, c2, latent, conv, maps, maps_t, grads })
-    }
-}
-
-impl Plan {
-    /// Convolution `i`'s weight and bias gradients in a block's buffer.
-    fn conv_grads<'a>(&self, grads: &'a mut [f32], i: usize) -> (&'a mut [f32], &'a mut [f32]) {
-        let (f, n) = self.conv[i].grad_shape();
-        pair(grads, self.grads.conv[i].0, f * padded(n), self.conv[i].cout)
-    }
-}
-
-/// A convolution's weights packed for the kernels (rows of `padded`
-/// columns, zeros in the padding).
-#[derive(Clone)]
-struct ConvWeights {
-    /// Input side: `W`, `(K * cin) x cout`. Output side: `[W_0 .. W_{K-1}]`
-    /// side by side, `cin x (K * cout)`.
-    fwd: Vec<f32>,
-    /// Input side: `W_k^T` for each `k`, `cout x cin` each. Output side:
-    /// the `W_k^T` stacked, `(K * cout) x cin`.
-    bwd: Vec<f32>,
-    /// `padded(cout)` values; on the output side `padded(K * cout)`, zero
-    /// beyond the first `cout` (the bias is added to `Y_0`).
-    bias: Vec<f32>,
-}
-
-impl ConvWeights {
-    /// Packs weight `(k * cin, cout)` and bias `(cout)`, row-major, for `c`.
-    fn new(c: &ConvPlan, w: &[f32], b: &[f32]) -> Self {
-        let (k, cin, cout) = (c.k, c.cin, c.cout);
-        // w[(k * cin + i) * cout + o] multiplies input channel i of T_k.
-        let at = |kk: usize, i: usize, o: usize| w[(kk * cin + i) * cout + o];
-        let (fwd, bwd) = match c.side {
-            Side::Input => {
-                let fwd = pack(k * cin, cout, |r, o| w[r * cout + o]);
-                let bwd = (0..k).flat_map(|kk| pack(cout, cin, |o, i| at(kk, i, o))).collect();
-                (fwd, bwd)
-            }
-            Side::Output => {
-                let fwd = pack(cin, k * cout, |i, col| at(col / cout, i, col % cout));
-                let bwd = pack(k * cout, cin, |row, i| at(row / cout, i, row % cout));
-                (fwd, bwd)
-            }
-        };
-        let bias = match c.side {
-            Side::Input => pack(1, cout, |_, o| b[o]),
-            Side::Output => pack(1, k * cout, |_, o| if o < cout { b[o] } else { 0.0 }),
-        };
-        Self { fwd, bwd, bias }
-    }
-}
-
-/// All weights for one step.
-struct Weights {
-    conv: [ConvWeights; 5],
-    /// `W_enc^T`, `feats x latent`, and `W_enc`, `latent x feats`.
-    enc_fwd: Vec<f32>,
-    enc_bwd: Vec<f32>,
-    enc_bias: Vec<f32>,
-    /// `W_dec^T`, `latent x feats`, and `W_dec`, `feats x latent`.
-    dec_fwd: Vec<f32>,
-    dec_bwd: Vec<f32>,
-    dec_bias: Vec<f32>,
-}
-
-/// `rows x padded(cols)` from `at(r, c)`.
-fn pack(rows: usize, cols: usize, at: impl Fn(usize, usize) -> f32) -> Vec<f32> {
-    let np = padded(cols);
-    let mut v = vec![0f32; rows * np];
-    for r in 0..rows {
-        for c in 0..cols {
-            v[r * np + c] = at(r, c);
-        }
-    }
-    v
-}
-
-fn values(t: &Tensor) -> Result<Vec<f32>> {
-    t.flatten_all()?.to_vec1::<f32>()
-}
-
-impl Weights {
-    fn new(plan: &Plan, model: &Cosma) -> Result<Self> {
-        let layers = [&model.enc1, &model.enc2, &model.dec2, &model.dec1, &model.out];
-        let mut conv = Vec::with_capacity(5);
-        for (c, layer) in plan.conv.iter().zip(layers) {
-            let (w, b, ..) = layer.parts();
-            conv.push(ConvWeights::new(c, &values(w)?, &values(b)?));
-        }
-        let conv: [ConvWeights; 5] = conv.try_into().map_err(|_| candle_core::Error::Msg("five layers".into()))?;
-        let (latent, feats) = (plan.latent, plan.nodes[2] * plan.c2);
-        let bias = |l: &candle_nn::Linear, n: usize| -> Result<Vec<f32>> {
-            let b = match l.bias() {
-                Some(b) => values(b)?,
-                None => vec![0.0; n],
-            };
-            Ok(pack(1, n, |_, i| b[i]))
-        };
-        // candle's Linear: weight (out, in), y = x W^T + b.
-        let enc = values(model.enc_lin.weight())?;
-        let dec = values(model.dec_lin.weight())?;
-        Ok(Self {
-            conv,
-            enc_fwd: pack(feats, latent, |f, l| enc[l * feats + f]),
-            enc_bwd: pack(latent, feats, |l, f| enc[l * feats + f]),
-            enc_bias: bias(&model.enc_lin, latent)?,
-            dec_fwd: pack(latent, feats, |l, f| dec[f * latent + l]),
-            dec_bwd: pack(feats, latent, |f, l| dec[f * latent + l]),
-            dec_bias: bias(&model.dec_lin, feats)?,
-        })
-    }
-}
-
 /// One thread's buffers, grown to the largest block seen and never
 /// cleared: every stage overwrites what a later one reads.
 #[derive(Default)]
 struct Work {
     /// Each convolution's input (with room for its basis on the input side).
-    x: [Vec<f32>; 5],
+    x: [Buf; 5],
     /// Outputs of enc1, enc2, dec2 (dec1 writes `x[4]`, out writes `pred`).
-    h: [Vec<f32>; 3],
-    pred: Vec<f32>,
+    h: [Buf; 3],
+    pred: Buf,
     /// Loss weights, node-major `(nodes, patches)`.
-    wnode: Vec<f32>,
+    wnode: Buf,
     /// Pooled bottom level, the latents, the decoder's linear output
     /// (patch-major) and the same node-major.
-    p2: Vec<f32>,
-    z: Vec<f32>,
-    lin: Vec<f32>,
-    d0: Vec<f32>,
+    p2: Buf,
+    z: Buf,
+    lin: Buf,
+    d0: Buf,
     /// Output-side products `Y` (forward).
-    y: Vec<f32>,
+    y: Buf,
     /// Terms of the backward (`dT_k` or `G_k`) and a recursion buffer.
-    d: Vec<f32>,
-    t: Vec<f32>,
+    d: Buf,
+    t: Buf,
     /// Gradients flowing back, ping-pong.
-    ga: Vec<f32>,
-    gb: Vec<f32>,
-    dz: Vec<f32>,
+    ga: Buf,
+    gb: Buf,
+    dz: Buf,
 }
 
 thread_local! {
     static WORK: RefCell<Work> = RefCell::new(Work::default());
 }
 
-fn grow(v: &mut Vec<f32>, len: usize) -> &mut [f32] {
-    if v.len() < len {
-        v.resize(len, 0.0);
+/// A buffer of `f32` that starts on a cache line. Node rows of `b * c`
+/// values then start on lines too wherever `b * c` is a multiple of 16,
+/// and no vector load of them straddles two lines (a large buffer from
+/// the allocator starts 16 bytes past a line, and every other vector of
+/// a row then does, which costs the sparse products about a fifth).
+#[derive(Default)]
+struct Buf(Vec<Line>);
+
+/// Sixteen values on one 64-byte line.
+#[derive(Clone, Copy, Default)]
+#[repr(C, align(64))]
+struct Line([f32; 16]);
+
+impl std::ops::Deref for Buf {
+    type Target = [f32];
+    fn deref(&self) -> &[f32] {
+        // SAFETY: a `Line` is 16 `f32` and no padding (64 bytes, aligned to 64).
+        unsafe { std::slice::from_raw_parts(self.0.as_ptr().cast(), self.0.len() * 16) }
+    }
+}
+
+impl std::ops::DerefMut for Buf {
+    fn deref_mut(&mut self) -> &mut [f32] {
+        // SAFETY: as in `deref`.
+        unsafe { std::slice::from_raw_parts_mut(self.0.as_mut_ptr().cast(), self.0.len() * 16) }
+    }
+}
+
+fn grow(v: &mut Buf, len: usize) -> &mut [f32] {
+    let lines = len.div_ceil(16);
+    if v.0.len() < lines {
+        v.0.resize(lines, Line::default());
     }
     &mut v[..len]
 }
 
-/// Fills blocks `1..k` of `basis` (block 0 holds `x`, each block `len`
-/// values of node rows `width` wide) with `T_k(L^) x`.
-fn basis(isa: Isa, lap: &Csr, basis: &mut [f32], k: usize, len: usize, width: usize) {
-    for kk in 1..k {
-        let (done, rest) = basis.split_at_mut(kk * len);
-        let prev = &done[(kk - 1) * len..];
-        let (scale, sub) = if kk == 1 { (1.0, Sub::None) } else { (2.0, Sub::Other(&done[(kk - 2) * len..])) };
-        kernels::spmm(isa, lap, prev, width, &mut rest[..len], scale, Extra { sub, ..Extra::NONE });
-    }
-}
-
-/// `out = act(sum_k T_k(L^) u_k)` by Clenshaw's recurrence, `b_k = u_k +
-/// 2 L^ b_{k+1} - b_{k+2}`, `out = u_0 + L^ b_1 - b_2`, for `u` the `k`
-/// terms as blocks of `len` values (node rows `width` wide) one after
-/// another. The last term's block is overwritten (it serves as one of the
-/// two recursion buffers, `t` as the other). `elu` needs `k > 1`.
-#[allow(clippy::too_many_arguments)]
-fn clenshaw(isa: Isa, lap: &Csr, u: &mut [f32], k: usize, width: usize, out: &mut [f32], t: &mut Vec<f32>, elu: bool) {
-    let len = lap.rows() * width;
-    let out = &mut out[..len];
-    let last = Extra { elu, ..Extra::NONE };
-    if k == 1 {
-        // Only the input side's backward gets here (the output side needs K > 1).
-        assert!(!elu, "clenshaw: an ELU needs a sparse product to ride on");
-        out.copy_from_slice(&u[..len]);
-        return;
-    }
-    let (terms, older) = u[..k * len].split_at_mut((k - 1) * len);
-    if k == 2 {
-        kernels::spmm(isa, lap, older, width, out, 1.0, Extra { add: &terms[..len], ..last });
-        return;
-    }
-    let newer = grow(t, len);
-    let term = |kk: usize| &terms[kk * len..(kk + 1) * len];
-    kernels::spmm(isa, lap, older, width, newer, 2.0, Extra { add: term(k - 2), ..Extra::NONE });
-    let (mut newer, mut older) = (newer, older);
-    for kk in (1..k - 2).rev() {
-        // b_kk over b_{kk+2}: each row reads only its own old value.
-        kernels::spmm(isa, lap, newer, width, older, 2.0, Extra { sub: Sub::InPlace, add: term(kk), elu: false });
-        std::mem::swap(&mut newer, &mut older);
-    }
-    kernels::spmm(isa, lap, newer, width, out, 1.0, Extra { sub: Sub::Other(older), add: term(0), elu });
-}
-
 /// Scratch a convolution borrows from [`Work`].
 struct Scratch<'a> {
-    y: &'a mut Vec<f32>,
-    d: &'a mut Vec<f32>,
-    t: &'a mut Vec<f32>,
+    y: &'a mut Buf,
+    d: &'a mut Buf,
+    t: &'a mut Buf,
 }
 
-fn scratch<'a>(y: &'a mut Vec<f32>, d: &'a mut Vec<f32>, t: &'a mut Vec<f32>) -> Scratch<'a> {
+fn scratch<'a>(y: &'a mut Buf, d: &'a mut Buf, t: &'a mut Buf) -> Scratch<'a> {
     Scratch { y, d, t }
-}
-
-/// Forward of one convolution on `b` patches: `x` holds the input (block 0
-/// of the basis on the input side, whose other blocks are filled here);
-/// `out` receives the activations `(nodes, b, cout)`.
-fn conv_forward(isa: Isa, c: &ConvPlan, w: &ConvWeights, b: usize, x: &mut [f32], s: Scratch, out: &mut [f32]) {
-    let rows = c.nodes() * b;
-    let out = &mut out[..rows * c.cout];
-    match c.side {
-        Side::Input => {
-            let len = rows * c.cin;
-            timed(Kind::Laplacian, || basis(isa, &c.lap, x, c.k, len, b * c.cin));
-            let t = Seg::blocks(&x[..c.k * len], c.k, rows, c.cin);
-            timed(Kind::Dense, || kernels::dense(isa, t, rows, &w.fwd, c.cout, out, Some(&w.bias), c.elu));
-        }
-        Side::Output => {
-            // Y_k = x W_k as K blocks (the bias rides on Y_0), then Clenshaw.
-            let kc = c.k * c.cout;
-            let y = grow(s.y, rows * kc);
-            let xs = Seg::rows(&x[..rows * c.cin], c.cin);
-            let bias = Some(&w.bias[..]);
-            timed(Kind::Dense, || kernels::dense_split(isa, xs, rows, &w.fwd, kc, c.cout, y, bias, false));
-            timed(Kind::Laplacian, || clenshaw(isa, &c.lap, y, c.k, b * c.cout, out, s.t, c.elu));
-        }
-    }
-}
-
-/// Backward of one convolution: `g` is the gradient at its pre-activation
-/// `(nodes, b, cout)`, `x` its input as the forward left it; adds the
-/// weight and bias gradients and writes the input gradient to `dx` if asked.
-#[allow(clippy::too_many_arguments)]
-fn conv_backward(
-    isa: Isa,
-    c: &ConvPlan,
-    w: &ConvWeights,
-    b: usize,
-    x: &[f32],
-    g: &[f32],
-    s: Scratch,
-    dx: Option<&mut [f32]>,
-    dw: &mut [f32],
-    db: &mut [f32],
-) {
-    let rows = c.nodes() * b;
-    let g = &g[..rows * c.cout];
-    kernels::col_sums(isa, g, c.cout, db);
-    match c.side {
-        Side::Input => {
-            let len = rows * c.cin;
-            let t = Seg::blocks(&x[..c.k * len], c.k, rows, c.cin);
-            timed(Kind::Dense, || kernels::at_b(isa, t, rows, g, c.cout, dw));
-            let Some(dx) = dx else { return };
-            let d = grow(s.d, c.k * len);
-            let wt = c.cout * padded(c.cin);
-            timed(Kind::Dense, || {
-                for (kk, dk) in d.chunks_exact_mut(len).enumerate() {
-                    let wk = &w.bwd[kk * wt..(kk + 1) * wt];
-                    kernels::dense(isa, Seg::rows(g, c.cout), rows, wk, c.cin, dk, None, false);
-                }
-            });
-            timed(Kind::Laplacian, || clenshaw(isa, &c.lap, d, c.k, b * c.cin, dx, s.t, false));
-        }
-        Side::Output => {
-            let len = rows * c.cout;
-            let d = grow(s.d, c.k * len);
-            d[..len].copy_from_slice(g);
-            timed(Kind::Laplacian, || basis(isa, &c.lap, d, c.k, len, b * c.cout));
-            let terms = Seg::blocks(d, c.k, rows, c.cout);
-            let xs = &x[..rows * c.cin];
-            timed(Kind::Dense, || kernels::at_b(isa, terms, rows, xs, c.cin, dw));
-            if let Some(dx) = dx {
-                let dx = &mut dx[..rows * c.cin];
-                timed(Kind::Dense, || kernels::dense(isa, terms, rows, &w.bwd, c.cin, dx, None, false));
-            }
-        }
-    }
-}
-
-/// Unpooling followed by an output-side convolution (dec1: unpool to the
-/// top level, then 32 -> 16), on the coarse side of the unpooling where it
-/// can be: unpooling is linear over nodes and the products mix channels,
-/// so `Y_k = U h W_k = U (h W_k)`, and the product runs on the 78 coarse
-/// nodes instead of the 276 fine ones (the bias rides on `Y_0`: each row of
-/// `U` sums to one). `h`: `(coarse nodes, b, cin)`; `out`: the activations
-/// on the fine level.
-#[allow(clippy::too_many_arguments)]
-fn unpool_conv_forward(
-    isa: Isa,
-    c: &ConvPlan,
-    w: &ConvWeights,
-    u: &Csr,
-    b: usize,
-    h: &[f32],
-    s: Scratch,
-    out: &mut [f32],
-) {
-    let (coarse, fine) = (u.cols() * b, c.nodes() * b);
-    let kc = c.k * c.cout;
-    let z = grow(s.d, coarse * kc);
-    let hs = Seg::rows(&h[..coarse * c.cin], c.cin);
-    let bias = Some(&w.bias[..]);
-    timed(Kind::Dense, || kernels::dense_split(isa, hs, coarse, &w.fwd, kc, c.cout, z, bias, false));
-    // Clenshaw's recurrence as in `clenshaw`, each term `U Y_k` unpooled
-    // just before the step that adds it: all `K` of them on the fine level
-    // would not fit in L2 beside the rest.
-    let (len, width, k, lap) = (fine * c.cout, b * c.cout, c.k, &c.lap);
-    let (older, rest) = grow(s.y, 3 * len).split_at_mut(len);
-    let (newer, term) = rest.split_at_mut(len);
-    let unpool = |kk: usize, dst: &mut [f32]| {
-        let zk = &z[kk * coarse * c.cout..(kk + 1) * coarse * c.cout];
-        timed(Kind::Pool, || kernels::spmm(isa, u, zk, width, dst, 1.0, Extra::NONE));
-    };
-    let out = &mut out[..len];
-    let last = Extra { elu: c.elu, ..Extra::NONE };
-    // The output side has K > 1 (see `ConvPlan::new`).
-    unpool(k - 1, older);
-    if k == 2 {
-        unpool(0, term);
-        timed(Kind::Laplacian, || kernels::spmm(isa, lap, older, width, out, 1.0, Extra { add: term, ..last }));
-        return;
-    }
-    unpool(k - 2, term);
-    timed(Kind::Laplacian, || kernels::spmm(isa, lap, older, width, newer, 2.0, Extra { add: term, ..Extra::NONE }));
-    let (mut newer, mut older) = (newer, older);
-    for kk in (1..k - 2).rev() {
-        unpool(kk, term);
-        let step = Extra { sub: Sub::InPlace, add: term, elu: false };
-        timed(Kind::Laplacian, || kernels::spmm(isa, lap, newer, width, older, 2.0, step));
-        std::mem::swap(&mut newer, &mut older);
-    }
-    unpool(0, term);
-    let step = Extra { sub: Sub::Other(older), add: term, ..last };
-    timed(Kind::Laplacian, || kernels::spmm(isa, lap, newer, width, out, 1.0, step));
-}
-
-/// Backward of [`unpool_conv_forward`]: `g` holds the gradient at the
-/// pre-activation on the fine level and receives the gradient of `h`
-/// (the coarse input); with `P_k = U^T T_k(L^) g`, `dW_k = h^T P_k` and
-/// `dh = sum_k P_k W_k^T`, all on the coarse nodes. `ut` is `U^T`.
-#[allow(clippy::too_many_arguments)]
-fn unpool_conv_backward(
-    isa: Isa,
-    c: &ConvPlan,
-    w: &ConvWeights,
-    ut: &Csr,
-    b: usize,
-    h: &[f32],
-    g: &mut [f32],
-    s: Scratch,
-    dw: &mut [f32],
-    db: &mut [f32],
-) {
-    let (coarse, fine) = (ut.rows() * b, c.nodes() * b);
-    let len = fine * c.cout;
-    kernels::col_sums(isa, &g[..len], c.cout, db);
-    let d = grow(s.d, c.k * len);
-    d[..len].copy_from_slice(&g[..len]);
-    timed(Kind::Laplacian, || basis(isa, &c.lap, d, c.k, len, b * c.cout));
-    let p = grow(s.y, c.k * coarse * c.cout);
-    timed(Kind::Pool, || {
-        for (dk, pk) in d.chunks_exact(len).zip(p.chunks_exact_mut(coarse * c.cout)) {
-            kernels::spmm(isa, ut, dk, b * c.cout, pk, 1.0, Extra::NONE);
-        }
-    });
-    let terms = Seg::blocks(p, c.k, coarse, c.cout);
-    let hs = &h[..coarse * c.cin];
-    let dh = &mut g[..coarse * c.cin];
-    timed(Kind::Dense, || {
-        kernels::at_b(isa, terms, coarse, hs, c.cin, dw);
-        kernels::dense(isa, terms, coarse, &w.bwd, c.cin, dh, None, false);
-    });
-}
-
-/// `(patches, nodes * c)` patch-major to `(nodes, patches, c)` node-major.
-fn to_node_major(src: &[f32], nodes: usize, b: usize, c: usize, dst: &mut [f32]) {
-    for p in 0..b {
-        for i in 0..nodes {
-            let s = &src[(p * nodes + i) * c..(p * nodes + i + 1) * c];
-            let d = &mut dst[(i * b + p) * c..(i * b + p + 1) * c];
-            d.iter_mut().zip(s).for_each(|(d, &s)| *d = s);
-        }
-    }
 }
 
 /// Patches as the engine reads them: `slots * in_channels` values per
@@ -593,225 +180,6 @@ struct Ctx<'a> {
     plan: &'a Plan,
     w: &'a Weights,
     input: Patches<'a>,
-}
-
-/// The encoder half on the patches `idx`: the latents are left in `wk.z`,
-/// every activation the backward needs in `wk` (the input node-major in
-/// block 0 of `wk.x[0]`).
-fn encode_block(cx: Ctx, idx: &[usize], wk: &mut Work) {
-    let (isa, plan, w) = (cx.isa, cx.plan, cx.w);
-    let b = idx.len();
-    let [n0, n1, n2] = plan.nodes;
-    let (cin0, c2, latent) = (plan.cin0, plan.c2, plan.latent);
-    let c1 = plan.conv[0].cout;
-    let Work { x, h, p2, z, y, d, t, .. } = wk;
-    let [x0, x1, ..] = x;
-    let [h0, h1, _] = h;
-    let (x0, x1) = (grow(x0, plan.conv[0].input_len(b)), grow(x1, plan.conv[1].input_len(b)));
-    // Patch-major input (in slot order) to node-major, element by element
-    // (`copy_from_slice` of three values is a call to memcpy).
-    let Patches { data, slots, order } = cx.input;
-    for (p, &id) in idx.iter().enumerate() {
-        let patch = &data[id * slots * cin0..(id + 1) * slots * cin0];
-        for i in 0..n0 {
-            let s = order.map_or(i, |o| o[i] as usize);
-            let dst = &mut x0[(i * b + p) * cin0..(i * b + p + 1) * cin0];
-            dst.iter_mut().zip(&patch[s * cin0..(s + 1) * cin0]).for_each(|(d, &v)| *d = v);
-        }
-    }
-    let [m_pool1, m_pool2, ..] = &plan.maps;
-    let (h0, h1) = (grow(h0, n0 * b * c1), grow(h1, n1 * b * c2));
-    conv_forward(isa, &plan.conv[0], &w.conv[0], b, x0, scratch(y, d, t), h0);
-    timed(Kind::Pool, || kernels::spmm(isa, m_pool1, h0, b * c1, x1, 1.0, Extra::NONE));
-    conv_forward(isa, &plan.conv[1], &w.conv[1], b, x1, scratch(y, d, t), h1);
-    let p2 = grow(p2, n2 * b * c2);
-    timed(Kind::Pool, || kernels::spmm(isa, m_pool2, h1, b * c2, p2, 1.0, Extra::NONE));
-    let z = grow(z, b * latent);
-    timed(Kind::Dense, || {
-        let pooled = Seg { data: p2, segs: n2, width: c2, seg_stride: b * c2 };
-        kernels::dense(isa, pooled, b, &w.enc_fwd, latent, z, Some(&w.enc_bias), false);
-    });
-}
-
-/// The decoder half of training on the `b` latents in `wk.z`, layer by
-/// layer: the reconstruction is left in `wk.pred`, every activation the
-/// backward needs in `wk`.
-fn decode_block(isa: Isa, plan: &Plan, w: &Weights, b: usize, wk: &mut Work) {
-    let [_, n1, n2] = plan.nodes;
-    let (c2, latent) = (plan.c2, plan.latent);
-    let feats = n2 * c2;
-    let Work { x, h, z, lin, d0, y, d, t, .. } = wk;
-    let x2 = grow(&mut x[2], plan.conv[2].input_len(b));
-    let (lin, d0) = (grow(lin, b * feats), grow(d0, feats * b));
-    timed(Kind::Dense, || {
-        kernels::dense(isa, Seg::rows(&z[..b * latent], latent), b, &w.dec_fwd, feats, lin, Some(&w.dec_bias), false)
-    });
-    to_node_major(lin, n2, b, c2, d0);
-    timed(Kind::Pool, || kernels::spmm(isa, &plan.maps[2], d0, b * c2, x2, 1.0, Extra::NONE));
-    let h2 = grow(&mut h[2], n1 * b * c2);
-    conv_forward(isa, &plan.conv[2], &w.conv[2], b, x2, scratch(y, d, t), h2);
-    decode_tail(isa, plan, w, b, wk);
-}
-
-/// The decoder for inference on the `b` latents in `wk.z`: the decoder's
-/// linear layer, unpooling and the first convolution are affine in the
-/// latent up to its ELU, so they are one product with [`Folded`]; the rest
-/// as in training. The reconstruction is left in `wk.pred`.
-fn decode_folded(isa: Isa, plan: &Plan, w: &Weights, f: &Folded, b: usize, wk: &mut Work) {
-    let (n1, c2, latent) = (plan.nodes[1], plan.c2, plan.latent);
-    let h2 = grow(&mut wk.h[2], n1 * b * c2);
-    let z = Seg::rows(&wk.z[..b * latent], latent);
-    // Columns are (node, channel): blocks of `c2` give the node-major layout.
-    timed(Kind::Dense, || kernels::dense_split(isa, z, b, &f.fwd, n1 * c2, c2, h2, Some(&f.bias), plan.conv[2].elu));
-    decode_tail(isa, plan, w, b, wk);
-}
-
-/// The decoder from the activations of its first convolution (`wk.h[2]`)
-/// to the reconstruction (`wk.pred`).
-fn decode_tail(isa: Isa, plan: &Plan, w: &Weights, b: usize, wk: &mut Work) {
-    let (n0, c2, cin0) = (plan.nodes[0], plan.c2, plan.cin0);
-    let Work { x, h, pred, y, d, t, .. } = wk;
-    let [_, _, _, x3, x4] = x;
-    let (cv3, cv4) = (&plan.conv[3], &plan.conv[4]);
-    let (x3, x4) = (grow(x3, cv3.input_len(b)), grow(x4, cv4.input_len(b)));
-    let h2 = &h[2];
-    if cv3.side == Side::Output {
-        unpool_conv_forward(isa, cv3, &w.conv[3], &plan.maps[3], b, h2, scratch(y, d, t), x4);
-    } else {
-        timed(Kind::Pool, || kernels::spmm(isa, &plan.maps[3], h2, b * c2, x3, 1.0, Extra::NONE));
-        conv_forward(isa, cv3, &w.conv[3], b, x3, scratch(y, d, t), x4);
-    }
-    let pred = grow(pred, n0 * b * cin0);
-    conv_forward(isa, cv4, &w.conv[4], b, x4, scratch(y, d, t), pred);
-}
-
-/// The forward pass of training on the patches `idx`, with their loss
-/// weights node-major in `wk.wnode`; the reconstruction is left in
-/// `wk.pred`, every activation the backward needs in `wk`.
-fn forward_block(cx: Ctx, weights: &[f32], idx: &[usize], wk: &mut Work) {
-    let (n0, b) = (cx.plan.nodes[0], idx.len());
-    let ws = grow(&mut wk.wnode, n0 * b);
-    for (p, &id) in idx.iter().enumerate() {
-        for (i, &v) in weights[id * n0..(id + 1) * n0].iter().enumerate() {
-            ws[i * b + p] = v;
-        }
-    }
-    encode_block(cx, idx, wk);
-    decode_block(cx.isa, cx.plan, cx.w, b, wk);
-}
-
-/// `b` patches node-major `(nodes, b, c)` to patch-major rows of `dst`.
-fn to_patch_major(src: &[f32], nodes: usize, b: usize, c: usize, dst: &mut [f32]) {
-    for (i, node) in src[..nodes * b * c].chunks_exact(b * c).enumerate() {
-        for (p, v) in node.chunks_exact(c).enumerate() {
-            dst[(p * nodes + i) * c..(p * nodes + i + 1) * c].copy_from_slice(v);
-        }
-    }
-}
-
-/// The block's weighted squared error `sum w (pred - x)^2` (in f64), and
-/// with `grad = Some(scale)` its gradient `scale * 2 w (pred - x)` into
-/// `wk.ga` (`scale`: one over the batch's entry count, as the mean takes).
-fn loss_block(plan: &Plan, b: usize, wk: &mut Work, grad: Option<f32>) -> f64 {
-    let (n0, c) = (plan.nodes[0], plan.cin0);
-    let len = n0 * b * c;
-    let (pred, target, w) = (&wk.pred[..len], &wk.x[0][..len], &wk.wnode[..n0 * b]);
-    let mut sum = 0f64;
-    match grad {
-        Some(scale) => {
-            let ga = grow(&mut wk.ga, len);
-            for (((g, p), t), &w) in ga.chunks_exact_mut(c).zip(pred.chunks_exact(c)).zip(target.chunks_exact(c)).zip(w)
-            {
-                for ((g, p), t) in g.iter_mut().zip(p).zip(t) {
-                    let d = p - t;
-                    sum += (d * d * w) as f64;
-                    *g = 2.0 * scale * w * d;
-                }
-            }
-        }
-        None => {
-            for ((p, t), &w) in pred.chunks_exact(c).zip(target.chunks_exact(c)).zip(w) {
-                sum += p.iter().zip(t).map(|(p, t)| ((p - t) * (p - t) * w) as f64).sum::<f64>();
-            }
-        }
-    }
-    sum
-}
-
-/// A layer's weight and bias gradients: `wl` values at `at`, then `bl`
-/// ([`GradLayout`] puts a layer's two side by side).
-fn pair(grads: &mut [f32], at: usize, wl: usize, bl: usize) -> (&mut [f32], &mut [f32]) {
-    let (w, rest) = grads[at..].split_at_mut(wl);
-    (w, &mut rest[..bl])
-}
-
-/// The backward pass of the block [`forward_block`] and [`loss_block`]
-/// (with a gradient) just ran; adds every parameter gradient to `grads`.
-fn backward_block(isa: Isa, plan: &Plan, w: &Weights, b: usize, wk: &mut Work, grads: &mut [f32]) {
-    let [n0, n1, n2] = plan.nodes;
-    let (c2, latent) = (plan.c2, plan.latent);
-    let c1 = plan.conv[0].cout;
-    let feats = n2 * c2;
-    let gmax = plan.conv.iter().map(|c| c.nodes() * c.cin.max(c.cout)).max().unwrap_or(0).max(feats) * b;
-    let Work { x, h, p2, z, y, d, t, ga, gb, dz, .. } = wk;
-    let (ga, gb) = (grow(ga, gmax), grow(gb, gmax));
-    let dz = grow(dz, b * latent);
-    macro_rules! scratch {
-        () => {
-            Scratch { y: &mut *y, d: &mut *d, t: &mut *t }
-        };
-    }
-    let [x0, x1, x2, x3, x4] = x;
-    let [h0, h1, h2] = h;
-    let [m_pool1, m_pool2, m_unpool2, m_unpool1] = &plan.maps_t;
-    let [cv0, cv1, cv2, cv3, cv4] = &plan.conv;
-    let [w0, w1, w2, w3, w4] = &w.conv;
-    let lay = &plan.grads;
-    // out (no activation): g = dL/dpred, already in ga.
-    let (dw, db) = plan.conv_grads(grads, 4);
-    conv_backward(isa, cv4, w4, b, x4, ga, scratch!(), Some(gb), dw, db);
-    kernels::elu_grad(isa, &mut gb[..n0 * b * c1], x4);
-    let (dw, db) = plan.conv_grads(grads, 3);
-    if cv3.side == Side::Output {
-        unpool_conv_backward(isa, cv3, w3, m_unpool1, b, h2, gb, scratch!(), dw, db);
-    } else {
-        conv_backward(isa, cv3, w3, b, x3, gb, scratch!(), Some(ga), dw, db);
-        timed(Kind::Pool, || kernels::spmm(isa, m_unpool1, ga, b * c2, gb, 1.0, Extra::NONE));
-    }
-    kernels::elu_grad(isa, &mut gb[..n1 * b * c2], h2);
-    let (dw, db) = plan.conv_grads(grads, 2);
-    conv_backward(isa, cv2, w2, b, x2, gb, scratch!(), Some(ga), dw, db);
-    timed(Kind::Pool, || kernels::spmm(isa, m_unpool2, ga, b * c2, gb, 1.0, Extra::NONE));
-    // gb: the gradient of the decoder's linear output, node-major.
-    {
-        let dy = Seg { data: &gb[..n2 * b * c2], segs: n2, width: c2, seg_stride: b * c2 };
-        let (dw, db) = pair(grads, lay.dec.0, feats * padded(latent), feats);
-        for (i, row) in gb[..n2 * b * c2].chunks_exact(b * c2).enumerate() {
-            for pr in row.chunks_exact(c2) {
-                db[i * c2..(i + 1) * c2].iter_mut().zip(pr).for_each(|(d, &v)| *d += v);
-            }
-        }
-        timed(Kind::Dense, || {
-            kernels::at_b(isa, dy, b, z, latent, dw);
-            kernels::dense(isa, dy, b, &w.dec_bwd, latent, dz, None, false);
-        });
-        let (dw, db) = pair(grads, lay.enc.0, feats * padded(latent), latent);
-        kernels::col_sums(isa, dz, latent, db);
-        let pooled = Seg { data: &p2[..n2 * b * c2], segs: n2, width: c2, seg_stride: b * c2 };
-        timed(Kind::Dense, || {
-            kernels::at_b(isa, pooled, b, dz, latent, dw);
-            kernels::dense(isa, Seg::rows(dz, latent), b, &w.enc_bwd, feats, &mut ga[..b * feats], None, false);
-        });
-        to_node_major(&ga[..b * feats], n2, b, c2, gb);
-    }
-    timed(Kind::Pool, || kernels::spmm(isa, m_pool2, gb, b * c2, ga, 1.0, Extra::NONE));
-    kernels::elu_grad(isa, &mut ga[..n1 * b * c2], h1);
-    let (dw, db) = plan.conv_grads(grads, 1);
-    conv_backward(isa, cv1, w1, b, x1, ga, scratch!(), Some(gb), dw, db);
-    timed(Kind::Pool, || kernels::spmm(isa, m_pool1, gb, b * c1, ga, 1.0, Extra::NONE));
-    kernels::elu_grad(isa, &mut ga[..n0 * b * c1], h0);
-    let (dw, db) = plan.conv_grads(grads, 0);
-    conv_backward(isa, cv0, w0, b, x0, ga, scratch!(), None, dw, db);
 }
 
 /// A block's results in a training step.
@@ -981,62 +349,6 @@ impl Engine {
         out.insert("dec_lin.weight".into(), Tensor::from_vec(dec, (feats, latent), dev)?);
         out.insert("dec_lin.bias".into(), Tensor::from_slice(&g[lay.dec.1..lay.dec.1 + feats], feats, dev)?);
         Ok(out)
-    }
-}
-
-/// The decoder's linear layer, its unpooling and its first convolution
-/// folded into one affine map of the latent, for inference: up to that
-/// convolution's ELU they are linear, so its pre-activation is `A z + c`,
-/// with `A`'s columns the images of the latent's unit vectors (without
-/// biases) and `c` the image of zero (the biases alone). One product with
-/// an inner dimension of `latent` then replaces three layers, the costliest
-/// of the decoder.
-struct Folded {
-    /// `A^T`, `latent x padded(n1 * c2)`, columns by (node, channel).
-    fwd: Vec<f32>,
-    /// `c`, `padded(n1 * c2)` values.
-    bias: Vec<f32>,
-}
-
-impl Folded {
-    fn new(isa: Isa, plan: &Plan, w: &Weights) -> Self {
-        let [_, n1, n2] = plan.nodes;
-        let (c2, latent) = (plan.c2, plan.latent);
-        let feats = n2 * c2;
-        let cv = &plan.conv[2];
-        // The three layers on `b` pseudo-patches whose linear outputs are `lin(p, f)`.
-        let run = |b: usize, lin: &dyn Fn(usize, usize) -> f32, conv: &ConvWeights| -> Vec<f32> {
-            let mut d0 = vec![0f32; n2 * b * c2];
-            for p in 0..b {
-                for f in 0..feats {
-                    d0[((f / c2) * b + p) * c2 + f % c2] = lin(p, f);
-                }
-            }
-            let mut x2 = vec![0f32; cv.input_len(b)];
-            kernels::spmm(isa, &plan.maps[2], &d0, b * c2, &mut x2, 1.0, Extra::NONE);
-            let plain = ConvPlan { elu: false, ..cv.clone() };
-            let mut out = vec![0f32; n1 * b * c2];
-            let (mut y, mut d, mut t) = (Vec::new(), Vec::new(), Vec::new());
-            conv_forward(isa, &plain, conv, b, &mut x2, scratch(&mut y, &mut d, &mut t), &mut out);
-            out
-        };
-        let fp = padded(feats);
-        let unbiased = ConvWeights { bias: vec![0.0; w.conv[2].bias.len()], ..w.conv[2].clone() };
-        let a = run(latent, &|p, f| w.dec_fwd[p * fp + f], &unbiased);
-        let c = run(1, &|_, f| w.dec_bias[f], &w.conv[2]);
-        let cp = padded(n1 * c2);
-        let mut fwd = vec![0f32; latent * cp];
-        for node in 0..n1 {
-            for l in 0..latent {
-                for ch in 0..c2 {
-                    fwd[l * cp + node * c2 + ch] = a[(node * latent + l) * c2 + ch];
-                }
-            }
-        }
-        // One pseudo-patch: node-major is (node, channel) order already.
-        let mut bias = vec![0f32; cp];
-        bias[..n1 * c2].copy_from_slice(&c);
-        Self { fwd, bias }
     }
 }
 
@@ -1420,6 +732,20 @@ mod tests {
             assert_eq!(net.encode(input, 37).unwrap(), z, "{threads} threads");
             assert_eq!(net.decode(&z).unwrap(), out, "{threads} threads");
         }
+    }
+
+    #[test]
+    fn buffers_start_on_cache_lines_and_keep_their_values() {
+        let mut b = Buf::default();
+        let mut mark = 0.0;
+        for len in [1usize, 15, 17, 100_000] {
+            let s = grow(&mut b, len);
+            assert_eq!((s.len(), s.as_ptr() as usize % 64), (len, 0), "{len} values");
+            assert_eq!(s[0], mark, "{len}: the first value survives growing");
+            mark = len as f32;
+            s[0] = mark;
+        }
+        assert!(b.len() >= 100_000);
     }
 
     #[test]
