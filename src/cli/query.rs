@@ -6,11 +6,13 @@
 //! `--token`, else `COSMA_TOKEN`, else `http.token` of `--config FILE`.
 //! Answers are printed as pretty JSON, or with `--table` as a short table
 //! (components, runs, alerts, failures). `follow` prints each new alert of
-//! `/alerts/stream` as it is raised, until Ctrl-C.
+//! `/alerts/stream` as it is raised, until Ctrl-C. `remesh` is the one
+//! action: it asks the daemon for a component's new template.
 
 use anyhow::{anyhow, bail, Context, Result};
 use cosma::api::types::{
-    Alert, ComponentDetail, ComponentSummary, Embedding, ErrorAnswer, Failure, Health, RunSummary, Scores,
+    Alert, ComponentDetail, ComponentSummary, Embedding, ErrorAnswer, Failure, Health, RemeshRequestBody, Retemplated,
+    RunSummary, Scores, StillRunning,
 };
 use cosma::config::{Config, TOKEN_ENV};
 use serde::{de::DeserializeOwned, Serialize};
@@ -88,6 +90,20 @@ pub enum What {
     Failures,
     /// `/alerts/stream`: print each new alert as it is raised, until Ctrl-C.
     Follow,
+    /// `POST /components/C/remesh`: replace the component's template by its
+    /// mesh at a run's step, keeping its runs (every stored step encoded
+    /// again). Prints what was done, or, when it takes longer than the
+    /// daemon waits, that it goes on (the daemon logs the end).
+    Remesh {
+        /// Component name.
+        component: String,
+        /// The run whose step becomes the template.
+        #[arg(long)]
+        run: String,
+        /// That step (a mesh file's number, a d3plot state's index).
+        #[arg(long)]
+        step: u64,
+    },
 }
 
 /// Where the daemon is and what to show it.
@@ -157,6 +173,24 @@ pub fn query(args: &QueryArgs) -> Result<()> {
             }
         }
         What::Follow => daemon.follow(table)?,
+        What::Remesh { component, run, step } => {
+            let body = serde_json::to_string(&RemeshRequestBody { run: run.clone(), step: *step })?;
+            let path = component_path(component, "/remesh");
+            // The daemon waits up to REPLY_WAIT before it answers 202.
+            let timeout = daemon.timeout.max(cosma::api::operator::REPLY_WAIT + Duration::from_secs(10));
+            let mut response = daemon.send("POST", &path, Some(&body), Some(timeout))?;
+            let status = response.status().as_u16();
+            let text = response.body_mut().with_config().limit(1 << 20).read_to_string()?;
+            if status == 202 {
+                let still: StillRunning = serde_json::from_str(&text)
+                    .with_context(|| format!("POST {path}: the answer is not what this cosma expects"))?;
+                print_json(&still);
+            } else {
+                let done: Retemplated = serde_json::from_str(&text)
+                    .with_context(|| format!("POST {path}: the answer is not what this cosma expects"))?;
+                print_json(&done);
+            }
+        }
     }
     Ok(())
 }
@@ -241,12 +275,36 @@ impl Daemon {
     /// GET `path`; the response if it is 2xx, else the daemon's error
     /// as a sentence.
     fn get(&self, path: &str, timeout: Option<Duration>) -> Result<ureq::http::Response<ureq::Body>> {
+        self.send("GET", path, None, timeout)
+    }
+
+    /// `method` (GET, or POST with a JSON `body`) on `path`; as [`Daemon::get`].
+    fn send(
+        &self,
+        method: &str,
+        path: &str,
+        body: Option<&str>,
+        timeout: Option<Duration>,
+    ) -> Result<ureq::http::Response<ureq::Body>> {
         let url = format!("{}{path}", self.base);
-        let mut request = self.agent(timeout).get(&url);
-        if let Some(t) = &self.token {
-            request = request.header("Authorization", format!("Bearer {t}"));
-        }
-        let mut response = request.call().map_err(|e| self.transport_error(e))?;
+        let auth = self.token.as_ref().map(|t| format!("Bearer {t}"));
+        let sent = match body {
+            None => {
+                let mut request = self.agent(timeout).get(&url);
+                if let Some(a) = &auth {
+                    request = request.header("Authorization", a);
+                }
+                request.call()
+            }
+            Some(body) => {
+                let mut request = self.agent(timeout).post(&url).header("Content-Type", "application/json");
+                if let Some(a) = &auth {
+                    request = request.header("Authorization", a);
+                }
+                request.send(body)
+            }
+        };
+        let mut response = sent.map_err(|e| self.transport_error(e))?;
         let status = response.status().as_u16();
         if (200..300).contains(&status) {
             return Ok(response);
@@ -262,10 +320,13 @@ impl Daemon {
             }
             401 => anyhow!("the daemon wants a token: --token or {TOKEN_ENV}"),
             404 if message == "no such endpoint" => {
-                anyhow!("GET {path}: the daemon at {} has no such endpoint (is it older than this cosma?)", self.base)
+                anyhow!(
+                    "{method} {path}: the daemon at {} has no such endpoint (is it older than this cosma?)",
+                    self.base
+                )
             }
-            404 | 409 => anyhow!("{message}"),
-            _ => anyhow!("GET {path}: HTTP {status} from the daemon at {}: {message}", self.base),
+            400 | 404 | 409 => anyhow!("{message}"),
+            _ => anyhow!("{method} {path}: HTTP {status} from the daemon at {}: {message}", self.base),
         })
     }
 
