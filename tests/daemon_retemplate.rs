@@ -216,7 +216,8 @@ fn the_cli_retemplate_refuses_a_store_held_by_a_daemon() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "{stderr}");
     assert!(stderr.contains("is in use by another cosma process"), "{stderr}");
-    assert!(stderr.contains("POST /components/rail/remesh") && stderr.contains(r#""run-b""#), "{stderr}");
+    assert!(stderr.contains("`cosma query remesh rail --run run-b --step 0`"), "{stderr}");
+    assert!(stderr.contains("POST /components/rail/remesh"), "{stderr}");
     assert!(!stderr.contains("WouldBlock") && !stderr.contains("panicked"), "{stderr}");
     stop.send(()).unwrap();
     service.join().unwrap();

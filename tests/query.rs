@@ -258,10 +258,10 @@ fn query_remesh_posts_the_run_and_step_and_says_what_the_daemon_answered() {
     let d = Daemon::start(None);
     let url = d.url();
     // An unknown component: the daemon's 404, as a sentence.
-    let err = fails(&mut cosma(&["query", "--url", &url, "remesh", "nosuch", "--run", "run-001", "--step", "0"]));
+    let err = fails(&mut cosma(&["--url", &url, "remesh", "nosuch", "--run", "run-001", "--step", "0"]));
     assert!(err.contains("nosuch"), "{err}");
     // A known one, on an API with no pipeline behind it: its 503, named.
-    let err = fails(&mut cosma(&["query", "--url", &url, "remesh", "rail", "--run", "run-001", "--step", "0"]));
+    let err = fails(&mut cosma(&["--url", &url, "remesh", "rail", "--run", "run-001", "--step", "0"]));
     assert!(err.contains("POST /components/rail/remesh: HTTP 503"), "{err}");
     assert!(err.contains("not served by a running pipeline"), "{err}");
 }

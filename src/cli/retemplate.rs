@@ -35,11 +35,12 @@ pub fn run(args: &RetemplateArgs) -> Result<()> {
     let (cfg, origin) = super::serve::load_config(args.config.as_deref())?;
     let store = Store::open(&cfg.store.path).map_err(|e| match e {
         StoreError::Locked { .. } => anyhow!(
-            "{e}. A running daemon holds its store: ask it instead, with POST /components/{}/remesh and the body \
-             {{\"run\": {:?}, \"step\": {}}} to its API (http.address {})",
+            "{e}. A running daemon holds its store: ask it instead, with `cosma query remesh {} --run {} --step {}` \
+             (POST /components/{}/remesh to its API at http.address {})",
             args.component,
             args.run,
             args.step,
+            args.component,
             cfg.http.address
         ),
         e => anyhow!(e),
