@@ -188,7 +188,7 @@ impl Gallop {
 /// Test errors of one animal under the published protocol.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct AnimalReport {
-    /// The animal.
+    /// `horse`, `camel` or `elephant` (the names of GALLOP's files).
     pub animal: String,
     /// Test timesteps evaluated.
     pub test_steps: usize,

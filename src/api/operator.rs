@@ -49,7 +49,7 @@ pub enum OperatorError {
 /// marked running until the request is dropped (done, or lost at
 /// shutdown), not merely until the handler stops waiting.
 pub struct RemeshRequest {
-    /// The component.
+    /// The component whose template is replaced.
     pub component: String,
     /// The run whose step becomes the template.
     pub run: String,

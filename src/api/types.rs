@@ -154,7 +154,7 @@ pub struct RemeshRequestBody {
 /// /components/{c}/remesh` and `cosma retemplate`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Retemplated {
-    /// The component.
+    /// The component whose template was replaced.
     pub component: String,
     /// The run the new template was made from.
     pub run: String,
@@ -192,9 +192,9 @@ pub struct Retemplated {
 /// A stored step that [`Retemplated`] removed.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct DroppedStep {
-    /// The run.
+    /// The run it belonged to.
     pub run: String,
-    /// The step.
+    /// Its number in that run.
     pub step: u64,
     /// Why, for a human.
     pub error: String,
@@ -204,7 +204,7 @@ pub struct DroppedStep {
 /// the API stopped waiting for it.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct StillRunning {
-    /// The component.
+    /// The component being given a new template.
     pub component: String,
     /// What to do next, for a human.
     pub message: String,

@@ -14,7 +14,7 @@ pub enum ConfigError {
     // would be printed a second time by error chains (`{:#}`).
     #[error("{}: {cause}", path.display())]
     Io {
-        /// The file.
+        /// The configuration file asked for.
         path: PathBuf,
         /// What the file system said.
         cause: std::io::Error,

@@ -31,7 +31,8 @@ pub struct Encoding {
     /// `patches x 3`: each patch's mean position (patches enter the network
     /// translated to zero mean).
     pub means: Vec<f32>,
-    /// Latent size.
+    /// Values per patch in `latents` (the model's latent size, 10 for the
+    /// paper's architecture).
     pub latent: usize,
 }
 
