@@ -281,3 +281,23 @@ fn inspect_reads_a_generated_d3plot_family_and_names_a_femzip_file() {
     assert!(!res.status.success(), "{err}");
     assert!(err.contains("model.fz") && err.contains("FEMZIP"), "{err}");
 }
+
+#[test]
+fn bench_analysis_finds_the_generated_branches_and_prints_each_stage() {
+    let out = ok(&["bench", "analysis", "--runs", "8,10", "--steps", "8", "--patches", "40", "--json"]);
+    let rows: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    for (row, runs) in rows.iter().zip([8, 10]) {
+        assert_eq!(row["runs"], runs);
+        assert_eq!(row["branches"], 2, "{row}");
+        assert_eq!(row["ari"], 1.0, "{row}");
+        // The region's patches tell the branches apart, the others do not.
+        assert!(row["region_min"].as_f64().unwrap() > 0.9 && row["others_max"].as_f64().unwrap() <= 0.7, "{row}");
+        for stage in ["branches_s", "scores_s", "judge_s"] {
+            assert!(row[stage].as_f64().is_some_and(|s| s >= 0.0), "{stage}: {row}");
+        }
+    }
+    let err = String::from_utf8_lossy(&cosma(&["bench", "analysis", "--runs", "3"]).stderr).into_owned();
+    assert!(err.contains("at least 4 runs"), "{err}");
+}

@@ -2,7 +2,7 @@
 //! library's [`crate::cli::timing`] measures; this module picks the inputs).
 
 use super::timing;
-use super::{bench_d3plot, bench_ingest, network, read};
+use super::{bench_analysis, bench_d3plot, bench_ingest, network, read};
 use anyhow::{bail, Context, Result};
 use clap::Subcommand;
 use std::path::{Path, PathBuf};
@@ -21,6 +21,10 @@ pub enum BenchCommand {
     /// The daemon's ingest from outside: timesteps/s of ~1 MB OBJ files
     /// published all at once, and rename-to-stored latency one at a time.
     Ingest(bench_ingest::BenchIngestArgs),
+    /// The analysis of one component as campaigns grow: seconds per stage
+    /// (branches, per-patch scores, judging a run) and peak memory, on
+    /// latents generated in memory.
+    Analysis(bench_analysis::BenchAnalysisArgs),
     /// Reading d3plot families: cosma against lasso-python on a generated
     /// family (open and every state's coordinates), and one part of one
     /// state of a large model by byte ranges.
@@ -125,6 +129,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     match &args.what {
         BenchCommand::Ingest(args) => bench_ingest::bench_ingest(args),
         BenchCommand::D3plot(args) => bench_d3plot::bench_d3plot(args),
+        BenchCommand::Analysis(args) => bench_analysis::bench_analysis(args),
         BenchCommand::Patches { mesh, base, data, iterations, json } => {
             patches(mesh.clone(), base.clone(), data, *iterations, *json)
         }
