@@ -57,8 +57,14 @@ pub fn add_run(
     e.push(RunEmbedding { name: name.to_string(), steps: ids, latents })
 }
 
-fn branch_options(cfg: &config::Analysis) -> BranchOptions {
+/// The branch search `[analysis]` asks for.
+pub fn branch_options(cfg: &config::Analysis) -> BranchOptions {
     BranchOptions { window: cfg.window, min_separation: cfg.min_separation, ..BranchOptions::default() }
+}
+
+/// The per-patch scores `[analysis]` asks for (its late window).
+pub fn score_options(window: f64) -> ScoreOptions {
+    ScoreOptions { window, ..ScoreOptions::default() }
 }
 
 /// The branches of every run in `emb` (late window `window`, splits at
@@ -72,8 +78,7 @@ pub fn branches_and_scores(
     min_separation: f64,
 ) -> Result<(Branches, Option<Result<PatchScores, AnalysisError>>), AnalysisError> {
     let branches = find_branches(emb, &BranchOptions { window, min_separation, ..BranchOptions::default() })?;
-    let scores = (branches.count >= 2)
-        .then(|| patch_scores(emb, &branches.labels, &ScoreOptions { window, ..ScoreOptions::default() }));
+    let scores = (branches.count >= 2).then(|| patch_scores(emb, &branches.labels, &score_options(window)));
     Ok((branches, scores))
 }
 

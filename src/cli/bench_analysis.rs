@@ -12,8 +12,8 @@
 //! faster method that stops finding them shows at once.
 
 use anyhow::{bail, Result};
-use cosma::analysis::ScoreOptions;
-use cosma::analysis::{adjusted_rand_index, find_branches, patch_scores, BranchOptions, Embeddings, RunEmbedding};
+use cosma::analysis::{adjusted_rand_index, find_branches, patch_scores, Embeddings, RunEmbedding};
+use cosma::decisions::{branch_options, score_options};
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
 use serde::Serialize;
@@ -81,13 +81,12 @@ pub fn bench_analysis(args: &BenchAnalysisArgs) -> Result<()> {
     for &n in &args.runs {
         let (emb, truth) = campaign(n, args.steps, args.patches, args.seed);
         let t = Instant::now();
-        let opts = BranchOptions { window: cfg.window, min_separation: cfg.min_separation, ..BranchOptions::default() };
-        let branches = find_branches(&emb, &opts)?;
+        // The daemon's options (crate::decisions), stage by stage.
+        let branches = find_branches(&emb, &branch_options(&cfg))?;
         let branches_s = t.elapsed().as_secs_f64();
         let (scores_s, headline) = if branches.count >= 2 {
             let t = Instant::now();
-            let s =
-                patch_scores(&emb, &branches.labels, &ScoreOptions { window: cfg.window, ..ScoreOptions::default() })?;
+            let s = patch_scores(&emb, &branches.labels, &score_options(cfg.window))?;
             (Some(t.elapsed().as_secs_f64()), Some(s.headline()))
         } else {
             (None, None)

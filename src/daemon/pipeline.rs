@@ -726,6 +726,9 @@ struct Parked {
 struct Templated {
     request: RemeshRequest,
     result: Result<retemplate::Prepared, RetemplateError>,
+    /// When the request reached the encoder: the operator's
+    /// [`Retemplated::seconds`] counts from here, the refused steps read
+    /// again afterwards included.
     started: Instant,
 }
 

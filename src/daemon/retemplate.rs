@@ -303,12 +303,9 @@ pub fn retemplate(
     run: &str,
     step: u64,
 ) -> Result<Retemplated, RetemplateError> {
-    let t = Instant::now();
     let source = locate(store, opts, component, run, step)?;
     let prepared = prepare(opts, model.config().level, component, run, step, source)?;
-    let mut done = apply(store, model, opts, prepared)?;
-    done.seconds = t.elapsed().as_secs_f64();
-    Ok(done)
+    apply(store, model, opts, prepared)
 }
 
 /// Where the new reference of a replacement is read from: the stored
@@ -353,6 +350,8 @@ pub struct Prepared {
     reference: Fingerprint,
     new: Component,
     remesh_seconds: f64,
+    /// When [`prepare`] began: [`Retemplated::seconds`] counts from here.
+    started: Instant,
 }
 
 impl Prepared {
@@ -373,6 +372,7 @@ pub fn prepare(
     step: u64,
     located: Located,
 ) -> Result<Prepared, RetemplateError> {
+    let started = Instant::now();
     let name = component.to_string();
     let source = located.0;
     let mut reader = StepReader::new(&opts.parts, opts.max_file_bytes);
@@ -391,6 +391,7 @@ pub fn prepare(
         reference: Fingerprint::of(&reference),
         new,
         remesh_seconds: t_remesh.elapsed().as_secs_f64(),
+        started,
     })
 }
 
@@ -404,8 +405,8 @@ pub fn apply(
     opts: &RetemplateOptions,
     prepared: Prepared,
 ) -> Result<Retemplated, RetemplateError> {
-    let t = Instant::now();
-    let Prepared { component: name, run, step, source, reference: fingerprint, new, remesh_seconds } = prepared;
+    let Prepared { component: name, run, step, source, reference: fingerprint, new, remesh_seconds, started } =
+        prepared;
     let component = name.as_str();
     let mut reader = StepReader::new(&opts.parts, opts.max_file_bytes);
     let codec_error = |source| RetemplateError::Codec { component: name.clone(), source };
@@ -502,7 +503,7 @@ pub fn apply(
         branches,
         analysis_error,
         retried: 0,
-        seconds: t.elapsed().as_secs_f64(),
+        seconds: started.elapsed().as_secs_f64(),
     })
 }
 

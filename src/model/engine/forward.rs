@@ -90,7 +90,7 @@ pub(super) fn conv_forward(
 }
 
 /// Unpooling followed by an output-side convolution (dec1: unpool to the
-/// top level, then 32 -> 16), on the coarse side of the unpooling where it
+/// top level, then 32 channels in and 16 out), on the coarse side of the unpooling where it
 /// can be: unpooling is linear over nodes and the products mix channels,
 /// so `Y_k = U h W_k = U (h W_k)`, and the product runs on the 78 coarse
 /// nodes instead of the 276 fine ones (the bias rides on `Y_0`: each row of

@@ -25,7 +25,8 @@
 //!   product of the `(rows, K * cin)` basis with the stacked weights;
 //!   backward `dW = T^T g`, `dT_k = g W_k^T`, `dx = sum_k T_k(L^) dT_k`
 //!   (Clenshaw; `L^` is symmetric).
-//! - output side (`cout < cin`: 32 -> 16 and 16 -> 3): `Y_k = x W_k` in one
+//! - output side (`cout < cin`: dec1 with 32 channels in and 16 out, the
+//!   out layer with 16 in and 3 out): `Y_k = x W_k` in one
 //!   product, then `out = sum_k T_k(L^) Y_k` by Clenshaw on `cout`
 //!   channels; backward `G_k = T_k(L^) g`, `dW_k = x^T G_k`, `dx = sum_k
 //!   G_k W_k^T` (one product with inner dimension `K * cout`). Same
@@ -625,7 +626,7 @@ mod tests {
     #[test]
     fn matches_candle_for_other_architectures() {
         let idx: Vec<usize> = (0..21).map(|i| (i * 5 + 1) % 23).collect();
-        // Level 3, K = 3: enc 3 -> 4 -> 8; dec 8 -> 8, 8 -> 4 (output side), 4 -> 3.
+        // Level 3, K = 3, channels [4, 8]: dec1 (8 in, 4 out) is on the output side.
         matches_candle(ModelConfig { level: 3, k: 3, channels: [4, 8], latent: 5, in_channels: 3 }, 23, &idx);
         // K = 2 and wider first layers, so the out layer is on the output side and dec1 on the input side.
         matches_candle(ModelConfig { level: 2, k: 2, channels: [12, 5], latent: 3, in_channels: 3 }, 23, &idx[..9]);
