@@ -16,8 +16,8 @@
 //! that order and stores what they return.
 
 use crate::analysis::{
-    find_branches, novelty, patch_scores, AnalysisError, BranchOptions, Branches, Embeddings, PatchScores,
-    RunEmbedding, ScoreOptions,
+    find_branches, novelty, novelty_against, patch_scores, AnalysisError, BranchOptions, Branches, Embeddings,
+    PatchScores, RunEmbedding, ScoreOptions,
 };
 use crate::config;
 use crate::store::{Alert, AnalysisRecord, BranchesRecord, RunRecord, ScoresRecord, StepRecord};
@@ -62,23 +62,23 @@ pub fn branch_options(cfg: &config::Analysis) -> BranchOptions {
     BranchOptions { window: cfg.window, min_separation: cfg.min_separation, ..BranchOptions::default() }
 }
 
-/// The per-patch scores `[analysis]` asks for (its late window).
-pub fn score_options(window: f64) -> ScoreOptions {
-    ScoreOptions { window, ..ScoreOptions::default() }
+/// The per-patch scores `[analysis]` asks for (its late window and
+/// classifier).
+pub fn score_options(cfg: &config::Analysis) -> ScoreOptions {
+    ScoreOptions { window: cfg.window, classifier: cfg.classifier, ..ScoreOptions::default() }
 }
 
-/// The branches of every run in `emb` (late window `window`, splits at
-/// least `min_separation` apart) and, with two branches or more, their
-/// per-patch scores, or why those could not be computed (too few steps).
-/// What [`analyse`] and `cosma analyze` both compute.
+/// The branches of every run in `emb` and, with two branches or more,
+/// their per-patch scores, or why those could not be computed (too few
+/// steps). What [`analyse`] and `cosma analyze` both compute.
 #[allow(clippy::type_complexity)]
 pub fn branches_and_scores(
     emb: &Embeddings,
-    window: f64,
-    min_separation: f64,
+    branch: &BranchOptions,
+    score: &ScoreOptions,
 ) -> Result<(Branches, Option<Result<PatchScores, AnalysisError>>), AnalysisError> {
-    let branches = find_branches(emb, &BranchOptions { window, min_separation, ..BranchOptions::default() })?;
-    let scores = (branches.count >= 2).then(|| patch_scores(emb, &branches.labels, &score_options(window)));
+    let branches = find_branches(emb, branch)?;
+    let scores = (branches.count >= 2).then(|| patch_scores(emb, &branches.labels, score));
     Ok((branches, scores))
 }
 
@@ -89,6 +89,12 @@ pub fn branches_and_scores(
 /// `min_runs` (and three) runs including it are there. The alert names the
 /// patches that differ most with their centroids (`centroids`, one per
 /// patch), is stamped `now` and has id 0 (the store assigns one).
+///
+/// `before` may hold the branches of the runs before `run` (the analysis
+/// after the previous run finished): they are what the judgement
+/// searches for, so the search is skipped. Branches of other runs (their
+/// count differs) are not used.
+#[allow(clippy::too_many_arguments)]
 pub fn judge(
     component: &str,
     run: &str,
@@ -96,13 +102,19 @@ pub fn judge(
     centroids: &[[f64; 3]],
     cfg: &config::Analysis,
     now: u64,
+    before: Option<&Branches>,
 ) -> Result<Option<Alert>, AnalysisError> {
     let Some(i) = emb.runs().iter().position(|r| r.name == run) else { return Ok(None) };
     let earlier = emb.subset(&(0..=i).collect::<Vec<_>>());
     if earlier.runs().len() < cfg.min_runs.max(3) {
         return Ok(None);
     }
-    let Some(n) = novelty(&earlier, i, cfg.alert_distance, ALERT_PATCHES, &branch_options(cfg))? else {
+    let opts = branch_options(cfg);
+    let verdict = match before.filter(|b| b.labels.len() == i) {
+        Some(b) => novelty_against(&earlier, i, b, cfg.alert_distance, ALERT_PATCHES, &opts)?,
+        None => novelty(&earlier, i, cfg.alert_distance, ALERT_PATCHES, &opts)?,
+    };
+    let Some(n) = verdict else {
         return Ok(None);
     };
     let steps = &emb.runs()[i].steps;
@@ -127,17 +139,23 @@ pub fn judge(
 
 /// The component's analysis after `latest_run` finished: the branches of
 /// every run in `emb` and, with two branches or more, their per-patch
-/// scores (none where the scores cannot be computed: too few steps).
-pub fn analyse(latest_run: &str, emb: &Embeddings, cfg: &config::Analysis) -> Result<AnalysisRecord, AnalysisError> {
-    let (branches, scores) = branches_and_scores(emb, cfg.window, cfg.min_separation)?;
+/// scores (none where the scores cannot be computed: too few steps); and
+/// the branches themselves, against which the next run is judged.
+pub fn analyse(
+    latest_run: &str,
+    emb: &Embeddings,
+    cfg: &config::Analysis,
+) -> Result<(AnalysisRecord, Branches), AnalysisError> {
+    let (branches, scores) = branches_and_scores(emb, &branch_options(cfg), &score_options(cfg))?;
     let scores = scores.and_then(Result::ok);
-    Ok(AnalysisRecord {
+    let record = AnalysisRecord {
         runs: emb.runs().iter().map(|r| r.name.clone()).collect(),
         latest_run: Some(latest_run.to_string()),
         branches: BranchesRecord::from(&branches),
         headline: scores.as_ref().map(|s| s.headline()),
         scores: scores.as_ref().map(ScoresRecord::from),
-    })
+    };
+    Ok((record, branches))
 }
 
 /// How many of the finished runs `done` (in finishing order) have had
@@ -161,7 +179,7 @@ mod tests {
     use rand::{Rng, SeedableRng};
 
     fn cfg() -> config::Analysis {
-        config::Analysis { window: 0.25, min_runs: 4, min_separation: 6.0, alert_distance: 3.0 }
+        config::Analysis { min_runs: 4, ..config::Config::default().analysis }
     }
 
     /// Runs of 8 steps, 3 patches of 2 latents, in two tight branches: the
@@ -240,7 +258,7 @@ mod tests {
     #[test]
     fn a_far_run_after_two_tight_branches_raises_an_alert() {
         let e = campaign(&["a0", "b0", "a1", "b1", "a2", "b2", "odd"]);
-        let alert = judge("rail", "odd", &e, &CENTROIDS, &cfg(), 1234).unwrap().expect("a new branch");
+        let alert = judge("rail", "odd", &e, &CENTROIDS, &cfg(), 1234, None).unwrap().expect("a new branch");
         assert_eq!((alert.id, alert.time, alert.component.as_str(), alert.run.as_str()), (0, 1234, "rail", "odd"));
         // Away from step index 5 (step number 50) to the last, 70.
         assert_eq!(alert.window, [50, 70]);
@@ -254,12 +272,24 @@ mod tests {
     #[test]
     fn a_run_inside_a_branch_raises_none() {
         let e = campaign(&["a0", "b0", "a1", "b1", "a2", "b2", "a3"]);
-        assert_eq!(judge("rail", "a3", &e, &CENTROIDS, &cfg(), 0).unwrap(), None);
+        assert_eq!(judge("rail", "a3", &e, &CENTROIDS, &cfg(), 0, None).unwrap(), None);
         // Nor does a run judged before enough runs finished, nor one that
         // is not in the embeddings.
         let e = campaign(&["a0", "b0", "odd"]);
-        assert_eq!(judge("rail", "odd", &e, &CENTROIDS, &cfg(), 0).unwrap(), None);
-        assert_eq!(judge("rail", "gone", &e, &CENTROIDS, &cfg(), 0).unwrap(), None);
+        assert_eq!(judge("rail", "odd", &e, &CENTROIDS, &cfg(), 0, None).unwrap(), None);
+        assert_eq!(judge("rail", "gone", &e, &CENTROIDS, &cfg(), 0, None).unwrap(), None);
+    }
+
+    #[test]
+    fn the_branches_of_the_analysis_before_a_run_judge_it_as_the_search_does() {
+        let e = campaign(&["a0", "b0", "a1", "b1", "a2", "b2", "odd"]);
+        let (_, before) = analyse("b2", &e.subset(&[0, 1, 2, 3, 4, 5]), &cfg()).unwrap();
+        let searched = judge("rail", "odd", &e, &CENTROIDS, &cfg(), 7, None).unwrap();
+        assert!(searched.is_some());
+        assert_eq!(judge("rail", "odd", &e, &CENTROIDS, &cfg(), 7, Some(&before)).unwrap(), searched);
+        // Branches of fewer runs than came before are searched anew.
+        let (_, fewer) = analyse("b1", &e.subset(&[0, 1, 2, 3]), &cfg()).unwrap();
+        assert_eq!(judge("rail", "odd", &e, &CENTROIDS, &cfg(), 7, Some(&fewer)).unwrap(), searched);
     }
 
     #[test]
@@ -268,13 +298,13 @@ mod tests {
         // `min_runs`, whatever finished later (the same run finishing last
         // raises an alert, above).
         let e = campaign(&["a0", "b0", "odd", "a1", "b1", "a2", "b2"]);
-        assert_eq!(judge("rail", "odd", &e, &CENTROIDS, &cfg(), 0).unwrap(), None);
+        assert_eq!(judge("rail", "odd", &e, &CENTROIDS, &cfg(), 0, None).unwrap(), None);
     }
 
     #[test]
     fn the_analysis_finds_both_branches_and_scores_their_patches() {
         let e = campaign(&["a0", "b0", "a1", "b1", "a2", "b2"]);
-        let a = analyse("b2", &e, &cfg()).unwrap();
+        let (a, _) = analyse("b2", &e, &cfg()).unwrap();
         assert_eq!(a.runs, ["a0", "b0", "a1", "b1", "a2", "b2"]);
         assert_eq!(a.latest_run.as_deref(), Some("b2"));
         assert_eq!(a.branches.count, 2);
@@ -283,14 +313,14 @@ mod tests {
         assert_eq!(headline.len(), 3);
         // Patch 0 tells the branches apart, the others do not.
         assert!(headline[0] > 0.9 && headline[1] <= 0.5 + 1e-9, "{headline:?}");
-        let one = analyse("a2", &campaign(&["a0", "a1", "a2"]), &cfg()).unwrap();
+        let (one, _) = analyse("a2", &campaign(&["a0", "a1", "a2"]), &cfg()).unwrap();
         assert_eq!((one.branches.count, one.scores, one.headline), (1, None, None));
     }
 
     #[test]
     fn judged_runs_are_those_up_to_the_latest_analysed() {
         let done: Vec<RunRecord> = (0..4).map(|i| run(&format!("r{i}"), Some(i), false)).collect();
-        let mut a = analyse("a2", &campaign(&["a0", "a1", "a2"]), &cfg()).unwrap();
+        let (mut a, _) = analyse("a2", &campaign(&["a0", "a1", "a2"]), &cfg()).unwrap();
         assert_eq!(judged(&done, None), 0);
         a.latest_run = Some("r1".into());
         assert_eq!(judged(&done, Some(&a)), 2);

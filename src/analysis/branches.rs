@@ -154,11 +154,17 @@ pub fn find_branches(emb: &Embeddings, opts: &BranchOptions) -> Result<Branches,
     if n == 0 {
         return Err(AnalysisError::TooFew { what: "runs to cluster", need: 1, got: 0 });
     }
-    let x = run_summaries(emb, opts.window);
+    let x = {
+        let _stage = tracing::trace_span!("branches.summaries").entered();
+        run_summaries(emb, opts.window)
+    };
     if n < 2 {
         return cluster(x.view(), 1.0, opts);
     }
-    let full = Projection::fit(x.view(), opts.dims.clamp(1, (n - 1).min(x.ncols())))?;
+    let full = {
+        let _stage = tracing::trace_span!("branches.pca").entered();
+        Projection::fit(x.view(), opts.dims.clamp(1, (n - 1).min(x.ncols())))?
+    };
     let ratio = full.explained_ratio();
     // Keep the dimensions that carry the structure; the rest is noise that
     // only blurs distances.
@@ -372,8 +378,11 @@ impl BestSplit {
     }
 }
 
-/// Offers every cut along each of the `axes` leading principal axes of
+/// Offers the best cut along each of the `axes` leading principal axes of
 /// `sub` with halves of at least `min_runs` (separation along the axis).
+/// The cuts of one axis are scored from running sums over the sorted
+/// coordinates, one pass for all of them; the best is offered with its
+/// separation computed directly.
 fn axis_cuts(sub: &Array2<f64>, axes: usize, best: &mut BestSplit) {
     let n = sub.nrows();
     let min_runs = best.min_runs;
@@ -386,14 +395,44 @@ fn axis_cuts(sub: &Array2<f64>, axes: usize, best: &mut BestSplit) {
     let mut labels = vec![1; n];
     for axis in y.columns() {
         order.sort_by(|&a, &b| axis[a].total_cmp(&axis[b]));
-        labels.fill(1);
+        let (sum, sq) = axis.iter().fold((0.0, 0.0), |(s, q), &v| (s + v, q + v * v));
+        let (mut s0, mut q0) = (0.0, 0.0);
+        let mut top: Option<(usize, f64)> = None;
         for (m, &i) in order.iter().enumerate().take(n - min_runs) {
-            labels[i] = 0;
+            let v = axis[i];
+            s0 += v;
+            q0 += v * v;
             // Runs with equal coordinates stay on one side.
-            if m + 1 >= min_runs && axis[order[m + 1]] > axis[i] {
-                best.offer(&labels, separation_along(axis, &labels));
+            if m + 1 >= min_runs && axis[order[m + 1]] > v {
+                let (n0, n1) = ((m + 1) as f64, (n - m - 1) as f64);
+                let (m0, m1) = (s0 / n0, (sum - s0) / n1);
+                let within = ((q0 - n0 * m0 * m0) + (sq - q0 - n1 * m1 * m1)).max(0.0);
+                let sep = separation_of(m1 - m0, (within / n as f64).sqrt());
+                if top.is_none_or(|(_, t)| sep > t) {
+                    top = Some((m, sep));
+                }
             }
         }
+        if let Some((m, _)) = top {
+            labels.fill(1);
+            order[..=m].iter().for_each(|&i| labels[i] = 0);
+            best.offer(&labels, separation_along(axis, &labels));
+        }
+    }
+}
+
+/// A gap between two means over a pooled standard deviation; a gap with no
+/// spread is infinitely separated, no gap none.
+fn separation_of(gap: f64, pooled: f64) -> f64 {
+    let gap = gap.abs();
+    if pooled == 0.0 {
+        if gap == 0.0 {
+            0.0
+        } else {
+            f64::INFINITY
+        }
+    } else {
+        gap / pooled
     }
 }
 
@@ -497,10 +536,15 @@ fn best_split(x: ArrayView2<f64>, patches: &[Array2<f64>], members: &[usize], op
     let sub = x.select(Axis(0), members);
     let mut shape = None;
     if sub.var_axis(Axis(0), 0.0).sum() > 0.0 {
-        if let Some((labels, separation)) = split_separation(&sub, opts.min_runs) {
+        let found = {
+            let _stage = tracing::trace_span!("branches.shape_split").entered();
+            split_separation(&sub, opts.min_runs)
+        };
+        if let Some((labels, separation)) = found {
             let (a, b) = halves(&labels);
             // The null is only worth simulating for a split that passes the rest.
             let null = if separation >= opts.min_separation {
+                let _stage = tracing::trace_span!("branches.shape_null").entered();
                 null_separation(&sub, opts.null_samples, opts.min_runs, 1)
             } else {
                 f64::NAN
@@ -511,6 +555,7 @@ fn best_split(x: ArrayView2<f64>, patches: &[Array2<f64>], members: &[usize], op
     if patches.is_empty() || shape.as_ref().is_some_and(|s| s.accepted(opts)) {
         return shape;
     }
+    let patch_stage = tracing::trace_span!("branches.patch_split").entered();
     let subs: Vec<(usize, Array2<f64>)> = patches
         .iter()
         .map(|p| p.select(Axis(0), members))
@@ -531,7 +576,11 @@ fn best_split(x: ArrayView2<f64>, patches: &[Array2<f64>], members: &[usize], op
     if separation < opts.min_separation {
         return shape;
     }
-    let null = patch_null(&subs, opts.null_samples, opts.min_runs, 1, separation);
+    drop(patch_stage);
+    let null = {
+        let _stage = tracing::trace_span!("branches.patch_null").entered();
+        patch_null(&subs, opts.null_samples, opts.min_runs, 1, separation)
+    };
     let (a, b) = halves(&labels);
     let local = Split { a, b, separation, null, patch: Some(patch) };
     if local.accepted(opts) || shape.is_none() {
@@ -597,16 +646,7 @@ fn separation_along(axis: ndarray::ArrayView1<f64>, labels: &[usize]) -> f64 {
     let mean = [sum[0] / cnt[0] as f64, sum[1] / cnt[1] as f64];
     let ss: f64 = axis.iter().zip(labels).map(|(&v, &l)| (v - mean[l]) * (v - mean[l])).sum();
     let pooled = (ss / (cnt[0] + cnt[1]) as f64).sqrt();
-    let gap = (mean[1] - mean[0]).abs();
-    if pooled == 0.0 {
-        if gap == 0.0 {
-            0.0
-        } else {
-            f64::INFINITY
-        }
-    } else {
-        gap / pooled
-    }
+    separation_of(mean[1] - mean[0], pooled)
 }
 
 /// Smallest pairwise separation: centre distance over the pooled standard

@@ -7,6 +7,7 @@
 
 pub mod branches;
 pub mod embed;
+pub mod lda;
 pub mod novelty;
 pub mod pca;
 pub mod plot;
@@ -16,9 +17,9 @@ pub mod trajectory;
 
 pub use branches::{adjusted_rand_index, find_branches, BranchOptions, Branches};
 pub use embed::{Embeddings, RunEmbedding};
-pub use novelty::{novelty, Novelty};
+pub use novelty::{novelty, novelty_against, Novelty};
 pub use pca::Projection;
-pub use scores::{patch_scores, PatchScores, ScoreOptions};
+pub use scores::{patch_scores, Classifier, PatchScores, ScoreOptions};
 pub use trajectory::{patch_vs_shape, TrajectoryOptions};
 
 /// Why an analysis cannot run on the data it was given.

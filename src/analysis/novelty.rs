@@ -6,7 +6,7 @@
 //! which step it departs and on which patches it differs most — what the
 //! daemon's alert shows an engineer.
 
-use super::branches::{find_branches, run_summaries, BranchOptions};
+use super::branches::{find_branches, run_summaries, BranchOptions, Branches};
 use super::{AnalysisError, Embeddings};
 use serde::Serialize;
 
@@ -47,8 +47,39 @@ pub fn novelty(
     if others.len() < 2 {
         return Ok(None);
     }
+    let branches = find_branches(&emb.subset(&others), opts)?;
+    novelty_against(emb, r, &branches, threshold, top_patches, opts)
+}
+
+/// [`novelty`] with the branches of the other runs known already
+/// (`branches`, as [`find_branches`] finds them on every run but `r`, in
+/// order): what a daemon that analysed those runs before `r` finished has
+/// at hand, so judging `r` costs no second branch search.
+pub fn novelty_against(
+    emb: &Embeddings,
+    r: usize,
+    branches: &Branches,
+    threshold: f64,
+    top_patches: usize,
+    opts: &BranchOptions,
+) -> Result<Option<Novelty>, AnalysisError> {
+    let n = emb.runs().len();
+    if r >= n {
+        return Err(AnalysisError::Shape { what: "run to compare".into(), expected: n, got: r });
+    }
+    let others: Vec<usize> = (0..n).filter(|&i| i != r).collect();
+    if branches.labels.len() != others.len() {
+        return Err(AnalysisError::Shape {
+            what: "branch labels of the other runs".into(),
+            expected: others.len(),
+            got: branches.labels.len(),
+        });
+    }
+    if others.len() < 2 {
+        return Ok(None);
+    }
+    let _stage = tracing::trace_span!("judge.departure").entered();
     let rest = emb.subset(&others);
-    let branches = find_branches(&rest, opts)?;
     let me = emb.subset(&[r]);
     let (others_x, mine) = (run_summaries(&rest, opts.window), run_summaries(&me, opts.window));
     let (patches, lat) = (emb.patches(), emb.latent());
@@ -168,5 +199,16 @@ mod tests {
         assert!(n.patches[0].1 > 10.0 * n.patches[1].1, "{n:?}");
         // The others are still within their branch, even with run 7 among them.
         assert_eq!(novelty(&e, 2, 3.0, 2, &BranchOptions::default()).unwrap(), None);
+    }
+
+    #[test]
+    fn judging_against_known_branches_is_judging_against_the_search() {
+        let (e, opts) = (campaign(Some(7)), BranchOptions::default());
+        let others: Vec<usize> = (0..10).filter(|&i| i != 7).collect();
+        let known = find_branches(&e.subset(&others), &opts).unwrap();
+        assert_eq!(novelty_against(&e, 7, &known, 3.0, 2, &opts).unwrap(), novelty(&e, 7, 3.0, 2, &opts).unwrap());
+        // Branches of other runs than the rest are refused, not misread.
+        let all = find_branches(&e, &opts).unwrap();
+        assert!(novelty_against(&e, 7, &all, 3.0, 2, &opts).is_err());
     }
 }

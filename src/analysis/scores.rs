@@ -1,18 +1,25 @@
 //! Per-patch pattern scores (the paper's figure 2c): how well one patch's
 //! latents alone predict a run's branch.
 //!
-//! For each patch an SVM (linfa-svm, Gaussian kernel on standardised
-//! latents) is trained and tested by cross-validation in which **all
-//! timesteps of a run stay on the same side of every split** (folds are
-//! built from runs, stratified by branch). The published code split
-//! timesteps at random, so neighbouring steps of one run sat on both sides
-//! and even patches unrelated to the branch scored high. The score is the
-//! *balanced* accuracy (mean per-branch recall) of the out-of-fold
-//! predictions, so chance is 0.5 for any branch sizes and a perfect patch
-//! scores 1. Only late-window steps are used, for the same reason as in
+//! For each patch a classifier is trained and tested by cross-validation
+//! in which **a run is never split** (folds are built from runs,
+//! stratified by branch). The published code split timesteps at random,
+//! so neighbouring steps of one run sat on both sides and even patches
+//! unrelated to the branch scored high. The score is the *balanced*
+//! accuracy (mean per-branch recall) of the out-of-fold predictions, so
+//! chance is 0.5 for any branch sizes and a perfect patch scores 1. Only
+//! late-window steps are used, for the same reason as in
 //! [`super::branches`]: before the branches part, no patch can tell them
 //! apart. Two branches give one score per patch; more give one per branch
 //! pair (one-vs-one) and one per branch against the rest.
+//!
+//! The classifier ([`Classifier`]) is by default a linear discriminant
+//! ([`super::lda`]) on each run's late-window mean of the patch's latents:
+//! one sample per run, fitted from sufficient statistics, so the whole
+//! procedure, permutations included, costs about linearly in runs. The
+//! published method's Gaussian SVM on every late-window step is kept as
+//! an option: its fits grow with the square of the samples or faster, so
+//! it suits campaigns of tens of runs only.
 //!
 //! A few runs always carry chance associations: with 6 + 6 runs, the
 //! run-to-run noise (fold amplitude, phase, crush speed, bend) differs
@@ -28,7 +35,18 @@
 //! 0.5, chance. Both numbers are reported. With
 //! 3 + 3 runs only 10 distinct splits exist, so no patch can be
 //! significant; 6 + 6 runs have 462.
+//!
+//! Significance alone is not separation: the more runs, the weaker an
+//! association that passes (with 1,000 runs an accuracy of 0.55 does),
+//! and a chance difference of a shape-wide scatter between the branches
+//! lets every patch that feels it pass together (a 40-run campaign of
+//! the sweep had 17 patches far from the dent at 0.725, p about 0.01,
+//! from one such difference). So only accuracies of at least
+//! `test_above`, 0.75 (three runs in four), are tested at all: a patch
+//! below it does not separate the branches, whatever its p-value.
 
+use super::branches::run_summaries;
+use super::lda::{cv_balanced_accuracy, RunStats};
 use super::{AnalysisError, Embeddings};
 use linfa::traits::{Fit, Predict};
 use linfa::DatasetBase;
@@ -59,14 +77,40 @@ pub struct ScoreOptions {
     /// permutation p-value is at most this (with 99 permutations, 0.01
     /// means no random labeling of the runs reached it).
     pub alpha: f64,
-    /// Accuracies below this are not tested (they are chance-like already)
-    /// and score 0.5.
+    /// The least accuracy that counts as separating the branches: below
+    /// it a patch is not tested and scores 0.5 (see the module doc).
     pub test_above: f64,
+    /// What tells the branches apart from one patch's latents.
+    pub classifier: Classifier,
+}
+
+/// The classifier of the per-patch scores.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Classifier {
+    /// A linear discriminant with a shrunk covariance ([`super::lda`]) on
+    /// each run's late-window mean: one sample per run, cost linear in
+    /// runs.
+    Lda,
+    /// A Gaussian-kernel SVM (linfa-svm, regularisation `c`) on every
+    /// late-window step, the published method: fits grow with the square
+    /// of the steps or faster.
+    Svm,
 }
 
 impl Default for ScoreOptions {
     fn default() -> Self {
-        Self { window: 0.25, folds: 5, c: 1.0, seed: 1, pca_dims: 0, permutations: 99, alpha: 0.01, test_above: 0.6 }
+        Self {
+            window: 0.25,
+            folds: 5,
+            c: 1.0,
+            seed: 1,
+            pca_dims: 0,
+            permutations: 99,
+            alpha: 0.01,
+            test_above: 0.75,
+            classifier: Classifier::Lda,
+        }
     }
 }
 
@@ -101,7 +145,8 @@ pub struct PatchScores {
     /// Cross-validation folds used: the asked number clamped to 2..=the
     /// smallest branch's run count.
     pub folds: usize,
-    /// Samples (timesteps) per patch that entered.
+    /// Samples per patch that entered: runs with the discriminant,
+    /// late-window timesteps with the SVM.
     pub samples: usize,
 }
 
@@ -206,6 +251,26 @@ fn patch_features(
     proj.project(x.view())
 }
 
+/// The features of patch `p` per run: its late-window mean (the patch's
+/// columns of the run summaries `summary`), or their projection on the
+/// patch's principal axes over the runs.
+fn run_features(summary: &Array2<f64>, lat: usize, p: usize, pca_dims: usize) -> Result<Array2<f64>, AnalysisError> {
+    let x = summary.slice(ndarray::s![.., p * lat..(p + 1) * lat]).to_owned();
+    if pca_dims == 0 || pca_dims >= lat || x.nrows() < 2 {
+        return Ok(x);
+    }
+    let proj = super::Projection::fit(x.view(), pca_dims.min(x.nrows() - 1).max(1))?;
+    proj.project(x.view())
+}
+
+/// One patch's samples as a classifier takes them.
+enum PatchData {
+    /// One sample per run (its late-window mean), for the discriminant.
+    Runs(RunStats),
+    /// The late-window steps (rows as in `patch_scores`), for the SVM.
+    Steps(Array2<f64>),
+}
+
 /// Cross-validated score of `x` (rows belong to runs `run_of`) for the
 /// binary run labels `label` (indexed by run), folds grouped by run and
 /// stratified by label.
@@ -260,33 +325,63 @@ pub fn patch_scores(
         c
     };
     let pca_dims = opts.pca_dims;
+    let summary = (opts.classifier == Classifier::Lda).then(|| run_summaries(emb, opts.window));
     type PatchResult = Result<Vec<(f64, Option<f64>)>, AnalysisError>;
     let per_patch: Vec<PatchResult> = (0..emb.patches())
         .into_par_iter()
         .map(|p| {
-            let x = patch_features(emb, p, &rows, pca_dims)?;
+            let features = tracing::trace_span!("scores.features").entered();
+            let data = match &summary {
+                Some(summary) => {
+                    PatchData::Runs(RunStats::new(run_features(summary, emb.latent(), p, pca_dims)?.view()))
+                }
+                None => PatchData::Steps(patch_features(emb, p, &rows, pca_dims)?),
+            };
+            drop(features);
             comparisons
                 .iter()
                 .enumerate()
                 .map(|(ci, (pos, neg))| {
-                    let keep: Vec<usize> = (0..rows.len())
-                        .filter(|&i| {
-                            let b = branch_of_run[rows[i].0];
-                            pos.contains(&b) || neg.contains(&b)
-                        })
+                    let involved: Vec<usize> = (0..runs)
+                        .filter(|&r| pos.contains(&branch_of_run[r]) || neg.contains(&branch_of_run[r]))
                         .collect();
-                    let xs = x.select(Axis(0), &keep);
-                    let run_of: Vec<usize> = keep.iter().map(|&i| rows[i].0).collect();
                     let label: Vec<usize> = (0..runs).map(|r| pos.contains(&branch_of_run[r]) as usize).collect();
-                    let score = grouped_score(xs.view(), &run_of, &label, folds, opts.c, opts.seed)?;
+                    // The SVM's samples: the involved runs' late-window steps.
+                    let steps = match &data {
+                        PatchData::Steps(x) => {
+                            let keep: Vec<usize> = (0..rows.len())
+                                .filter(|&i| {
+                                    let b = branch_of_run[rows[i].0];
+                                    pos.contains(&b) || neg.contains(&b)
+                                })
+                                .collect();
+                            Some((x.select(Axis(0), &keep), keep.iter().map(|&i| rows[i].0).collect::<Vec<usize>>()))
+                        }
+                        PatchData::Runs(_) => None,
+                    };
+                    // The whole procedure for one labelling of the runs,
+                    // folds included.
+                    let cv = |label: &[usize]| match (&data, &steps) {
+                        (PatchData::Runs(stats), _) => {
+                            let fold = grouped_folds(label, folds, opts.seed);
+                            let y: Vec<bool> = label.iter().map(|&l| l == 1).collect();
+                            cv_balanced_accuracy(stats, &involved, &y, &fold)
+                        }
+                        (PatchData::Steps(_), Some((xs, run_of))) => {
+                            grouped_score(xs.view(), run_of, label, folds, opts.c, opts.seed)
+                        }
+                        (PatchData::Steps(_), None) => unreachable!("steps are selected for the SVM"),
+                    };
+                    let score = {
+                        let _stage = tracing::trace_span!("scores.cv").entered();
+                        cv(&label)?
+                    };
                     let p_value = if score >= opts.test_above && opts.permutations > 0 {
+                        let _stage = tracing::trace_span!("scores.permutations").entered();
                         // Runs (not timesteps) are permuted, keeping the
                         // branch sizes: the null of "this patch says nothing
                         // about the branch", with the same chance
                         // associations a few runs always have.
-                        let involved: Vec<usize> = (0..runs)
-                            .filter(|&r| pos.contains(&branch_of_run[r]) || neg.contains(&branch_of_run[r]))
-                            .collect();
                         let mut rng = rand::rngs::StdRng::seed_from_u64(opts.seed ^ ((p as u64) << 20) ^ ci as u64);
                         let mut hits = 0usize;
                         let mut done = 0usize;
@@ -295,28 +390,28 @@ pub fn patch_scores(
                         // permutations, so the p-value of those is an
                         // estimate from the permutations done.
                         let give_up = (opts.alpha * (1 + opts.permutations) as f64).ceil() as usize;
+                        let observed: Vec<usize> = involved.iter().map(|&r| label[r]).collect();
+                        let mut lab = observed.clone();
+                        let mut permuted = label.clone();
                         for _ in 0..opts.permutations {
                             if hits + 1 > give_up {
                                 break;
                             }
                             done += 1;
-                            let observed: Vec<usize> = involved.iter().map(|&r| label[r]).collect();
-                            let mut lab = observed.clone();
                             // The observed split is the "+1" of the p-value;
                             // drawing it (or, with equal halves, its mirror,
                             // the same split) again would count it twice:
                             // with 6 + 6 runs one draw in 462 does.
                             for _ in 0..1000 {
+                                lab.copy_from_slice(&observed);
                                 lab.shuffle(&mut rng);
                                 let mirror = lab.iter().zip(&observed).all(|(a, b)| a != b);
                                 if lab != observed && !mirror {
                                     break;
                                 }
                             }
-                            let mut permuted = label.clone();
                             involved.iter().zip(&lab).for_each(|(&r, &l)| permuted[r] = l);
-                            let null = grouped_score(xs.view(), &run_of, &permuted, folds, opts.c, opts.seed)?;
-                            hits += (null >= score) as usize;
+                            hits += (cv(&permuted)? >= score) as usize;
                         }
                         Some((1 + hits) as f64 / (1 + done) as f64)
                     } else {
@@ -348,7 +443,8 @@ pub fn patch_scores(
             one_vs_rest.push(c);
         }
     }
-    Ok(PatchScores { pairs, one_vs_rest, folds, samples: rows.len() })
+    let samples = if summary.is_some() { runs } else { rows.len() };
+    Ok(PatchScores { pairs, one_vs_rest, folds, samples })
 }
 
 #[cfg(test)]
@@ -379,20 +475,50 @@ mod tests {
 
     #[test]
     fn separable_patch_scores_one_and_noise_about_half() {
-        let mut noise = Vec::new();
-        for seed in 0..6 {
-            let (e, b) = campaign(seed);
-            let opts = ScoreOptions { window: 1.0, ..Default::default() };
-            let s = patch_scores(&e, &b, &opts).unwrap();
-            assert_eq!(s.pairs.len(), 1);
-            assert!(s.one_vs_rest.is_empty());
-            assert_eq!(s.samples, 48);
-            assert_eq!(s.pairs[0].scores[0], 1.0, "seed {seed}");
-            noise.push(s.pairs[0].scores[1]);
+        // Samples: 12 runs for the discriminant, 12 x 4 steps for the SVM.
+        for (classifier, samples) in [(Classifier::Lda, 12), (Classifier::Svm, 48)] {
+            let mut noise = Vec::new();
+            for seed in 0..6 {
+                let (e, b) = campaign(seed);
+                let opts = ScoreOptions { window: 1.0, classifier, ..Default::default() };
+                let s = patch_scores(&e, &b, &opts).unwrap();
+                assert_eq!(s.pairs.len(), 1);
+                assert!(s.one_vs_rest.is_empty());
+                assert_eq!(s.samples, samples);
+                assert_eq!(s.pairs[0].scores[0], 1.0, "{classifier:?} seed {seed}");
+                noise.push(s.pairs[0].scores[1]);
+            }
+            let mean = noise.iter().sum::<f64>() / noise.len() as f64;
+            assert!((mean - 0.5).abs() < 0.15, "{classifier:?} noise patch scores {noise:?}");
+            // At alpha 0.01 a patch without information is significant
+            // once in a hundred: two of six would be a 0.15 % event.
+            assert!(noise.iter().filter(|&&v| v >= 0.8).count() <= 1, "{classifier:?} {noise:?}");
         }
-        let mean = noise.iter().sum::<f64>() / noise.len() as f64;
-        assert!((mean - 0.5).abs() < 0.15, "noise patch scores {noise:?}");
-        assert!(noise.iter().all(|&v| v < 0.8), "{noise:?}");
+    }
+
+    #[test]
+    fn patches_without_information_are_significant_about_alpha_of_the_time() {
+        // 12 runs, one patch carrying the branch and 60 of noise: at
+        // alpha 0.01 about 0.6 noise patches pass; 4 or more would happen
+        // with probability 0.3 % if the test held its level.
+        let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+        let patches = 61;
+        let mut e = Embeddings::new(patches, 2);
+        let branch: Vec<usize> = (0..12).map(|r| r % 2).collect();
+        for (r, &b) in branch.iter().enumerate() {
+            let latents = (0..3)
+                .flat_map(|_| {
+                    (0..patches * 2).map(|i| if i == 0 { 3.0 - 6.0 * b as f32 } else { 0.0 }).collect::<Vec<_>>()
+                })
+                .map(|v| v + rng.random_range(-1.0..1.0))
+                .collect();
+            e.push(RunEmbedding { name: format!("r{r}"), steps: (0..3).collect(), latents }).unwrap();
+        }
+        let s = patch_scores(&e, &branch, &ScoreOptions { window: 1.0, ..Default::default() }).unwrap();
+        let scores = &s.pairs[0].scores;
+        assert_eq!(scores[0], 1.0);
+        let passed = scores[1..].iter().filter(|&&v| v != 0.5).count();
+        assert!(passed <= 3, "{passed} of 60 noise patches significant: {scores:?}");
     }
 
     #[test]
@@ -437,10 +563,12 @@ mod tests {
                 .collect();
             e.push(RunEmbedding { name: format!("r{r}"), steps: (0..3).collect(), latents }).unwrap();
         }
-        let s = patch_scores(&e, &branch, &ScoreOptions { window: 1.0, ..Default::default() }).unwrap();
-        assert_eq!((s.pairs.len(), s.one_vs_rest.len()), (3, 3));
-        assert!(s.pairs.iter().all(|c| c.scores[0] == 1.0), "{:?}", s.pairs);
-        assert_eq!(s.headline(), vec![1.0]);
+        for classifier in [Classifier::Lda, Classifier::Svm] {
+            let s = patch_scores(&e, &branch, &ScoreOptions { window: 1.0, classifier, ..Default::default() }).unwrap();
+            assert_eq!((s.pairs.len(), s.one_vs_rest.len()), (3, 3));
+            assert!(s.pairs.iter().all(|c| c.scores[0] == 1.0), "{classifier:?} {:?}", s.pairs);
+            assert_eq!(s.headline(), vec![1.0]);
+        }
         assert!(patch_scores(&e, &[0; 15], &ScoreOptions::default()).is_err());
     }
 }

@@ -7,8 +7,7 @@ use anyhow::{bail, Context, Result};
 use cosma::analysis::plot::{write_embedding, EmbeddingPlot, Trajectory};
 use cosma::analysis::render::{write_mesh_picture, MeshPicture, View};
 use cosma::analysis::{
-    adjusted_rand_index, patch_vs_shape, BranchOptions, Branches, Embeddings, PatchScores, RunEmbedding,
-    TrajectoryOptions,
+    adjusted_rand_index, patch_vs_shape, Branches, Embeddings, PatchScores, RunEmbedding, TrajectoryOptions,
 };
 use cosma::component::{Component, ComponentEncoder, Frame, Preparation};
 use cosma::mesh::{io, Scalars, TriMesh};
@@ -440,8 +439,12 @@ fn analyze_component(
     let shape = emb.shape_pca()?;
     // The daemon's analysis (cosma::decisions::analyse), at the default
     // branch separation.
-    let (branches, scores) =
-        cosma::decisions::branches_and_scores(&emb, args.window, BranchOptions::default().min_separation)?;
+    let cfg = cosma::config::Analysis { window: args.window, ..cosma::config::Config::default().analysis };
+    let (branches, scores) = cosma::decisions::branches_and_scores(
+        &emb,
+        &cosma::decisions::branch_options(&cfg),
+        &cosma::decisions::score_options(&cfg),
+    )?;
     let scores = match scores {
         Some(Ok(s)) => Some(s),
         Some(Err(e)) => {

@@ -2,6 +2,7 @@
 //! runs, and when a run is far enough from all of them to raise an alert.
 
 use super::check::Check;
+pub use crate::analysis::Classifier;
 use serde::{Deserialize, Serialize};
 
 /// `[analysis]` as written; every key may be left out.
@@ -17,11 +18,22 @@ pub struct AnalysisTable {
     pub min_separation: f64,
     /// Alert distance, in branch radii; default 3.
     pub alert_distance: f64,
+    /// Classifier of the per-patch scores, "lda" or "svm"; default "lda".
+    pub classifier: Classifier,
+    /// Megabytes of latents the analyst keeps between updates; default 1024.
+    pub memory_mb: usize,
 }
 
 impl Default for AnalysisTable {
     fn default() -> Self {
-        Self { window: 0.25, min_runs: 4, min_separation: 6.0, alert_distance: 3.0 }
+        Self {
+            window: 0.25,
+            min_runs: 4,
+            min_separation: 6.0,
+            alert_distance: 3.0,
+            classifier: Classifier::Lda,
+            memory_mb: 1024,
+        }
     }
 }
 
@@ -37,6 +49,15 @@ pub struct Analysis {
     /// A finished run farther than this many branch radii from every branch
     /// raises an alert; > 0.
     pub alert_distance: f64,
+    /// What tells the branches apart in the per-patch scores: a linear
+    /// discriminant on each run's late-window mean (cost linear in runs),
+    /// or the published Gaussian SVM on every late-window step (tens of
+    /// runs at most).
+    pub classifier: Classifier,
+    /// The latents (megabytes, as f32) the analyst keeps in memory between
+    /// a component's updates, over all components; 0 keeps none, and every
+    /// update reads the component's latents from the store again.
+    pub memory_mb: usize,
 }
 
 impl AnalysisTable {
@@ -52,6 +73,8 @@ impl AnalysisTable {
             min_runs: self.min_runs,
             min_separation: self.min_separation,
             alert_distance: self.alert_distance,
+            classifier: self.classifier,
+            memory_mb: self.memory_mb,
         }
     }
 }
@@ -63,6 +86,8 @@ impl Analysis {
             min_runs: self.min_runs,
             min_separation: self.min_separation,
             alert_distance: self.alert_distance,
+            classifier: self.classifier,
+            memory_mb: self.memory_mb,
         }
     }
 }
@@ -88,5 +113,15 @@ mod tests {
             one_problem("[analysis]\nalert_distance = inf\n"),
             "analysis.alert_distance: inf must be a positive number"
         );
+    }
+
+    #[test]
+    fn the_classifier_is_one_of_two_and_a_wrong_one_is_named() {
+        use crate::config::Classifier;
+        assert_eq!(parse("[analysis]\nclassifier = \"svm\"\n").unwrap().analysis.classifier, Classifier::Svm);
+        assert_eq!(parse("").unwrap().analysis.classifier, Classifier::Lda);
+        let e = parse("[analysis]\nclassifier = \"tree\"\n").unwrap_err().to_string();
+        assert!(e.contains("classifier") && e.contains("lda") && e.contains("svm"), "{e}");
+        assert_eq!(parse("[analysis]\nmemory_mb = 0\n").unwrap().analysis.memory_mb, 0);
     }
 }

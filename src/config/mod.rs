@@ -52,7 +52,7 @@ mod store;
 mod watch;
 mod webhooks;
 
-pub use analysis::{Analysis, AnalysisTable};
+pub use analysis::{Analysis, AnalysisTable, Classifier};
 pub use check::MAX_THREADS;
 pub use error::{ConfigError, Problem};
 pub use http::{Http, HttpTable, Limits, HEADER_TIMEOUT, IDLE_TIMEOUT, MAX_CONNECTIONS, TOKEN_ENV, WRITE_TIMEOUT};

@@ -577,7 +577,7 @@ fn reanalyse(store: &Store, component: &str, c: &Component, cfg: &config::Analys
     if !decisions::enough_runs(with_steps, cfg) {
         return Ok(None);
     }
-    let analysis = decisions::analyse(&latest.name, &emb, cfg).map_err(|e| e.to_string())?;
+    let (analysis, _) = decisions::analyse(&latest.name, &emb, cfg).map_err(|e| e.to_string())?;
     let b = &analysis.branches;
     for ((name, &branch), &distance) in analysis.runs.iter().zip(&b.labels).zip(&b.distance) {
         if let Some(mut rr) = store.run(component, name).map_err(|e| e.to_string())? {

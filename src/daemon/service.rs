@@ -244,6 +244,7 @@ impl Daemon {
         let (finished_tx, finished_rx) = unbounded::<Report>();
         let analyst = Analyst {
             store: store.clone(),
+            memory: Memory::new(cfg.analysis.memory_mb.saturating_mul(1_000_000)),
             counters: counters.clone(),
             cfg: cfg.analysis.clone(),
             alerts: alerts_tx,
@@ -462,8 +463,9 @@ impl Desk {
                     tracing::warn!(path = %path.display(), "recording the failure: {e}");
                 }
             }
-            if matches!(r, Report::RunComplete { .. }) {
-                // The analyst reports it once analysed.
+            if matches!(r, Report::RunComplete { .. } | Report::Retemplated(_)) {
+                // The analyst reports it once analysed (a new template:
+                // once it has forgotten the component's old latents).
                 let _ = self.finished.send(r);
             } else {
                 tell(&self.on_report, &r);
@@ -487,10 +489,11 @@ fn failure_stamp(path: &std::path::Path, error: &str) -> Option<FileStamp> {
     FileStamp::new(meta.len(), meta.modified().ok()?)
 }
 
-/// The analyst: each finished run's [`update`], in finishing order, and
-/// its alert sent out.
+/// The analyst: each finished run's [`update_with`], in finishing order,
+/// and its alert sent out.
 struct Analyst {
     store: Arc<Store>,
+    memory: Memory,
     counters: Arc<Counters>,
     cfg: config::Analysis,
     alerts: tokio::sync::broadcast::Sender<Alert>,
@@ -501,7 +504,7 @@ struct Analyst {
 impl Analyst {
     /// Redoes the `interrupted` analyses, then takes finished runs until
     /// the desk is gone; returns the notifier for shutdown to stop.
-    fn run(self, interrupted: Vec<(String, String)>, finished: Receiver<Report>) -> Notifier {
+    fn run(mut self, interrupted: Vec<(String, String)>, finished: Receiver<Report>) -> Notifier {
         for (component, run) in &interrupted {
             tracing::info!(%component, %run, "redoing the analysis of a finished run: it was interrupted before it was stored");
             self.analyse(component, run);
@@ -512,10 +515,15 @@ impl Analyst {
         // `unanalysed` at the next start).
         while let Ok(r) = finished.recv() {
             self.counters.queues.analysis.store(finished.len(), Ordering::Relaxed);
-            if let Report::RunComplete { run, components } = &r {
-                for (component, _) in components {
-                    self.analyse(component, run);
+            match &r {
+                Report::RunComplete { run, components } => {
+                    for (component, _) in components {
+                        self.analyse(component, run);
+                    }
                 }
+                // Every stored step of the component was encoded again.
+                Report::Retemplated(done) => self.memory.forget(&done.component),
+                _ => {}
             }
             // After the analysis, so whoever sees a run complete also
             // sees its alert and its updated branches.
@@ -526,9 +534,9 @@ impl Analyst {
 
     /// A finished run's analysis; its alert, if any, logged, counted, sent
     /// out and reported.
-    fn analyse(&self, component: &str, run: &str) {
+    fn analyse(&mut self, component: &str, run: &str) {
         let t = std::time::Instant::now();
-        let result = update(&self.store, component, run, &self.cfg);
+        let result = update_with(&self.store, &mut self.memory, component, run, &self.cfg);
         self.counters.analysis_seconds.observe(t.elapsed().as_secs_f64());
         match result {
             Ok(Some(alert)) => {
@@ -615,11 +623,29 @@ fn unanalysed(store: &Store, cfg: &config::Analysis) -> Result<Vec<(String, Stri
 
 /// Updates a component's branches and scores after `run` finished, and
 /// raises an alert if `run` falls in no branch of the runs finished before
-/// it: loads the records, asks [`crate::decisions`], stores the answers
-/// (the alert, then the runs' branches, then the analysis) and flushes.
-/// Redone after a kill, it finds the run's alert stored already and
-/// returns that one (same id) instead of storing a second.
+/// it: [`update_with`] with nothing remembered, every latent read again.
 pub fn update(store: &Store, component: &str, run: &str, cfg: &config::Analysis) -> Result<Option<Alert>, UpdateError> {
+    update_with(store, &mut Memory::new(0), component, run, cfg)
+}
+
+/// [`update`] with what the analyst remembers of the component from its
+/// previous update (`memory`): the latents of the runs read then are not
+/// read again, and the branches found then judge `run` without a second
+/// search when they are those of the runs before it. The answers are those
+/// of [`update`]: the same decisions on the same records (the test
+/// `an_update_from_memory_stores_what_an_update_from_the_store_does`).
+///
+/// Loads the records, asks [`crate::decisions`], stores the answers (the
+/// alert, then the runs' branches, then the analysis) and flushes. Redone
+/// after a kill, it finds the run's alert stored already and returns that
+/// one (same id) instead of storing a second.
+pub fn update_with(
+    store: &Store,
+    memory: &mut Memory,
+    component: &str,
+    run: &str,
+    cfg: &config::Analysis,
+) -> Result<Option<Alert>, UpdateError> {
     let Some(rec) = store.component(component)? else { return Ok(None) };
     let comp = rec.to_component()?;
     // A run the solver ended with an error is kept but judged by nobody:
@@ -631,12 +657,21 @@ pub fn update(store: &Store, component: &str, run: &str, cfg: &config::Analysis)
     if !decisions::enough_runs(done.len(), cfg) {
         return Ok(None);
     }
-    let mut emb = None;
-    for r in &done {
-        decisions::add_run(&mut emb, comp.semireg.num_patches(), &r.name, &store.steps(component, &r.name)?)?;
+    let patches = comp.semireg.num_patches();
+    // Taken out while in use: an error on the way leaves the component
+    // forgotten, and the next update reads it from the store.
+    let mut m = match memory.take(component) {
+        Some(m) if m.still_holds(store, component, patches, &done)? => m,
+        _ => Remembered::new(patches),
+    };
+    for r in &done[m.runs.len()..] {
+        let steps = store.steps(component, &r.name)?;
+        decisions::add_run(&mut m.emb, patches, &r.name, &steps)?;
+        m.runs.push((r.name.clone(), steps.len()));
     }
-    let Some(emb) = emb else { return Ok(None) };
-    let verdict = decisions::judge(component, run, &emb, &comp.patch_centroids(), cfg, crate::store::now_secs())?;
+    let Some(emb) = &m.emb else { return Ok(None) };
+    let now = crate::store::now_secs();
+    let verdict = decisions::judge(component, run, emb, &comp.patch_centroids(), cfg, now, m.branches.as_ref())?;
     let alert = match verdict {
         None => None,
         Some(a) => {
@@ -647,16 +682,116 @@ pub fn update(store: &Store, component: &str, run: &str, cfg: &config::Analysis)
             })
         }
     };
-    let analysis = decisions::analyse(run, &emb, cfg)?;
+    let (analysis, branches) = decisions::analyse(run, emb, cfg)?;
     let b = &analysis.branches;
     for ((name, &branch), &distance) in analysis.runs.iter().zip(&b.labels).zip(&b.distance) {
         if let Some(mut rr) = store.run(component, name)? {
-            rr.branch = Some(branch);
-            rr.distance = Some(distance);
-            store.put_run(component, &rr)?;
+            if (rr.branch, rr.distance) != (Some(branch), Some(distance)) {
+                (rr.branch, rr.distance) = (Some(branch), Some(distance));
+                store.put_run(component, &rr)?;
+            }
         }
     }
     store.put_analysis(component, &analysis)?;
     store.flush()?;
+    m.branches = Some(branches);
+    memory.keep(component, m);
     Ok(alert)
+}
+
+/// What the analyst keeps of components between their updates, bounded
+/// by `analysis.memory_mb` of latents over all of them: the component
+/// updated longest ago is dropped first, and one larger than the whole
+/// bound is not kept. Dropped or not, the next update's answers are the
+/// same; a dropped component costs reading its latents again.
+pub struct Memory {
+    /// Latent values (f32) all components may hold together.
+    budget: usize,
+    /// Counts updates, to find the component updated longest ago.
+    clock: u64,
+    components: std::collections::HashMap<String, Remembered>,
+}
+
+/// One component's memory: its finished runs read so far, in finishing
+/// order, with the steps each had; their embeddings; and the branches of
+/// the last analysis, over exactly those runs.
+struct Remembered {
+    patches: usize,
+    runs: Vec<(String, usize)>,
+    emb: Option<crate::analysis::Embeddings>,
+    branches: Option<crate::analysis::Branches>,
+    used: u64,
+}
+
+impl Remembered {
+    fn new(patches: usize) -> Self {
+        Self { patches, runs: Vec::new(), emb: None, branches: None, used: 0 }
+    }
+
+    /// Latent values held.
+    fn size(&self) -> usize {
+        self.emb.as_ref().map_or(0, |e| e.num_samples() * e.width())
+    }
+
+    /// Whether what is remembered is still what the store holds: the same
+    /// template size, the remembered runs the first of `done` in the same
+    /// order, each with as many steps as when it was read. A new template
+    /// re-encodes the steps without changing their number, which is why
+    /// the analyst forgets a component when one is applied.
+    fn still_holds(
+        &self,
+        store: &Store,
+        component: &str,
+        patches: usize,
+        done: &[crate::store::RunRecord],
+    ) -> Result<bool, StoreError> {
+        if self.patches != patches || self.runs.len() > done.len() {
+            return Ok(false);
+        }
+        for ((name, steps), r) in self.runs.iter().zip(done) {
+            if name != &r.name || store.count_steps(component, name)? != *steps {
+                return Ok(false);
+            }
+        }
+        Ok(true)
+    }
+}
+
+impl Memory {
+    /// A memory of at most `bytes` of latents (0: none kept).
+    pub fn new(bytes: usize) -> Self {
+        let budget = bytes / std::mem::size_of::<f32>();
+        Self { budget, clock: 0, components: Default::default() }
+    }
+
+    /// Drops what is remembered of `component` (its latents changed).
+    pub fn forget(&mut self, component: &str) {
+        self.components.remove(component);
+    }
+
+    fn take(&mut self, component: &str) -> Option<Remembered> {
+        self.components.remove(component)
+    }
+
+    /// Keeps `m` for `component`, dropping the components updated longest
+    /// ago until all fit in the budget.
+    fn keep(&mut self, component: &str, mut m: Remembered) {
+        if m.size() > self.budget {
+            return;
+        }
+        self.clock += 1;
+        m.used = self.clock;
+        self.components.insert(component.to_string(), m);
+        while self.components.values().map(Remembered::size).sum::<usize>() > self.budget {
+            let Some(oldest) = self.components.iter().min_by_key(|(_, m)| m.used).map(|(c, _)| c.clone()) else {
+                break;
+            };
+            self.components.remove(&oldest);
+        }
+    }
+
+    /// Components remembered now.
+    pub fn components(&self) -> usize {
+        self.components.len()
+    }
 }
