@@ -1,9 +1,11 @@
 //! The daemon's HTTP API: what the store holds (components, runs, branch
 //! analysis, per-patch scores, the shape embedding, alerts, files that
 //! failed), Prometheus metrics, a VTK file of the scores for ParaView and a
-//! live stream of new alerts (server-sent events).
+//! live stream of new alerts (server-sent events), and the browser
+//! dashboard ([`dashboard`]) that shows them.
 //!
-//! Every endpoint except `/health` asks for `Authorization: Bearer <token>`
+//! Every endpoint except `/health` and the dashboard's static files (no
+//! data in them: a browser navigation cannot send a header) asks for `Authorization: Bearer <token>`
 //! when a token is configured. Errors are JSON `{"error": "..."}` with a
 //! status that says what went wrong: 401 (token), 404 (unknown component),
 //! 409 (the component exists but has no analysis / too few timesteps yet),
@@ -21,6 +23,7 @@
 //! connections requests need. The streams end at shutdown.
 
 mod conn;
+pub mod dashboard;
 pub mod metrics;
 pub mod operator;
 pub mod types;
@@ -29,7 +32,7 @@ use crate::analysis::Embeddings;
 use crate::mesh::io::write_vtk;
 use crate::mesh::{Scalars, TriMesh};
 use crate::store::{Alert, ComponentRecord, Failure, ScoresRecord, Store, StoreError};
-use axum::extract::{Path, Request, State};
+use axum::extract::{Path, Query, Request, State};
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
@@ -44,7 +47,8 @@ use tokio::io::AsyncWriteExt;
 use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{broadcast, watch, OwnedSemaphorePermit, Semaphore};
 use types::{
-    ComponentDetail, ComponentSummary, Embedding, ErrorAnswer, Health, PatchScore, RunPoints, RunSummary, Scores,
+    ComponentDetail, ComponentSummary, Embedding, ErrorAnswer, Health, PartMesh, PatchEmbedding, PatchScore, RunPoints,
+    RunSummary, Scores,
 };
 
 /// What the handlers share.
@@ -118,6 +122,8 @@ pub fn router(state: ApiState) -> Router {
         .route("/components/{component}/scores", get(scores))
         .route("/components/{component}/scores.vtk", get(scores_vtk))
         .route("/components/{component}/embedding", get(embedding))
+        .route("/components/{component}/mesh", get(mesh))
+        .route("/components/{component}/patches/{patch}/embedding", get(patch_embedding))
         .route("/components/{component}/remesh", axum::routing::post(operator::remesh))
         .route("/alerts", get(alerts))
         .route("/failures", get(failures))
@@ -125,6 +131,7 @@ pub fn router(state: ApiState) -> Router {
         .route_layer(middleware::from_fn_with_state(state.clone(), auth));
     Router::new()
         .route("/health", get(health))
+        .merge(dashboard::routes())
         .merge(protected)
         .fallback(|| async { ApiError::new(StatusCode::NOT_FOUND, "no such endpoint") })
         .with_state(state)
@@ -377,9 +384,9 @@ fn record(store: &Store, name: &str) -> ApiResult<ComponentRecord> {
     store.component(name)?.ok_or_else(|| ApiError::unknown(name))
 }
 
-/// `GET /health`: `{"status":"ok","steps":N}`, no token needed.
+/// `GET /health`: `{"status":"ok","steps":N,"token":bool}`, no token needed.
 async fn health(State(state): State<ApiState>) -> Json<Health> {
-    Json(Health { status: "ok".into(), steps: state.store.num_steps() })
+    Json(Health { status: "ok".into(), steps: state.store.num_steps(), token: state.token.is_some() })
 }
 
 /// `GET /metrics`: the counters in the Prometheus text format.
@@ -605,40 +612,168 @@ async fn scores_vtk(State(state): State<ApiState>, Path(name): Path<String>) -> 
     .await
 }
 
+/// Every run of `name` with steps, as embeddings, with each run's branch.
+/// Reads every step, so only on the blocking pool.
+fn run_embeddings(store: &Store, name: &str) -> ApiResult<(Embeddings, Vec<Option<usize>>)> {
+    let rec = record(store, name)?;
+    let patches = rec.base_faces.len().max(1);
+    let mut emb: Option<Embeddings> = None;
+    let mut branches = Vec::new();
+    for r in store.runs(name)? {
+        let steps = store.steps(name, &r.name)?;
+        if steps.is_empty() {
+            continue;
+        }
+        crate::decisions::add_run(&mut emb, patches, &r.name, &steps)
+            .map_err(|e| ApiError::internal(format!("component {name:?}: {e}")))?;
+        branches.push(r.branch);
+    }
+    let emb = emb.ok_or_else(|| ApiError::not_yet(format!("component {name:?} has no timesteps yet")))?;
+    Ok((emb, branches))
+}
+
+/// A 2D PCA of `emb` as the API answers it, one point per step of each run.
+fn embedding_answer(
+    name: String,
+    emb: &Embeddings,
+    branches: Vec<Option<usize>>,
+    pca: crate::analysis::embed::Embedding2d,
+) -> Embedding {
+    let runs = emb
+        .runs()
+        .iter()
+        .zip(pca.points)
+        .zip(branches)
+        .map(|((r, points), branch)| RunPoints { run: r.name.clone(), branch, steps: r.steps.clone(), points })
+        .collect();
+    Embedding { component: name, explained: pca.projection.explained_ratio(), runs }
+}
+
 /// `GET /components/{c}/embedding`: the 2D shape PCA over every step of
 /// every run, computed now (not stored). Reads every step and fits a PCA,
 /// so blocking.
 async fn embedding(State(state): State<ApiState>, Path(name): Path<String>) -> ApiResult<Json<Embedding>> {
     blocking(move || {
-        let store = &state.store;
-        let rec = record(store, &name)?;
-        let patches = rec.base_faces.len().max(1);
-        let mut emb: Option<Embeddings> = None;
-        let mut branches = Vec::new();
-        for r in store.runs(&name)? {
-            let steps = store.steps(&name, &r.name)?;
-            if steps.is_empty() {
-                continue;
-            }
-            crate::decisions::add_run(&mut emb, patches, &r.name, &steps)
-                .map_err(|e| ApiError::internal(format!("component {name:?}: {e}")))?;
-            branches.push(r.branch);
-        }
-        let Some(emb) = emb else {
-            return Err(ApiError::not_yet(format!("component {name:?} has no timesteps yet")));
-        };
+        let (emb, branches) = run_embeddings(&state.store, &name)?;
         let pca =
             emb.shape_pca().map_err(|e| ApiError::not_yet(format!("no embedding yet for component {name:?}: {e}")))?;
-        let runs = emb
-            .runs()
-            .iter()
-            .zip(pca.points)
-            .zip(branches)
-            .map(|((r, points), branch)| RunPoints { run: r.name.clone(), branch, steps: r.steps.clone(), points })
-            .collect();
-        Ok(Json(Embedding { component: name, explained: pca.projection.explained_ratio(), runs }))
+        Ok(Json(embedding_answer(name, &emb, branches, pca)))
     })
     .await
+}
+
+/// `GET /components/{c}/patches/{p}/embedding`: the 2D PCA of patch `p`'s
+/// own latents over every step of every run (what the dashboard shows for
+/// a clicked patch); 404 for a patch the component does not have.
+async fn patch_embedding(
+    State(state): State<ApiState>,
+    Path((name, patch)): Path<(String, usize)>,
+) -> ApiResult<Json<PatchEmbedding>> {
+    blocking(move || {
+        let patches = record(&state.store, &name)?.base_faces.len();
+        if patch >= patches {
+            return Err(ApiError::new(
+                StatusCode::NOT_FOUND,
+                format!("component {name:?} has {patches} patches, no patch {patch}"),
+            ));
+        }
+        let (emb, branches) = run_embeddings(&state.store, &name)?;
+        let pca = emb.patch_pca(patch).map_err(|e| {
+            ApiError::not_yet(format!("no embedding yet for patch {patch} of component {name:?}: {e}"))
+        })?;
+        Ok(Json(PatchEmbedding { patch, embedding: embedding_answer(name, &emb, branches, pca) }))
+    })
+    .await
+}
+
+/// The most faces `/components/{c}/mesh` sends: a browser draws that many
+/// flat-shaded in a moment; a larger template is for `scores.vtk`.
+pub const MAX_MESH_FACES: usize = 1 << 21;
+
+/// The query of `/components/{c}/mesh`: a run and a step, or neither.
+#[derive(Debug, serde::Deserialize)]
+struct MeshQuery {
+    run: Option<String>,
+    step: Option<u64>,
+}
+
+/// `GET /components/{c}/mesh[?run=R&step=S]`: the semi-regular mesh with
+/// each face's patch; the template at rest, or the positions of step `S`
+/// of run `R` read again from the file its step record names (a mesh
+/// file of the component, or a d3plot family split by the default part
+/// selection). 400 for half a query, 404 for a step not stored, 409 when
+/// its file cannot be read any more, 413 for a template over
+/// [`MAX_MESH_FACES`]. Rebuilds the component and may read a file, so
+/// blocking.
+async fn mesh(
+    State(state): State<ApiState>,
+    Path(name): Path<String>,
+    Query(q): Query<MeshQuery>,
+) -> ApiResult<Json<PartMesh>> {
+    blocking(move || {
+        let rec = record(&state.store, &name)?;
+        if rec.rest_faces.len() > MAX_MESH_FACES {
+            return Err(ApiError::new(
+                StatusCode::PAYLOAD_TOO_LARGE,
+                format!(
+                    "component {name:?} has {} faces, more than the {MAX_MESH_FACES} the dashboard draws; open scores.vtk in ParaView",
+                    rec.rest_faces.len()
+                ),
+            ));
+        }
+        let component = rebuilt(&rec)?;
+        let positions = match (&q.run, q.step) {
+            (None, None) => component.rest.positions.clone(),
+            (Some(run), Some(step)) => step_positions(&state.store, &component, &name, run, step)?,
+            _ => return Err(ApiError::new(StatusCode::BAD_REQUEST, "give both run and step, or neither")),
+        };
+        Ok(Json(PartMesh {
+            component: name,
+            run: q.run,
+            step: q.step,
+            level: rec.level,
+            patches: rec.base_faces.len(),
+            positions: positions.iter().flat_map(|p| p.map(|c| c as f32)).collect(),
+            faces: component.semireg.faces().iter().flatten().copied().collect(),
+            face_patches: component.face_patches().iter().map(|&p| p as u32).collect(),
+        }))
+    })
+    .await
+}
+
+/// The semi-regular positions of step `step` of `run`, read again from the
+/// file its record names.
+fn step_positions(
+    store: &Store,
+    component: &crate::component::Component,
+    name: &str,
+    run: &str,
+    step: u64,
+) -> ApiResult<Vec<[f64; 3]>> {
+    let missing = || ApiError::new(StatusCode::NOT_FOUND, format!("run {run:?} of component {name:?} has no step {step}"));
+    let steps = store.steps(name, run)?;
+    let (_, rec) = steps.iter().find(|(k, _)| *k == step).ok_or_else(missing)?;
+    let unreadable =
+        |e: String| ApiError::not_yet(format!("step {step} of run {run:?} cannot be read from {}: {e}", rec.source.display()));
+    let file_name = rec.source.file_name().map(|n| n.to_string_lossy()).unwrap_or_default();
+    let limit = crate::mesh::io::DEFAULT_MAX_FILE_BYTES;
+    let mesh = if crate::source::family_member(&file_name).is_some() {
+        let dir = rec.source.parent().unwrap_or(std::path::Path::new(""));
+        let family = crate::source::d3plot::FamilyRun::open_limited(dir, &Default::default(), limit)
+            .map_err(|e| unreadable(e.to_string()))?;
+        let index = family
+            .components()
+            .components
+            .iter()
+            .position(|c| c.name == name)
+            .ok_or_else(|| unreadable("no such part under the default part selection".into()))?;
+        family.read(step as usize, index).map_err(|e| unreadable(e.to_string()))?.mesh
+    } else {
+        crate::mesh::io::read_mesh_limited(&rec.source, limit).map_err(|e| unreadable(e.to_string()))?
+    };
+    let mut out = Vec::new();
+    component.semireg_positions(&mesh, &mut out).map_err(|e| unreadable(e.to_string()))?;
+    Ok(out)
 }
 
 /// `GET /alerts`: every alert, oldest first.

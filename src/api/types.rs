@@ -26,6 +26,10 @@ pub struct Health {
     pub status: String,
     /// Timesteps stored, over all components and runs.
     pub steps: usize,
+    /// Whether the other endpoints ask for a bearer token (so the
+    /// dashboard asks for one before its first request, not after a 401).
+    #[serde(default)]
+    pub token: bool,
 }
 
 /// One component of `GET /components`.
@@ -208,4 +212,39 @@ pub struct StillRunning {
     pub component: String,
     /// What to do next, for a human.
     pub message: String,
+}
+
+/// `GET /components/{c}/mesh`: the semi-regular mesh of the component
+/// (its template, or one run's step) for drawing, with the patch of every
+/// face, as flat arrays a browser puts straight into vertex buffers.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PartMesh {
+    /// The component's name, as in the route.
+    pub component: String,
+    /// The run whose step this is (None: the template at rest).
+    pub run: Option<String>,
+    /// The step of that run (None: the template at rest).
+    pub step: Option<u64>,
+    /// Refinement level of the semi-regular mesh (each patch has 4^level faces).
+    pub level: u32,
+    /// Patches (base faces).
+    pub patches: usize,
+    /// Vertex positions in the solver's frame, `x y z` after each other.
+    pub positions: Vec<f32>,
+    /// Faces as vertex indices, three after each other, in the order of
+    /// `face_patches`.
+    pub faces: Vec<u32>,
+    /// The patch of every face.
+    pub face_patches: Vec<u32>,
+}
+
+/// `GET /components/{c}/patches/{p}/embedding`: the 2D PCA of one patch's
+/// own latents over every step of every run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PatchEmbedding {
+    /// The patch (base face).
+    pub patch: usize,
+    /// The PCA, laid out as the shape embedding's.
+    #[serde(flatten)]
+    pub embedding: Embedding,
 }
