@@ -598,3 +598,125 @@ async fn alert_streams_past_the_stream_cap_get_503_and_requests_are_still_served
 fn analysis(v: Value) -> AnalysisRecord {
     serde_json::from_value(v).unwrap()
 }
+
+/// A GET with more header lines (`Name: value\r\n` each), read to EOF:
+/// (status, head, body).
+async fn request_with(addr: SocketAddr, path: &str, headers: &str) -> (u16, String, Vec<u8>) {
+    let mut s = TcpStream::connect(addr).await.unwrap();
+    s.write_all(format!("GET {path} HTTP/1.1\r\nHost: test\r\n{headers}Connection: close\r\n\r\n").as_bytes())
+        .await
+        .unwrap();
+    let mut raw = Vec::new();
+    tokio::time::timeout(Duration::from_secs(5), s.read_to_end(&mut raw)).await.expect("answer in time").unwrap();
+    let split = raw.windows(4).position(|w| w == b"\r\n\r\n").expect("a head");
+    let head = String::from_utf8_lossy(&raw[..split]).to_ascii_lowercase();
+    let status = head.split(' ').nth(1).and_then(|s| s.parse().ok()).expect("a status");
+    (status, head, raw[split + 4..].to_vec())
+}
+
+/// The value of header `name` (lower case) in a lower-cased head.
+fn header<'a>(head: &'a str, name: &str) -> Option<&'a str> {
+    head.lines().find_map(|l| l.strip_prefix(name)?.strip_prefix(':')).map(str::trim)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_dashboard_files_need_no_token_and_its_data_does() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = Arc::new(Store::open(dir.path().join("store")).unwrap());
+    fill(&store);
+    let (alerts, _) = tokio::sync::broadcast::channel(4);
+    // Step 100 of run-a has its file: the template stretched along x.
+    let base = cosma::mesh::shapes::icosahedron();
+    let (_, mut stretched) = cosma::semireg::subdivide(&base, 1).unwrap();
+    for p in &mut stretched.positions {
+        p[0] *= 2.0;
+    }
+    let file = dir.path().join("step-100.obj");
+    cosma::mesh::io::write_mesh(&file, &stretched, None).unwrap();
+    let latents = vec![0.0; PATCHES * LATENT];
+    let rec = StepRecord { latents, size: 1, mtime_ns: 0, source: file, time: None, deleted_area: None };
+    assert!(store.put_step(COMPONENT, "run-a", 100, &rec).unwrap());
+    let counters = Arc::new(Counters::default());
+    let state = ApiState { store, counters, token: Some(TOKEN.into()), alerts, stop: None, remesh: None };
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(serve(listener, state, async {
+        let _ = stopped.await;
+    }));
+
+    // The page and its files: no token, their types, revalidated or kept.
+    let (status, head, page) = request_with(addr, "/", "").await;
+    assert_eq!(status, 200, "{head}");
+    assert_eq!(header(&head, "content-type"), Some("text/html; charset=utf-8"));
+    assert_eq!(header(&head, "cache-control"), Some("no-cache"));
+    assert_eq!(header(&head, "x-content-type-options"), Some("nosniff"));
+    assert!(String::from_utf8_lossy(&page).contains("/dashboard/app.js"));
+    let etag = header(&head, "etag").expect("an etag").to_string();
+    let (status, head, body) = request_with(addr, "/", &format!("If-None-Match: {etag}\r\n")).await;
+    assert_eq!((status, body.len()), (304, 0), "{head}");
+    let (status, _, _) = request_with(addr, "/", "If-None-Match: \"other\"\r\n").await;
+    assert_eq!(status, 200);
+    for (path, kind) in [("/dashboard/app.js", "text/javascript"), ("/dashboard/style.css", "text/css")] {
+        let (status, head, _) = request_with(addr, path, "").await;
+        assert_eq!(status, 200, "{path}");
+        assert!(header(&head, "content-type").unwrap().starts_with(kind), "{path}: {head}");
+        assert_eq!(header(&head, "cache-control"), Some("no-cache"), "{path}");
+    }
+    let (status, head, three) = request_with(addr, "/dashboard/vendor/three-0.187.0/three.module.js", "").await;
+    assert_eq!(status, 200);
+    assert_eq!(header(&head, "cache-control"), Some("public, max-age=31536000, immutable"));
+    assert_eq!(three.len(), cosma::api::dashboard::asset("vendor/three-0.187.0/three.module.js").unwrap().body.len());
+    let (status, _, licence) = request_with(addr, "/dashboard/vendor/three-0.187.0/LICENSE", "").await;
+    assert_eq!(status, 200);
+    assert!(String::from_utf8_lossy(&licence).starts_with("The MIT License"));
+    let (status, _, _) = request_with(addr, "/dashboard/../Cargo.toml", "").await;
+    assert_eq!(status, 404);
+    let (status, _, body) = request_with(addr, "/health", "").await;
+    assert_eq!(status, 200);
+    assert_eq!(serde_json::from_slice::<Value>(&body).unwrap()["token"], true);
+
+    // The data the page asks for needs the token.
+    for path in ["/components/rail/mesh", "/components/rail/patches/3/embedding"] {
+        let (status, _, _) = request(addr, path, None).await;
+        assert_eq!(status, 401, "{path}");
+    }
+
+    // The template: every semi-regular face with its patch.
+    let (status, mesh) = get_json(addr, "/components/rail/mesh").await;
+    assert_eq!(status, 200, "{mesh}");
+    let mesh: cosma::api::types::PartMesh = serde_json::from_value(mesh).unwrap();
+    assert_eq!((mesh.run, mesh.step, mesh.level, mesh.patches), (None, None, 1, PATCHES));
+    assert_eq!((mesh.positions.len(), mesh.faces.len(), mesh.face_patches.len()), (42 * 3, 80 * 3, 80));
+    // Four faces per patch at level 1, in patch order.
+    assert_eq!(&mesh.face_patches[..8], &[0, 0, 0, 0, 1, 1, 1, 1]);
+    assert!(mesh.faces.iter().all(|&v| v < 42));
+
+    // A step whose file is there: its positions, read again.
+    let (status, step) = get_json(addr, "/components/rail/mesh?run=run-a&step=100").await;
+    assert_eq!(status, 200, "{step}");
+    let step: cosma::api::types::PartMesh = serde_json::from_value(step).unwrap();
+    assert_eq!((step.run.as_deref(), step.step), (Some("run-a"), Some(100)));
+    assert_eq!((&step.faces, &step.face_patches), (&mesh.faces, &mesh.face_patches));
+    for (v, p) in stretched.positions.iter().enumerate() {
+        assert_eq!(&step.positions[3 * v..3 * v + 3], &p.map(|c| c as f32), "vertex {v}");
+    }
+    let (status, err) = get_json(addr, "/components/rail/mesh?run=run-a&step=2").await;
+    assert_eq!(status, 409, "the step's file /r/run-a/... is not there: {err}");
+    assert!(err["error"].as_str().unwrap().contains("cannot be read"), "{err}");
+    let (status, _) = get_json(addr, "/components/rail/mesh?run=run-a&step=1").await;
+    assert_eq!(status, 404, "run-a has steps 0, 2, 4, 6");
+    let (status, _) = get_json(addr, "/components/rail/mesh?run=run-a").await;
+    assert_eq!(status, 400);
+
+    // A patch's own embedding; a patch the component lacks is 404.
+    let (status, emb) = get_json(addr, "/components/rail/patches/3/embedding").await;
+    assert_eq!(status, 200, "{emb}");
+    assert_eq!(emb["patch"], 3);
+    assert_eq!(emb["runs"].as_array().unwrap().len(), 2);
+    assert_eq!(emb["runs"][1]["points"].as_array().unwrap().len(), 5);
+    let (status, _) = get_json(addr, &format!("/components/rail/patches/{PATCHES}/embedding")).await;
+    assert_eq!(status, 404);
+    stop.send(()).unwrap();
+    tokio::time::timeout(Duration::from_secs(5), server).await.expect("serve returns").unwrap().unwrap();
+}

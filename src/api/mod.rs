@@ -678,9 +678,9 @@ async fn patch_embedding(
             ));
         }
         let (emb, branches) = run_embeddings(&state.store, &name)?;
-        let pca = emb.patch_pca(patch).map_err(|e| {
-            ApiError::not_yet(format!("no embedding yet for patch {patch} of component {name:?}: {e}"))
-        })?;
+        let pca = emb
+            .patch_pca(patch)
+            .map_err(|e| ApiError::not_yet(format!("no embedding yet for patch {patch} of component {name:?}: {e}")))?;
         Ok(Json(PatchEmbedding { patch, embedding: embedding_answer(name, &emb, branches, pca) }))
     })
     .await
@@ -750,11 +750,13 @@ fn step_positions(
     run: &str,
     step: u64,
 ) -> ApiResult<Vec<[f64; 3]>> {
-    let missing = || ApiError::new(StatusCode::NOT_FOUND, format!("run {run:?} of component {name:?} has no step {step}"));
+    let missing =
+        || ApiError::new(StatusCode::NOT_FOUND, format!("run {run:?} of component {name:?} has no step {step}"));
     let steps = store.steps(name, run)?;
     let (_, rec) = steps.iter().find(|(k, _)| *k == step).ok_or_else(missing)?;
-    let unreadable =
-        |e: String| ApiError::not_yet(format!("step {step} of run {run:?} cannot be read from {}: {e}", rec.source.display()));
+    let unreadable = |e: String| {
+        ApiError::not_yet(format!("step {step} of run {run:?} cannot be read from {}: {e}", rec.source.display()))
+    };
     let file_name = rec.source.file_name().map(|n| n.to_string_lossy()).unwrap_or_default();
     let limit = crate::mesh::io::DEFAULT_MAX_FILE_BYTES;
     let mesh = if crate::source::family_member(&file_name).is_some() {

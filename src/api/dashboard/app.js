@@ -191,8 +191,8 @@ async function refreshOverview() {
     .map((c, i) => {
       const running = c.runs - c.finished_runs;
       return `<tr data-component="${esc(c.name)}"><td><a href="#/c/${encodeURIComponent(c.name)}">${esc(c.name)}</a></td>` +
-        `<td>${c.patches}</td><td class="runs">${c.runs}</td><td class="finished">${c.finished_runs - failed[i]}</td>` +
-        `<td class="running">${running}</td><td class="failed">${failed[i]}</td><td class="branches">${c.branches ?? '–'}</td></tr>`;
+        `<td>${c.patches}</td><td class="n-runs">${c.runs}</td><td class="n-finished">${c.finished_runs - failed[i]}</td>` +
+        `<td class="n-running">${running}</td><td class="n-failed">${failed[i]}</td><td class="n-branches">${c.branches ?? '–'}</td></tr>`;
     })
     .join('') || '<tr><td colspan="7" class="muted">no component yet: waiting for the first run</td></tr>';
   renderAlerts();
@@ -371,6 +371,8 @@ function hover(canvas, tip, index, onPick) {
 /// A virtual list: only the rows in view (and a few around) exist.
 function runTable(body, onPick) {
   const spacer = body.querySelector('.runs-spacer');
+  // The rows of the page this one replaces.
+  body.querySelectorAll('.runs-row').forEach((n) => n.remove());
   let rows = [], selected = null, alerted = new Set();
   const pool = [];
   const draw = () => {
@@ -403,7 +405,7 @@ function runTable(body, onPick) {
       if (r.failed) div.title = r.failed; else div.removeAttribute('title');
     });
   };
-  body.addEventListener('scroll', draw, { passive: true });
+  body.onscroll = draw;
   return {
     set(list, sel, alerts) {
       const t0 = performance.now();
@@ -495,18 +497,19 @@ function partView(container, onPatch) {
     mesh.geometry.computeBoundingSphere();
     const { center, radius } = mesh.geometry.boundingSphere;
     controls.target.copy(center);
-    camera.position.copy(center).add(new THREE.Vector3(0.9, 0.7, 1.6).normalize().multiplyScalar(radius * 3.2));
+    camera.position.copy(center).add(new THREE.Vector3(0.9, 0.7, 1.6).normalize().multiplyScalar(radius * 2.7));
     camera.near = radius / 100;
     camera.far = radius * 100;
     camera.updateProjectionMatrix();
     controls.update();
   };
   let outlined = [];
+  let pickedLine = null;
   const setOutline = () => {
-    if (outline) { scene.remove(outline); outline.geometry.dispose(); outline = null; }
-    if (picked) { scene.remove(picked.line); picked.line.geometry.dispose(); }
-    if (outlined.length) { outline = boundary(outlined, 0x111827); scene.add(outline); }
-    if (picked) { picked.line = boundary([picked.patch], 0xffffff); scene.add(picked.line); }
+    for (const line of [outline, pickedLine]) if (line) { scene.remove(line); line.geometry.dispose(); }
+    outline = outlined.length ? boundary(outlined, 0x111827) : null;
+    pickedLine = picked === null ? null : boundary([picked], 0xffffff);
+    for (const line of [outline, pickedLine]) if (line) scene.add(line);
   };
 
   let down = null;
@@ -515,7 +518,7 @@ function partView(container, onPatch) {
     if (!down || Math.hypot(e.clientX - down[0], e.clientY - down[1]) > 4 || !mesh) return;
     const hit = pick(e.clientX, e.clientY);
     if (hit === null) return;
-    picked = { patch: hit, line: picked?.line };
+    picked = hit;
     setOutline();
     render();
     onPatch(hit, scores ? scores[hit] : null);
