@@ -347,10 +347,13 @@ function plotTrajectories(canvas, runs, highlight) {
 }
 
 function hover(canvas, tip, index, onPick) {
+  const nearest = (e) => {
+    const i = index(), b = canvas.getBoundingClientRect();
+    return i ? i.nearest(e.clientX - b.left, e.clientY - b.top) : null;
+  };
   canvas.onmousemove = (e) => {
     const t0 = performance.now();
-    const b = canvas.getBoundingClientRect();
-    const hit = index().nearest(e.clientX - b.left, e.clientY - b.top);
+    const hit = nearest(e);
     cosma.timings.hover_ms = performance.now() - t0;
     if (!hit) { tip.hidden = true; return; }
     tip.hidden = false;
@@ -360,8 +363,7 @@ function hover(canvas, tip, index, onPick) {
   };
   canvas.onmouseleave = () => { tip.hidden = true; };
   canvas.onclick = (e) => {
-    const b = canvas.getBoundingClientRect();
-    const hit = index().nearest(e.clientX - b.left, e.clientY - b.top);
+    const hit = nearest(e);
     if (hit && onPick) onPick(hit.run.run, hit.run.steps[hit.index]);
   };
 }
@@ -493,11 +495,25 @@ function partView(container, onPatch) {
     g.setAttribute('position', new THREE.Float32BufferAttribute(seg, 3));
     return new THREE.LineSegments(g, new THREE.LineBasicMaterial({ color: colour }));
   };
+  /// Looks at the whole part, from the side of the outlined patches when
+  /// there are some (an alert's patches are what the user came to see).
   const fit = () => {
     mesh.geometry.computeBoundingSphere();
     const { center, radius } = mesh.geometry.boundingSphere;
+    const dir = new THREE.Vector3(0.9, 0.7, 1.6).normalize();
+    if (outlined.length) {
+      const set = new Set(outlined), p = data.positions, f = data.faces, mean = new THREE.Vector3();
+      let n = 0;
+      data.face_patches.forEach((patch, i) => {
+        if (!set.has(patch)) return;
+        for (let k = 0; k < 3; k++) mean.add(new THREE.Vector3(p[3 * f[3 * i + k]], p[3 * f[3 * i + k] + 1], p[3 * f[3 * i + k] + 2]));
+        n += 3;
+      });
+      const out = mean.divideScalar(n).sub(center);
+      if (out.length() > 1e-3 * radius) dir.multiplyScalar(0.6).add(out.normalize()).normalize();
+    }
     controls.target.copy(center);
-    camera.position.copy(center).add(new THREE.Vector3(0.9, 0.7, 1.6).normalize().multiplyScalar(radius * 2.7));
+    camera.position.copy(center).add(dir.multiplyScalar(radius * 2.7));
     camera.near = radius / 100;
     camera.far = radius * 100;
     camera.updateProjectionMatrix();
@@ -507,7 +523,7 @@ function partView(container, onPatch) {
   let pickedLine = null;
   const setOutline = () => {
     for (const line of [outline, pickedLine]) if (line) { scene.remove(line); line.geometry.dispose(); }
-    outline = outlined.length ? boundary(outlined, 0x111827) : null;
+    outline = outlined.length ? boundary(outlined, 0xd946ef) : null;
     pickedLine = picked === null ? null : boundary([picked], 0xffffff);
     for (const line of [outline, pickedLine]) if (line) scene.add(line);
   };
