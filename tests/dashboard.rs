@@ -227,9 +227,11 @@ fn finished(reports: &Mutex<Vec<Report>>) -> usize {
 }
 
 /// The RGBA pixels of the part's WebGL canvas at the given canvas points
-/// (its drawing buffer is preserved, so a 2D canvas can copy it), and how
-/// many of all its pixels differ from the clear colour.
-async fn part_pixels(page: &Page, points: &[(f64, f64)]) -> (Vec<[u8; 4]>, f64) {
+/// (its drawing buffer is preserved, so a 2D canvas can copy it), the
+/// share of its pixels that differ from the clear colour, and how many
+/// are the fuchsia of the outlines (no score colour is: the map has no
+/// magenta).
+async fn part_pixels(page: &Page, points: &[(f64, f64)]) -> (Vec<[u8; 4]>, f64, u64) {
     let pts = serde_json::to_string(points).unwrap();
     let v = js(
         page,
@@ -239,11 +241,14 @@ async fn part_pixels(page: &Page, points: &[(f64, f64)]) -> (Vec<[u8; 4]>, f64) 
             c.width = gl.width; c.height = gl.height;
             const ctx = c.getContext('2d'); ctx.drawImage(gl, 0, 0);
             const all = ctx.getImageData(0, 0, c.width, c.height).data, clear = [0xee, 0xf1, 0xf5];
-            let drawn = 0;
-            for (let i = 0; i < all.length; i += 4) if (Math.abs(all[i] - clear[0]) + Math.abs(all[i + 1] - clear[1]) + Math.abs(all[i + 2] - clear[2]) > 6) drawn++;
+            let drawn = 0, outline = 0;
+            for (let i = 0; i < all.length; i += 4) {{
+                if (Math.abs(all[i] - clear[0]) + Math.abs(all[i + 1] - clear[1]) + Math.abs(all[i + 2] - clear[2]) > 6) drawn++;
+                if (all[i] > 170 && all[i + 1] < 130 && all[i + 2] > 170) outline++;
+            }}
             const sx = c.width / gl.clientWidth, sy = c.height / gl.clientHeight;
             const at = {pts}.map(([x, y]) => Array.from(ctx.getImageData(Math.round(x * sx), Math.round(y * sy), 1, 1).data));
-            return {{ at, drawn: drawn / (all.length / 4) }};
+            return {{ at, drawn: drawn / (all.length / 4), outline }};
         }})()"
         ),
     )
@@ -252,7 +257,7 @@ async fn part_pixels(page: &Page, points: &[(f64, f64)]) -> (Vec<[u8; 4]>, f64) 
         let p: Vec<u8> = p.as_array().unwrap().iter().map(|c| c.as_u64().unwrap() as u8).collect();
         [p[0], p[1], p[2], p[3]]
     });
-    (at.collect(), v["drawn"].as_f64().unwrap())
+    (at.collect(), v["drawn"].as_f64().unwrap(), v["outline"].as_u64().unwrap())
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -415,9 +420,9 @@ async fn the_dashboard_shows_runs_branches_the_part_and_alerts() {
     let low = samples.iter().min_by(|a, b| score(a).total_cmp(&score(b))).unwrap();
     assert!(score(high) - score(low) > 0.3, "scores in view {} .. {}", score(low), score(high));
     let at = |s: &Value| (s["x"].as_f64().unwrap(), s["y"].as_f64().unwrap());
-    let (px, drawn) = part_pixels(&page, &[at(high), at(low)]).await;
+    let (px, drawn, outline) = part_pixels(&page, &[at(high), at(low)]).await;
     eprintln!(
-        "part: {:.0} % of the canvas drawn; patch {} (score {:.2}) {:?}, patch {} (score {:.2}) {:?}",
+        "part: {:.0} % of the canvas drawn, {outline} outline pixels; patch {} (score {:.2}) {:?}, patch {} (score {:.2}) {:?}",
         100.0 * drawn,
         high["patch"],
         score(high),
@@ -426,6 +431,7 @@ async fn the_dashboard_shows_runs_branches_the_part_and_alerts() {
         score(low),
         px[1]
     );
+    assert!(outline > 20, "{outline} pixels of the outlines drawn");
     assert!(drawn > 0.05, "the part covers {:.1} % of its canvas", 100.0 * drawn);
     let diff: u32 = (0..3).map(|k| px[0][k].abs_diff(px[1][k]) as u32).sum();
     assert!(diff > 60, "high {:?} and low {:?} look alike", px[0], px[1]);
