@@ -132,6 +132,17 @@ fn daemon_reads_d3plot_families_as_the_solver_appends_them() {
     assert_eq!(run("run-a")["times"].as_array().unwrap().len(), STEPS, "{runs}");
     assert_eq!(run("run-a")["deleted_area"][0], 0.0, "{runs}");
     assert!(run("run-e")["failed"].as_str().unwrap().contains("negative volume"), "{runs}");
+    // The dashboard's mesh of a state, read again from the family: the
+    // template's faces, moved.
+    let mesh = |path: &str| {
+        let (status, body) = common::get(address, path);
+        assert!(status.contains("200"), "{path}: {status} {body}");
+        serde_json::from_str::<cosma::api::types::PartMesh>(&body).unwrap()
+    };
+    let (rest, state) = (mesh("/components/rail/mesh"), mesh("/components/rail/mesh?run=run-z&step=5"));
+    assert_eq!((state.faces.len(), state.positions.len()), (rest.faces.len(), rest.positions.len()));
+    let moved = rest.positions.iter().zip(&state.positions).filter(|(a, b)| (*a - *b).abs() > 1e-4).count();
+    assert!(moved > rest.positions.len() / 10, "{moved} of {} coordinates moved", rest.positions.len());
     let _ = stop.send(());
     let summary = service.join().unwrap();
     let reports = reports.lock().unwrap().clone();
