@@ -465,17 +465,23 @@ fn simulate(n: usize, sd: &[f64], flat: bool, rng: &mut rand::rngs::StdRng) -> A
 /// and flat) with the size and principal variances of `sub`. Small groups in several
 /// dimensions split "well" by chance (12 points of one 3D blob reached
 /// 5.5σ), so a split must beat what one branch of that size gives.
+///
+/// The groups are drawn in turn from one seeded generator, then searched
+/// in parallel: the draws, and so the result, are those of a search in
+/// turn, whatever the number of threads.
 fn null_separation(sub: &Array2<f64>, sims: usize, min_runs: usize, seed: u64) -> f64 {
+    use rayon::prelude::*;
     let n = sub.nrows();
     let Some(sd) = principal_sd(sub) else { return f64::INFINITY };
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ ((n as u64) << 32));
-    let mut worst: f64 = 0.0;
-    for i in 0..sims {
-        if let Some((_, s)) = split_separation(&simulate(n, &sd, i % 2 == 1, &mut rng), min_runs) {
-            worst = worst.max(if s.is_finite() { s } else { 0.0 });
-        }
-    }
-    worst
+    let groups: Vec<Array2<f64>> = (0..sims).map(|i| simulate(n, &sd, i % 2 == 1, &mut rng)).collect();
+    groups
+        .par_iter()
+        .map(|g| match split_separation(g, min_runs) {
+            Some((_, s)) if s.is_finite() => s,
+            _ => 0.0,
+        })
+        .reduce(|| 0.0, f64::max)
 }
 
 /// Leading principal axes of one patch's latents that the patch views

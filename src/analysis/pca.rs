@@ -49,6 +49,8 @@ impl Projection {
                 c[[k, k]] = 1.0;
             }
             c
+        } else if d <= COVARIANCE_FEATURES {
+            by_covariance(&centred, dims)?
         } else {
             let ds = DatasetBase::from(rows.to_owned());
             let pca = Pca::params(dims).fit(&ds).map_err(|e| AnalysisError::Pca(e.to_string()))?;
@@ -91,6 +93,22 @@ impl Projection {
         }
         Ok((&rows - &self.mean).dot(&self.components.t()))
     }
+}
+
+/// Up to this many features the components come from the eigenvectors of
+/// the `features x features` covariance: the branch search fits thousands
+/// of PCAs of one patch's ten latents (its null simulations), where
+/// linfa's iterative SVD costs far more than the tiny eigenproblem.
+const COVARIANCE_FEATURES: usize = 32;
+
+/// The `dims` leading eigenvectors (rows) of the covariance of `centred`.
+fn by_covariance(centred: &Array2<f64>, dims: usize) -> Result<Array2<f64>, AnalysisError> {
+    use linfa_linalg::eigh::EighInto;
+    let cov = centred.t().dot(centred) / (centred.nrows() - 1) as f64;
+    let (values, vectors) = cov.eigh_into().map_err(|e| AnalysisError::Pca(e.to_string()))?;
+    let mut order: Vec<usize> = (0..values.len()).collect();
+    order.sort_by(|&a, &b| values[b].total_cmp(&values[a]));
+    Ok(Array2::from_shape_fn((dims, vectors.nrows()), |(k, j)| vectors[[j, order[k]]]))
 }
 
 /// linfa's iterative SVD returns only the directions the data has (one for
@@ -147,6 +165,31 @@ mod tests {
         let r = p.explained_ratio();
         assert!((r[0] - 0.8).abs() < 1e-9 && (r[1] - 0.2).abs() < 1e-9, "{r:?}");
         assert!((p.total_variance - 20.0 / 3.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_covariance_route_finds_the_axes_linfa_finds() {
+        // 40 samples in 6 features with variances 36, 16, 4, 1, 0.25,
+        // 0.01 along a rotated basis: both routes give the same leading
+        // axes (up to sign, which `fit` fixes) and variances.
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(4);
+        let sd = [6.0, 4.0, 2.0, 1.0, 0.5, 0.1];
+        let raw = Array2::from_shape_fn((40, 6), |(_, k)| sd[k] * rng.random_range(-1.0..1.0) * 3f64.sqrt());
+        let (c, s) = (0.8, 0.6);
+        let mut rot = Array2::<f64>::eye(6);
+        (rot[[0, 0]], rot[[0, 1]], rot[[1, 0]], rot[[1, 1]]) = (c, -s, s, c);
+        let rows = raw.dot(&rot);
+        let centred = &rows - &rows.mean_axis(Axis(0)).unwrap();
+        let ours = by_covariance(&centred, 3).unwrap();
+        let ds = DatasetBase::from(rows.clone());
+        let theirs = Pca::params(3).fit(&ds).unwrap().components().to_owned();
+        for k in 0..3 {
+            let dot: f64 = ours.row(k).iter().zip(theirs.row(k)).map(|(a, b)| a * b).sum();
+            assert!((dot.abs() - 1.0).abs() < 1e-6, "axis {k}: {dot}");
+        }
+        let p = Projection::fit(rows.view(), 3).unwrap();
+        assert!(p.variance.windows(2).all(|w| w[0] >= w[1]), "{:?}", p.variance);
     }
 
     #[test]
