@@ -98,18 +98,22 @@ fn madd<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
 /// relative accuracy near 0 (where `n = 0` and no 1 is added and taken
 /// away). Relative error below 4e-7 over `[-88, 0]`, tested against
 /// `exp_m1`.
+///
+/// Fifteen vector operations (the ELU runs on every activation of the
+/// layers that have one, a fifth of a decode): `ln 2` is one constant, since
+/// its rounding error, `n` times 2e-9 in `r`, is relative to `e^x`, and
+/// where `n != 0` that is below half of `|e^x - 1|`; the rounding shifter
+/// carries the exponent bias, so `2^n`'s bits are the shifted sum's low
+/// bits moved into the exponent field (one shift); the clamp at -87 keeps
+/// `n >= -126`; the sign decides between `x` and the polynomial, whose
+/// value for `x > 0` is discarded unclamped.
 #[inline(always)]
 pub fn elu<const FMA: bool>(x: f32) -> f32 {
-    const LN2_HI: f32 = 0.693_359_4;
-    const LN2_LO: f32 = -2.121_944_4e-4;
-    // Adding 1.5 * 2^23 rounds to an integer, which then also sits in the
-    // low mantissa bits (read as an integer without a float conversion).
-    const SHIFTER: f32 = 12_582_912.0;
-    let z = x.clamp(-87.0, 0.0);
-    let shifted = madd::<FMA>(z, std::f32::consts::LOG2_E, SHIFTER);
-    let n = shifted - SHIFTER;
-    let r = madd::<FMA>(-n, LN2_HI, z);
-    let r = madd::<FMA>(-n, LN2_LO, r);
+    // Not `f32::max`, which takes -87 for a NaN: a NaN stays one.
+    let z = if x < -87.0 { -87.0 } else { x };
+    let shifted = madd::<FMA>(z, std::f32::consts::LOG2_E, ELU_SHIFTER);
+    let n = shifted - ELU_SHIFTER;
+    let r = madd::<FMA>(-n, std::f32::consts::LN_2, z);
     // q(r) = 1/2 + r/6 + ... + r^5/7!; the first omitted term of e^r - 1,
     // r^8/8!, is below 2e-8 of the result for |r| < ln2/2.
     let q = 1.0 / 5040.0;
@@ -119,15 +123,19 @@ pub fn elu<const FMA: bool>(x: f32) -> f32 {
     let q = madd::<FMA>(q, r, 1.0 / 6.0);
     let q = madd::<FMA>(q, r, 0.5);
     let em1 = madd::<FMA>(r * r, q, r);
-    let ni = shifted.to_bits() as i32 - SHIFTER.to_bits() as i32;
-    let scale = f32::from_bits(((ni + 127).max(0) as u32) << 23);
+    let scale = f32::from_bits(shifted.to_bits() << 23);
     let neg = madd::<FMA>(scale, em1, scale - 1.0);
-    if x > 0.0 {
-        x
-    } else {
+    if x.is_sign_negative() {
         neg
+    } else {
+        x
     }
 }
+
+/// `1.5 * 2^23 + 127`: adding it rounds to an integer `n + 127`, which then
+/// sits in the low mantissa bits (the bits above them shift out of a
+/// 32-bit word when moved into the exponent field).
+const ELU_SHIFTER: f32 = 12_583_039.0;
 
 /// Plain arrays: LLVM vectorises them to the baseline's SSE2.
 struct Portable;
@@ -232,23 +240,22 @@ mod avx2 {
         #[inline(always)]
         unsafe fn elu(x: __m256) -> __m256 {
             let set = _mm256_set1_ps;
-            let shifter = set(12_582_912.0);
-            let z = _mm256_max_ps(set(-87.0), _mm256_min_ps(set(0.0), x));
+            let shifter = set(super::ELU_SHIFTER);
+            // The second operand of `max` is returned for a NaN: a NaN stays one.
+            let z = _mm256_max_ps(set(-87.0), x);
             let shifted = _mm256_fmadd_ps(z, set(std::f32::consts::LOG2_E), shifter);
             let n = _mm256_sub_ps(shifted, shifter);
-            let r = _mm256_fnmadd_ps(n, set(0.693_359_4), z);
-            let r = _mm256_fnmadd_ps(n, set(-2.121_944_4e-4), r);
+            let r = _mm256_fnmadd_ps(n, set(std::f32::consts::LN_2), z);
             let q = _mm256_fmadd_ps(set(1.0 / 5040.0), r, set(1.0 / 720.0));
             let q = _mm256_fmadd_ps(q, r, set(1.0 / 120.0));
             let q = _mm256_fmadd_ps(q, r, set(1.0 / 24.0));
             let q = _mm256_fmadd_ps(q, r, set(1.0 / 6.0));
             let q = _mm256_fmadd_ps(q, r, set(0.5));
             let em1 = _mm256_fmadd_ps(_mm256_mul_ps(r, r), q, r);
-            let ni = _mm256_sub_epi32(_mm256_castps_si256(shifted), _mm256_castps_si256(shifter));
-            let e = _mm256_max_epi32(_mm256_add_epi32(ni, _mm256_set1_epi32(127)), _mm256_setzero_si256());
-            let scale = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(e));
+            let scale = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_castps_si256(shifted)));
             let neg = _mm256_fmadd_ps(scale, em1, _mm256_sub_ps(scale, set(1.0)));
-            _mm256_blendv_ps(neg, x, _mm256_cmp_ps::<_CMP_GT_OQ>(x, set(0.0)))
+            // By the sign bit, as the scalar `is_sign_negative`.
+            _mm256_blendv_ps(x, neg, x)
         }
         #[inline(always)]
         unsafe fn elu_grad(d: __m256, h: __m256) -> __m256 {
