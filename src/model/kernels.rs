@@ -790,21 +790,31 @@ unsafe fn spmm_impl<S: Simd>(
         let p = Second { cols: b.0, vals: b.1, y };
         let mut j = 0;
         while j + 64 <= width {
-            spmm_chunk::<S, 8>(cols, vals, x, width, j, 8, scale, s, a, p, elu, o);
+            spmm_chunk::<S, 8>(cols, vals, x, width, j, 8, 56, scale, s, a, p, elu, o);
             j += 64;
         }
         let rest = width - j;
-        let lanes = if rest % 8 == 0 { 8 } else { rest % 8 };
-        match rest.div_ceil(8) {
+        let nv = rest.div_ceil(8);
+        // A rest of more than a vector but not whole vectors: its last
+        // vector ends at the row's end, overlapping the one before, whose
+        // lanes it computes again the same way (so both store the same
+        // values, and each reads its subtrahend before either stores).
+        // Masked loads and above all a masked store cost more on AMD's cores.
+        let (lanes, last) = match rest % 8 {
+            0 => (8, 8 * nv.max(1) - 8),
+            _ if rest > 8 => (8, rest - 8),
+            part => (part, 0),
+        };
+        match nv {
             0 => {}
-            1 => spmm_chunk::<S, 1>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
-            2 => spmm_chunk::<S, 2>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
-            3 => spmm_chunk::<S, 3>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
-            4 => spmm_chunk::<S, 4>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
-            5 => spmm_chunk::<S, 5>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
-            6 => spmm_chunk::<S, 6>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
-            7 => spmm_chunk::<S, 7>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
-            _ => spmm_chunk::<S, 8>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
+            1 => spmm_chunk::<S, 1>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
+            2 => spmm_chunk::<S, 2>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
+            3 => spmm_chunk::<S, 3>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
+            4 => spmm_chunk::<S, 4>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
+            5 => spmm_chunk::<S, 5>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
+            6 => spmm_chunk::<S, 6>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
+            7 => spmm_chunk::<S, 7>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
+            _ => spmm_chunk::<S, 8>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
         }
     }
 }
@@ -826,6 +836,7 @@ unsafe fn spmm_chunk<S: Simd, const NV: usize>(
     width: usize,
     j: usize,
     lanes: usize,
+    last: usize,
     scale: f32,
     sub: *const f32,
     add: *const f32,
@@ -834,23 +845,24 @@ unsafe fn spmm_chunk<S: Simd, const NV: usize>(
     o: *mut f32,
 ) {
     let part = |v: usize| v + 1 == NV && lanes < 8;
+    let at = |v: usize| if v + 1 == NV { last } else { 8 * v };
     let load = |p: *const f32, v: usize| if part(v) { S::load_part(p, lanes) } else { S::load(p) };
     let mut acc = [S::zero(); NV];
     if !add.is_null() {
         for (v, a) in acc.iter_mut().enumerate() {
-            *a = load(add.add(j + 8 * v), v);
+            *a = load(add.add(j + at(v)), v);
         }
     }
     for (&c, &val) in second.cols.iter().zip(second.vals) {
         let val = S::splat(val);
         let yr = second.y.add(c as usize * width + j);
         for (v, a) in acc.iter_mut().enumerate() {
-            *a = S::fma(val, load(yr.add(8 * v), v), *a);
+            *a = S::fma(val, load(yr.add(at(v)), v), *a);
         }
     }
     if !sub.is_null() {
         for (v, a) in acc.iter_mut().enumerate() {
-            *a = S::sub(*a, load(sub.add(j + 8 * v), v));
+            *a = S::sub(*a, load(sub.add(j + at(v)), v));
         }
     }
     let xp = x.as_ptr();
@@ -858,15 +870,15 @@ unsafe fn spmm_chunk<S: Simd, const NV: usize>(
         let val = S::splat(scale * val);
         let xr = xp.add(c as usize * width + j);
         for (v, a) in acc.iter_mut().enumerate() {
-            *a = S::fma(val, load(xr.add(8 * v), v), *a);
+            *a = S::fma(val, load(xr.add(at(v)), v), *a);
         }
     }
     for (v, &a) in acc.iter().enumerate() {
         let a = if elu { S::elu(a) } else { a };
         if part(v) {
-            S::store_part(o.add(j + 8 * v), a, lanes);
+            S::store_part(o.add(j + at(v)), a, lanes);
         } else {
-            S::store(o.add(j + 8 * v), a);
+            S::store(o.add(j + at(v)), a);
         }
     }
 }

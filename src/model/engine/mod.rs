@@ -353,17 +353,22 @@ impl Engine {
     }
 }
 
-/// Patches per block of inference on `n` patches over `threads`: as few
-/// blocks of at most [`BLOCK`] as there can be, their number a multiple of
-/// the threads, all of one size (the last smaller by what is left). With
-/// blocks of [`BLOCK`] a horse step's 115 patches are seven full blocks and
-/// one of three, and on two threads one thread does four full ones while
-/// the other waits; as eight blocks of 15 both do the same work. A patch's
-/// arithmetic does not depend on its block, so neither do the results.
+/// Patches per block of inference on `n` patches over `threads`. On one
+/// thread, [`BLOCK`] (the last block what is left): a node row of three
+/// channels is then 48 values, whole vectors, where a block of 15 leaves
+/// every sparse product of the three-channel layers a part vector a row.
+/// On more, as few blocks of at most [`BLOCK`] as there can be, their
+/// number a multiple of the threads, all of one size (the last smaller by
+/// what is left): with blocks of [`BLOCK`] a horse step's 115 patches are
+/// seven full blocks and one of three, and on two threads one thread does
+/// four full ones while the other waits; as eight blocks of 15 both do the
+/// same work. A patch's arithmetic does not depend on its block, so
+/// neither do the results.
 fn block_size(n: usize, threads: usize) -> usize {
-    let threads = threads.max(1);
-    let blocks = n.div_ceil(BLOCK).max(1);
-    let blocks = if threads > 1 { blocks.div_ceil(threads) * threads } else { blocks };
+    if threads <= 1 {
+        return n.clamp(1, BLOCK);
+    }
+    let blocks = n.div_ceil(BLOCK).max(1).div_ceil(threads) * threads;
     n.div_ceil(blocks).clamp(1, BLOCK)
 }
 
@@ -713,13 +718,14 @@ mod tests {
 
     #[test]
     fn inference_blocks_are_balanced_over_the_threads() {
-        // A horse step: eight blocks of 15 (the last of 10), on any threads up to two.
-        assert_eq!((block_size(115, 1), block_size(115, 2)), (15, 15));
+        // A horse step: on one thread seven blocks of 16 and one of 3; on two,
+        // eight blocks of 15 (the last of 10).
+        assert_eq!((block_size(115, 1), block_size(115, 2)), (16, 15));
         // Three threads: nine blocks of 13.
         assert_eq!(block_size(115, 3), 13);
         // Fewer patches than threads: one a block; none at all: a size that divides.
         assert_eq!((block_size(5, 8), block_size(0, 2)), (1, 1));
-        assert_eq!((block_size(16, 1), block_size(16, 2), block_size(17, 1)), (16, 8, 9));
+        assert_eq!((block_size(16, 1), block_size(16, 2), block_size(17, 1), block_size(17, 2)), (16, 8, 16, 9));
     }
 
     #[test]
@@ -799,5 +805,80 @@ mod speed {
             e.loss(&model, &data).unwrap();
         });
         eprintln!("per patch: training step {:.1} us, forward {:.1} us", train * 1e6 / n as f64, fwd * 1e6 / n as f64);
+    }
+}
+
+#[cfg(test)]
+mod decode_speed {
+    use super::*;
+
+    /// `cargo test --release --lib engine::decode_speed -- --ignored --nocapture`:
+    /// the stages of decoding one block of 15 patches with the shipped
+    /// horse model, fastest of many runs each.
+    #[test]
+    #[ignore]
+    fn decode_stages() {
+        let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/gallop-r4.safetensors");
+        let (model, _, _) = crate::model::train::load_model(&file, 1).unwrap();
+        let inf = Inference::new(&model).unwrap();
+        let (plan, w, f, isa) = (&inf.plan, &inf.w, &inf.folded, inf.isa);
+        let (b, latent) = (15, plan.latent);
+        let best = |f: &mut dyn FnMut()| {
+            (0..300)
+                .map(|_| {
+                    let t = std::time::Instant::now();
+                    f();
+                    t.elapsed().as_secs_f64() * 1e6
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        let z: Vec<f32> = (0..115 * latent).map(|i| ((i * 37 % 101) as f32 / 50.0 - 1.0) * 2.0).collect();
+        let all = best(&mut || {
+            inf.decode(&z).unwrap();
+        });
+        let mut wk = Work::default();
+        grow(&mut wk.z, b * latent).copy_from_slice(&z[..b * latent]);
+        let whole = best(&mut || decode_folded(isa, plan, w, f, b, &mut wk));
+        let (n0, n1, c2) = (plan.nodes[0], plan.nodes[1], plan.c2);
+        let folded = best(&mut || {
+            let h2 = grow(&mut wk.h[2], n1 * b * c2);
+            let zs = Seg::rows(&wk.z[..b * latent], latent);
+            kernels::dense_split(isa, zs, b, &f.fwd, n1 * c2, c2, h2, Some(&f.bias), true)
+        });
+        let (cv3, cv4) = (&plan.conv[3], &plan.conv[4]);
+        let dec1 = best(&mut || {
+            let Work { x, h, y, d, t, .. } = &mut wk;
+            let x4 = grow(&mut x[4], cv4.input_len(b));
+            unpool_conv_forward(isa, cv3, &w.conv[3], &plan.maps[3], b, &h[2], scratch(y, d, t), x4);
+        });
+        let coarse = plan.maps[3].cols() * b;
+        let dec1_dense = best(&mut || {
+            let Work { h, d, .. } = &mut wk;
+            let yk = grow(d, coarse * cv3.cout);
+            let wt = cv3.cin * padded(cv3.cout);
+            let hs = Seg::rows(&h[2][..coarse * cv3.cin], cv3.cin);
+            for kk in 0..cv3.k {
+                kernels::dense(isa, hs, coarse, &w.conv[3].terms[kk * wt..(kk + 1) * wt], cv3.cout, yk, None, false);
+            }
+        });
+        let out = best(&mut || {
+            let Work { x, pred, y, d, t, .. } = &mut wk;
+            let pred = grow(pred, n0 * b * 3);
+            conv_forward(isa, cv4, &w.conv[4], b, &mut x[4], scratch(y, d, t), pred);
+        });
+        let rows = n0 * b;
+        let out_dense = best(&mut || {
+            let Work { x, y, .. } = &mut wk;
+            let kc = cv4.k * cv4.cout;
+            let yb = grow(y, rows * kc);
+            let xs = Seg::rows(&x[4][..rows * cv4.cin], cv4.cin);
+            kernels::dense_split(isa, xs, rows, &w.conv[4].fwd, kc, cv4.cout, yb, Some(&w.conv[4].bias), false);
+        });
+        let mut dst = vec![0f32; b * n0 * 3];
+        let patch_major = best(&mut || to_patch_major(&wk.pred, n0, b, 3, &mut dst));
+        eprintln!(
+            "decode 115 patches {all:.1} us; one block of {b}: {whole:.1} us = folded {folded:.1} + dec1 {dec1:.1} \
+             (dense {dec1_dense:.1}) + out {out:.1} (dense {out_dense:.1}); to_patch_major {patch_major:.1}"
+        );
     }
 }
