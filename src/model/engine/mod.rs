@@ -813,8 +813,9 @@ mod decode_speed {
     use super::*;
 
     /// `cargo test --release --lib engine::decode_speed -- --ignored --nocapture`:
-    /// the stages of decoding one block of 15 patches with the shipped
-    /// horse model, fastest of many runs each.
+    /// a horse step's decode on one thread and the stages of one of its
+    /// blocks ([`BLOCK`] patches) with the shipped model, fastest of many
+    /// runs each.
     #[test]
     #[ignore]
     fn decode_stages() {
@@ -822,7 +823,7 @@ mod decode_speed {
         let (model, _, _) = crate::model::train::load_model(&file, 1).unwrap();
         let inf = Inference::new(&model).unwrap();
         let (plan, w, f, isa) = (&inf.plan, &inf.w, &inf.folded, inf.isa);
-        let (b, latent) = (15, plan.latent);
+        let (b, latent) = (BLOCK, plan.latent);
         let best = |f: &mut dyn FnMut()| {
             (0..300)
                 .map(|_| {
