@@ -99,8 +99,8 @@ fn madd<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
 /// away). Relative error below 4e-7 over `[-88, 0]`, tested against
 /// `exp_m1`.
 ///
-/// Fifteen vector operations (the ELU runs on every activation of the
-/// layers that have one, a fifth of a decode): `ln 2` is one constant, since
+/// Fifteen vector operations, as few as the accuracy allows, since it runs
+/// on every activation of the layers that have one: `ln 2` is one constant, since
 /// its rounding error, `n` times 2e-9 in `r`, is relative to `e^x`, and
 /// where `n != 0` that is below half of `|e^x - 1|`; the rounding shifter
 /// carries the exponent bias, so `2^n`'s bits are the shifted sum's low
