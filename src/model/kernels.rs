@@ -98,18 +98,22 @@ fn madd<const FMA: bool>(a: f32, b: f32, c: f32) -> f32 {
 /// relative accuracy near 0 (where `n = 0` and no 1 is added and taken
 /// away). Relative error below 4e-7 over `[-88, 0]`, tested against
 /// `exp_m1`.
+///
+/// Fifteen vector operations, as few as the accuracy allows, since it runs
+/// on every activation of the layers that have one: `ln 2` is one constant, since
+/// its rounding error, `n` times 2e-9 in `r`, is relative to `e^x`, and
+/// where `n != 0` that is below half of `|e^x - 1|`; the rounding shifter
+/// carries the exponent bias, so `2^n`'s bits are the shifted sum's low
+/// bits moved into the exponent field (one shift); the clamp at -87 keeps
+/// `n >= -126`; the sign decides between `x` and the polynomial, whose
+/// value for `x > 0` is discarded unclamped.
 #[inline(always)]
 pub fn elu<const FMA: bool>(x: f32) -> f32 {
-    const LN2_HI: f32 = 0.693_359_4;
-    const LN2_LO: f32 = -2.121_944_4e-4;
-    // Adding 1.5 * 2^23 rounds to an integer, which then also sits in the
-    // low mantissa bits (read as an integer without a float conversion).
-    const SHIFTER: f32 = 12_582_912.0;
-    let z = x.clamp(-87.0, 0.0);
-    let shifted = madd::<FMA>(z, std::f32::consts::LOG2_E, SHIFTER);
-    let n = shifted - SHIFTER;
-    let r = madd::<FMA>(-n, LN2_HI, z);
-    let r = madd::<FMA>(-n, LN2_LO, r);
+    // Not `f32::max`, which takes -87 for a NaN: a NaN stays one.
+    let z = if x < -87.0 { -87.0 } else { x };
+    let shifted = madd::<FMA>(z, std::f32::consts::LOG2_E, ELU_SHIFTER);
+    let n = shifted - ELU_SHIFTER;
+    let r = madd::<FMA>(-n, std::f32::consts::LN_2, z);
     // q(r) = 1/2 + r/6 + ... + r^5/7!; the first omitted term of e^r - 1,
     // r^8/8!, is below 2e-8 of the result for |r| < ln2/2.
     let q = 1.0 / 5040.0;
@@ -119,15 +123,19 @@ pub fn elu<const FMA: bool>(x: f32) -> f32 {
     let q = madd::<FMA>(q, r, 1.0 / 6.0);
     let q = madd::<FMA>(q, r, 0.5);
     let em1 = madd::<FMA>(r * r, q, r);
-    let ni = shifted.to_bits() as i32 - SHIFTER.to_bits() as i32;
-    let scale = f32::from_bits(((ni + 127).max(0) as u32) << 23);
+    let scale = f32::from_bits(shifted.to_bits() << 23);
     let neg = madd::<FMA>(scale, em1, scale - 1.0);
-    if x > 0.0 {
-        x
-    } else {
+    if x.is_sign_negative() {
         neg
+    } else {
+        x
     }
 }
+
+/// `1.5 * 2^23 + 127`: adding it rounds to an integer `n + 127`, which then
+/// sits in the low mantissa bits (the bits above them shift out of a
+/// 32-bit word when moved into the exponent field).
+const ELU_SHIFTER: f32 = 12_583_039.0;
 
 /// Plain arrays: LLVM vectorises them to the baseline's SSE2.
 struct Portable;
@@ -232,23 +240,22 @@ mod avx2 {
         #[inline(always)]
         unsafe fn elu(x: __m256) -> __m256 {
             let set = _mm256_set1_ps;
-            let shifter = set(12_582_912.0);
-            let z = _mm256_max_ps(set(-87.0), _mm256_min_ps(set(0.0), x));
+            let shifter = set(super::ELU_SHIFTER);
+            // The second operand of `max` is returned for a NaN: a NaN stays one.
+            let z = _mm256_max_ps(set(-87.0), x);
             let shifted = _mm256_fmadd_ps(z, set(std::f32::consts::LOG2_E), shifter);
             let n = _mm256_sub_ps(shifted, shifter);
-            let r = _mm256_fnmadd_ps(n, set(0.693_359_4), z);
-            let r = _mm256_fnmadd_ps(n, set(-2.121_944_4e-4), r);
+            let r = _mm256_fnmadd_ps(n, set(std::f32::consts::LN_2), z);
             let q = _mm256_fmadd_ps(set(1.0 / 5040.0), r, set(1.0 / 720.0));
             let q = _mm256_fmadd_ps(q, r, set(1.0 / 120.0));
             let q = _mm256_fmadd_ps(q, r, set(1.0 / 24.0));
             let q = _mm256_fmadd_ps(q, r, set(1.0 / 6.0));
             let q = _mm256_fmadd_ps(q, r, set(0.5));
             let em1 = _mm256_fmadd_ps(_mm256_mul_ps(r, r), q, r);
-            let ni = _mm256_sub_epi32(_mm256_castps_si256(shifted), _mm256_castps_si256(shifter));
-            let e = _mm256_max_epi32(_mm256_add_epi32(ni, _mm256_set1_epi32(127)), _mm256_setzero_si256());
-            let scale = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(e));
+            let scale = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_castps_si256(shifted)));
             let neg = _mm256_fmadd_ps(scale, em1, _mm256_sub_ps(scale, set(1.0)));
-            _mm256_blendv_ps(neg, x, _mm256_cmp_ps::<_CMP_GT_OQ>(x, set(0.0)))
+            // By the sign bit, as the scalar `is_sign_negative`.
+            _mm256_blendv_ps(x, neg, x)
         }
         #[inline(always)]
         unsafe fn elu_grad(d: __m256, h: __m256) -> __m256 {
@@ -783,21 +790,31 @@ unsafe fn spmm_impl<S: Simd>(
         let p = Second { cols: b.0, vals: b.1, y };
         let mut j = 0;
         while j + 64 <= width {
-            spmm_chunk::<S, 8>(cols, vals, x, width, j, 8, scale, s, a, p, elu, o);
+            spmm_chunk::<S, 8>(cols, vals, x, width, j, 8, 56, scale, s, a, p, elu, o);
             j += 64;
         }
         let rest = width - j;
-        let lanes = if rest % 8 == 0 { 8 } else { rest % 8 };
-        match rest.div_ceil(8) {
+        let nv = rest.div_ceil(8);
+        // A rest of more than a vector but not whole vectors: its last
+        // vector ends at the row's end, overlapping the one before, whose
+        // lanes it computes again the same way (so both store the same
+        // values, and each reads its subtrahend before either stores).
+        // Masked loads and above all a masked store cost more on AMD's cores.
+        let (lanes, last) = match rest % 8 {
+            0 => (8, 8 * nv.max(1) - 8),
+            _ if rest > 8 => (8, rest - 8),
+            part => (part, 0),
+        };
+        match nv {
             0 => {}
-            1 => spmm_chunk::<S, 1>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
-            2 => spmm_chunk::<S, 2>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
-            3 => spmm_chunk::<S, 3>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
-            4 => spmm_chunk::<S, 4>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
-            5 => spmm_chunk::<S, 5>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
-            6 => spmm_chunk::<S, 6>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
-            7 => spmm_chunk::<S, 7>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
-            _ => spmm_chunk::<S, 8>(cols, vals, x, width, j, lanes, scale, s, a, p, elu, o),
+            1 => spmm_chunk::<S, 1>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
+            2 => spmm_chunk::<S, 2>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
+            3 => spmm_chunk::<S, 3>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
+            4 => spmm_chunk::<S, 4>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
+            5 => spmm_chunk::<S, 5>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
+            6 => spmm_chunk::<S, 6>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
+            7 => spmm_chunk::<S, 7>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
+            _ => spmm_chunk::<S, 8>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
         }
     }
 }
@@ -819,6 +836,7 @@ unsafe fn spmm_chunk<S: Simd, const NV: usize>(
     width: usize,
     j: usize,
     lanes: usize,
+    last: usize,
     scale: f32,
     sub: *const f32,
     add: *const f32,
@@ -827,23 +845,24 @@ unsafe fn spmm_chunk<S: Simd, const NV: usize>(
     o: *mut f32,
 ) {
     let part = |v: usize| v + 1 == NV && lanes < 8;
+    let at = |v: usize| if v + 1 == NV { last } else { 8 * v };
     let load = |p: *const f32, v: usize| if part(v) { S::load_part(p, lanes) } else { S::load(p) };
     let mut acc = [S::zero(); NV];
     if !add.is_null() {
         for (v, a) in acc.iter_mut().enumerate() {
-            *a = load(add.add(j + 8 * v), v);
+            *a = load(add.add(j + at(v)), v);
         }
     }
     for (&c, &val) in second.cols.iter().zip(second.vals) {
         let val = S::splat(val);
         let yr = second.y.add(c as usize * width + j);
         for (v, a) in acc.iter_mut().enumerate() {
-            *a = S::fma(val, load(yr.add(8 * v), v), *a);
+            *a = S::fma(val, load(yr.add(at(v)), v), *a);
         }
     }
     if !sub.is_null() {
         for (v, a) in acc.iter_mut().enumerate() {
-            *a = S::sub(*a, load(sub.add(j + 8 * v), v));
+            *a = S::sub(*a, load(sub.add(j + at(v)), v));
         }
     }
     let xp = x.as_ptr();
@@ -851,15 +870,15 @@ unsafe fn spmm_chunk<S: Simd, const NV: usize>(
         let val = S::splat(scale * val);
         let xr = xp.add(c as usize * width + j);
         for (v, a) in acc.iter_mut().enumerate() {
-            *a = S::fma(val, load(xr.add(8 * v), v), *a);
+            *a = S::fma(val, load(xr.add(at(v)), v), *a);
         }
     }
     for (v, &a) in acc.iter().enumerate() {
         let a = if elu { S::elu(a) } else { a };
         if part(v) {
-            S::store_part(o.add(j + 8 * v), a, lanes);
+            S::store_part(o.add(j + at(v)), a, lanes);
         } else {
-            S::store(o.add(j + 8 * v), a);
+            S::store(o.add(j + at(v)), a);
         }
     }
 }
