@@ -48,18 +48,9 @@ fn component(name: &str) -> ComponentRecord {
         (0..quads as u32).flat_map(|i| [[2 * i, 2 * i + 2, 2 * i + 1], [2 * i + 1, 2 * i + 2, 2 * i + 3]]).collect();
     let base = cosma::mesh::TriMesh { positions, faces };
     let (_, rest) = cosma::semireg::subdivide(&base, 1).unwrap();
-    ComponentRecord {
-        name: name.into(),
-        reference: "generated".into(),
-        level: 1,
-        base_positions: base.positions.clone(),
-        base_faces: base.faces.clone(),
-        rest_positions: rest.positions.clone(),
-        rest_faces: rest.faces.clone(),
-        map: None,
-        frame: cosma::component::Frame::unit_box(&rest),
-        created: 0,
-    }
+    let frame = cosma::component::Frame::unit_box(&rest);
+    let c = cosma::component::Component::semi_regular(&rest, &base, Some(1), frame).unwrap();
+    ComponentRecord::of(name, "generated".into(), 1, &c, 0)
 }
 
 fn step(latents: &[f32]) -> StepRecord {
@@ -180,7 +171,7 @@ fn a_step_stored_for_a_finished_run_is_read_at_the_next_update() {
         update_with(&kept, &mut memory, "rail", &run, &cfg).unwrap();
     }
     // A late step of the first run, far from both branches.
-    let late = step(&vec![40.0; PATCHES * LATENT]);
+    let late = step(&[40.0; PATCHES * LATENT]);
     for s in [&fresh, &kept] {
         s.put_step("rail", &names()[0], 1000, &late).unwrap();
     }

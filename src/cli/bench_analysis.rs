@@ -283,18 +283,9 @@ fn strip_component(patches: usize) -> Result<ComponentRecord> {
     faces.truncate(patches);
     let base = cosma::mesh::TriMesh { positions, faces };
     let (_, rest) = cosma::semireg::subdivide(&base, 1)?;
-    Ok(ComponentRecord {
-        name: "bench".into(),
-        reference: "generated".into(),
-        level: 1,
-        base_positions: base.positions.clone(),
-        base_faces: base.faces.clone(),
-        rest_positions: rest.positions.clone(),
-        rest_faces: rest.faces.clone(),
-        map: None,
-        frame: cosma::component::Frame::unit_box(&rest),
-        created: 0,
-    })
+    let frame = cosma::component::Frame::unit_box(&rest);
+    let c = cosma::component::Component::semi_regular(&rest, &base, Some(1), frame)?;
+    Ok(ComponentRecord::of("bench", "generated".into(), 1, &c, 0))
 }
 
 fn print_row(r: &AnalysisTiming, args: &BenchAnalysisArgs) {

@@ -1069,18 +1069,7 @@ impl<'a> Encoder<'a> {
     /// Stores a component remeshed now, flushed before any of its steps.
     fn store_component(&self, name: &str, c: &Component, reference_path: &std::path::Path) -> Result<(), StepError> {
         let level = self.model.config().level;
-        let rec = ComponentRecord {
-            name: name.to_string(),
-            reference: reference_path.to_path_buf(),
-            level,
-            base_positions: c.base.positions.clone(),
-            base_faces: c.base.faces.clone(),
-            rest_positions: c.rest.positions.clone(),
-            rest_faces: c.rest.faces.clone(),
-            map: c.map.as_ref().map(TransferMap::to_bytes),
-            frame: c.frame,
-            created: crate::store::now_secs(),
-        };
+        let rec = ComponentRecord::of(name, reference_path.to_path_buf(), level, c, crate::store::now_secs());
         self.store.put_component(&rec)?;
         Ok(self.store.flush()?)
     }

@@ -22,11 +22,14 @@
 //!
 //! Watcher → pipeline and pipeline → desk are bounded (`pipeline.queue_depth`):
 //! a slow stage blocks the one before it, down to the file system. The
-//! analyst's queue is not bounded, and need not be: an analysis takes
-//! seconds (a 40-run rail: about 9 s), and on the desk it held up the
-//! report queue and with it ingest; its items are two names, at most one
-//! per finished run. Webhooks never block the analyst (their queues drop
-//! the oldest alert when full).
+//! analyst's queue is not bounded, and need not be: an analysis can take
+//! seconds (a component of 1,000 runs), and on the desk it would hold up
+//! the report queue and with it ingest; its items are two names, at most
+//! one per finished run. The analyst keeps what it read of each component
+//! between updates ([`Memory`], `analysis.memory_mb`), so a finished run
+//! costs its own latents and one analysis, not a reload of the campaign.
+//! Webhooks never block the analyst (their queues drop the oldest alert
+//! when full).
 //!
 //! # Shutdown order
 //!

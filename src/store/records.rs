@@ -206,6 +206,25 @@ pub enum RecordError {
 }
 
 impl ComponentRecord {
+    /// The record of component `c`, stored as `name`: its base mesh,
+    /// template, transfer map and frame, made at refinement `level` from
+    /// the timestep in `reference`, stamped `created` (seconds since the
+    /// epoch).
+    pub fn of(name: &str, reference: PathBuf, level: u32, c: &Component, created: u64) -> Self {
+        ComponentRecord {
+            name: name.to_string(),
+            reference,
+            level,
+            base_positions: c.base.positions.clone(),
+            base_faces: c.base.faces.clone(),
+            rest_positions: c.rest.positions.clone(),
+            rest_faces: c.rest.faces.clone(),
+            map: c.map.as_ref().map(TransferMap::to_bytes),
+            frame: c.frame,
+            created,
+        }
+    }
+
     /// Rebuilds the component: its patch structure from the stored template
     /// and base mesh (no remeshing), its transfer map and frame.
     pub fn to_component(&self) -> Result<Component, RecordError> {
