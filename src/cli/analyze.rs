@@ -731,7 +731,9 @@ fn print_report(r: &ComponentReport) {
         println!("     farthest from its branch centre: {} ({:.2} radii)", far.run, far.distance);
     }
     if let Some(s) = &r.scores {
-        println!("   patch scores ({} folds grouped by run, {} timesteps each): top patches", s.folds, s.samples);
+        // Samples: the runs' late-window means for the discriminant, every
+        // late-window step for the SVM.
+        println!("   patch scores ({} folds grouped by run, {} samples each): top patches", s.folds, s.samples);
         for p in r.top_patches.iter().take(5) {
             println!(
                 "     patch {:4}  score {:.3}  centroid ({:.4}, {:.4}, {:.4})",

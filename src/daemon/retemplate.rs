@@ -410,8 +410,7 @@ pub fn apply(
     let component = name.as_str();
     let mut reader = StepReader::new(&opts.parts, opts.max_file_bytes);
     let codec_error = |source| RetemplateError::Codec { component: name.clone(), source };
-    let rec =
-        ComponentRecord::of(&name, source.reference(step), model.config().level, &new, crate::store::now_secs());
+    let rec = ComponentRecord::of(&name, source.reference(step), model.config().level, &new, crate::store::now_secs());
     // The component pipeline the daemon runs (crate::component), each step
     // tagged with its run, number and old record.
     let mut enc = ComponentEncoder::<(String, u64, StepRecord)>::new(model, new).map_err(codec_error)?;
