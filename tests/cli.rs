@@ -290,13 +290,17 @@ fn bench_analysis_finds_the_generated_branches_and_prints_each_stage() {
     assert_eq!(rows.len(), 2);
     for (row, runs) in rows.iter().zip([8, 10]) {
         assert_eq!(row["runs"], runs);
-        assert_eq!(row["branches"], 2, "{row}");
+        assert_eq!(row["found"], 2, "{row}");
         assert_eq!(row["ari"], 1.0, "{row}");
         // The region's patches tell the branches apart, the others do not.
         assert!(row["region_min"].as_f64().unwrap() > 0.9 && row["others_max"].as_f64().unwrap() <= 0.7, "{row}");
-        for stage in ["branches_s", "scores_s", "judge_s"] {
-            assert!(row[stage].as_f64().is_some_and(|s| s >= 0.0), "{stage}: {row}");
+        let stages = [&row["branches"], &row["scores"], &row["judge"], &row["update"]["cold"], &row["update"]["warm"]];
+        for stage in stages {
+            assert!(stage["seconds"].as_f64().is_some_and(|s| s >= 0.0), "{stage}: {row}");
+            assert!(stage["steps"].as_object().is_some_and(|m| !m.is_empty()), "{stage}: {row}");
         }
+        // The branch search's steps are timed by name, its null included.
+        assert!(row["branches"]["steps"]["branches.shape_null"].as_f64().is_some(), "{row}");
     }
     let err = String::from_utf8_lossy(&cosma(&["bench", "analysis", "--runs", "3"]).stderr).into_owned();
     assert!(err.contains("at least 4 runs"), "{err}");

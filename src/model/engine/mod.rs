@@ -814,13 +814,16 @@ mod decode_speed {
 
     /// `cargo test --release --lib engine::decode_speed -- --ignored --nocapture`:
     /// a horse step's decode on one thread and the stages of one of its
-    /// blocks ([`BLOCK`] patches) with the shipped model, fastest of many
-    /// runs each.
+    /// blocks ([`BLOCK`] patches) with the paper's network, fastest of many
+    /// runs each. Its weights are the initial ones: the time does not
+    /// depend on them, and loading the shipped model is `train`'s, a layer
+    /// this one does not import.
     #[test]
     #[ignore]
     fn decode_stages() {
-        let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/gallop-r4.safetensors");
-        let (model, _, _) = crate::model::train::load_model(&file, 1).unwrap();
+        let vm = candle_nn::VarMap::new();
+        let params = &mut crate::model::Params::new(&vm, 5, &Device::Cpu);
+        let model = Cosma::new(crate::model::ModelConfig::default(), params, 1).unwrap();
         let inf = Inference::new(&model).unwrap();
         let (plan, w, f, isa) = (&inf.plan, &inf.w, &inf.folded, inf.isa);
         let (b, latent) = (BLOCK, plan.latent);
