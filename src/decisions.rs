@@ -105,7 +105,13 @@ pub fn judge(
     before: Option<&Branches>,
 ) -> Result<Option<Alert>, AnalysisError> {
     let Some(i) = emb.runs().iter().position(|r| r.name == run) else { return Ok(None) };
-    let earlier = emb.subset(&(0..=i).collect::<Vec<_>>());
+    // The daemon judges the run that finished last: then every run is
+    // "earlier", and copying the embeddings would cost their whole size.
+    let earlier = if i + 1 == emb.runs().len() {
+        std::borrow::Cow::Borrowed(emb)
+    } else {
+        std::borrow::Cow::Owned(emb.subset(&(0..=i).collect::<Vec<_>>()))
+    };
     if earlier.runs().len() < cfg.min_runs.max(3) {
         return Ok(None);
     }

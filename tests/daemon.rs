@@ -37,14 +37,7 @@ fn config_with(root: &Path, store: &Path, extra: &str) -> Config {
 /// Writes run `src_run` of `campaign` as `<root>/<name>/rail/step-NNN.obj`
 /// the way a solver with rename-on-close does, then the run marker.
 fn write_run(root: &Path, name: &str, campaign: &Campaign, src_run: usize) {
-    let dir = root.join(name).join("rail");
-    std::fs::create_dir_all(&dir).unwrap();
-    for step in 0..STEPS {
-        let tmp = dir.join(format!(".step-{step:03}.obj"));
-        write_mesh(&tmp, &campaign.mesh(src_run, 0, step), None).unwrap();
-        std::fs::rename(&tmp, dir.join(format!("step-{step:03}.obj"))).unwrap();
-    }
-    std::fs::write(root.join(name).join("DONE"), b"").unwrap();
+    common::write_steps(root, name, 0..STEPS, true, |step| campaign.mesh(src_run, 0, step));
 }
 
 use common::wait_for;

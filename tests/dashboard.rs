@@ -212,14 +212,7 @@ async fn screenshot(page: &Page, name: &str) {
 /// Writes run `src_run` of `campaign` as `<root>/<name>/rail/step-NNN.obj`
 /// with rename on close, then the run marker.
 fn write_run(root: &Path, name: &str, campaign: &Campaign, src_run: usize) {
-    let dir = root.join(name).join("rail");
-    std::fs::create_dir_all(&dir).unwrap();
-    for step in 0..STEPS {
-        let tmp = dir.join(format!(".step-{step:03}.obj"));
-        write_mesh(&tmp, &campaign.mesh(src_run, 0, step), None).unwrap();
-        std::fs::rename(&tmp, dir.join(format!("step-{step:03}.obj"))).unwrap();
-    }
-    std::fs::write(root.join(name).join("DONE"), b"").unwrap();
+    common::write_steps(root, name, 0..STEPS, true, |step| campaign.mesh(src_run, 0, step));
 }
 
 fn finished(reports: &Mutex<Vec<Report>>) -> usize {
