@@ -1,13 +1,17 @@
-//! The daemon's decisions about a component when one of its runs finishes,
-//! as pure functions over the store's records:
+//! The daemon's decisions about a component, as pure functions over the
+//! store's records:
 //!
 //! - [`finished_in_order`]: the runs an analysis takes, in the order they
 //!   finished (a run the solver ended with an error takes no part);
 //! - [`add_run`]: a run's stored steps into the embeddings the analysis reads;
 //! - [`judge`]: whether the run falls in no branch of the runs that finished
 //!   before it: an [`Alert`];
+//! - [`settle`]: what that judgement does to the run's stored alert (raise
+//!   one, or confirm or withdraw the early one);
 //! - [`analyse`]: the component's branches and per-patch scores over every
-//!   finished run: an [`AnalysisRecord`];
+//!   finished run: an [`AnalysisRecord`]; and [`envelopes`], the branches
+//!   over time, against which running runs are judged;
+//! - [`Running`]: a running run judged state by state, and its early alert;
 //! - [`judged`]: how many finished runs have had their own update, so a
 //!   restart after a kill redoes the rest.
 //!
@@ -17,10 +21,12 @@
 
 use crate::analysis::{
     find_branches, novelty, novelty_against, patch_scores, AnalysisError, BranchOptions, Branches, Embeddings,
-    PatchScores, RunEmbedding, ScoreOptions,
+    Envelopes, Follow, NullOptions, PatchScores, RunEmbedding, ScoreOptions,
 };
 use crate::config;
-use crate::store::{Alert, AnalysisRecord, BranchesRecord, RunRecord, ScoresRecord, StepRecord};
+use crate::store::{
+    Alert, AlertStatus, AnalysisRecord, BranchesRecord, LiveRecord, RunRecord, ScoresRecord, StepRecord,
+};
 
 /// Patches named in an alert (those where the run differs most).
 const ALERT_PATCHES: usize = 5;
@@ -54,7 +60,16 @@ pub fn add_run(
     let e = emb.get_or_insert_with(|| Embeddings::new(patches, width / patches.max(1)));
     let latents = steps.iter().flat_map(|(_, s)| s.latents.iter().copied()).collect();
     let ids = steps.iter().map(|(k, _)| *k as u32).collect();
-    e.push(RunEmbedding { name: name.to_string(), steps: ids, latents })
+    e.push(clocked(RunEmbedding::new(name, ids, latents), steps))
+}
+
+/// `run` with its steps' simulation times when every step has one (a
+/// d3plot family's states); else its step numbers stand for the times.
+fn clocked(run: RunEmbedding, steps: &[(u64, StepRecord)]) -> RunEmbedding {
+    match steps.iter().map(|(_, s)| s.time).collect::<Option<Vec<f64>>>() {
+        Some(times) => run.with_times(times),
+        None => run,
+    }
 }
 
 /// The branch search `[analysis]` asks for.
@@ -117,8 +132,8 @@ pub fn judge(
     }
     let opts = branch_options(cfg);
     let verdict = match before.filter(|b| b.labels.len() == i) {
-        Some(b) => novelty_against(&earlier, i, b, cfg.alert_distance, ALERT_PATCHES, &opts)?,
-        None => novelty(&earlier, i, cfg.alert_distance, ALERT_PATCHES, &opts)?,
+        Some(b) => novelty_against(&earlier, i, b, cfg.alert_distance, ALERT_PATCHES, &opts, &NullOptions::default())?,
+        None => novelty(&earlier, i, cfg.alert_distance, ALERT_PATCHES, &opts, &NullOptions::default())?,
     };
     let Some(n) = verdict else {
         return Ok(None);
@@ -126,8 +141,9 @@ pub fn judge(
     let steps = &emb.runs()[i].steps;
     let patches: Vec<(usize, [f64; 3], f64)> = n.patches.iter().map(|&(p, d)| (p, centroids[p], d)).collect();
     let message = format!(
-        "run {run} of {component} falls in no existing branch: {:.1} branch radii from the nearest, departing from step {}; most different patches {}",
+        "run {run} of {component} falls in no existing branch: {:.1} branch radii from the nearest (a run of it reaches {:.1} by chance), departing from step {}; most different patches {}",
         n.distance,
+        n.threshold,
         steps[n.window[0]],
         patches.iter().map(|(p, _, _)| p.to_string()).collect::<Vec<_>>().join(", ")
     );
@@ -140,7 +156,148 @@ pub fn judge(
         distance: n.distance,
         patches,
         message,
+        early: false,
+        since: None,
+        status: AlertStatus::Raised,
     }))
+}
+
+/// What the judgement at a run's end does to the run's alert.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Settlement {
+    /// A new alert, to be stored.
+    Raise(Alert),
+    /// The run's early alert, confirmed or withdrawn: stored again under
+    /// its id, and sent out as an event.
+    Settle(Alert),
+    /// The alert stored already, as it is (the judgement was redone after
+    /// a kill): nothing to store.
+    Again(Alert),
+}
+
+/// Settles the judgement at a run's end (`verdict`, from [`judge`]) with
+/// the alert stored for the run (`stored`): a departure is alerted once.
+/// An early alert still open is confirmed when the run ends new and
+/// withdrawn when it does not; one settled already, or an alert raised at
+/// the end, stays as it is.
+pub fn settle(stored: Option<Alert>, verdict: Option<Alert>, now: u64) -> Option<Settlement> {
+    match (stored, verdict) {
+        (None, None) => None,
+        (None, Some(v)) => Some(Settlement::Raise(v)),
+        (Some(a), v) if a.early && a.status == AlertStatus::Raised => {
+            let (status, how) = match &v {
+                Some(v) => (AlertStatus::Confirmed, format!("confirmed at the run's end ({:.1} branch radii)", v.distance)),
+                None => (AlertStatus::Withdrawn, "withdrawn: the finished run lies in a branch".to_string()),
+            };
+            let message = format!("{}; {how}", a.message);
+            Some(Settlement::Settle(Alert { status, time: now, message, ..a }))
+        }
+        (Some(a), _) => Some(Settlement::Again(a)),
+    }
+}
+
+/// Patches named in an early alert, as in an alert at a run's end.
+const EARLY_PATCHES: usize = ALERT_PATCHES;
+
+/// The branches of `emb`'s runs (`labels`, from [`analyse`]) over time:
+/// the envelopes running runs are judged against. `previous` (the
+/// envelopes after the previous update) lends the branches whose members
+/// did not change.
+pub fn envelopes(
+    emb: &Embeddings,
+    labels: &[usize],
+    cfg: &config::Analysis,
+    previous: Option<&Envelopes>,
+) -> Result<Envelopes, AnalysisError> {
+    Envelopes::build(emb, labels, cfg.alert_distance, &NullOptions::default(), previous)
+}
+
+/// A running run, judged state by state against the branches' envelopes:
+/// its early alert once `analysis.early_states` states in a row lie
+/// outside every branch, at most once.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Running {
+    follow: Follow,
+    /// Step number and time of every state judged, in order.
+    states: Vec<(u64, f64)>,
+}
+
+impl Running {
+    /// A run with no state judged yet.
+    pub fn new(cfg: &config::Analysis) -> Self {
+        Self { follow: Follow::new(cfg.early_states), states: Vec::new() }
+    }
+
+    /// The step of the latest state judged.
+    pub fn last_step(&self) -> Option<u64> {
+        self.states.last().map(|s| s.0)
+    }
+
+    /// Judges the run's next stored state (`step`, `rec`) against
+    /// `envelopes`; returns the early alert (id 0, stamped `now`, naming
+    /// the patches that differ most with their `centroids`) the first
+    /// time the run departs.
+    #[allow(clippy::too_many_arguments)]
+    pub fn push(
+        &mut self,
+        component: &str,
+        run: &str,
+        envelopes: &Envelopes,
+        step: u64,
+        rec: &StepRecord,
+        centroids: &[[f64; 3]],
+        now: u64,
+    ) -> Option<Alert> {
+        let time = rec.time.unwrap_or(step as f64);
+        self.states.push((step, time));
+        let d = self.follow.push(envelopes, time, &rec.latents)?;
+        let ((first, since), seen) = (self.states[d.first], self.states[d.seen].0);
+        let j = &d.judgement;
+        let patches: Vec<(usize, [f64; 3], f64)> = d
+            .patches(EARLY_PATCHES)
+            .into_iter()
+            .filter_map(|(p, z)| Some((p, *centroids.get(p)?, z)))
+            .collect();
+        let when = match rec.time {
+            Some(_) => format!("step {first} (time {since})"),
+            None => format!("step {first}"),
+        };
+        let message = format!(
+            "run {run} of {component} has left every known branch since {when}, while running: {:.1} branch radii from the nearest (a run of it reaches {:.1} by chance) at step {seen}; most different patches {}",
+            j.distance,
+            j.threshold,
+            patches.iter().map(|(p, _, _)| p.to_string()).collect::<Vec<_>>().join(", ")
+        );
+        Some(Alert {
+            id: 0,
+            time: now,
+            component: component.to_string(),
+            run: run.to_string(),
+            window: [first, seen],
+            distance: j.distance,
+            patches,
+            message,
+            early: true,
+            since: Some(since),
+            status: AlertStatus::Raised,
+        })
+    }
+
+    /// Where the run stands after its latest state (None before one was
+    /// judged against an envelope).
+    pub fn live(&self) -> Option<LiveRecord> {
+        let j = self.follow.last()?;
+        let &(step, time) = self.states.last()?;
+        Some(LiveRecord {
+            step,
+            time,
+            nearest: j.nearest,
+            distance: j.distance,
+            threshold: j.threshold,
+            outside: j.outside,
+            states: self.states.len(),
+        })
+    }
 }
 
 /// The component's analysis after `latest_run` finished: the branches of
@@ -211,7 +368,7 @@ mod tests {
                     }
                 }
             }
-            e.push(RunEmbedding { name: name.to_string(), steps: (0..8).map(|s| 10 * s).collect(), latents }).unwrap();
+            e.push(RunEmbedding::new(name.to_string(), (0..8).map(|s| 10 * s).collect(), latents)).unwrap();
         }
         e
     }

@@ -125,7 +125,7 @@ fn an_update_from_memory_stores_what_an_update_from_the_store_does() {
         let steps = kept.steps("rail", &name).unwrap();
         let ids = steps.iter().map(|(k, _)| *k as u32).collect();
         let latents = steps.into_iter().flat_map(|(_, s)| s.latents).collect();
-        emb.push(RunEmbedding { name, steps: ids, latents }).unwrap();
+        emb.push(RunEmbedding::new(name, ids, latents)).unwrap();
     }
     let (batch, _) = cosma::decisions::analyse(names().last().unwrap(), &emb, &cfg).unwrap();
     assert_eq!(json(&kept.analysis("rail").unwrap()), json(&Some(batch)));

@@ -34,6 +34,9 @@ fn alert(id: u64, run: &str) -> Alert {
         distance: 4.2,
         patches: vec![(3, [0.1, 0.2, 0.3], 2.5)],
         message: format!("run {run} falls in no existing branch"),
+        early: false,
+        since: None,
+        status: cosma::store::AlertStatus::Raised,
     }
 }
 

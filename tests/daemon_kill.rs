@@ -226,11 +226,16 @@ fn run_name(k: usize) -> String {
 
 /// The daemon's configuration for the trials: small batches (several
 /// flushes per run, so kills land between them), short debounce windows.
+/// Early alerts are off: whether a state of a running run is judged
+/// before or after another run finished depends on timing, so the early
+/// alerts of two lives need not agree; what a kill does to them is
+/// [`kill_9_while_a_running_run_is_judged_raises_its_early_alert_once`]'s
+/// to check.
 fn trial_config(dir: &Path, root: &Path, store: &Path) -> (PathBuf, cosma::config::Config) {
     let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/gallop-r4.safetensors");
     let text = format!(
         "[watch]\nroots = [{:?}]\ndebounce_ms = 50\n[model]\npath = {model:?}\nbatch = 4\n[remesh]\nbase_faces = {}\n\
-         [analysis]\nmin_runs = 4\n[store]\npath = {:?}\n[http]\naddress = \"127.0.0.1:0\"\n",
+         [analysis]\nmin_runs = 4\nearly_states = 0\n[store]\npath = {:?}\n[http]\naddress = \"127.0.0.1:0\"\n",
         root.display().to_string(),
         sizes().base_faces,
         store.display().to_string()
@@ -1108,4 +1113,103 @@ fn kill_9_while_d3plot_families_are_appended_stores_every_state_once() {
         reported.len(),
         t_all.elapsed().as_secs_f64()
     );
+}
+
+// ---------------------------------------------------------------------------
+// Early alerts and kill -9.
+
+/// A late branch: five runs that crush without the instability, then one
+/// that dents outward, its states published one by one (no marker until
+/// the last). An uninterrupted daemon raises an early alert on the dented
+/// run while it runs and confirms it when it finishes. Then trials kill
+/// the daemon with SIGKILL at seeded random moments while the dented
+/// run's states are judged, restart it, publish the rest and its marker:
+/// every trial ends with exactly the reference's one alert (early, the
+/// same first and last state, distance and patches, confirmed), never a
+/// second, and never none.
+#[test]
+fn kill_9_while_a_running_run_is_judged_raises_its_early_alert_once() {
+    const PLAIN: usize = 5;
+    const STEPS: usize = 10;
+    let trials: usize = std::env::var("COSMA_EARLY_KILL_TRIALS").ok().and_then(|v| v.parse().ok()).unwrap_or(3);
+    let spec = |branches, runs| CampaignSpec { runs, steps: STEPS, seed: 5, branches, vertices: 1500 };
+    let plain = Campaign::new(&spec(1, PLAIN)).unwrap();
+    let dented = Campaign::new(&spec(2, 4 * PLAIN)).unwrap();
+    let outward = (PLAIN..dented.runs().len()).find(|&r| dented.runs()[r].branch["rail"] == 0).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("src");
+    for k in 0..=PLAIN {
+        let (c, r) = if k < PLAIN { (&plain, k) } else { (&dented, outward) };
+        let d = src.join(run_name(k));
+        std::fs::create_dir_all(&d).unwrap();
+        for s in 0..STEPS {
+            write_mesh(d.join(format!("step-{s:03}.obj")), &c.mesh(r, 0, s), None).unwrap();
+        }
+    }
+    let dented_run = run_name(PLAIN);
+    // One trial: the plain runs on disk, a life that finishes and analyses
+    // them, the dented run's states published one by one; with `kill`,
+    // SIGKILL `kill.1` ms after state `kill.0` is published, and a second
+    // life for the rest.
+    let trial = |name: &str, kill: Option<(usize, u64)>| {
+        let (root, store) = (dir.path().join(name).join("runs"), dir.path().join(name).join("store"));
+        std::fs::create_dir_all(&root).unwrap();
+        let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/gallop-r4.safetensors");
+        let text = format!(
+            "[watch]\nroots = [{:?}]\ndebounce_ms = 50\n[model]\npath = {model:?}\nbatch = 4\n[remesh]\nbase_faces = 40\n\
+             [analysis]\nmin_runs = 4\n[store]\npath = {:?}\n[http]\naddress = \"127.0.0.1:0\"\n",
+            root.display().to_string(),
+            store.display().to_string()
+        );
+        let config = dir.path().join(name).join("cosma.toml");
+        std::fs::write(&config, &text).unwrap();
+        for k in 0..PLAIN {
+            for s in 0..STEPS {
+                publish(&src, &root, k, s);
+            }
+            mark_done(&root, k);
+        }
+        let mut life = Life::start(&config);
+        let last_plain = format!("analysed after {} finished", run_name(PLAIN - 1));
+        assert!(life.wait_for(&last_plain, 1, PATIENCE), "{name}: the plain runs were not analysed:\n{}", life.log.join("\n"));
+        let mut lives = 1;
+        for s in 0..STEPS {
+            publish(&src, &root, PLAIN, s);
+            std::thread::sleep(PACE);
+            if let Some((_, delay)) = kill.filter(|k| k.0 == s) {
+                std::thread::sleep(Duration::from_millis(delay));
+                life.kill();
+                life = Life::start(&config);
+                lives += 1;
+            }
+        }
+        mark_done(&root, PLAIN);
+        let done = format!("analysed after {dented_run} finished");
+        assert!(life.wait_for(&done, 1, PATIENCE), "{name}: the dented run was not analysed:\n{}", life.log.join("\n"));
+        assert!(life.stop().success(), "{name}");
+        let s = Store::open(&store).unwrap();
+        let alerts = s.alerts().unwrap();
+        drop(s);
+        (alerts, lives)
+    };
+    let (reference, _) = trial("reference", None);
+    assert_eq!(reference.len(), 1, "{reference:#?}");
+    let a = &reference[0];
+    assert_eq!(a.run, dented_run);
+    assert!(a.early, "the dented run's alert came only at its end: {a:#?}");
+    assert!(a.window[1] + 1 < STEPS as u64, "early alert at the last state: {a:#?}");
+    assert_eq!(a.status, cosma::store::AlertStatus::Confirmed, "{a:#?}");
+    eprintln!("reference: {}", a.message);
+    let key = |a: &cosma::store::Alert| (a.run.clone(), a.early, a.status, a.window, a.distance, a.patches.clone());
+    let mut rng = StdRng::seed_from_u64(std::env::var("COSMA_KILL_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(24));
+    for t in 0..trials {
+        // Around the departure: from the state before the alert's first
+        // to the state that made it, at a random moment.
+        let state = rng.random_range(a.window[0].saturating_sub(1) as usize..=a.window[1] as usize);
+        let delay = rng.random_range(0..200);
+        let (alerts, lives) = trial(&format!("trial-{t}"), Some((state, delay)));
+        eprintln!("trial {t}: SIGKILL {delay} ms after state {state} was published; {lives} lives, {} alert(s)", alerts.len());
+        assert_eq!(alerts.len(), 1, "trial {t}: {alerts:#?}");
+        assert_eq!(key(&alerts[0]), key(a), "trial {t}: {:#?}", alerts[0]);
+    }
 }

@@ -356,7 +356,12 @@ async fn the_dashboard_shows_runs_branches_the_part_and_alerts() {
         done.as_secs_f64()
     );
     let banner = text(&page, "#banner").await;
-    assert!(banner.contains("run run-90 of rail falls in no existing branch"), "{banner}");
+    // Raised while its states came in, or when it finished.
+    assert!(
+        banner.contains("run run-90 of rail falls in no existing branch")
+            || banner.contains("run run-90 of rail has left every known branch while running"),
+        "{banner}"
+    );
     chrome
         .until(
             &page,

@@ -138,6 +138,9 @@ fn alert(id: u64) -> Alert {
         distance: 4.25,
         patches: vec![(3, [0.5, 0.25, -1.0], 2.5), (7, [0.0, 1.0, 2.0], 1.5)],
         message: format!("run-{id} falls in no existing branch"),
+        early: false,
+        since: None,
+        status: cosma::store::AlertStatus::Raised,
     }
 }
 

@@ -821,7 +821,7 @@ mod tests {
                     latents.push((g * (1.0 + 0.1 * k as f64) + 0.05 * noise + dent) as f32);
                 }
             }
-            emb.push(RunEmbedding { name: format!("run-{r:03}"), steps: vec![0], latents }).unwrap();
+            emb.push(RunEmbedding::new(format!("run-{r:03}"), vec![0], latents)).unwrap();
         }
         emb
     }

@@ -14,6 +14,25 @@ pub struct RunEmbedding {
     pub steps: Vec<u32>,
     /// `steps x patches x latent`, row-major.
     pub latents: Vec<f32>,
+    /// When each step was written, ascending: the solver's simulation
+    /// time where every step has one, else the step numbers. What runs
+    /// are aligned by when they are compared at the same moment
+    /// ([`super::envelope`]).
+    pub times: Vec<f64>,
+}
+
+impl RunEmbedding {
+    /// A run whose steps' numbers stand for their times.
+    pub fn new(name: impl Into<String>, steps: Vec<u32>, latents: Vec<f32>) -> Self {
+        let times = steps.iter().map(|&s| s as f64).collect();
+        Self { name: name.into(), steps, latents, times }
+    }
+
+    /// The same run with the solver's time of each step (`times`, one per
+    /// step; [`Embeddings::push`] checks them).
+    pub fn with_times(self, times: Vec<f64>) -> Self {
+        Self { times, ..self }
+    }
 }
 
 /// All runs of one component.
@@ -52,6 +71,20 @@ impl Embeddings {
         }
         if let Some(i) = run.latents.iter().position(|v| !v.is_finite()) {
             return Err(AnalysisError::NonFinite { what: format!("latents of run {}", run.name), index: i });
+        }
+        if run.times.len() != run.steps.len() {
+            return Err(AnalysisError::Shape {
+                what: format!("times of run {}", run.name),
+                expected: run.steps.len(),
+                got: run.times.len(),
+            });
+        }
+        if run.times.iter().any(|t| !t.is_finite()) || run.times.windows(2).any(|w| w[0] >= w[1]) {
+            return Err(AnalysisError::Shape {
+                what: format!("times of run {} (not finite and strictly ascending)", run.name),
+                expected: run.times.len(),
+                got: run.times.len(),
+            });
         }
         if run.steps.windows(2).any(|w| w[0] >= w[1]) {
             return Err(AnalysisError::Shape {
@@ -178,7 +211,7 @@ mod tests {
         // run a: 3 steps, run b: 2 steps; value = 100 run + 10 step + slot.
         for (r, n) in [(0u32, 3u32), (1, 2)] {
             let latents = (0..n).flat_map(|s| (0..4).map(move |k| (100 * r + 10 * s + k) as f32)).collect();
-            e.push(RunEmbedding { name: format!("r{r}"), steps: (0..n).collect(), latents }).unwrap();
+            e.push(RunEmbedding::new(format!("r{r}"), (0..n).collect(), latents)).unwrap();
         }
         e
     }
@@ -201,11 +234,19 @@ mod tests {
     #[test]
     fn bad_runs_are_refused() {
         let mut e = Embeddings::new(2, 2);
-        let err = e.push(RunEmbedding { name: "x".into(), steps: vec![0, 1], latents: vec![0.0; 7] }).unwrap_err();
+        let err = e.push(RunEmbedding::new("x", vec![0, 1], vec![0.0; 7])).unwrap_err();
         assert!(err.to_string().contains("run x") && err.to_string().contains("expected 8"), "{err}");
         let mut v = vec![0.0; 8];
         v[5] = f32::NAN;
-        assert!(e.push(RunEmbedding { name: "y".into(), steps: vec![0, 1], latents: v }).is_err());
-        assert!(e.push(RunEmbedding { name: "z".into(), steps: vec![1, 1], latents: vec![0.0; 8] }).is_err());
+        assert!(e.push(RunEmbedding::new("y", vec![0, 1], v)).is_err());
+        assert!(e.push(RunEmbedding::new("z", vec![1, 1], vec![0.0; 8])).is_err());
+        let timed = |t: Vec<f64>| RunEmbedding::new("t", vec![0, 1], vec![0.0; 8]).with_times(t);
+        assert!(e.push(timed(vec![0.5])).unwrap_err().to_string().contains("times of run t"));
+        assert!(e.push(timed(vec![0.5, 0.5])).is_err());
+        assert!(e.push(timed(vec![f64::NAN, 1.0])).is_err());
+        assert!(e.push(timed(vec![0.0, f64::INFINITY])).is_err());
+        assert!(e.runs().is_empty());
+        e.push(timed(vec![0.5, 0.75])).unwrap();
+        assert_eq!(e.runs()[0].times, [0.5, 0.75]);
     }
 }

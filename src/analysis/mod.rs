@@ -7,19 +7,23 @@
 
 pub mod branches;
 pub mod embed;
+pub mod envelope;
 pub mod lda;
 pub mod novelty;
 pub mod pca;
 pub mod plot;
 pub mod render;
 pub mod scores;
+pub mod spread;
 pub mod trajectory;
 
 pub use branches::{adjusted_rand_index, find_branches, BranchOptions, Branches};
 pub use embed::{Embeddings, RunEmbedding};
+pub use envelope::{Departure, Envelopes, Follow, StateJudgement};
 pub use novelty::{novelty, novelty_against, Novelty};
 pub use pca::Projection;
 pub use scores::{patch_scores, Classifier, PatchScores, ScoreOptions};
+pub use spread::{null_distance, NullOptions, Spread};
 pub use trajectory::{patch_vs_shape, TrajectoryOptions};
 
 /// Why an analysis cannot run on the data it was given.

@@ -1,12 +1,16 @@
 //! Does a run open a new deformation branch? The run is compared with the
-//! branches of all *other* runs: patch by patch, its late-window summary is
-//! measured against each branch's mean in that branch's spread, and the RMS
-//! over patches is its distance (about 1 for a run like the others). Beyond
-//! `threshold` it falls in no existing branch, and the report says from
-//! which step it departs and on which patches it differs most — what the
-//! daemon's alert shows an engineer.
+//! branches of all *other* runs: its late-window summary is measured
+//! against each branch's summaries ([`Spread`]: patch by patch in that
+//! branch's spread, RMS over patches; about 1 for a run like the others).
+//! Farther from every branch than that branch's threshold — the distance a
+//! run of the branch reaches by chance, simulated from the branch's own
+//! scatter ([`null_distance`]), and never less than a floor — it falls in
+//! no existing branch, and the report says from which step it departs and
+//! on which patches it differs most: what the daemon's alert shows an
+//! engineer.
 
 use super::branches::{find_branches, run_summaries, BranchOptions, Branches};
+use super::spread::{null_distance, NullOptions, Spread};
 use super::{AnalysisError, Embeddings};
 use serde::Serialize;
 
@@ -19,8 +23,12 @@ pub struct Novelty {
     /// over patches of each patch's distance in that branch's spread of it
     /// (about 1 for a run like the others).
     pub distance: f64,
-    /// The nearest branch (numbered among the other runs' branches).
+    /// The nearest branch (numbered among the other runs' branches),
+    /// relative to its threshold.
     pub nearest: usize,
+    /// That branch's threshold: the larger of the floor and what a run of
+    /// the branch reaches by chance.
+    pub threshold: f64,
     /// Step indices (first, last) of the window where it is away from that
     /// branch's trajectory by more than the threshold, to the end.
     pub window: [usize; 2],
@@ -30,14 +38,16 @@ pub struct Novelty {
 }
 
 /// Compares run `r` with the branches of the other runs. None if it lies
-/// within `threshold` radii of one of them, or if there are fewer than two
-/// other runs to form branches from.
+/// within the threshold of one of them (simulated as `null` says, at least
+/// `threshold`), or if there are fewer than two other runs to form
+/// branches from.
 pub fn novelty(
     emb: &Embeddings,
     r: usize,
     threshold: f64,
     top_patches: usize,
     opts: &BranchOptions,
+    null: &NullOptions,
 ) -> Result<Option<Novelty>, AnalysisError> {
     let n = emb.runs().len();
     if r >= n {
@@ -48,7 +58,7 @@ pub fn novelty(
         return Ok(None);
     }
     let branches = find_branches(&emb.subset(&others), opts)?;
-    novelty_against(emb, r, &branches, threshold, top_patches, opts)
+    novelty_against(emb, r, &branches, threshold, top_patches, opts, null)
 }
 
 /// [`novelty`] with the branches of the other runs known already
@@ -62,6 +72,7 @@ pub fn novelty_against(
     threshold: f64,
     top_patches: usize,
     opts: &BranchOptions,
+    null: &NullOptions,
 ) -> Result<Option<Novelty>, AnalysisError> {
     let n = emb.runs().len();
     if r >= n {
@@ -85,19 +96,23 @@ pub fn novelty_against(
     let (patches, lat) = (emb.patches(), emb.latent());
     let to_f32 = |row: ndarray::ArrayView1<f64>| row.iter().map(|&v| v as f32).collect::<Vec<f32>>();
     let mine: Vec<f32> = to_f32(mine.row(0));
-    let (mut nearest, mut distance, mut per_patch) = (0, f64::INFINITY, Vec::new());
+    let (mut nearest, mut distance, mut limit, mut per_patch) = (0, f64::INFINITY, f64::INFINITY, Vec::new());
+    let (mut ratio, mut outside) = (f64::INFINITY, true);
     let mut members_of = Vec::new();
     for b in 0..branches.count {
         let members: Vec<usize> = (0..rest.runs().len()).filter(|&i| branches.labels[i] == b).collect();
         let rows: Vec<Vec<f32>> = members.iter().map(|&m| to_f32(others_x.row(m))).collect();
         let views: Vec<&[f32]> = rows.iter().map(Vec::as_slice).collect();
-        let (d, z) = standardised(&views, &mine, patches, lat);
-        if d < distance {
-            (nearest, distance, per_patch) = (b, d, z);
-        }
         members_of.push(members);
+        let Some(spread) = Spread::of(&views, patches, lat) else { continue };
+        let (d, z) = spread.distance(&mine);
+        let t = null_distance(&views, patches, lat, null).max(threshold);
+        outside &= d > t;
+        if d / t < ratio {
+            (nearest, distance, limit, per_patch, ratio) = (b, d, t, z, d / t);
+        }
     }
-    if distance <= threshold {
+    if !outside || !distance.is_finite() {
         return Ok(None);
     }
     let members = members_of.swap_remove(nearest);
@@ -112,7 +127,7 @@ pub fn novelty_against(
             if at.len() < 2 {
                 return f64::INFINITY;
             }
-            standardised(&at, emb.shape(r, s), patches, lat).0
+            Spread::of(&at, patches, lat).map_or(f64::INFINITY, |g| g.distance(emb.shape(r, s)).0)
         })
         .collect();
     let last = steps.saturating_sub(1);
@@ -123,35 +138,7 @@ pub fn novelty_against(
     let mut scored: Vec<(usize, f64)> = per_patch.into_iter().enumerate().collect();
     scored.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
     scored.truncate(top_patches);
-    Ok(Some(Novelty { run: r, distance, nearest, window: [first, last], patches: scored }))
-}
-
-/// How far `x` (a shape embedding) is from the `members`, patch by patch:
-/// each patch's distance from the members' mean of that patch, in the
-/// members' RMS spread of that patch, and the RMS of those over patches.
-///
-/// Standardising by patch matters: a new branch is a few patches far
-/// outside their usual spread, which a plain distance over the whole
-/// embedding dilutes among the many patches that vary from run to run
-/// anyway. Spreads are floored at a tenth of the median patch spread, so
-/// patches that never move (spread ~0) cannot turn rounding into an alarm.
-fn standardised(members: &[&[f32]], x: &[f32], patches: usize, lat: usize) -> (f64, Vec<f64>) {
-    let k = members.len().max(1) as f64;
-    let mut dist = Vec::with_capacity(patches);
-    let mut spread = Vec::with_capacity(patches);
-    for p in 0..patches {
-        let range = p * lat..(p + 1) * lat;
-        let centre: Vec<f64> = range.clone().map(|j| members.iter().map(|m| m[j] as f64).sum::<f64>() / k).collect();
-        let d2 = |v: &[f32]| v[range.clone()].iter().zip(&centre).map(|(a, c)| (*a as f64 - c).powi(2)).sum::<f64>();
-        spread.push((members.iter().map(|m| d2(m)).sum::<f64>() / k).sqrt());
-        dist.push(d2(x).sqrt());
-    }
-    let mut sorted = spread.clone();
-    sorted.sort_by(f64::total_cmp);
-    let floor = (0.1 * sorted.get(sorted.len() / 2).copied().unwrap_or(0.0)).max(1e-12);
-    let z: Vec<f64> = dist.iter().zip(&spread).map(|(d, s)| d / s.max(floor)).collect();
-    let rms = (z.iter().map(|v| v * v).sum::<f64>() / z.len().max(1) as f64).sqrt();
-    (rms, z)
+    Ok(Some(Novelty { run: r, distance, nearest, threshold: limit, window: [first, last], patches: scored }))
 }
 
 #[cfg(test)]
@@ -176,7 +163,7 @@ mod tests {
                     }
                 }
             }
-            e.push(RunEmbedding { name: format!("r{r}"), steps: (0..8).collect(), latents }).unwrap();
+            e.push(RunEmbedding::new(format!("r{r}"), (0..8).collect(), latents)).unwrap();
         }
         e
     }
@@ -185,30 +172,61 @@ mod tests {
     fn a_run_like_the_others_is_not_new() {
         let e = campaign(None);
         for r in [0, 9] {
-            assert_eq!(novelty(&e, r, 3.0, 2, &BranchOptions::default()).unwrap(), None);
+            assert_eq!(novelty(&e, r, 3.0, 2, &BranchOptions::default(), &NullOptions::default()).unwrap(), None);
         }
     }
 
     #[test]
     fn a_run_that_departs_is_reported_with_where_and_when() {
         let e = campaign(Some(7));
-        let n = novelty(&e, 7, 3.0, 2, &BranchOptions::default()).unwrap().expect("run 7 is new");
+        let n = novelty(&e, 7, 3.0, 2, &BranchOptions::default(), &NullOptions::default()).unwrap().expect("run 7 is new");
         assert!(n.distance > 10.0, "{n:?}");
         assert_eq!(n.window, [5, 7]);
         assert_eq!(n.patches[0].0, 1);
         assert!(n.patches[0].1 > 10.0 * n.patches[1].1, "{n:?}");
         // The others are still within their branch, even with run 7 among them.
-        assert_eq!(novelty(&e, 2, 3.0, 2, &BranchOptions::default()).unwrap(), None);
+        assert_eq!(novelty(&e, 2, 3.0, 2, &BranchOptions::default(), &NullOptions::default()).unwrap(), None);
+    }
+
+    /// `n` runs of 20 patches of 2 latents at `t` times one direction
+    /// (every patch moves together: a thickness the design varies), plus
+    /// a little noise; one step each.
+    fn along(ts: &[f64]) -> Embeddings {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(4);
+        let mut e = Embeddings::new(20, 2);
+        for (r, &t) in ts.iter().enumerate() {
+            let latents = (0..40).map(|j| (t * (1.0 + j as f64 / 40.0) + rng.random_range(-0.01..0.01)) as f32).collect();
+            e.push(RunEmbedding::new(format!("r{r}"), vec![0], latents)).unwrap();
+        }
+        e
+    }
+
+    #[test]
+    fn three_runs_scattered_along_one_direction_do_not_call_a_fourth_like_them_new() {
+        // Three runs at 0, 1, 2 along the direction: a fourth at 5 is 5
+        // of their radii out, but three runs cannot tell a branch's reach.
+        let e = along(&[0.0, 1.0, 2.0, 5.0]);
+        let opts = BranchOptions { window: 1.0, ..BranchOptions::default() };
+        let (null, known) = (NullOptions::default(), find_branches(&e.subset(&[0, 1, 2]), &opts).unwrap());
+        assert_eq!(known.count, 1);
+        assert_eq!(novelty_against(&e, 3, &known, 3.0, 2, &opts, &null).unwrap(), None);
+        // Thirty runs spread over 0..2 do: a run at 8 is out of their branch.
+        let mut ts: Vec<f64> = (0..30).map(|i| i as f64 / 14.5).collect();
+        ts.push(8.0);
+        let e = along(&ts);
+        let known = find_branches(&e.subset(&(0..30).collect::<Vec<_>>()), &opts).unwrap();
+        let n = novelty_against(&e, 30, &known, 3.0, 2, &opts, &null).unwrap().expect("far out of thirty runs");
+        assert!(n.distance > n.threshold && n.threshold >= 3.0, "{n:?}");
     }
 
     #[test]
     fn judging_against_known_branches_is_judging_against_the_search() {
-        let (e, opts) = (campaign(Some(7)), BranchOptions::default());
+        let (e, opts, null) = (campaign(Some(7)), BranchOptions::default(), NullOptions::default());
         let others: Vec<usize> = (0..10).filter(|&i| i != 7).collect();
         let known = find_branches(&e.subset(&others), &opts).unwrap();
-        assert_eq!(novelty_against(&e, 7, &known, 3.0, 2, &opts).unwrap(), novelty(&e, 7, 3.0, 2, &opts).unwrap());
+        assert_eq!(novelty_against(&e, 7, &known, 3.0, 2, &opts, &null).unwrap(), novelty(&e, 7, 3.0, 2, &opts, &null).unwrap());
         // Branches of other runs than the rest are refused, not misread.
         let all = find_branches(&e, &opts).unwrap();
-        assert!(novelty_against(&e, 7, &all, 3.0, 2, &opts).is_err());
+        assert!(novelty_against(&e, 7, &all, 3.0, 2, &opts, &null).is_err());
     }
 }

@@ -468,7 +468,7 @@ mod tests {
                 latents.push(rng.random_range(-1.0..1.0));
                 latents.push(rng.random_range(-1.0..1.0));
             }
-            e.push(RunEmbedding { name: format!("r{r}"), steps: (0..4).collect(), latents }).unwrap();
+            e.push(RunEmbedding::new(format!("r{r}"), (0..4).collect(), latents)).unwrap();
         }
         (e, branch)
     }
@@ -512,7 +512,7 @@ mod tests {
                 })
                 .map(|v| v + rng.random_range(-1.0..1.0))
                 .collect();
-            e.push(RunEmbedding { name: format!("r{r}"), steps: (0..3).collect(), latents }).unwrap();
+            e.push(RunEmbedding::new(format!("r{r}"), (0..3).collect(), latents)).unwrap();
         }
         let s = patch_scores(&e, &branch, &ScoreOptions { window: 1.0, ..Default::default() }).unwrap();
         let scores = &s.pairs[0].scores;
@@ -561,7 +561,7 @@ mod tests {
             let latents = (0..3)
                 .flat_map(|_| [centre[0] + rng.random_range(-0.5..0.5), centre[1] + rng.random_range(-0.5..0.5)])
                 .collect();
-            e.push(RunEmbedding { name: format!("r{r}"), steps: (0..3).collect(), latents }).unwrap();
+            e.push(RunEmbedding::new(format!("r{r}"), (0..3).collect(), latents)).unwrap();
         }
         for classifier in [Classifier::Lda, Classifier::Svm] {
             let s = patch_scores(&e, &branch, &ScoreOptions { window: 1.0, classifier, ..Default::default() }).unwrap();

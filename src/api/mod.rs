@@ -532,6 +532,7 @@ async fn runs(State(state): State<ApiState>, Path(name): Path<String>) -> ApiRes
                 last_step: steps.last().map(|(k, _)| *k),
                 times: per_step(|s| s.time),
                 deleted_area: per_step(|s| s.deleted_area),
+                live: if r.finished { None } else { store.live(&name, &r.name)? },
                 failed: r.failed,
                 name: r.name,
             });

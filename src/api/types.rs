@@ -96,6 +96,11 @@ pub struct RunSummary {
     /// Per stored step the share of the component's area deleted (d3plot
     /// runs with deletion flags; else None).
     pub deleted_area: Option<Vec<Option<f64>>>,
+    /// A running run: where its latest judged state lies against the
+    /// branches at the same time (None once finished, or before the
+    /// component's first analysis).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub live: Option<crate::store::LiveRecord>,
 }
 
 /// One patch of `GET /components/{c}/scores`.

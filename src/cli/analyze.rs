@@ -428,7 +428,7 @@ fn analyze_component(
         step_ids.extend(b.tags);
         b.encoded?.iter().for_each(|e| latents.extend_from_slice(&e.latents));
         timing.encode_s += t.elapsed().as_secs_f64();
-        emb.push(RunEmbedding { name: run.to_string(), steps: step_ids, latents })?;
+        emb.push(RunEmbedding::new(run.to_string(), step_ids, latents))?;
     }
     if emb.runs().is_empty() {
         bail!("no run of {name} could be read: {}", skipped.join("; "));

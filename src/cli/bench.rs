@@ -2,7 +2,7 @@
 //! library's [`crate::cli::timing`] measures; this module picks the inputs).
 
 use super::timing;
-use super::{bench_analysis, bench_d3plot, bench_ingest, network, read};
+use super::{bench_alerts, bench_analysis, bench_d3plot, bench_ingest, network, read};
 use anyhow::{bail, Context, Result};
 use clap::Subcommand;
 use std::path::{Path, PathBuf};
@@ -25,6 +25,10 @@ pub enum BenchCommand {
     /// (branches, per-patch scores, judging a run) and peak memory, on
     /// latents generated in memory.
     Analysis(bench_analysis::BenchAnalysisArgs),
+    /// Alerts on generated campaigns through the daemon, runs written
+    /// state by state: false alarms, new branches alerted, and how soon
+    /// the early alert came, against the generator's truth.
+    Alerts(bench_alerts::BenchAlertsArgs),
     /// Reading d3plot families: cosma against lasso-python on a generated
     /// family (open and every state's coordinates), and one part of one
     /// state of a large model by byte ranges.
@@ -130,6 +134,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         BenchCommand::Ingest(args) => bench_ingest::bench_ingest(args),
         BenchCommand::D3plot(args) => bench_d3plot::bench_d3plot(args),
         BenchCommand::Analysis(args) => bench_analysis::bench_analysis(args),
+        BenchCommand::Alerts(args) => bench_alerts::bench_alerts(args),
         BenchCommand::Patches { mesh, base, data, iterations, json } => {
             patches(mesh.clone(), base.clone(), data, *iterations, *json)
         }

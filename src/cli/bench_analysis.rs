@@ -353,7 +353,7 @@ fn campaign(runs: usize, steps: usize, patches: usize, seed: u64) -> (Embeddings
             }
         }
         truth.push(branch);
-        let run = RunEmbedding { name: format!("run-{r:04}"), steps: (0..steps as u32).collect(), latents };
+        let run = RunEmbedding::new(format!("run-{r:04}"), (0..steps as u32).collect(), latents);
         emb.push(run).expect("generated runs have the component's shape");
     }
     (emb, truth)

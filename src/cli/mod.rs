@@ -11,6 +11,7 @@ use std::path::Path;
 
 mod analyze;
 mod bench;
+mod bench_alerts;
 mod bench_analysis;
 mod bench_d3plot;
 mod bench_ingest;

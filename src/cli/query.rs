@@ -489,10 +489,18 @@ fn runs_table(v: &[RunSummary]) -> String {
                 x.steps.to_string(),
                 cell(x.first_step),
                 cell(x.last_step),
+                x.live.as_ref().map_or_else(String::new, now),
             ]
         })
         .collect();
-    table(&["RUN", "FINISHED", "BRANCH", "DISTANCE", "STEPS", "FIRST", "LAST"], &r, "no runs yet")
+    table(&["RUN", "FINISHED", "BRANCH", "DISTANCE", "STEPS", "FIRST", "LAST", "NOW"], &r, "no runs yet")
+}
+
+/// Where a running run stands: its latest judged step, the nearest branch
+/// and its distance against that branch's threshold.
+fn now(l: &cosma::store::LiveRecord) -> String {
+    let verdict = if l.outside { "outside every branch" } else { "inside" };
+    format!("step {}: {verdict}, {:.1} from branch {} (threshold {:.1})", l.step, l.distance, l.nearest, l.threshold)
 }
 
 fn alerts_table(v: &[Alert]) -> String {
@@ -506,11 +514,12 @@ fn alerts_table(v: &[Alert]) -> String {
                 a.run.clone(),
                 format!("{}-{}", a.window[0], a.window[1]),
                 decimals(Some(a.distance)),
+                a.kind().to_string(),
                 a.message.clone(),
             ]
         })
         .collect();
-    table(&["ID", "TIME (UTC)", "COMPONENT", "RUN", "STEPS", "DISTANCE", "MESSAGE"], &r, "no alerts")
+    table(&["ID", "TIME (UTC)", "COMPONENT", "RUN", "STEPS", "DISTANCE", "KIND", "MESSAGE"], &r, "no alerts")
 }
 
 fn failures_table(v: &[Failure]) -> String {

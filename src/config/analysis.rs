@@ -18,6 +18,9 @@ pub struct AnalysisTable {
     pub min_separation: f64,
     /// Alert distance, in branch radii; default 3.
     pub alert_distance: f64,
+    /// States in a row outside every branch that make an early alert;
+    /// default 2, 0 turns early alerts off.
+    pub early_states: usize,
     /// Classifier of the per-patch scores, "lda" or "svm"; default "lda".
     pub classifier: Classifier,
     /// Megabytes of latents the analyst keeps between updates; default 1024.
@@ -31,6 +34,7 @@ impl Default for AnalysisTable {
             min_runs: 4,
             min_separation: 6.0,
             alert_distance: 3.0,
+            early_states: 2,
             classifier: Classifier::Lda,
             memory_mb: 1024,
         }
@@ -46,9 +50,12 @@ pub struct Analysis {
     pub min_runs: usize,
     /// Smallest branch separation (within-branch standard deviations), > 0.
     pub min_separation: f64,
-    /// A finished run farther than this many branch radii from every branch
-    /// raises an alert; > 0.
+    /// The least distance, in branch radii, that raises an alert (the
+    /// threshold each branch's own scatter sets is often higher); > 0.
     pub alert_distance: f64,
+    /// A running run with this many states in a row outside every branch
+    /// raises an early alert; 0: none (alerts only when runs finish).
+    pub early_states: usize,
     /// What tells the branches apart in the per-patch scores: a linear
     /// discriminant on each run's late-window mean (cost linear in runs),
     /// or the published Gaussian SVM on every late-window step (tens of
@@ -73,6 +80,7 @@ impl AnalysisTable {
             min_runs: self.min_runs,
             min_separation: self.min_separation,
             alert_distance: self.alert_distance,
+            early_states: self.early_states,
             classifier: self.classifier,
             memory_mb: self.memory_mb,
         }
@@ -86,6 +94,7 @@ impl Analysis {
             min_runs: self.min_runs,
             min_separation: self.min_separation,
             alert_distance: self.alert_distance,
+            early_states: self.early_states,
             classifier: self.classifier,
             memory_mb: self.memory_mb,
         }

@@ -11,11 +11,13 @@
 //!   component, encodes and stores, and reports what it did;
 //! - the desk (`Desk`) logs and counts every report, records failures,
 //!   and hands finished runs to the analyst;
-//! - the analyst (`Analyst`) updates a finished run's component
+//! - the analyst (`Analyst`) judges each stored state of a running run
+//!   against the branches at the same time ([`follow_with`]: an early
+//!   alert once the run leaves them), updates a finished run's component
 //!   ([`update`]: the decisions of [`crate::decisions`] on the stored
-//!   records) and raises its alert: logged, counted, broadcast to
-//!   `/alerts/stream` and sent to the webhooks ([`super::webhook`], threads
-//!   of their own);
+//!   records, which confirm or withdraw an early alert) and sends out its
+//!   alerts: logged, counted, broadcast to `/alerts/stream` and sent to
+//!   the webhooks ([`super::webhook`], threads of their own);
 //! - the API ([`crate::api`]) on a one-worker tokio runtime (`start_api`).
 //!
 //! # Backpressure
@@ -24,8 +26,10 @@
 //! a slow stage blocks the one before it, down to the file system. The
 //! analyst's queue is not bounded, and need not be: an analysis can take
 //! seconds (a component of 1,000 runs), and on the desk it would hold up
-//! the report queue and with it ingest; its items are two names, at most
-//! one per finished run. The analyst keeps what it read of each component
+//! the report queue and with it ingest; its items are a few names and
+//! numbers, one per stored state and per finished run, so what piles up
+//! during an analysis is the states ingested meanwhile (a judgement each,
+//! well under a millisecond, once the analysis is done). The analyst keeps what it read of each component
 //! between updates ([`Memory`], `analysis.memory_mb`), so a finished run
 //! costs its own latents and one analysis, not a reload of the campaign.
 //! Webhooks never block the analyst (their queues drop the oldest alert
@@ -57,8 +61,8 @@ use crate::analysis::AnalysisError;
 use crate::api::metrics::{Counters, WebhookSource};
 use crate::api::ApiState;
 use crate::config::{self, Config};
-use crate::decisions;
-use crate::store::{Alert, FileStamp, RecordError, Store, StoreError};
+use crate::decisions::{self, Running, Settlement};
+use crate::store::{Alert, AlertStatus, FileStamp, RecordError, Store, StoreError};
 use crossbeam::channel::{bounded, unbounded, Receiver, Sender};
 use std::net::SocketAddr;
 use std::sync::atomic::Ordering;
@@ -466,9 +470,10 @@ impl Desk {
                     tracing::warn!(path = %path.display(), "recording the failure: {e}");
                 }
             }
-            if matches!(r, Report::RunComplete { .. } | Report::Retemplated(_)) {
+            if matches!(r, Report::RunComplete { .. } | Report::Retemplated(_) | Report::Ingested { .. }) {
                 // The analyst reports it once analysed (a new template:
-                // once it has forgotten the component's old latents).
+                // once it has forgotten the component's old latents; a
+                // stored state: once the running run was judged).
                 let _ = self.finished.send(r);
             } else {
                 tell(&self.on_report, &r);
@@ -512,6 +517,16 @@ impl Analyst {
             tracing::info!(%component, %run, "redoing the analysis of a finished run: it was interrupted before it was stored");
             self.analyse(component, run);
         }
+        // Running runs are judged again from their stored states: a kill
+        // may have come between a state stored and its judgement.
+        match running(&self.store) {
+            Ok(runs) => {
+                for (component, run, step) in runs {
+                    self.follow(&component, &run, step);
+                }
+            }
+            Err(e) => tracing::warn!("listing the running runs to follow: {e}"),
+        }
         // In finishing order, one at a time: each run is judged against
         // the runs finished before it, as an uninterrupted daemon does.
         // At shutdown the queue is worked off (a kill leaves the rest to
@@ -519,6 +534,7 @@ impl Analyst {
         while let Ok(r) = finished.recv() {
             self.counters.queues.analysis.store(finished.len(), Ordering::Relaxed);
             match &r {
+                Report::Ingested { component, run, step, .. } => self.follow(component, run, *step),
                 Report::RunComplete { run, components } => {
                     for (component, _) in components {
                         self.analyse(component, run);
@@ -540,19 +556,42 @@ impl Analyst {
     fn analyse(&mut self, component: &str, run: &str) {
         let t = std::time::Instant::now();
         let result = update_with(&self.store, &mut self.memory, component, run, &self.cfg);
-        self.counters.analysis_seconds.observe(t.elapsed().as_secs_f64());
+        let seconds = t.elapsed().as_secs_f64();
+        self.counters.analysis_seconds.observe(seconds);
         match result {
-            Ok(Some(alert)) => {
-                self.counters.alerts.fetch_add(1, Ordering::Relaxed);
-                tracing::warn!(component = %alert.component, run = %alert.run, "{}", alert.message);
-                // No subscriber on /alerts/stream is fine.
-                let _ = self.alerts.send(alert.clone());
-                self.notifier.send(&alert);
-                tell(&self.on_report, &Report::Alert(alert));
+            Ok(alert) => {
+                tracing::info!(%component, %run, "analysed after {run} finished, in {seconds:.2} s");
+                if let Some(alert) = alert {
+                    self.send(alert);
+                }
             }
-            Ok(None) => {}
             Err(e) => tracing::warn!(component = %component, run = %run, "analysis failed: {e}"),
         }
+    }
+
+    /// A stored state of a running run judged; its early alert, if it
+    /// departs now, sent out.
+    fn follow(&mut self, component: &str, run: &str, step: u64) {
+        match follow_with(&self.store, &mut self.memory, component, run, step, &self.cfg) {
+            Ok(Some(alert)) => self.send(alert),
+            Ok(None) => {}
+            Err(e) => tracing::warn!(component = %component, run = %run, step, "judging a running run's state failed: {e}"),
+        }
+    }
+
+    /// An alert (new, or an early one settled) logged, counted, broadcast
+    /// to `/alerts/stream`, sent to the webhooks and reported.
+    fn send(&mut self, alert: Alert) {
+        if alert.status == AlertStatus::Raised {
+            self.counters.alerts.fetch_add(1, Ordering::Relaxed);
+            tracing::warn!(component = %alert.component, run = %alert.run, early = alert.early, "{}", alert.message);
+        } else {
+            tracing::info!(component = %alert.component, run = %alert.run, status = ?alert.status, "{}", alert.message);
+        }
+        // No subscriber on /alerts/stream is fine.
+        let _ = self.alerts.send(alert.clone());
+        self.notifier.send(&alert);
+        tell(&self.on_report, &Report::Alert(alert));
     }
 }
 
@@ -624,6 +663,26 @@ fn unanalysed(store: &Store, cfg: &config::Analysis) -> Result<Vec<(String, Stri
     Ok(out)
 }
 
+/// Runs still running (component, run, latest stored step) of components
+/// with an analysis: the analyst judges them again when it starts.
+fn running(store: &Store) -> Result<Vec<(String, String, u64)>, StoreError> {
+    let mut out = Vec::new();
+    for component in store.component_names()? {
+        if store.analysis(&component)?.is_none() {
+            continue;
+        }
+        for r in store.runs(&component)? {
+            if r.finished || r.failed.is_some() {
+                continue;
+            }
+            if let Some((step, _)) = store.steps(&component, &r.name)?.pop() {
+                out.push((component.clone(), r.name, step));
+            }
+        }
+    }
+    Ok(out)
+}
+
 /// Updates a component's branches and scores after `run` finished, and
 /// raises an alert if `run` falls in no branch of the runs finished before
 /// it: [`update_with`] with nothing remembered, every latent read again.
@@ -674,18 +733,22 @@ pub fn update_with(
     }
     let Some(emb) = &m.emb else { return Ok(None) };
     let now = crate::store::now_secs();
-    let verdict = decisions::judge(component, run, emb, &comp.patch_centroids(), cfg, now, m.branches.as_ref())?;
-    let alert = match verdict {
+    m.centroids = comp.patch_centroids();
+    let verdict = decisions::judge(component, run, emb, &m.centroids, cfg, now, m.branches.as_ref())?;
+    let alert = match decisions::settle(store.alert_of(component, run)?, verdict, now) {
         None => None,
-        Some(a) => {
-            let stored = store.alerts()?.into_iter().find(|a| a.component == component && a.run == run);
-            Some(match stored {
-                Some(a) => a,
-                None => store.push_alert(&a)?,
-            })
+        Some(Settlement::Raise(a)) => Some(store.push_alert(&a)?),
+        Some(Settlement::Settle(a)) => {
+            store.update_alert(&a)?;
+            Some(a)
         }
+        Some(Settlement::Again(a)) => Some(a),
     };
+    m.running.remove(run);
     let (analysis, branches) = decisions::analyse(run, emb, cfg)?;
+    // The envelopes' thresholds are simulated (a fraction of a second a
+    // branch); only the branch the run joined is simulated again.
+    m.envelopes = Some(decisions::envelopes(emb, &branches.labels, cfg, m.envelopes.as_ref())?);
     let b = &analysis.branches;
     for ((name, &branch), &distance) in analysis.runs.iter().zip(&b.labels).zip(&b.distance) {
         if let Some(mut rr) = store.run(component, name)? {
@@ -700,6 +763,93 @@ pub fn update_with(
     m.branches = Some(branches);
     memory.keep(component, m);
     Ok(alert)
+}
+
+/// Judges the state `step` of running `run` of `component`, just stored,
+/// against the component's branches at the same time: records where the
+/// run stands now ([`Store::put_live`]) and raises the run's early alert
+/// the first time `analysis.early_states` states in a row lie outside
+/// every branch ([`Running`]). Nothing before the component's first
+/// analysis, for a finished or failed run, or with early alerts off.
+///
+/// What the analyst remembers of the component (the envelopes of its last
+/// update, each running run's states so far) makes a state cost one
+/// judgement; without it (a restart, or the component dropped from
+/// memory) the finished runs are read again and the envelopes rebuilt
+/// from the stored analysis, and a run not followed yet, or a state out
+/// of order, is judged again from all its stored states. Judging again
+/// finds the departure a kill interrupted; the alert stored for the run
+/// keeps it from being raised twice.
+pub fn follow_with(
+    store: &Store,
+    memory: &mut Memory,
+    component: &str,
+    run: &str,
+    step: u64,
+    cfg: &config::Analysis,
+) -> Result<Option<Alert>, UpdateError> {
+    if cfg.early_states == 0 {
+        return Ok(None);
+    }
+    match store.run(component, run)? {
+        Some(r) if !r.finished && r.failed.is_none() => {}
+        _ => return Ok(None),
+    }
+    let mut m = match memory.take(component) {
+        Some(m) if m.envelopes.is_some() => m,
+        _ => match recall(store, component, cfg)? {
+            Some(m) => m,
+            None => return Ok(None),
+        },
+    };
+    let env = m.envelopes.as_ref().expect("recalled with envelopes");
+    let now = crate::store::now_secs();
+    let mut raised = None;
+    let followed = m.running.get(run).and_then(Running::last_step).is_some_and(|last| step > last);
+    let r = m.running.entry(run.to_string()).or_insert_with(|| Running::new(cfg));
+    if followed {
+        if let Some(rec) = store.step(component, run, step)? {
+            raised = r.push(component, run, env, step, &rec, &m.centroids, now);
+        }
+    } else {
+        *r = Running::new(cfg);
+        for (k, rec) in store.steps(component, run)? {
+            raised = raised.or(r.push(component, run, env, k, &rec, &m.centroids, now));
+        }
+    }
+    if let Some(live) = r.live() {
+        store.put_live(component, run, &live)?;
+    }
+    let alert = match raised {
+        Some(a) if store.alert_of(component, run)?.is_none() => Some(store.push_alert(&a)?),
+        _ => None,
+    };
+    store.flush()?;
+    memory.keep(component, m);
+    Ok(alert)
+}
+
+/// What an update would remember of `component`, read from the store: its
+/// finished runs' latents, and the envelopes of the branches the stored
+/// analysis gives them. None before an analysis of exactly those runs.
+fn recall(store: &Store, component: &str, cfg: &config::Analysis) -> Result<Option<Remembered>, UpdateError> {
+    let Some(rec) = store.component(component)? else { return Ok(None) };
+    let Some(analysis) = store.analysis(component)? else { return Ok(None) };
+    let comp = rec.to_component()?;
+    let done = decisions::finished_in_order(store.runs(component)?);
+    let mut m = Remembered::new(comp.semireg.num_patches());
+    for r in &done {
+        let steps = store.steps(component, &r.name)?;
+        decisions::add_run(&mut m.emb, m.patches, &r.name, &steps)?;
+        m.runs.push((r.name.clone(), steps.len()));
+    }
+    let Some(emb) = &m.emb else { return Ok(None) };
+    if emb.runs().iter().map(|r| &r.name).ne(analysis.runs.iter()) {
+        return Ok(None);
+    }
+    m.envelopes = Some(decisions::envelopes(emb, &analysis.branches.labels, cfg, None)?);
+    m.centroids = comp.patch_centroids();
+    Ok(Some(m))
 }
 
 /// What the analyst keeps of components between their updates, bounded
@@ -723,12 +873,27 @@ struct Remembered {
     runs: Vec<(String, usize)>,
     emb: Option<crate::analysis::Embeddings>,
     branches: Option<crate::analysis::Branches>,
+    /// The branches over time, against which running runs are judged.
+    envelopes: Option<crate::analysis::Envelopes>,
+    /// The running runs followed so far.
+    running: std::collections::HashMap<String, Running>,
+    /// Each patch's centroid on the template, for alerts.
+    centroids: Vec<[f64; 3]>,
     used: u64,
 }
 
 impl Remembered {
     fn new(patches: usize) -> Self {
-        Self { patches, runs: Vec::new(), emb: None, branches: None, used: 0 }
+        Self {
+            patches,
+            runs: Vec::new(),
+            emb: None,
+            branches: None,
+            envelopes: None,
+            running: Default::default(),
+            centroids: Vec::new(),
+            used: 0,
+        }
     }
 
     /// Latent values held.

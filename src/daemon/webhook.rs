@@ -521,6 +521,9 @@ mod tests {
             distance: 1.0,
             patches: Vec::new(),
             message: String::new(),
+            early: false,
+            since: None,
+            status: crate::store::AlertStatus::Raised,
         };
         n.send(&alert);
         assert_eq!(n.stats(), WebhookStats::default());

@@ -13,8 +13,8 @@
 mod records;
 
 pub use records::{
-    Alert, AnalysisRecord, BranchesRecord, CandidateRecord, ComparisonRecord, ComponentRecord, Failure, FileStamp,
-    RecordError, RunRecord, ScoresRecord, StepRecord, VariantRecord,
+    Alert, AlertStatus, AnalysisRecord, BranchesRecord, CandidateRecord, ComparisonRecord, ComponentRecord, Failure,
+    FileStamp, LiveRecord, RecordError, RunRecord, ScoresRecord, StepRecord, VariantRecord,
 };
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -55,6 +55,7 @@ pub struct Store {
     alerts: sled::Tree,
     failures: sled::Tree,
     variants: sled::Tree,
+    live: sled::Tree,
 }
 
 /// `{"v": SCHEMA, "record": ...}`: the JSON records' envelope.
@@ -137,6 +138,7 @@ impl Store {
             alerts: tree("alerts")?,
             failures: tree("failures")?,
             variants: tree("variants")?,
+            live: tree("live")?,
             db,
             path,
         })
@@ -294,6 +296,36 @@ impl Store {
     /// All alerts, oldest first.
     pub fn alerts(&self) -> Result<Vec<Alert>, StoreError> {
         self.all_json("alerts", self.alerts.iter())
+    }
+
+    /// The alert about `run` of `component`, if one was raised (there is
+    /// at most one per run: an early alert is settled, not repeated).
+    pub fn alert_of(&self, component: &str, run: &str) -> Result<Option<Alert>, StoreError> {
+        Ok(self.alerts()?.into_iter().find(|a| a.component == component && a.run == run))
+    }
+
+    /// Stores a changed alert under its id (an early alert settled).
+    pub fn update_alert(&self, alert: &Alert) -> Result<(), StoreError> {
+        self.put_json(&self.alerts, &alert.id.to_be_bytes(), alert)
+    }
+
+    /// Records where running `run` of `component` stands now.
+    pub fn put_live(&self, component: &str, run: &str, rec: &LiveRecord) -> Result<(), StoreError> {
+        self.put_json(&self.live, &key2(component, run), rec)
+    }
+
+    /// Where running `run` of `component` stood at its latest judged state.
+    pub fn live(&self, component: &str, run: &str) -> Result<Option<LiveRecord>, StoreError> {
+        self.get_json("live", &self.live, &key2(component, run))
+    }
+
+    /// One stored step of a run.
+    pub fn step(&self, component: &str, run: &str, step: u64) -> Result<Option<StepRecord>, StoreError> {
+        let key = step_key(component, run, step);
+        match self.sled(self.steps.get(&key))? {
+            None => Ok(None),
+            Some(v) => decode_step(&key, &v).map(Some),
+        }
     }
 
     /// Records that `path` failed with `error` at `time` (seconds since the
@@ -622,6 +654,9 @@ mod tests {
             distance: 4.2,
             patches: vec![(3, [0.1, 0.2, 0.3], 2.5)],
             message: "new branch".into(),
+            early: false,
+            since: None,
+            status: AlertStatus::Raised,
         };
         let (x, y) = (s.push_alert(&a).unwrap(), s.push_alert(&a).unwrap());
         assert!(y.id > x.id);

@@ -105,19 +105,23 @@ pub struct StepRecord {
     pub deleted_area: Option<f64>,
 }
 
-/// An alert: a finished run that falls in no existing branch.
+/// An alert: a run that falls in no existing branch, raised when it
+/// finished, or while it ran (`early`) and then settled when it finished.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Alert {
     /// Assigned by the store when it is pushed: larger than every earlier
     /// alert's, also across restarts.
     pub id: u64,
-    /// When the analysis raised it, seconds since the epoch.
+    /// When the analysis raised it (or last changed its status), seconds
+    /// since the epoch.
     pub time: u64,
     /// The component's name ([`ComponentRecord::name`]).
     pub component: String,
     /// The run directory's name under its watch root.
     pub run: String,
-    /// First and last step of the window where it departs.
+    /// First and last step of the window where it departs (an early
+    /// alert: the first state outside every branch and the state that
+    /// made it a departure).
     pub window: [u64; 2],
     /// Distance to the nearest branch in branch radii.
     pub distance: f64,
@@ -125,6 +129,65 @@ pub struct Alert {
     pub patches: Vec<(usize, [f64; 3], f64)>,
     /// One line for a human.
     pub message: String,
+    /// Raised while the run was still running, from its states so far.
+    #[serde(default)]
+    pub early: bool,
+    /// The simulation time (or, without one, the step number) of the
+    /// first state outside every branch; early alerts only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub since: Option<f64>,
+    /// Where the alert stands: an early alert waits for the run's end.
+    #[serde(default)]
+    pub status: AlertStatus,
+}
+
+impl Alert {
+    /// What kind of alert it is, in words: `end` (raised when its run
+    /// finished), `early` (raised while it ran, not settled yet), `early,
+    /// confirmed` or `early, withdrawn`.
+    pub fn kind(&self) -> &'static str {
+        match (self.early, self.status) {
+            (false, _) => "end",
+            (true, AlertStatus::Raised) => "early",
+            (true, AlertStatus::Confirmed) => "early, confirmed",
+            (true, AlertStatus::Withdrawn) => "early, withdrawn",
+        }
+    }
+}
+
+/// Where an alert stands.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AlertStatus {
+    /// Raised: at a run's end, or early and not yet settled.
+    #[default]
+    Raised,
+    /// An early alert that the judgement at the run's end agreed with.
+    Confirmed,
+    /// An early alert that the judgement at the run's end did not share:
+    /// the finished run lies in a branch after all.
+    Withdrawn,
+}
+
+/// Where a running run stands against the branches, after its latest
+/// judged state: what `/components/{c}/runs` and `cosma query` show of a
+/// run still running.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LiveRecord {
+    /// The latest judged step.
+    pub step: u64,
+    /// Its simulation time (or its step number, without one).
+    pub time: f64,
+    /// The branch it is nearest to now (relative to the branch's threshold).
+    pub nearest: usize,
+    /// Its distance from that branch, in branch radii.
+    pub distance: f64,
+    /// That branch's threshold at its time.
+    pub threshold: f64,
+    /// Farther than the threshold from every branch.
+    pub outside: bool,
+    /// States judged so far.
+    pub states: usize,
 }
 
 /// A timestep file that could not be ingested, with why. Keyed by path:

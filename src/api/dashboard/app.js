@@ -204,7 +204,11 @@ function alertLink(a) {
 
 function alertText(a) {
   const patches = a.patches.slice(0, 5).map((p) => p[0]).join(', ');
-  return `run <b>${esc(a.run)}</b> of <b>${esc(a.component)}</b> falls in no existing branch: ${fmt(a.distance, 1)} branch radii away, from step ${a.window[0]}; most different patches ${patches}`;
+  const what = a.early
+    ? `has left every known branch while running, since step ${a.window[0]}`
+    : `falls in no existing branch, from step ${a.window[0]}`;
+  const settled = { confirmed: ' (confirmed at its end)', withdrawn: ' (withdrawn: it ended in a branch)' }[a.status] || '';
+  return `run <b>${esc(a.run)}</b> of <b>${esc(a.component)}</b> ${what}: ${fmt(a.distance, 1)} branch radii away; most different patches ${patches}${settled}`;
 }
 
 function renderAlerts(fresh) {
@@ -217,7 +221,14 @@ function renderAlerts(fresh) {
 // ---------------------------------------------------------------- alerts
 
 function addAlert(a, live) {
-  if (cosma.alerts.some((x) => x.id === a.id)) return;
+  const known = cosma.alerts.findIndex((x) => x.id === a.id);
+  if (known >= 0) {
+    // An early alert settled at its run's end: the same alert, a new status.
+    if (cosma.alerts[known].status === a.status) return;
+    cosma.alerts[known] = a;
+    if (live) renderAlerts(a.id);
+    return;
+  }
   cosma.alerts.push(a);
   cosma.alerts.sort((x, y) => x.id - y.id);
   if (!live) return;
