@@ -480,6 +480,88 @@ mod tests {
         assert_eq!((one.branches.count, one.scores, one.headline), (1, None, None));
     }
 
+    fn alert(early: bool, status: AlertStatus) -> Alert {
+        Alert {
+            id: 7,
+            time: 1,
+            component: "rail".into(),
+            run: "odd".into(),
+            window: [5, 6],
+            distance: 12.0,
+            patches: vec![],
+            message: "left".into(),
+            early,
+            since: early.then_some(5.0),
+            status,
+        }
+    }
+
+    #[test]
+    fn the_end_of_a_run_confirms_or_withdraws_its_early_alert_and_never_raises_a_second() {
+        let end = Alert { id: 0, ..alert(false, AlertStatus::Raised) };
+        let open = alert(true, AlertStatus::Raised);
+        assert_eq!(settle(None, None, 9), None);
+        assert_eq!(settle(None, Some(end.clone()), 9), Some(Settlement::Raise(end.clone())));
+        let Some(Settlement::Settle(c)) = settle(Some(open.clone()), Some(end.clone()), 9) else { panic!() };
+        assert_eq!((c.id, c.status, c.time, c.window, c.early), (7, AlertStatus::Confirmed, 9, [5, 6], true));
+        assert_eq!(c.message, "left; confirmed at the run's end (12.0 branch radii)");
+        let Some(Settlement::Settle(w)) = settle(Some(open), None, 9) else { panic!() };
+        assert_eq!((w.id, w.status), (7, AlertStatus::Withdrawn));
+        assert!(w.message.ends_with("; withdrawn: the finished run lies in a branch"), "{}", w.message);
+        // Settled already, or raised at the end: as it is (a redo after a kill).
+        for stored in [c, w, Alert { id: 3, ..end.clone() }] {
+            assert_eq!(settle(Some(stored.clone()), Some(end.clone()), 10), Some(Settlement::Again(stored.clone())));
+            assert_eq!(settle(Some(stored.clone()), None, 10), Some(Settlement::Again(stored)));
+        }
+    }
+
+    fn state(e: &Embeddings, r: usize, s: usize) -> StepRecord {
+        StepRecord {
+            latents: e.shape(r, s).to_vec(),
+            size: 0,
+            mtime_ns: 0,
+            source: "s".into(),
+            time: Some(e.runs()[r].times[s] / 1000.0),
+            deleted_area: None,
+        }
+    }
+
+    #[test]
+    fn a_running_run_that_leaves_every_branch_raises_one_early_alert_with_where_and_when() {
+        let names = ["a0", "b0", "a1", "b1", "a2", "b2", "a3", "b3", "odd", "a4"];
+        let e = campaign(&names);
+        let known: Vec<usize> = (0..8).collect();
+        let (_, branches) = analyse("b3", &e.subset(&known), &cfg()).unwrap();
+        // The finished runs' times in ms, as the states of the running run.
+        let mut timed = Embeddings::new(3, 2);
+        for r in &e.subset(&known).runs()[..] {
+            let ms = r.times.iter().map(|t| t / 1000.0).collect();
+            timed.push(r.clone().with_times(ms)).unwrap();
+        }
+        let env = envelopes(&timed, &branches.labels, &cfg(), None).unwrap();
+        let mut odd = Running::new(&cfg());
+        let mut raised = Vec::new();
+        for s in 0..8 {
+            raised.extend(odd.push("rail", "odd", &env, 10 * s as u64, &state(&e, 8, s), &CENTROIDS, 99));
+        }
+        assert_eq!(raised.len(), 1, "{raised:?}");
+        let a = &raised[0];
+        // Away from step index 5 (step 50, 0.05 s); two states make it.
+        assert_eq!((a.window, a.since, a.early, a.status), ([50, 60], Some(0.05), true, AlertStatus::Raised));
+        assert_eq!((a.id, a.time, a.patches[0].0, a.patches[0].1), (0, 99, 2, CENTROIDS[2]));
+        assert!(a.message.starts_with("run odd of rail has left every known branch since step 50 (time 0.05), while running: "), "{}", a.message);
+        let live = odd.live().unwrap();
+        assert_eq!((live.step, live.states, live.outside), (70, 8, true));
+        assert!(live.distance > live.threshold);
+        // A run of a branch: inside all along.
+        let mut a4 = Running::new(&cfg());
+        for s in 0..8 {
+            assert_eq!(a4.push("rail", "a4", &env, 10 * s as u64, &state(&e, 9, s), &CENTROIDS, 99), None, "state {s}");
+            assert!(!a4.live().unwrap().outside, "state {s}: {:?}", a4.live());
+        }
+        assert_eq!(a4.last_step(), Some(70));
+    }
+
     #[test]
     fn judged_runs_are_those_up_to_the_latest_analysed() {
         let done: Vec<RunRecord> = (0..4).map(|i| run(&format!("r{i}"), Some(i), false)).collect();

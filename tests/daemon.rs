@@ -112,16 +112,27 @@ fn daemon_ingests_every_step_once_and_alerts_on_a_new_branch() {
     assert_eq!(posted["event"], "alert", "{posted}");
     assert_eq!((posted["alert"]["component"].as_str(), posted["alert"]["run"].as_str()), (Some("rail"), Some("run-z")));
     assert!(!posted["alert"]["patches"].as_array().unwrap().is_empty(), "{posted}");
+    // Raised while run-z ran, the alert is settled when it finished: a
+    // second event, the same alert confirmed.
+    let mut events = 1;
+    if posted["alert"]["early"] == true {
+        let settled = hooks.recv_timeout(Duration::from_secs(30)).expect("the webhook got the settled alert");
+        let settled: serde_json::Value = serde_json::from_str(&settled).unwrap();
+        assert_eq!(settled["alert"]["id"], posted["alert"]["id"], "{settled}");
+        assert_eq!(settled["alert"]["status"], "confirmed", "{settled}");
+        events += 1;
+    }
     let (_, metrics) = get(address, "/metrics");
     assert!(metrics.contains(&format!("cosma_timesteps_ingested_total {}", 6 * STEPS)), "{metrics}");
     // Counted once the notifier has read the answer, just after the POST.
     let t = Instant::now();
     let mut metrics = metrics;
-    while !metrics.contains("cosma_webhook_delivered_total 1\n") && t.elapsed() < Duration::from_secs(10) {
+    let delivered = format!("cosma_webhook_delivered_total {events}\n");
+    while !metrics.contains(&delivered) && t.elapsed() < Duration::from_secs(10) {
         std::thread::sleep(Duration::from_millis(50));
         metrics = get(address, "/metrics").1;
     }
-    assert!(metrics.contains("cosma_webhook_delivered_total 1\n"), "{metrics}");
+    assert!(metrics.contains(&delivered), "{metrics}");
     stop_tx.send(()).unwrap();
     let summary = service.join().unwrap();
     assert_eq!(summary.ingested, 6 * STEPS as u64, "{summary:?}");
@@ -146,7 +157,16 @@ fn daemon_ingests_every_step_once_and_alerts_on_a_new_branch() {
         let region = dented.truth().components[0].region.clone().unwrap();
         let (p, c, _) = a.patches[0];
         assert!(region.distance(c) < region.influence, "patch {p} at {c:?} is far from the dent");
-        assert!(a.window[0] >= 1 && a.window[1] == STEPS as u64 - 1, "{:?}", a.window);
+        // From the first state outside every branch: to the last (an
+        // alert at the run's end), or to the state that made the early
+        // alert, before the last, confirmed at the end.
+        assert!(a.window[0] >= 1, "{:?}", a.window);
+        if a.early {
+            assert!(a.window[1] < STEPS as u64 - 1, "{a:?}");
+            assert_eq!(a.status, cosma::store::AlertStatus::Confirmed, "{a:?}");
+        } else {
+            assert_eq!(a.window[1], STEPS as u64 - 1, "{a:?}");
+        }
         assert!(store.analysis("rail").unwrap().is_some());
     }
 
