@@ -218,25 +218,24 @@ pub fn envelopes(
 #[derive(Debug, Clone, PartialEq)]
 pub struct Running {
     follow: Follow,
-    /// Step number and time of every state judged, in order.
-    states: Vec<(u64, f64)>,
 }
 
 impl Running {
-    /// A run with no state judged yet.
-    pub fn new(cfg: &config::Analysis) -> Self {
-        Self { follow: Follow::new(cfg.early_states), states: Vec::new() }
+    /// A run with no state judged yet, expected to write the steps of the
+    /// finished runs (`envelopes`).
+    pub fn new(cfg: &config::Analysis, envelopes: &Envelopes) -> Self {
+        Self { follow: Follow::new(cfg.early_states, envelopes.expected_steps()) }
     }
 
-    /// The step of the latest state judged.
+    /// The highest step judged.
     pub fn last_step(&self) -> Option<u64> {
-        self.states.last().map(|s| s.0)
+        self.follow.last().map(|l| l.0)
     }
 
-    /// Judges the run's next stored state (`step`, `rec`) against
-    /// `envelopes`; returns the early alert (id 0, stamped `now`, naming
-    /// the patches that differ most with their `centroids`) the first
-    /// time the run departs.
+    /// Judges the run's stored state `step` (`rec`) against `envelopes`, in
+    /// whatever order the states come; returns the early alert (id 0,
+    /// stamped `now`, naming the patches that differ most with their
+    /// `centroids`) the first time the run departs.
     #[allow(clippy::too_many_arguments)]
     pub fn push(
         &mut self,
@@ -249,9 +248,7 @@ impl Running {
         now: u64,
     ) -> Option<Alert> {
         let time = rec.time.unwrap_or(step as f64);
-        self.states.push((step, time));
-        let d = self.follow.push(envelopes, time, &rec.latents)?;
-        let ((first, since), seen) = (self.states[d.first], self.states[d.seen].0);
+        let d = self.follow.push(envelopes, step, time, &rec.latents)?;
         let j = &d.judgement;
         let patches: Vec<(usize, [f64; 3], f64)> = d
             .patches(EARLY_PATCHES)
@@ -259,13 +256,14 @@ impl Running {
             .filter_map(|(p, z)| Some((p, *centroids.get(p)?, z)))
             .collect();
         let when = match rec.time {
-            Some(_) => format!("step {first} (time {since})"),
-            None => format!("step {first}"),
+            Some(_) => format!("step {} (time {})", d.first, d.since),
+            None => format!("step {}", d.first),
         };
         let message = format!(
-            "run {run} of {component} has left every known branch since {when}, while running: {:.1} branch radii from the nearest (a run of it reaches {:.1} by chance) at step {seen}; most different patches {}",
+            "run {run} of {component} has left every known branch since {when}, while running: {:.1} branch radii from the nearest (a run of it reaches {:.1} by chance) at step {}; most different patches {}",
             j.distance,
             j.threshold,
+            d.seen,
             patches.iter().map(|(p, _, _)| p.to_string()).collect::<Vec<_>>().join(", ")
         );
         Some(Alert {
@@ -273,12 +271,12 @@ impl Running {
             time: now,
             component: component.to_string(),
             run: run.to_string(),
-            window: [first, seen],
+            window: [d.first, d.seen],
             distance: j.distance,
             patches,
             message,
             early: true,
-            since: Some(since),
+            since: Some(d.since),
             status: AlertStatus::Raised,
         })
     }
@@ -286,8 +284,7 @@ impl Running {
     /// Where the run stands after its latest state (None before one was
     /// judged against an envelope).
     pub fn live(&self) -> Option<LiveRecord> {
-        let j = self.follow.last()?;
-        let &(step, time) = self.states.last()?;
+        let (step, time, j) = self.follow.last()?;
         Some(LiveRecord {
             step,
             time,
@@ -295,7 +292,7 @@ impl Running {
             distance: j.distance,
             threshold: j.threshold,
             outside: j.outside,
-            states: self.states.len(),
+            states: self.follow.states(),
         })
     }
 }
@@ -539,7 +536,7 @@ mod tests {
             timed.push(r.clone().with_times(ms)).unwrap();
         }
         let env = envelopes(&timed, &branches.labels, &cfg(), None).unwrap();
-        let mut odd = Running::new(&cfg());
+        let mut odd = Running::new(&cfg(), &env);
         let mut raised = Vec::new();
         for s in 0..8 {
             raised.extend(odd.push("rail", "odd", &env, 10 * s as u64, &state(&e, 8, s), &CENTROIDS, 99));
@@ -554,7 +551,7 @@ mod tests {
         assert_eq!((live.step, live.states, live.outside), (70, 8, true));
         assert!(live.distance > live.threshold);
         // A run of a branch: inside all along.
-        let mut a4 = Running::new(&cfg());
+        let mut a4 = Running::new(&cfg(), &env);
         for s in 0..8 {
             assert_eq!(a4.push("rail", "a4", &env, 10 * s as u64, &state(&e, 9, s), &CENTROIDS, 99), None, "state {s}");
             assert!(!a4.live().unwrap().outside, "state {s}: {:?}", a4.live());

@@ -1124,9 +1124,11 @@ fn kill_9_while_d3plot_families_are_appended_stores_every_state_once() {
 /// run while it runs and confirms it when it finishes. Then trials kill
 /// the daemon with SIGKILL at seeded random moments while the dented
 /// run's states are judged, restart it, publish the rest and its marker:
-/// every trial ends with exactly the reference's one alert (early, the
-/// same first and last state, distance and patches, confirmed), never a
-/// second, and never none.
+/// every trial ends with exactly the reference's one alert: early, the
+/// same first state outside every branch and the same state that made it
+/// a departure, distance and patches, confirmed; never a second, and
+/// never none. (After a restart the watcher reports the files it finds in
+/// another order: the departure is decided in step order all the same.)
 #[test]
 fn kill_9_while_a_running_run_is_judged_raises_its_early_alert_once() {
     const PLAIN: usize = 5;
@@ -1169,7 +1171,9 @@ fn kill_9_while_a_running_run_is_judged_raises_its_early_alert_once() {
             }
             mark_done(&root, k);
         }
-        let mut life = Life::start(&config);
+        let filter = "info,cosma::daemon::service=debug";
+        let mut life = Life::start_logging(&config, filter);
+        let mut judged = Vec::new();
         let last_plain = format!("analysed after {} finished", run_name(PLAIN - 1));
         assert!(life.wait_for(&last_plain, 1, PATIENCE), "{name}: the plain runs were not analysed:\n{}", life.log.join("\n"));
         let mut lives = 1;
@@ -1179,7 +1183,8 @@ fn kill_9_while_a_running_run_is_judged_raises_its_early_alert_once() {
             if let Some((_, delay)) = kill.filter(|k| k.0 == s) {
                 std::thread::sleep(Duration::from_millis(delay));
                 life.kill();
-                life = Life::start(&config);
+                judged.extend(life.log.iter().filter(|l| l.contains("judged")).cloned());
+                life = Life::start_logging(&config, filter);
                 lives += 1;
             }
         }
@@ -1187,12 +1192,14 @@ fn kill_9_while_a_running_run_is_judged_raises_its_early_alert_once() {
         let done = format!("analysed after {dented_run} finished");
         assert!(life.wait_for(&done, 1, PATIENCE), "{name}: the dented run was not analysed:\n{}", life.log.join("\n"));
         assert!(life.stop().success(), "{name}");
+        life.drain();
+        judged.extend(life.log.iter().filter(|l| l.contains("judged")).cloned());
         let s = Store::open(&store).unwrap();
         let alerts = s.alerts().unwrap();
         drop(s);
-        (alerts, lives)
+        (alerts, lives, judged)
     };
-    let (reference, _) = trial("reference", None);
+    let (reference, _, _) = trial("reference", None);
     assert_eq!(reference.len(), 1, "{reference:#?}");
     let a = &reference[0];
     assert_eq!(a.run, dented_run);
@@ -1207,9 +1214,13 @@ fn kill_9_while_a_running_run_is_judged_raises_its_early_alert_once() {
         // to the state that made it, at a random moment.
         let state = rng.random_range(a.window[0].saturating_sub(1) as usize..=a.window[1] as usize);
         let delay = rng.random_range(0..200);
-        let (alerts, lives) = trial(&format!("trial-{t}"), Some((state, delay)));
-        eprintln!("trial {t}: SIGKILL {delay} ms after state {state} was published; {lives} lives, {} alert(s)", alerts.len());
+        let (alerts, lives, judged) = trial(&format!("trial-{t}"), Some((state, delay)));
+        eprintln!(
+            "trial {t}: SIGKILL {delay} ms after state {state} was published; {lives} lives, {} alert(s), window {:?}",
+            alerts.len(),
+            alerts.iter().map(|a| a.window).collect::<Vec<_>>()
+        );
         assert_eq!(alerts.len(), 1, "trial {t}: {alerts:#?}");
-        assert_eq!(key(&alerts[0]), key(a), "trial {t}: {:#?}", alerts[0]);
+        assert_eq!(key(&alerts[0]), key(a), "trial {t}: {:#?}\n{}", alerts[0], judged.join("\n"));
     }
 }

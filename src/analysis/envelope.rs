@@ -36,6 +36,8 @@ pub struct BranchEnvelope {
     /// Its members' names and step counts: an update of the envelopes
     /// reuses a branch whose members did not change.
     runs: Vec<(String, usize)>,
+    /// Step numbers of the member whose times are the grid.
+    steps: Vec<u32>,
     slices: Vec<Slice>,
 }
 
@@ -131,7 +133,8 @@ impl Envelopes {
                 branches.push(same.clone());
                 continue;
             }
-            branches.push(BranchEnvelope { runs: names, slices: slices(emb, &members, floor, null) });
+            let (steps, slices) = slices(emb, &members, floor, null);
+            branches.push(BranchEnvelope { runs: names, steps, slices });
         }
         Ok(Envelopes { patches, lat, floor, branches })
     }
@@ -139,6 +142,13 @@ impl Envelopes {
     /// The branches' envelopes, numbered as the labels were.
     pub fn branches(&self) -> &[BranchEnvelope] {
         &self.branches
+    }
+
+    /// The steps a run is expected to write: those of the longest grid
+    /// (the finished runs' output schedule), ascending.
+    pub fn expected_steps(&self) -> Vec<u64> {
+        let longest = self.branches.iter().max_by_key(|b| b.steps.len());
+        longest.map_or_else(Vec::new, |b| b.steps.iter().map(|&s| s as u64).collect())
     }
 
     /// How the shape embedding `shape` at time `time` lies against the
@@ -164,17 +174,17 @@ impl Envelopes {
     }
 }
 
-/// A branch's slices: at each time of its longest member's steps, the
-/// members interpolated to it, their spread and threshold. Slices are
-/// simulated in parallel.
-fn slices(emb: &Embeddings, members: &[usize], floor: f64, null: &NullOptions) -> Vec<Slice> {
+/// A branch's grid and slices: at each time of its longest member's
+/// steps, the members interpolated to it, their spread and threshold; and
+/// that member's step numbers. Slices are simulated in parallel.
+fn slices(emb: &Embeddings, members: &[usize], floor: f64, null: &NullOptions) -> (Vec<u32>, Vec<Slice>) {
     use rayon::prelude::*;
     let runs = emb.runs();
     let Some(&longest) = members.iter().max_by_key(|&&r| (runs[r].steps.len(), std::cmp::Reverse(r))) else {
-        return Vec::new();
+        return (Vec::new(), Vec::new());
     };
     let (patches, lat) = (emb.patches(), emb.latent());
-    runs[longest]
+    let slices = runs[longest]
         .times
         .par_iter()
         .map(|&time| {
@@ -184,7 +194,8 @@ fn slices(emb: &Embeddings, members: &[usize], floor: f64, null: &NullOptions) -
             let threshold = null_distance(&views, patches, lat, null).max(floor);
             Slice { time, members: views.len(), spread, threshold }
         })
-        .collect()
+        .collect();
+    (runs[longest].steps.clone(), slices)
 }
 
 /// Run `r`'s shape embedding at `time`, linear between its states around
@@ -208,11 +219,12 @@ fn interpolate(emb: &Embeddings, r: usize, time: f64) -> Option<Vec<f32>> {
 /// A running run's departure from every branch.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Departure {
-    /// Index (among the states followed) of the first state of the streak
-    /// outside every branch.
-    pub first: usize,
-    /// Index of the state that completed the streak: when it was seen.
-    pub seen: usize,
+    /// The first state (step number) of the streak outside every branch.
+    pub first: u64,
+    /// Its time.
+    pub since: f64,
+    /// The state that completed the streak: when it became a departure.
+    pub seen: u64,
     /// That state's judgement.
     pub judgement: StateJudgement,
 }
@@ -228,54 +240,88 @@ impl Departure {
     }
 }
 
-/// Follows one running run state by state: the streak of states outside
-/// every branch, and the departure once `consecutive` states make it.
+/// Later states that let the judgement go past a missing expected step:
+/// a run that does not write that step at all must not stop it for good,
+/// one whose state comes late (a file the watcher reports after the
+/// next ones) must not be judged without it.
+const HOLE_PATIENCE: usize = 5;
+
+/// Follows one running run state by state: each state judged once, in
+/// whatever order the states are stored, and the run's departure — the
+/// first `consecutive` states in a row, in step order, outside every
+/// branch — once it is decided. A streak is only decided over the steps
+/// the run is expected to write (the finished runs' schedule): when one
+/// of those is missing, the states after it wait for it, or for
+/// [`HOLE_PATIENCE`] later states, so that the departure found does not
+/// depend on the order the states arrived in.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Follow {
     consecutive: usize,
-    states: usize,
-    streak: usize,
-    last: Option<StateJudgement>,
+    expected: Vec<u64>,
+    /// Per step: its time and judgement (None: no branch had an envelope).
+    states: std::collections::BTreeMap<u64, (f64, Option<StateJudgement>)>,
     departure: Option<Departure>,
 }
 
 impl Follow {
-    /// A run with no state seen yet, departing after `consecutive` states
-    /// in a row outside (at least one).
-    pub fn new(consecutive: usize) -> Self {
-        Self { consecutive: consecutive.max(1), states: 0, streak: 0, last: None, departure: None }
+    /// A run with no state judged yet, departing after `consecutive`
+    /// states in a row outside (at least one), expected to write the
+    /// steps `expected` (ascending; empty: no expectation).
+    pub fn new(consecutive: usize, expected: Vec<u64>) -> Self {
+        Self { consecutive: consecutive.max(1), expected, states: Default::default(), departure: None }
     }
 
-    /// Judges the run's next state (`time`, `shape`) against `envelopes`.
-    /// Returns the departure the first time the streak reaches
-    /// `consecutive` states, and None ever after: one departure per run.
-    pub fn push(&mut self, envelopes: &Envelopes, time: f64, shape: &[f32]) -> Option<&Departure> {
-        let index = self.states;
-        self.states += 1;
-        let j = envelopes.judge(time, shape);
-        let outside = j.as_ref().is_some_and(|j| j.outside);
-        self.streak = if outside { self.streak + 1 } else { 0 };
-        self.last = j;
-        if self.departure.is_some() || self.streak < self.consecutive {
+    /// Judges the run's state `step` (at `time`, shape embedding `shape`)
+    /// against `envelopes`. Returns the departure the first time one is
+    /// decided, and None ever after: one departure per run.
+    pub fn push(&mut self, envelopes: &Envelopes, step: u64, time: f64, shape: &[f32]) -> Option<&Departure> {
+        self.states.insert(step, (time, envelopes.judge(time, shape)));
+        if self.departure.is_some() {
             return None;
         }
-        let judgement = self.last.clone().expect("an outside state was judged");
-        self.departure = Some(Departure { first: index + 1 - self.streak, seen: index, judgement });
+        self.departure = self.decide();
         self.departure.as_ref()
+    }
+
+    /// The first streak of `consecutive` outside states in step order,
+    /// over the states whose earlier expected steps are all judged (or
+    /// given up on).
+    fn decide(&self) -> Option<Departure> {
+        let mut streak: Option<(u64, f64, usize)> = None;
+        let mut prev: Option<u64> = None;
+        for (i, (&step, (time, j))) in self.states.iter().enumerate() {
+            let missing = self.expected.iter().any(|&e| e < step && prev.is_none_or(|p| e > p));
+            if missing && self.states.len() - i < HOLE_PATIENCE {
+                return None;
+            }
+            prev = Some(step);
+            match j {
+                Some(j) if j.outside => {
+                    let (first, since, n) = streak.map_or((step, *time, 1), |(f, t, n)| (f, t, n + 1));
+                    streak = Some((first, since, n));
+                    if n >= self.consecutive {
+                        return Some(Departure { first, since, seen: step, judgement: j.clone() });
+                    }
+                }
+                _ => streak = None,
+            }
+        }
+        None
     }
 
     /// States judged so far.
     pub fn states(&self) -> usize {
-        self.states
+        self.states.len()
     }
 
-    /// The latest state's judgement (None before the first, or when no
-    /// branch had an envelope then).
-    pub fn last(&self) -> Option<&StateJudgement> {
-        self.last.as_ref()
+    /// The latest state (highest step): its step, time and judgement (None
+    /// before the first, or when no branch had an envelope then).
+    pub fn last(&self) -> Option<(u64, f64, &StateJudgement)> {
+        let (&step, (time, j)) = self.states.iter().next_back()?;
+        Some((step, *time, j.as_ref()?))
     }
 
-    /// The departure, once seen.
+    /// The departure, once decided.
     pub fn departure(&self) -> Option<&Departure> {
         self.departure.as_ref()
     }
@@ -328,10 +374,10 @@ mod tests {
         let mut rng = rand::rngs::StdRng::seed_from_u64(99);
         for down in [false, true] {
             let (latents, times) = trajectory(&mut rng, down, 1.0, 10);
-            let mut f = Follow::new(2);
+            let mut f = Follow::new(2, (0..10).collect());
             for (s, &t) in times.iter().enumerate() {
-                assert_eq!(f.push(&env, t, &latents[s * 4..(s + 1) * 4]), None);
-                let j = f.last().unwrap();
+                assert_eq!(f.push(&env, s as u64, t, &latents[s * 4..(s + 1) * 4]), None);
+                let (_, _, j) = f.last().unwrap();
                 // Early on the branches overlap (every run starts alike).
                 if s >= 2 {
                     assert_eq!(j.nearest, usize::from(down), "state {s}: {j:?}");
@@ -353,20 +399,72 @@ mod tests {
             latents[s * 4 + 2] += 2.0;
             latents[s * 4 + 3] += 2.0;
         }
-        let mut f = Follow::new(2);
+        let mut f = Follow::new(2, (0..10).collect());
         let mut seen = None;
         for (s, &t) in times.iter().enumerate() {
-            if let Some(d) = f.push(&env, t, &latents[s * 4..(s + 1) * 4]) {
+            if let Some(d) = f.push(&env, s as u64, t, &latents[s * 4..(s + 1) * 4]) {
                 assert!(seen.is_none(), "a second departure at state {s}");
                 seen = Some(d.clone());
             }
         }
         let d = seen.expect("the run left its branch");
-        assert_eq!((d.first, d.seen), (6, 7));
+        assert_eq!((d.first, d.since, d.seen), (6, 6.0, 7));
         assert_eq!(d.judgement.nearest, 0);
         assert!(d.judgement.outside && d.judgement.distance > d.judgement.threshold);
         assert_eq!(d.patches(1)[0].0, 1);
         assert_eq!(f.departure(), Some(&d));
+    }
+
+    /// A run of branch 0 that leaves it from state 6 on, as in
+    /// [`a_run_that_leaves_departs_two_states_after_it_left_and_once`].
+    fn leaving() -> Vec<(u64, f64, Vec<f32>)> {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let (mut latents, times) = trajectory(&mut rng, false, 1.0, 10);
+        for s in 6..10 {
+            latents[s * 4 + 2] += 2.0;
+            latents[s * 4 + 3] += 2.0;
+        }
+        (0..10).map(|s| (s as u64, times[s], latents[s * 4..(s + 1) * 4].to_vec())).collect()
+    }
+
+    #[test]
+    fn states_stored_out_of_order_give_the_departure_of_states_in_order() {
+        let (e, labels) = campaign(12);
+        let env = Envelopes::build(&e, &labels, 3.0, &opts(), None).unwrap();
+        let states = leaving();
+        // State 6 arrives after 7, 8 and 9, state 0 last of all: nothing
+        // is decided over the hole at 6, and the departure is the one in
+        // order (from 6, made at 7).
+        let mut f = Follow::new(2, (0..10).collect());
+        let mut found = Vec::new();
+        for i in [1, 2, 3, 4, 5, 7, 8, 9, 6, 0] {
+            let (step, time, shape) = &states[i];
+            found.extend(f.push(&env, *step, *time, shape).map(|d| (i, d.first, d.seen)));
+        }
+        assert_eq!(found, [(6, 6, 7)]);
+        assert_eq!(f.states(), 10);
+        assert_eq!(f.last().map(|l| l.0), Some(9));
+    }
+
+    #[test]
+    fn a_missing_expected_step_holds_the_judgement_until_five_states_follow_it() {
+        let (e, labels) = campaign(12);
+        let env = Envelopes::build(&e, &labels, 3.0, &opts(), None).unwrap();
+        let states = leaving();
+        let follow = |skip: usize| {
+            let mut f = Follow::new(2, (0..10).collect());
+            let mut found = Vec::new();
+            for (i, (step, time, shape)) in states.iter().enumerate().filter(|(i, _)| *i != skip) {
+                found.extend(f.push(&env, *step, *time, shape).map(|d| (i, d.first, d.seen)));
+            }
+            found
+        };
+        // Step 1 never written (a file that failed): five states follow it
+        // by step 6, and the departure is decided when state 7 comes.
+        assert_eq!(follow(1), [(7, 6, 7)]);
+        // Step 5 never written: only four states follow it, so nothing is
+        // decided while the run runs (its end judges it).
+        assert_eq!(follow(5), []);
     }
 
     #[test]
@@ -376,10 +474,10 @@ mod tests {
         let mut rng = rand::rngs::StdRng::seed_from_u64(6);
         let (mut latents, times) = trajectory(&mut rng, true, 1.0, 10);
         latents[5 * 4 + 2] += 2.0;
-        let mut f = Follow::new(2);
+        let mut f = Follow::new(2, (0..10).collect());
         for (s, &t) in times.iter().enumerate() {
-            assert_eq!(f.push(&env, t, &latents[s * 4..(s + 1) * 4]), None, "state {s}");
-            assert_eq!(f.last().unwrap().outside, s == 5, "state {s}");
+            assert_eq!(f.push(&env, s as u64, t, &latents[s * 4..(s + 1) * 4]), None, "state {s}");
+            assert_eq!(f.last().unwrap().2.outside, s == 5, "state {s}");
         }
     }
 
@@ -392,10 +490,10 @@ mod tests {
         let env = Envelopes::build(&e, &labels, 3.0, &opts(), None).unwrap();
         let mut rng = rand::rngs::StdRng::seed_from_u64(8);
         let (latents, times) = trajectory(&mut rng, false, 0.5, 19);
-        let mut f = Follow::new(2);
+        let mut f = Follow::new(2, (0..19).collect());
         for (s, &t) in times.iter().enumerate() {
-            f.push(&env, t, &latents[s * 4..(s + 1) * 4]);
-            assert!(!f.last().unwrap().outside, "state {s} at {t}: {:?}", f.last());
+            f.push(&env, s as u64, t, &latents[s * 4..(s + 1) * 4]);
+            assert!(!f.last().unwrap().2.outside, "state {s} at {t}: {:?}", f.last());
         }
         // Between the grid's times the centre is the members' mix: at 2.5
         // ms, halfway from 2 to 3.

@@ -776,10 +776,10 @@ pub fn update_with(
 /// update, each running run's states so far) makes a state cost one
 /// judgement; without it (a restart, or the component dropped from
 /// memory) the finished runs are read again and the envelopes rebuilt
-/// from the stored analysis, and a run not followed yet, or a state out
-/// of order, is judged again from all its stored states. Judging again
-/// finds the departure a kill interrupted; the alert stored for the run
-/// keeps it from being raised twice.
+/// from the stored analysis, and a run not followed yet is judged from
+/// all its stored states. Judging again finds the departure a kill
+/// interrupted; the alert stored for the run keeps it from being raised
+/// twice. States may come in any order ([`crate::analysis::Follow`]).
 pub fn follow_with(
     store: &Store,
     memory: &mut Memory,
@@ -805,19 +805,23 @@ pub fn follow_with(
     let env = m.envelopes.as_ref().expect("recalled with envelopes");
     let now = crate::store::now_secs();
     let mut raised = None;
-    let followed = m.running.get(run).and_then(Running::last_step).is_some_and(|last| step > last);
-    let r = m.running.entry(run.to_string()).or_insert_with(|| Running::new(cfg));
-    if followed {
-        if let Some(rec) = store.step(component, run, step)? {
-            raised = r.push(component, run, env, step, &rec, &m.centroids, now);
+    match m.running.get_mut(run) {
+        Some(r) => {
+            if let Some(rec) = store.step(component, run, step)? {
+                raised = r.push(component, run, env, step, &rec, &m.centroids, now);
+            }
         }
-    } else {
-        *r = Running::new(cfg);
-        for (k, rec) in store.steps(component, run)? {
-            raised = raised.or(r.push(component, run, env, k, &rec, &m.centroids, now));
+        None => {
+            let mut r = Running::new(cfg, env);
+            for (k, rec) in store.steps(component, run)? {
+                raised = raised.or(r.push(component, run, env, k, &rec, &m.centroids, now));
+            }
+            m.running.insert(run.to_string(), r);
         }
     }
+    let r = &m.running[run];
     if let Some(live) = r.live() {
+        tracing::debug!(%component, %run, step, states = live.states, distance = live.distance, threshold = live.threshold, outside = live.outside, "judged a running run's state");
         store.put_live(component, run, &live)?;
     }
     let alert = match raised {
