@@ -72,6 +72,12 @@ fn clocked(run: RunEmbedding, steps: &[(u64, StepRecord)]) -> RunEmbedding {
     }
 }
 
+/// The threshold of the judgement at a run's end: one judgement per run,
+/// at the level of the branch test's splits (p < 0.01, 99 simulations).
+fn end_null() -> NullOptions {
+    NullOptions { samples: 99, ..NullOptions::default() }
+}
+
 /// The branch search `[analysis]` asks for.
 pub fn branch_options(cfg: &config::Analysis) -> BranchOptions {
     BranchOptions { window: cfg.window, min_separation: cfg.min_separation, ..BranchOptions::default() }
@@ -132,8 +138,8 @@ pub fn judge(
     }
     let opts = branch_options(cfg);
     let verdict = match before.filter(|b| b.labels.len() == i) {
-        Some(b) => novelty_against(&earlier, i, b, cfg.alert_distance, ALERT_PATCHES, &opts, &NullOptions::default())?,
-        None => novelty(&earlier, i, cfg.alert_distance, ALERT_PATCHES, &opts, &NullOptions::default())?,
+        Some(b) => novelty_against(&earlier, i, b, cfg.alert_distance, ALERT_PATCHES, &opts, &end_null())?,
+        None => novelty(&earlier, i, cfg.alert_distance, ALERT_PATCHES, &opts, &end_null())?,
     };
     let Some(n) = verdict else {
         return Ok(None);
@@ -186,7 +192,9 @@ pub fn settle(stored: Option<Alert>, verdict: Option<Alert>, now: u64) -> Option
         (None, Some(v)) => Some(Settlement::Raise(v)),
         (Some(a), v) if a.early && a.status == AlertStatus::Raised => {
             let (status, how) = match &v {
-                Some(v) => (AlertStatus::Confirmed, format!("confirmed at the run's end ({:.1} branch radii)", v.distance)),
+                Some(v) => {
+                    (AlertStatus::Confirmed, format!("confirmed at the run's end ({:.1} branch radii)", v.distance))
+                }
                 None => (AlertStatus::Withdrawn, "withdrawn: the finished run lies in a branch".to_string()),
             };
             let message = format!("{}; {how}", a.message);
@@ -250,11 +258,8 @@ impl Running {
         let time = rec.time.unwrap_or(step as f64);
         let d = self.follow.push(envelopes, step, time, &rec.latents)?;
         let j = &d.judgement;
-        let patches: Vec<(usize, [f64; 3], f64)> = d
-            .patches(EARLY_PATCHES)
-            .into_iter()
-            .filter_map(|(p, z)| Some((p, *centroids.get(p)?, z)))
-            .collect();
+        let patches: Vec<(usize, [f64; 3], f64)> =
+            d.patches(EARLY_PATCHES).into_iter().filter_map(|(p, z)| Some((p, *centroids.get(p)?, z))).collect();
         let when = match rec.time {
             Some(_) => format!("step {} (time {})", d.first, d.since),
             None => format!("step {}", d.first),
@@ -546,7 +551,12 @@ mod tests {
         // Away from step index 5 (step 50, 0.05 s); two states make it.
         assert_eq!((a.window, a.since, a.early, a.status), ([50, 60], Some(0.05), true, AlertStatus::Raised));
         assert_eq!((a.id, a.time, a.patches[0].0, a.patches[0].1), (0, 99, 2, CENTROIDS[2]));
-        assert!(a.message.starts_with("run odd of rail has left every known branch since step 50 (time 0.05), while running: "), "{}", a.message);
+        assert!(
+            a.message
+                .starts_with("run odd of rail has left every known branch since step 50 (time 0.05), while running: "),
+            "{}",
+            a.message
+        );
         let live = odd.live().unwrap();
         assert_eq!((live.step, live.states, live.outside), (70, 8, true));
         assert!(live.distance > live.threshold);

@@ -1175,7 +1175,11 @@ fn kill_9_while_a_running_run_is_judged_raises_its_early_alert_once() {
         let mut life = Life::start_logging(&config, filter);
         let mut judged = Vec::new();
         let last_plain = format!("analysed after {} finished", run_name(PLAIN - 1));
-        assert!(life.wait_for(&last_plain, 1, PATIENCE), "{name}: the plain runs were not analysed:\n{}", life.log.join("\n"));
+        assert!(
+            life.wait_for(&last_plain, 1, PATIENCE),
+            "{name}: the plain runs were not analysed:\n{}",
+            life.log.join("\n")
+        );
         let mut lives = 1;
         for s in 0..STEPS {
             publish(&src, &root, PLAIN, s);
@@ -1208,7 +1212,8 @@ fn kill_9_while_a_running_run_is_judged_raises_its_early_alert_once() {
     assert_eq!(a.status, cosma::store::AlertStatus::Confirmed, "{a:#?}");
     eprintln!("reference: {}", a.message);
     let key = |a: &cosma::store::Alert| (a.run.clone(), a.early, a.status, a.window, a.distance, a.patches.clone());
-    let mut rng = StdRng::seed_from_u64(std::env::var("COSMA_KILL_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(24));
+    let mut rng =
+        StdRng::seed_from_u64(std::env::var("COSMA_KILL_SEED").ok().and_then(|v| v.parse().ok()).unwrap_or(24));
     for t in 0..trials {
         // Around the departure: from the state before the alert's first
         // to the state that made it, at a random moment.

@@ -522,7 +522,8 @@ mod tests {
     #[test]
     fn an_update_reuses_the_branches_whose_members_did_not_change() {
         let (e, labels) = campaign(12);
-        let before = Envelopes::build(&e.subset(&(0..11).collect::<Vec<_>>()), &labels[..11], 3.0, &opts(), None).unwrap();
+        let before =
+            Envelopes::build(&e.subset(&(0..11).collect::<Vec<_>>()), &labels[..11], 3.0, &opts(), None).unwrap();
         // Run 11 joins branch 1; branch 0 is reused as it was.
         let after = Envelopes::build(&e, &labels, 3.0, &opts(), Some(&before)).unwrap();
         assert_eq!(after.branches()[0], before.branches()[0]);

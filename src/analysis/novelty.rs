@@ -1,7 +1,8 @@
 //! Does a run open a new deformation branch? The run is compared with the
 //! branches of all *other* runs: its late-window summary is measured
 //! against each branch's summaries ([`Spread`]: patch by patch in that
-//! branch's spread, RMS over patches; about 1 for a run like the others).
+//! branch's spread, RMS over the patches farthest out; about 1 for a run
+//! like the others).
 //! Farther from every branch than that branch's threshold — the distance a
 //! run of the branch reaches by chance, simulated from the branch's own
 //! scatter ([`null_distance`]), and never less than a floor — it falls in
@@ -19,9 +20,8 @@ use serde::Serialize;
 pub struct Novelty {
     /// The run (index into the embeddings).
     pub run: usize,
-    /// Distance of its late-window summary to the nearest branch: the RMS
-    /// over patches of each patch's distance in that branch's spread of it
-    /// (about 1 for a run like the others).
+    /// Distance of its late-window summary to the nearest branch
+    /// ([`Spread::distance`]: about 1 for a run like the others).
     pub distance: f64,
     /// The nearest branch (numbered among the other runs' branches),
     /// relative to its threshold.
@@ -107,6 +107,7 @@ pub fn novelty_against(
         let Some(spread) = Spread::of(&views, patches, lat) else { continue };
         let (d, z) = spread.distance(&mine);
         let t = null_distance(&views, patches, lat, null).max(threshold);
+        tracing::debug!(run = %emb.runs()[r].name, branch = b, members = views.len(), distance = d, threshold = t, "a finished run against a branch");
         outside &= d > t;
         if d / t < ratio {
             (nearest, distance, limit, per_patch, ratio) = (b, d, t, z, d / t);
@@ -179,7 +180,8 @@ mod tests {
     #[test]
     fn a_run_that_departs_is_reported_with_where_and_when() {
         let e = campaign(Some(7));
-        let n = novelty(&e, 7, 3.0, 2, &BranchOptions::default(), &NullOptions::default()).unwrap().expect("run 7 is new");
+        let n =
+            novelty(&e, 7, 3.0, 2, &BranchOptions::default(), &NullOptions::default()).unwrap().expect("run 7 is new");
         assert!(n.distance > 10.0, "{n:?}");
         assert_eq!(n.window, [5, 7]);
         assert_eq!(n.patches[0].0, 1);
@@ -195,7 +197,8 @@ mod tests {
         let mut rng = rand::rngs::StdRng::seed_from_u64(4);
         let mut e = Embeddings::new(20, 2);
         for (r, &t) in ts.iter().enumerate() {
-            let latents = (0..40).map(|j| (t * (1.0 + j as f64 / 40.0) + rng.random_range(-0.01..0.01)) as f32).collect();
+            let latents =
+                (0..40).map(|j| (t * (1.0 + j as f64 / 40.0) + rng.random_range(-0.01..0.01)) as f32).collect();
             e.push(RunEmbedding::new(format!("r{r}"), vec![0], latents)).unwrap();
         }
         e
@@ -224,7 +227,10 @@ mod tests {
         let (e, opts, null) = (campaign(Some(7)), BranchOptions::default(), NullOptions::default());
         let others: Vec<usize> = (0..10).filter(|&i| i != 7).collect();
         let known = find_branches(&e.subset(&others), &opts).unwrap();
-        assert_eq!(novelty_against(&e, 7, &known, 3.0, 2, &opts, &null).unwrap(), novelty(&e, 7, 3.0, 2, &opts, &null).unwrap());
+        assert_eq!(
+            novelty_against(&e, 7, &known, 3.0, 2, &opts, &null).unwrap(),
+            novelty(&e, 7, 3.0, 2, &opts, &null).unwrap()
+        );
         // Branches of other runs than the rest are refused, not misread.
         let all = find_branches(&e, &opts).unwrap();
         assert!(novelty_against(&e, 7, &all, 3.0, 2, &opts, &null).is_err());

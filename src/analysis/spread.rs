@@ -3,13 +3,15 @@
 //! [`super::novelty`]; while it runs, [`super::envelope`]).
 //!
 //! **The distance.** Per patch, the shape's distance from the group's mean
-//! of that patch in the group's RMS spread of it; the RMS of those over
-//! patches is the distance (about 1 for a run like the others).
-//! Standardising by patch matters: a new branch is a few patches far
-//! outside their usual spread, which a plain distance over the whole
-//! embedding dilutes among the many patches that vary from run to run
-//! anyway. Spreads are floored at a tenth of the median patch spread, so
-//! patches that never move (spread ~0) cannot turn rounding into an alarm.
+//! of that patch in the group's RMS spread of it; the RMS of those over the
+//! tenth of the patches where they are largest is the distance (about 1
+//! for a run like the others). Standardising by patch matters, and so does
+//! taking the farthest patches: a new branch is a few patches far outside
+//! their usual spread, which a distance over the whole embedding, or an
+//! RMS over every patch, dilutes among the many patches that vary from run
+//! to run anyway. Spreads are floored at a tenth of the median patch
+//! spread, so patches that never move (spread ~0) cannot turn rounding
+//! into an alarm.
 //!
 //! **The threshold.** A small group is a poor judge of its own spread:
 //! three runs whose scatter lies along one direction (a thickness the
@@ -88,15 +90,24 @@ impl Spread {
 }
 
 /// Per-patch distances `dist` in units of the per-patch `spread` (floored
-/// at a tenth of the median spread), and their RMS over patches.
+/// at a tenth of the median spread), and their RMS over the tenth of the
+/// patches (at least one) where they are largest.
 pub fn standardise(dist: &[f64], spread: &[f64]) -> (f64, Vec<f64>) {
     let mut sorted = spread.to_vec();
     sorted.sort_by(f64::total_cmp);
     let floor = (0.1 * sorted.get(sorted.len() / 2).copied().unwrap_or(0.0)).max(1e-12);
     let z: Vec<f64> = dist.iter().zip(spread).map(|(d, s)| d / s.max(floor)).collect();
-    let rms = (z.iter().map(|v| v * v).sum::<f64>() / z.len().max(1) as f64).sqrt();
+    let mut top: Vec<f64> = z.iter().map(|v| v * v).collect();
+    top.sort_by(|a, b| b.total_cmp(a));
+    let n = ((z.len() as f64 * TOP_SHARE).ceil() as usize).clamp(1, z.len().max(1));
+    let rms = (top.iter().take(n).sum::<f64>() / n as f64).sqrt();
     (rms, z)
 }
+
+/// The share of the patches, those farthest out, whose RMS is the
+/// distance: a new branch is a dent in a few patches, which the RMS over
+/// all of them dilutes among the many that look like the branch.
+const TOP_SHARE: f64 = 0.1;
 
 /// How the threshold of a group is simulated.
 #[derive(Debug, Clone, PartialEq)]
@@ -212,7 +223,8 @@ fn scaled_axes(c: &Array2<f64>, max_rank: usize) -> Option<Array2<f64>> {
     if top.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
         return None;
     }
-    let kept: Vec<usize> = order.into_iter().take(max_rank.min(k - 1).max(1)).filter(|&i| values[i] > 1e-12 * top).collect();
+    let kept: Vec<usize> =
+        order.into_iter().take(max_rank.min(k - 1).max(1)).filter(|&i| values[i] > 1e-12 * top).collect();
     // Column j: Cᵀ u_j / sqrt(k - 1), the axis times its standard deviation.
     let mut axes = Array2::zeros((c.ncols(), kept.len()));
     for (j, &i) in kept.iter().enumerate() {
@@ -236,14 +248,27 @@ mod tests {
     fn a_patch_distance_is_in_units_of_the_groups_spread_of_that_patch() {
         // Two patches of one latent: patch 0 spreads ±1 around 0, patch 1
         // ±2 around 10. A shape 3 out in patch 0 and on the centre of
-        // patch 1 is 3 spreads out there, 0 in the other: RMS 3/√2.
+        // patch 1 is 3 spreads out there, 0 in the other; a tenth of two
+        // patches is the one farthest out: 3.
         let members: [&[f32]; 2] = [&[-1.0, 8.0], &[1.0, 12.0]];
         let s = Spread::of(&members, 2, 1).unwrap();
         assert_eq!(s.spreads(), [1.0, 2.0]);
-        let (rms, z) = s.distance(&[3.0, 10.0]);
-        assert_eq!(z, [3.0, 0.0]);
-        assert!((rms - 3.0 / 2f64.sqrt()).abs() < 1e-12);
+        let (d, z) = s.distance(&[3.0, 10.0]);
+        assert_eq!((d, z), (3.0, vec![3.0, 0.0]));
         assert!(Spread::of(&[], 2, 1).is_none());
+    }
+
+    #[test]
+    fn the_distance_is_the_rms_over_the_tenth_of_the_patches_farthest_out() {
+        // Twenty patches: z = 4 and 2 in two of them, 1 in the rest. The
+        // two farthest: sqrt((16 + 4) / 2).
+        let mut dist = vec![1.0; 20];
+        (dist[7], dist[3]) = (4.0, 2.0);
+        let (d, _) = standardise(&dist, &[1.0; 20]);
+        assert!((d - 10f64.sqrt()).abs() < 1e-12, "{d}");
+        // Eleven patches: a tenth is 1.1, so the two farthest again.
+        let (d, _) = standardise(&dist[..11], &[1.0; 11]);
+        assert!((d - 10f64.sqrt()).abs() < 1e-12, "{d}");
     }
 
     #[test]

@@ -32,12 +32,13 @@ use std::time::{Duration, Instant};
 /// Which campaigns `cosma bench alerts` runs through the daemon.
 #[derive(Debug, clap::Args)]
 pub struct BenchAlertsArgs {
-    /// Seeds of the mixed campaigns (the example's defaults), comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "1,2,3,4,5,6,7,8,9,10")]
-    pub mixed: Vec<u64>,
-    /// Seeds of the late-branch campaigns, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "1,2,3,4,5,6,7,8,9,10")]
-    pub late: Vec<u64>,
+    /// Seeds of the mixed campaigns (the example's defaults), comma-separated
+    /// (empty: none).
+    #[arg(long, default_value = "1,2,3,4,5,6,7,8,9,10", value_parser = seeds)]
+    pub mixed: Seeds,
+    /// Seeds of the late-branch campaigns, comma-separated (empty: none).
+    #[arg(long, default_value = "1,2,3,4,5,6,7,8,9,10", value_parser = seeds)]
+    pub late: Seeds,
     /// Runs without the instability before the late branch opens.
     #[arg(long, default_value_t = 8)]
     pub plain: usize,
@@ -53,6 +54,15 @@ pub struct BenchAlertsArgs {
     /// Print JSON.
     #[arg(long)]
     pub json: bool,
+}
+
+/// Campaign seeds.
+#[derive(Debug, Clone)]
+pub struct Seeds(Vec<u64>);
+
+fn seeds(s: &str) -> Result<Seeds, String> {
+    let parts = s.split(',').map(str::trim).filter(|p| !p.is_empty());
+    parts.map(|p| p.parse().map_err(|_| format!("{p:?} is not a seed"))).collect::<Result<_, _>>().map(Seeds)
 }
 
 /// One run of a campaign as written: which generated run, and its truth.
@@ -117,6 +127,10 @@ pub struct Totals {
 
 /// Runs `cosma bench alerts`.
 pub fn bench_alerts(args: &BenchAlertsArgs) -> Result<()> {
+    // The daemon's log on request (RUST_LOG), as `cosma serve` writes it.
+    if let Ok(filter) = tracing_subscriber::EnvFilter::try_from_default_env() {
+        let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+    }
     cosma::model::train::load_model(&args.model, 1).with_context(|| format!("loading {}", args.model.display()))?;
     let work = std::env::temp_dir().join(format!("cosma-bench-alerts-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&work);
@@ -128,7 +142,7 @@ pub fn bench_alerts(args: &BenchAlertsArgs) -> Result<()> {
 fn sweep(args: &BenchAlertsArgs, work: &Path) -> Result<()> {
     let mut outcomes = Vec::new();
     let t = Instant::now();
-    for &seed in &args.mixed {
+    for &seed in &args.mixed.0 {
         let c = Campaign::new(&CampaignSpec { steps: args.steps, seed, ..CampaignSpec::default() })?;
         let plan: Vec<Planned> = (0..c.runs().len())
             .map(|r| Planned { campaign: &c, run: r, branch: c.runs()[r].branch.clone(), differs: None })
@@ -136,13 +150,15 @@ fn sweep(args: &BenchAlertsArgs, work: &Path) -> Result<()> {
         outcomes.extend(campaign(&format!("mixed-{seed}"), &plan, args, &work.join(format!("m{seed}")))?);
         progress(args, &outcomes, t);
     }
-    for &seed in &args.late {
+    for &seed in &args.late.0 {
         let spec = |branches, runs| CampaignSpec { runs, steps: args.steps, seed, branches, vertices: 5000 };
         let plain = Campaign::new(&spec(1, args.plain))?;
         let dented = Campaign::new(&spec(2, 4 * (args.plain + args.dented)))?;
         // Outward dents only: one new branch, not two half-branches.
-        let outward: Vec<usize> =
-            (args.plain..dented.runs().len()).filter(|&r| dented.runs()[r].branch["rail"] == 0).take(args.dented).collect();
+        let outward: Vec<usize> = (args.plain..dented.runs().len())
+            .filter(|&r| dented.runs()[r].branch["rail"] == 0)
+            .take(args.dented)
+            .collect();
         let mut plan: Vec<Planned> = (0..args.plain)
             .map(|r| Planned {
                 campaign: &plain,
@@ -162,7 +178,7 @@ fn sweep(args: &BenchAlertsArgs, work: &Path) -> Result<()> {
         outcomes.extend(campaign(&format!("late-{seed}"), &plan, args, &work.join(format!("l{seed}")))?);
         progress(args, &outcomes, t);
     }
-    let totals = totals(&outcomes, args.mixed.len() + args.late.len(), args.steps as u64);
+    let totals = totals(&outcomes, args.mixed.0.len() + args.late.0.len(), args.steps as u64);
     if args.json {
         println!("{}", serde_json::to_string_pretty(&serde_json::json!({ "totals": totals, "runs": outcomes }))?);
         return Ok(());

@@ -101,6 +101,12 @@ pub struct AnalysisTiming {
     pub scores: Option<Stage>,
     /// Judging the last run against the others (with their branch search).
     pub judge: Stage,
+    /// The branches' envelopes over time, built from scratch (an update
+    /// rebuilds only the branch the finished run joined).
+    pub envelopes: Stage,
+    /// Judging one state of a running run against them: seconds per
+    /// state, over the last run's states.
+    pub state_seconds: f64,
     /// The daemon's update (None with `--no-update`).
     pub update: Option<UpdateTiming>,
     /// Branches found.
@@ -200,12 +206,16 @@ pub fn bench_analysis(args: &BenchAnalysisArgs) -> Result<()> {
         let centroids = vec![[0.0; 3]; args.patches];
         let last = emb.runs().last().map(|r| r.name.clone()).unwrap_or_default();
         let (_, judge) = stage(|| Ok(cosma::decisions::judge("bench", &last, &emb, &centroids, &cfg, 0, None)?))?;
+        let (env, envelopes) = stage(|| Ok(cosma::decisions::envelopes(&emb, &found.labels, &cfg, None)?))?;
+        let state_seconds = judge_states(&emb, &env, &cfg, &centroids);
         let update = if args.no_update { None } else { Some(daemon_update(&emb, args.patches, &cfg)?) };
         let row = AnalysisTiming {
             runs: n,
             branches,
             scores,
             judge,
+            envelopes,
+            state_seconds,
             update,
             found: found.count,
             ari: adjusted_rand_index(&found.labels, &truth),
@@ -315,10 +325,45 @@ fn print_row(r: &AnalysisTiming, args: &BenchAnalysisArgs) {
         line("scores", s);
     }
     line("judge", &r.judge);
+    line("envelopes", &r.envelopes);
+    println!("  {:<14} {:>7.3} ms per state of a running run", "judge a state", r.state_seconds * 1e3);
     if let Some(u) = &r.update {
         line("update (cold)", &u.cold);
         line("update (warm)", &u.warm);
     }
+}
+
+/// Seconds per state of judging the last run of `emb` state by state
+/// against `env`, as the daemon does while a run runs (the best of five
+/// passes over its states).
+fn judge_states(
+    emb: &Embeddings,
+    env: &cosma::analysis::Envelopes,
+    cfg: &cosma::config::Analysis,
+    centroids: &[[f64; 3]],
+) -> f64 {
+    let r = emb.runs().len() - 1;
+    let run = &emb.runs()[r];
+    let records: Vec<StepRecord> = (0..run.steps.len())
+        .map(|k| StepRecord {
+            latents: emb.shape(r, k).to_vec(),
+            size: 0,
+            mtime_ns: 0,
+            source: "generated".into(),
+            time: None,
+            deleted_area: None,
+        })
+        .collect();
+    let mut best = f64::INFINITY;
+    for _ in 0..5 {
+        let mut running = cosma::decisions::Running::new(cfg, env);
+        let t = Instant::now();
+        for (k, rec) in records.iter().enumerate() {
+            std::hint::black_box(running.push("bench", &run.name, env, run.steps[k] as u64, rec, centroids, 0));
+        }
+        best = best.min(t.elapsed().as_secs_f64() / records.len().max(1) as f64);
+    }
+    best
 }
 
 /// `runs` runs of `steps` steps of a `patches`-patch component, latent

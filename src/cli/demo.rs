@@ -15,7 +15,7 @@ use cosma::daemon::pipeline::Report;
 use cosma::daemon::service::serve;
 use cosma::mesh::io;
 use cosma::mesh::io::d3plot::write::{write_normal_termination, FamilyWriter, WriteOptions};
-use cosma::store::Store;
+use cosma::store::{AlertStatus, Store};
 use std::io::Write;
 use std::path::Path;
 use std::sync::Arc;
@@ -151,7 +151,16 @@ pub fn run(out: &Path, once: bool, obj: bool) -> Result<()> {
                     let _ = done_tx.send(());
                 }
             }
-            Report::Alert(a) => println!("daemon: ALERT {}", a.message),
+            Report::Alert(a) => match (a.early, a.status) {
+                (true, AlertStatus::Raised) => println!("daemon: EARLY ALERT {}", a.message),
+                (false, _) => println!("daemon: ALERT {}", a.message),
+                (true, AlertStatus::Confirmed) => {
+                    println!("daemon: the early alert on {} is confirmed as it finished", a.run)
+                }
+                (true, AlertStatus::Withdrawn) => {
+                    println!("daemon: the early alert on {} is withdrawn as it finished", a.run)
+                }
+            },
             Report::Failed { path, error } => println!("daemon: could not ingest {}: {error}", path.display()),
             _ => {}
         })
@@ -176,6 +185,9 @@ pub fn run(out: &Path, once: bool, obj: bool) -> Result<()> {
             solve(&root, &name, campaign, r)?;
         } else {
             solve_d3plot(&root, &name, campaign, r)?;
+        }
+        if k >= PLAIN {
+            println!("solver: {name} terminated normally");
         }
     }
     let _ = done_rx.recv_timeout(Duration::from_secs(600));

@@ -575,7 +575,9 @@ impl Analyst {
         match follow_with(&self.store, &mut self.memory, component, run, step, &self.cfg) {
             Ok(Some(alert)) => self.send(alert),
             Ok(None) => {}
-            Err(e) => tracing::warn!(component = %component, run = %run, step, "judging a running run's state failed: {e}"),
+            Err(e) => {
+                tracing::warn!(component = %component, run = %run, step, "judging a running run's state failed: {e}")
+            }
         }
     }
 
