@@ -36,6 +36,10 @@ pub struct BranchEnvelope {
     /// Its members' names and step counts: an update of the envelopes
     /// reuses a branch whose members did not change.
     runs: Vec<(String, usize)>,
+    /// The members the thresholds were simulated from (the first
+    /// [`NullOptions::max_members`]): while they stay, so do the
+    /// thresholds.
+    simulated: Vec<(String, usize)>,
     /// Step numbers of the member whose times are the grid.
     steps: Vec<u32>,
     slices: Vec<Slice>,
@@ -133,8 +137,10 @@ impl Envelopes {
                 branches.push(same.clone());
                 continue;
             }
-            let (steps, slices) = slices(emb, &members, floor, null);
-            branches.push(BranchEnvelope { runs: names, steps, slices });
+            let simulated: Vec<(String, usize)> = names.iter().take(null.max_members.max(2)).cloned().collect();
+            let lender = known.and_then(|p| p.branches.iter().find(|e| e.simulated == simulated));
+            let (steps, slices) = slices(emb, &members, floor, null, lender);
+            branches.push(BranchEnvelope { runs: names, simulated, steps, slices });
         }
         Ok(Envelopes { patches, lat, floor, branches })
     }
@@ -176,22 +182,36 @@ impl Envelopes {
 
 /// A branch's grid and slices: at each time of its longest member's
 /// steps, the members interpolated to it, their spread and threshold; and
-/// that member's step numbers. Slices are simulated in parallel.
-fn slices(emb: &Embeddings, members: &[usize], floor: f64, null: &NullOptions) -> (Vec<u32>, Vec<Slice>) {
+/// that member's step numbers. Slices are simulated in parallel, unless
+/// `lender` (an envelope simulated from the same members, on the same
+/// grid) has their thresholds already.
+fn slices(
+    emb: &Embeddings,
+    members: &[usize],
+    floor: f64,
+    null: &NullOptions,
+    lender: Option<&BranchEnvelope>,
+) -> (Vec<u32>, Vec<Slice>) {
     use rayon::prelude::*;
     let runs = emb.runs();
     let Some(&longest) = members.iter().max_by_key(|&&r| (runs[r].steps.len(), std::cmp::Reverse(r))) else {
         return (Vec::new(), Vec::new());
     };
     let (patches, lat) = (emb.patches(), emb.latent());
-    let slices = runs[longest]
-        .times
+    let times = &runs[longest].times;
+    let lent =
+        lender.filter(|l| l.slices.len() == times.len() && l.slices.iter().zip(times).all(|(s, &t)| s.time == t));
+    let slices = times
         .par_iter()
-        .map(|&time| {
+        .enumerate()
+        .map(|(i, &time)| {
             let at: Vec<Vec<f32>> = members.iter().filter_map(|&r| interpolate(emb, r, time)).collect();
             let views: Vec<&[f32]> = at.iter().map(Vec::as_slice).collect();
             let spread = Spread::of(&views, patches, lat).expect("the longest member reaches its own times");
-            let threshold = null_distance(&views, patches, lat, null).max(floor);
+            let threshold = match lent {
+                Some(l) => l.slices[i].threshold,
+                None => null_distance(&views, patches, lat, null).max(floor),
+            };
             Slice { time, members: views.len(), spread, threshold }
         })
         .collect();
@@ -530,5 +550,23 @@ mod tests {
         assert_ne!(after.branches()[1], before.branches()[1]);
         assert_eq!(after, Envelopes::build(&e, &labels, 3.0, &opts(), None).unwrap());
         assert!(Envelopes::build(&e, &labels[..3], 3.0, &opts(), None).is_err());
+    }
+
+    #[test]
+    fn a_branch_past_the_simulated_members_keeps_its_thresholds_and_moves_its_spread() {
+        // Branches of six runs, simulated from their first four: run 11
+        // joining branch 1 changes its spread, not its thresholds.
+        let (e, labels) = campaign(12);
+        let small = NullOptions { max_members: 4, ..opts() };
+        let first = e.subset(&(0..11).collect::<Vec<_>>());
+        let before = Envelopes::build(&first, &labels[..11], 3.0, &small, None).unwrap();
+        let after = Envelopes::build(&e, &labels, 3.0, &small, Some(&before)).unwrap();
+        let (b, a) = (&before.branches()[1], &after.branches()[1]);
+        assert_eq!(a.thresholds().collect::<Vec<_>>(), b.thresholds().collect::<Vec<_>>());
+        assert_ne!(
+            a.slices.iter().map(|s| &s.spread).collect::<Vec<_>>(),
+            b.slices.iter().map(|s| &s.spread).collect::<Vec<_>>()
+        );
+        assert_eq!(after, Envelopes::build(&e, &labels, 3.0, &small, None).unwrap());
     }
 }

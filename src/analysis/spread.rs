@@ -116,8 +116,10 @@ pub struct NullOptions {
     /// a false-alarm rate of 1 / (samples + 1) per judgement.
     pub samples: usize,
     /// Most members a simulated group has: a larger group is simulated
-    /// with this many (evenly picked), which judges its spread worse than
-    /// the whole group would, so the threshold errs high.
+    /// from its first this many (the runs that finished first, so that the
+    /// threshold of a growing branch stays put and need not be simulated
+    /// again), which judges its spread worse than the whole group would,
+    /// so the threshold errs high.
     pub max_members: usize,
     /// Most principal axes of the group's covariance simulated (those
     /// carrying the most variance). Fewer axes make the scatter more
@@ -151,10 +153,10 @@ pub fn null_distance(members: &[&[f32]], patches: usize, lat: usize, opts: &Null
         return f64::INFINITY;
     }
     let k = all.min(opts.max_members.max(2));
-    let picked: Vec<&[f32]> = (0..k).map(|i| members[i * all / k]).collect();
+    let picked = &members[..k];
     let width = patches * lat;
     let mut c = Array2::<f64>::zeros((k, width));
-    for (mut row, m) in c.rows_mut().into_iter().zip(&picked) {
+    for (mut row, m) in c.rows_mut().into_iter().zip(picked) {
         row.iter_mut().zip(m.iter()).for_each(|(d, &v)| *d = v as f64);
     }
     let mean = c.mean_axis(ndarray::Axis(0)).expect("two members or more");
@@ -195,12 +197,17 @@ pub fn null_distance(members: &[&[f32]], patches: usize, lat: usize, opts: &Null
             let (mut dist, mut spread) = (vec![0.0; patches], vec![0.0; patches]);
             for p in 0..patches {
                 let m = &gram[p * rank * rank..(p + 1) * rank * rank];
+                // Both forms are symmetric: the diagonal once, the rest twice.
                 let (mut d2, mut s2) = (0.0, 0.0);
                 for i in 0..rank {
-                    for j in 0..rank {
-                        d2 += delta[i] * m[i * rank + j] * delta[j];
-                        s2 += m[i * rank + j] * cov[i * rank + j];
+                    let row = &m[i * rank..(i + 1) * rank];
+                    let (mut dr, mut sr) = (0.0, 0.0);
+                    for j in i + 1..rank {
+                        dr += row[j] * delta[j];
+                        sr += row[j] * cov[i * rank + j];
                     }
+                    d2 += delta[i] * (row[i] * delta[i] + 2.0 * dr);
+                    s2 += row[i] * cov[i * rank + i] + 2.0 * sr;
                 }
                 (dist[p], spread[p]) = (d2.max(0.0).sqrt(), s2.max(0.0).sqrt());
             }
