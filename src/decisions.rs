@@ -207,6 +207,21 @@ pub fn settle(stored: Option<Alert>, verdict: Option<Alert>, now: u64) -> Option
 /// Patches named in an early alert, as in an alert at a run's end.
 const EARLY_PATCHES: usize = ALERT_PATCHES;
 
+/// `t` with four significant digits and no trailing zeros: a solver's
+/// times are f32 (0.005 is stored as 0.004999999888).
+fn significant(t: f64) -> String {
+    if t == 0.0 || !t.is_finite() {
+        return t.to_string();
+    }
+    let digits = (3 - t.abs().log10().floor() as i32).max(0) as usize;
+    let s = format!("{t:.digits$}");
+    if s.contains('.') {
+        s.trim_end_matches('0').trim_end_matches('.').to_string()
+    } else {
+        s
+    }
+}
+
 /// The branches of `emb`'s runs (`labels`, from [`analyse`]) over time:
 /// the envelopes running runs are judged against. `previous` (the
 /// envelopes after the previous update) lends the branches whose members
@@ -261,7 +276,7 @@ impl Running {
         let patches: Vec<(usize, [f64; 3], f64)> =
             d.patches(EARLY_PATCHES).into_iter().filter_map(|(p, z)| Some((p, *centroids.get(p)?, z))).collect();
         let when = match rec.time {
-            Some(_) => format!("step {} (time {})", d.first, d.since),
+            Some(_) => format!("step {} (time {})", d.first, significant(d.since)),
             None => format!("step {}", d.first),
         };
         let message = format!(
@@ -496,6 +511,15 @@ mod tests {
             since: early.then_some(5.0),
             status,
         }
+    }
+
+    #[test]
+    fn times_are_written_with_four_significant_digits() {
+        assert_eq!(significant(0.004999999888241291), "0.005");
+        assert_eq!(significant(0.0123456), "0.01235");
+        assert_eq!(significant(12.5), "12.5");
+        assert_eq!(significant(12345.6), "12346");
+        assert_eq!(significant(0.0), "0");
     }
 
     #[test]

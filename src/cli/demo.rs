@@ -34,13 +34,13 @@ const STEPS: usize = 12;
 /// part) in `d3plot`, then each state appended to the family as the
 /// simulation reaches it, then the end mark and the normal termination
 /// line in `d3hsp`.
-fn solve_d3plot(root: &Path, name: &str, campaign: &Campaign, run: usize) -> Result<()> {
+fn solve_d3plot(root: &Path, name: &str, campaign: &Campaign, run: usize, pace: Duration) -> Result<()> {
     let dir = root.join(name);
     let rail = [0];
     let mut family = FamilyWriter::create(&dir, &campaign.shell_model(&rail), &WriteOptions::default())
         .with_context(|| format!("writing {}", dir.display()))?;
     for step in 0..STEPS {
-        std::thread::sleep(Duration::from_millis(40));
+        std::thread::sleep(pace);
         family
             .append_state(step as f64 * STATE_INTERVAL, &campaign.model_positions(run, &rail, step), None)
             .with_context(|| format!("writing {}", dir.display()))?;
@@ -184,7 +184,11 @@ pub fn run(out: &Path, once: bool, obj: bool) -> Result<()> {
         if obj {
             solve(&root, &name, campaign, r)?;
         } else {
-            solve_d3plot(&root, &name, campaign, r)?;
+            // The dented runs at a pace the daemon keeps up with, so that
+            // their early alert comes while they run (a crash run takes
+            // hours; the demo's minutes are seconds).
+            let pace = Duration::from_millis(if k < PLAIN { 40 } else { 300 });
+            solve_d3plot(&root, &name, campaign, r, pace)?;
         }
         if k >= PLAIN {
             println!("solver: {name} terminated normally");

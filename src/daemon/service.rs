@@ -772,7 +772,8 @@ pub fn update_with(
 /// run stands now ([`Store::put_live`]) and raises the run's early alert
 /// the first time `analysis.early_states` states in a row lie outside
 /// every branch ([`Running`]). Nothing before the component's first
-/// analysis, for a finished or failed run, or with early alerts off.
+/// analysis, for a run judged at its end already or failed, or with early
+/// alerts off.
 ///
 /// What the analyst remembers of the component (the envelopes of its last
 /// update, each running run's states so far) makes a state cost one
@@ -794,7 +795,7 @@ pub fn follow_with(
         return Ok(None);
     }
     match store.run(component, run)? {
-        Some(r) if !r.finished && r.failed.is_none() => {}
+        Some(r) if r.failed.is_none() => {}
         _ => return Ok(None),
     }
     let mut m = match memory.take(component) {
@@ -804,6 +805,14 @@ pub fn follow_with(
             None => return Ok(None),
         },
     };
+    // Judged at its end already. A run marked finished but not judged yet
+    // is still followed: the analyst may lag behind the pipeline (an
+    // analysis of seconds), and the states it has not judged came before
+    // the run's end.
+    if m.runs.iter().any(|(name, _)| name == run) {
+        memory.keep(component, m);
+        return Ok(None);
+    }
     let env = m.envelopes.as_ref().expect("recalled with envelopes");
     let now = crate::store::now_secs();
     let mut raised = None;
