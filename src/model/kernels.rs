@@ -782,15 +782,28 @@ unsafe fn spmm_impl<S: Simd>(
     // is one chunk. (Chunk by chunk over all rows, for L1 reuse of the
     // neighbours' values, is slower on the top level's 256-value rows.)
     let row = |p: *const f32, i: usize| if p.is_null() { p } else { p.add(i * width) };
+    // The values times `scale`, once: each entry is then a broadcast load
+    // (no multiply per entry and chunk). Doubling is exact, so `2 A` from
+    // the matrix is the same, bit for bit, as the product scaled here.
+    let scaled: Vec<f32>;
+    let values = if scale == 1.0 {
+        m.values()
+    } else if scale == 2.0 {
+        m.doubled()
+    } else {
+        scaled = m.values().iter().map(|v| scale * v).collect();
+        &scaled
+    };
     for i in 0..m.rows() {
-        let (cols, vals) = m.row_parts(i);
+        let (cols, range) = m.row_range(i);
+        let vals = &values[range];
         let (o, s, a) = (out.add(i * width), row(sub, i), row(add, i));
         let e: (&[u32], &[f32]) = (&[], &[]);
         let (b, y) = product.map_or((e, std::ptr::null()), |(b, y)| (b.row_parts(i), y.as_ptr()));
         let p = Second { cols: b.0, vals: b.1, y };
         let mut j = 0;
         while j + 64 <= width {
-            spmm_chunk::<S, 8>(cols, vals, x, width, j, 8, 56, scale, s, a, p, elu, o);
+            spmm_chunk::<S, 8, false>(cols, vals, x, width, j, 8, 56, s, a, p, elu, o);
             j += 64;
         }
         let rest = width - j;
@@ -805,16 +818,26 @@ unsafe fn spmm_impl<S: Simd>(
             _ if rest > 8 => (8, rest - 8),
             part => (part, 0),
         };
-        match nv {
-            0 => {}
-            1 => spmm_chunk::<S, 1>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
-            2 => spmm_chunk::<S, 2>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
-            3 => spmm_chunk::<S, 3>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
-            4 => spmm_chunk::<S, 4>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
-            5 => spmm_chunk::<S, 5>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
-            6 => spmm_chunk::<S, 6>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
-            7 => spmm_chunk::<S, 7>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
-            _ => spmm_chunk::<S, 8>(cols, vals, x, width, j, lanes, last, scale, s, a, p, elu, o),
+        // Whole vectors (the usual case) without a test per load.
+        macro_rules! rest {
+            ($part:literal) => {
+                match nv {
+                    0 => {}
+                    1 => spmm_chunk::<S, 1, $part>(cols, vals, x, width, j, lanes, last, s, a, p, elu, o),
+                    2 => spmm_chunk::<S, 2, $part>(cols, vals, x, width, j, lanes, last, s, a, p, elu, o),
+                    3 => spmm_chunk::<S, 3, $part>(cols, vals, x, width, j, lanes, last, s, a, p, elu, o),
+                    4 => spmm_chunk::<S, 4, $part>(cols, vals, x, width, j, lanes, last, s, a, p, elu, o),
+                    5 => spmm_chunk::<S, 5, $part>(cols, vals, x, width, j, lanes, last, s, a, p, elu, o),
+                    6 => spmm_chunk::<S, 6, $part>(cols, vals, x, width, j, lanes, last, s, a, p, elu, o),
+                    7 => spmm_chunk::<S, 7, $part>(cols, vals, x, width, j, lanes, last, s, a, p, elu, o),
+                    _ => spmm_chunk::<S, 8, $part>(cols, vals, x, width, j, lanes, last, s, a, p, elu, o),
+                }
+            };
+        }
+        if lanes == 8 {
+            rest!(false)
+        } else {
+            rest!(true)
         }
     }
 }
@@ -827,9 +850,11 @@ struct Second<'a> {
     y: *const f32,
 }
 
+/// One chunk of `NV` vectors of a row of [`spmm`] from value `j` on, the
+/// last vector at `last` and `lanes` wide (`PART`: fewer than eight).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-unsafe fn spmm_chunk<S: Simd, const NV: usize>(
+unsafe fn spmm_chunk<S: Simd, const NV: usize, const PART: bool>(
     cols: &[u32],
     vals: &[f32],
     x: &[f32],
@@ -837,14 +862,13 @@ unsafe fn spmm_chunk<S: Simd, const NV: usize>(
     j: usize,
     lanes: usize,
     last: usize,
-    scale: f32,
     sub: *const f32,
     add: *const f32,
     second: Second,
     elu: bool,
     o: *mut f32,
 ) {
-    let part = |v: usize| v + 1 == NV && lanes < 8;
+    let part = |v: usize| PART && v + 1 == NV;
     let at = |v: usize| if v + 1 == NV { last } else { 8 * v };
     let load = |p: *const f32, v: usize| if part(v) { S::load_part(p, lanes) } else { S::load(p) };
     let mut acc = [S::zero(); NV];
@@ -867,7 +891,7 @@ unsafe fn spmm_chunk<S: Simd, const NV: usize>(
     }
     let xp = x.as_ptr();
     for (&c, &val) in cols.iter().zip(vals) {
-        let val = S::splat(scale * val);
+        let val = S::splat(val);
         let xr = xp.add(c as usize * width + j);
         for (v, a) in acc.iter_mut().enumerate() {
             *a = S::fma(val, load(xr.add(at(v)), v), *a);
@@ -1015,6 +1039,9 @@ mod tests {
             let ones = [1.0; 4];
             spmm(isa, &m, &[1.0, 2.0, 10.0, 20.0], 2, &mut out, 2.0, Extra { sub: Sub::Other(&ones), ..Extra::NONE });
             assert_eq!(out, vec![41.0, 83.0, 59.0, 119.0]);
+            // Another scale than 1 or 2 (the values scaled on the way).
+            spmm(isa, &m, &[1.0, 2.0, 10.0, 20.0], 2, &mut out, 0.5, Extra::NONE);
+            assert_eq!(out, vec![10.5, 21.0, 15.0, 30.0]);
             // a = [[1, 2, 3], [4, 5, 6]] (2x3), b = [[1, 0], [0, 1], [1, 1]] (3x2).
             let a = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0];
             let pad = |m: &[f32], cols: usize| -> Vec<f32> {

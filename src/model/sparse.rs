@@ -13,6 +13,8 @@ pub struct Csr {
     row_start: Vec<u32>,
     col: Vec<u32>,
     val: Vec<f32>,
+    /// `2 val` (the Chebyshev and Clenshaw steps take `2 A`).
+    doubled: Vec<f32>,
 }
 
 impl Csr {
@@ -29,7 +31,8 @@ impl Csr {
             }
             row_start.push(col.len() as u32);
         }
-        Self { cols, row_start, col, val }
+        let doubled = val.iter().map(|v| 2.0 * v).collect();
+        Self { cols, row_start, col, val, doubled }
     }
 
     /// Number of rows.
@@ -58,6 +61,23 @@ impl Csr {
     pub fn row_parts(&self, i: usize) -> (&[u32], &[f32]) {
         let (a, b) = (self.row_start[i] as usize, self.row_start[i + 1] as usize);
         (&self.col[a..b], &self.val[a..b])
+    }
+
+    /// Row `i`'s columns and the range of its entries in [`Csr::values`]
+    /// and [`Csr::doubled`].
+    pub fn row_range(&self, i: usize) -> (&[u32], std::ops::Range<usize>) {
+        let (a, b) = (self.row_start[i] as usize, self.row_start[i + 1] as usize);
+        (&self.col[a..b], a..b)
+    }
+
+    /// Every stored value, row after row.
+    pub fn values(&self) -> &[f32] {
+        &self.val
+    }
+
+    /// Every stored value times two (exactly), row after row.
+    pub fn doubled(&self) -> &[f32] {
+        &self.doubled
     }
 
     /// `A^T`, for the backward of a product with `A` (pooling maps are
@@ -94,5 +114,7 @@ mod tests {
         assert_eq!((m.rows(), m.cols(), m.nnz()), (2, 2, 3));
         assert_eq!(m.to_dense(), vec![vec![1.0, 2.0], vec![0.0, 3.0]]);
         assert_eq!(m.transpose().to_dense(), vec![vec![1.0, 0.0], vec![2.0, 3.0]]);
+        assert_eq!((m.values(), m.doubled()), (&[1.0, 2.0, 3.0][..], &[2.0, 4.0, 6.0][..]));
+        assert_eq!(m.row_range(1), (&[1][..], 2..3));
     }
 }

@@ -837,6 +837,11 @@ mod decode_speed {
                 .fold(f64::INFINITY, f64::min)
         };
         let z: Vec<f32> = (0..115 * latent).map(|i| ((i * 37 % 101) as f32 / 50.0 - 1.0) * 2.0).collect();
+        // One block of fewer patches: what a block costs beyond its patches.
+        let small: Vec<String> = [1, 2, 3, 4, 8, 12, 16]
+            .map(|n| format!("{n}: {:.1}", best(&mut || drop(inf.decode(&z[..n * latent]).unwrap()))))
+            .into();
+        eprintln!("decode of one block, us by patches: {}", small.join(", "));
         let all = best(&mut || {
             inf.decode(&z).unwrap();
         });
