@@ -30,6 +30,9 @@ pub struct Isa(IsaKind);
 enum IsaKind {
     #[cfg(target_arch = "x86_64")]
     Avx2,
+    /// AVX2 kernels, and AVX-512 for the sparse products' wide rows.
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
     Portable,
 }
 
@@ -38,9 +41,30 @@ impl Isa {
     pub fn detect() -> Self {
         #[cfg(target_arch = "x86_64")]
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            if std::is_x86_feature_detected!("avx512f") {
+                return Self(IsaKind::Avx512);
+            }
             return Self(IsaKind::Avx2);
         }
         Self::portable()
+    }
+
+    /// These kernels without AVX-512 (the same as they are without it).
+    pub fn without_avx512(self) -> Self {
+        match self.0 {
+            #[cfg(target_arch = "x86_64")]
+            IsaKind::Avx512 => Self(IsaKind::Avx2),
+            _ => self,
+        }
+    }
+
+    /// Whether the sparse products use AVX-512.
+    pub fn is_avx512(self) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        if self.0 == IsaKind::Avx512 {
+            return true;
+        }
+        false
     }
 
     /// The portable kernels, whatever the CPU.
@@ -265,6 +289,88 @@ mod avx2 {
     }
 }
 
+// The AVX-512 intrinsics are stable since Rust 1.89, newer than the
+// crate's declared rust-version: moving that up is the crate's decision
+// (it turns on lints elsewhere), so the lint is allowed here.
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::incompatible_msrv)]
+mod avx512 {
+    use super::Second;
+    use std::arch::x86_64::*;
+
+    /// [`super::elu`] on sixteen lanes, the same operations in the same
+    /// order as the AVX2 one (so the same values bit for bit).
+    #[inline(always)]
+    unsafe fn elu(x: __m512) -> __m512 {
+        let set = _mm512_set1_ps;
+        let shifter = set(super::ELU_SHIFTER);
+        // The second operand of `max` is returned for a NaN: a NaN stays one.
+        let z = _mm512_max_ps(set(-87.0), x);
+        let shifted = _mm512_fmadd_ps(z, set(std::f32::consts::LOG2_E), shifter);
+        let n = _mm512_sub_ps(shifted, shifter);
+        let r = _mm512_fnmadd_ps(n, set(std::f32::consts::LN_2), z);
+        let q = _mm512_fmadd_ps(set(1.0 / 5040.0), r, set(1.0 / 720.0));
+        let q = _mm512_fmadd_ps(q, r, set(1.0 / 120.0));
+        let q = _mm512_fmadd_ps(q, r, set(1.0 / 24.0));
+        let q = _mm512_fmadd_ps(q, r, set(1.0 / 6.0));
+        let q = _mm512_fmadd_ps(q, r, set(0.5));
+        let em1 = _mm512_fmadd_ps(_mm512_mul_ps(r, r), q, r);
+        let scale = _mm512_castsi512_ps(_mm512_slli_epi32::<23>(_mm512_castps_si512(shifted)));
+        let neg = _mm512_fmadd_ps(scale, em1, _mm512_sub_ps(scale, set(1.0)));
+        // By the sign bit, as the scalar `is_sign_negative`.
+        let negative = _mm512_cmplt_epi32_mask(_mm512_castps_si512(x), _mm512_setzero_si512());
+        _mm512_mask_blend_ps(negative, x, neg)
+    }
+
+    /// 128 values of a row of [`super::spmm`] from `j` on, in eight
+    /// registers: the operations of `super::spmm_chunk` lane by lane, in
+    /// its order (the same values bit for bit).
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    pub(super) unsafe fn spmm_chunk(
+        cols: &[u32],
+        vals: &[f32],
+        x: &[f32],
+        width: usize,
+        j: usize,
+        sub: *const f32,
+        add: *const f32,
+        second: Second,
+        elu: bool,
+        o: *mut f32,
+    ) {
+        let mut acc = [_mm512_setzero_ps(); 8];
+        if !add.is_null() {
+            for (v, a) in acc.iter_mut().enumerate() {
+                *a = _mm512_loadu_ps(add.add(j + 16 * v));
+            }
+        }
+        for (&c, &val) in second.cols.iter().zip(second.vals) {
+            let val = _mm512_set1_ps(val);
+            let yr = second.y.add(c as usize * width + j);
+            for (v, a) in acc.iter_mut().enumerate() {
+                *a = _mm512_fmadd_ps(val, _mm512_loadu_ps(yr.add(16 * v)), *a);
+            }
+        }
+        if !sub.is_null() {
+            for (v, a) in acc.iter_mut().enumerate() {
+                *a = _mm512_sub_ps(*a, _mm512_loadu_ps(sub.add(j + 16 * v)));
+            }
+        }
+        let xp = x.as_ptr();
+        for (&c, &val) in cols.iter().zip(vals) {
+            let val = _mm512_set1_ps(val);
+            let xr = xp.add(c as usize * width + j);
+            for (v, a) in acc.iter_mut().enumerate() {
+                *a = _mm512_fmadd_ps(val, _mm512_loadu_ps(xr.add(16 * v)), *a);
+            }
+        }
+        for (v, &a) in acc.iter().enumerate() {
+            _mm512_storeu_ps(o.add(j + 16 * v), if elu { self::elu(a) } else { a });
+        }
+    }
+}
+
 /// Runs `$body` (a generic call over `S: Simd`) with the kernels of `$isa`:
 /// through a function compiled for AVX2 and FMA, or portably.
 macro_rules! dispatch {
@@ -278,9 +384,10 @@ macro_rules! dispatch {
         }
         match $isa.0 {
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: `Isa` holds `Avx2` only after `Isa::detect` found the
-            // CPU features; the arguments' bounds were checked by the caller.
-            IsaKind::Avx2 => unsafe { $name($($arg),*) },
+            // SAFETY: `Isa` holds `Avx2` or `Avx512` only after
+            // `Isa::detect` found the CPU features; the arguments' bounds
+            // were checked by the caller.
+            IsaKind::Avx2 | IsaKind::Avx512 => unsafe { $name($($arg),*) },
             IsaKind::Portable => {
                 type S = Portable;
                 // SAFETY: bounds checked by the caller.
@@ -745,6 +852,26 @@ pub fn spmm(isa: Isa, m: &Csr, x: &[f32], width: usize, out: &mut [f32], scale: 
         assert!(y.len() >= b.cols() * width, "spmm: input of the second product");
     }
     let (elu, product) = (extra.elu, extra.product);
+    #[cfg(target_arch = "x86_64")]
+    if isa.is_avx512() {
+        #[target_feature(enable = "avx2,fma,avx512f")]
+        #[allow(clippy::too_many_arguments, clippy::incompatible_msrv)]
+        unsafe fn spmm_avx512(
+            m: &Csr,
+            x: &[f32],
+            width: usize,
+            out: *mut f32,
+            scale: f32,
+            sub: *const f32,
+            add: *const f32,
+            product: Option<(&Csr, &[f32])>,
+            elu: bool,
+        ) {
+            spmm_impl::<avx2::Avx2, true>(m, x, width, out, scale, sub, add, product, elu)
+        }
+        // SAFETY: `Isa::detect` found AVX2, FMA and AVX-512F; bounds checked above.
+        return unsafe { spmm_avx512(m, x, width, out, scale, sub, add, product, elu) };
+    }
     dispatch!(
         isa,
         spmm_avx2,
@@ -759,13 +886,15 @@ pub fn spmm(isa: Isa, m: &Csr, x: &[f32], width: usize, out: &mut [f32], scale: 
             product: Option<(&Csr, &[f32])>,
             elu: bool
         ),
-        spmm_impl::<S>(m, x, width, out, scale, sub, add, product, elu)
+        spmm_impl::<S, false>(m, x, width, out, scale, sub, add, product, elu)
     )
 }
 
+/// `WIDE`: chunks of 128 values in AVX-512 registers first (only inside
+/// a function compiled for AVX-512F).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-unsafe fn spmm_impl<S: Simd>(
+unsafe fn spmm_impl<S: Simd, const WIDE: bool>(
     m: &Csr,
     x: &[f32],
     width: usize,
@@ -802,6 +931,16 @@ unsafe fn spmm_impl<S: Simd>(
         let (b, y) = product.map_or((e, std::ptr::null()), |(b, y)| (b.row_parts(i), y.as_ptr()));
         let p = Second { cols: b.0, vals: b.1, y };
         let mut j = 0;
+        #[cfg(target_arch = "x86_64")]
+        if WIDE {
+            // Sixteen lanes a register: half the instructions, and twice the
+            // values in flight for the same scheduler entries (a row's
+            // neighbours come from L2, and their latency sets the pace).
+            while j + 128 <= width {
+                avx512::spmm_chunk(cols, vals, x, width, j, s, a, p, elu, o);
+                j += 128;
+            }
+        }
         while j + 64 <= width {
             spmm_chunk::<S, 8, false>(cols, vals, x, width, j, 8, 56, s, a, p, elu, o);
             j += 64;
@@ -957,9 +1096,42 @@ mod tests {
     fn isas() -> Vec<Isa> {
         let mut v = vec![Isa::portable()];
         if Isa::detect().is_avx2() {
+            v.push(Isa::detect().without_avx512());
+        }
+        if Isa::detect().is_avx512() {
             v.push(Isa::detect());
         }
         v
+    }
+
+    #[test]
+    fn avx512_sparse_products_are_the_avx2_ones() {
+        let (fast, avx) = (Isa::detect(), Isa::detect().without_avx512());
+        if !fast.is_avx512() {
+            return;
+        }
+        let (l, u) = (super::super::graph::cheb_laplacian(11), super::super::graph::top_unpool(2));
+        for width in [128, 200, 256, 312, 48] {
+            let x = values(l.cols() * width, 17);
+            let y = values(u.cols() * width, 18);
+            let s = values(l.rows() * width, 19);
+            let add = values(l.rows() * width, 20);
+            for (scale, elu) in [(1.0, false), (2.0, true), (0.5, true)] {
+                let extras = [
+                    Extra::NONE,
+                    Extra { sub: Sub::InPlace, product: Some((&u, &y)), elu, ..Extra::NONE },
+                    Extra { sub: Sub::Other(&s), add: &add, elu, ..Extra::NONE },
+                ];
+                for (e, extra) in extras.into_iter().enumerate() {
+                    let (mut a, mut b) = (s.clone(), s.clone());
+                    spmm(fast, &l, &x, width, &mut a, scale, extra);
+                    spmm(avx, &l, &x, width, &mut b, scale, extra);
+                    let same = a.iter().zip(&b).all(|(a, b)| a.to_bits() == b.to_bits());
+                    assert!(same, "width {width}, scale {scale}, extra {e}");
+                    assert!(a.iter().any(|&v| v < -0.1) && a.iter().any(|&v| v > 0.1), "both signs");
+                }
+            }
+        }
     }
 
     fn close(got: &[f32], want: &[f32], tol: f32, what: &str) {
