@@ -560,7 +560,7 @@ mod tests {
         let (_, branches) = analyse("b3", &e.subset(&known), &cfg()).unwrap();
         // The finished runs' times in ms, as the states of the running run.
         let mut timed = Embeddings::new(3, 2);
-        for r in &e.subset(&known).runs()[..] {
+        for r in e.subset(&known).runs() {
             let ms = r.times.iter().map(|t| t / 1000.0).collect();
             timed.push(r.clone().with_times(ms)).unwrap();
         }

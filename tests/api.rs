@@ -317,6 +317,52 @@ async fn without_a_token_everything_is_open_and_missing_scores_are_409() {
     tokio::time::timeout(Duration::from_secs(5), server).await.expect("serve returns").unwrap().unwrap();
 }
 
+#[tokio::test]
+async fn a_running_run_says_where_its_latest_state_lies_and_a_finished_one_does_not() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = Arc::new(Store::open(dir.path()).unwrap());
+    fill(&store);
+    let running = RunRecord {
+        name: "run-c".into(),
+        finished: false,
+        branch: None,
+        distance: None,
+        finished_seq: None,
+        failed: None,
+    };
+    store.put_run(COMPONENT, &running).unwrap();
+    let live = cosma::store::LiveRecord {
+        step: 6,
+        time: 0.006,
+        nearest: 1,
+        distance: 9.5,
+        threshold: 4.25,
+        outside: true,
+        states: 7,
+    };
+    store.put_live(COMPONENT, "run-c", &live).unwrap();
+    // A record left from before a run finished is not shown for it.
+    store.put_live(COMPONENT, "run-a", &cosma::store::LiveRecord { outside: false, ..live.clone() }).unwrap();
+    let (alerts, _) = tokio::sync::broadcast::channel(4);
+    let state =
+        ApiState { store, counters: Arc::new(Counters::default()), token: None, alerts, stop: None, remesh: None };
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(serve(listener, state, async {
+        let _ = stopped.await;
+    }));
+    let (status, runs) = get_json(addr, "/components/rail/runs").await;
+    assert_eq!(status, 200, "{runs}");
+    let typed: Vec<cosma::api::types::RunSummary> = serde_json::from_value(runs).unwrap();
+    let by_name = |n: &str| typed.iter().find(|r| r.name == n).unwrap();
+    assert_eq!(by_name("run-c").live.as_ref(), Some(&live));
+    assert_eq!(by_name("run-a").live, None);
+    assert_eq!(by_name("run-b").live, None);
+    stop.send(()).unwrap();
+    tokio::time::timeout(Duration::from_secs(5), server).await.expect("serve returns").unwrap().unwrap();
+}
+
 /// A server on a fresh store with no token, under `limits`.
 struct Server {
     addr: SocketAddr,

@@ -131,7 +131,7 @@ pub struct NullOptions {
 
 impl Default for NullOptions {
     fn default() -> Self {
-        Self { samples: 999, max_members: 32, max_rank: 12, seed: 0x5eed_0f_a1a7 }
+        Self { samples: 999, max_members: 32, max_rank: 12, seed: 0x005e_ed0f_a1a7 }
     }
 }
 

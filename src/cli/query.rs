@@ -603,10 +603,28 @@ mod tests {
              /r/a/rail/step-003.obj  2      1970-01-01 00:01:00  line 7: bad face\n"
         );
         let a = json!([{"id": 3, "time": 0, "component": "rail", "run": "r9", "window": [8, 19], "distance": 4.25, "patches": [], "message": "new"}]);
-        assert!(alerts_table(&typed(a))
+        assert!(alerts_table(&typed(a.clone()))
             .lines()
             .nth(1)
             .unwrap()
             .starts_with("3   1970-01-01 00:00:00  rail       r9   8-19   4.25"));
+        // An alert of an older store (no kind kept) was raised at its run's end.
+        assert!(alerts_table(&typed(a)).lines().nth(1).unwrap().contains("4.25      end   new"));
+        let e = json!([{"id": 4, "time": 0, "component": "rail", "run": "r9", "window": [5, 6], "distance": 9.5, "patches": [], "message": "left", "early": true, "since": 0.005, "status": "withdrawn"}]);
+        assert!(alerts_table(&typed(e)).lines().nth(1).unwrap().contains("9.50      early, withdrawn  left"));
+        let r = json!([
+            {"name": "r1", "finished": true, "branch": 0, "distance": 0.5, "steps": 20, "first_step": 0, "last_step": 19, "failed": null, "times": null, "deleted_area": null},
+            {"name": "r2", "finished": false, "branch": null, "distance": null, "steps": 7, "first_step": 0, "last_step": 6, "failed": null, "times": null, "deleted_area": null,
+             "live": {"step": 6, "time": 6.0, "nearest": 1, "distance": 9.5, "threshold": 4.5, "outside": true, "states": 7}},
+        ]);
+        let t = runs_table(&typed(r));
+        assert!(t.lines().next().unwrap().ends_with("LAST  NOW"), "{t}");
+        assert!(
+            t.lines()
+                .nth(2)
+                .unwrap()
+                .ends_with("6     step 6: outside every branch, 9.5 from branch 1 (threshold 4.5)"),
+            "{t}"
+        );
     }
 }

@@ -289,11 +289,9 @@ mod avx2 {
     }
 }
 
-// The AVX-512 intrinsics are stable since Rust 1.89, newer than the
-// crate's declared rust-version: moving that up is the crate's decision
-// (it turns on lints elsewhere), so the lint is allowed here.
+// The AVX-512 intrinsics are stable since Rust 1.89 (the crate's
+// rust-version).
 #[cfg(target_arch = "x86_64")]
-#[allow(clippy::incompatible_msrv)]
 mod avx512 {
     use super::Second;
     use std::arch::x86_64::*;
@@ -477,14 +475,14 @@ pub fn dense_split(
 ) {
     let np = padded(n);
     a.check(rows);
-    assert!(split > 0 && n % split == 0, "dense: {split} does not divide {n} columns");
+    assert!(split > 0 && n.is_multiple_of(split), "dense: {split} does not divide {n} columns");
     assert_eq!(b.len(), a.features() * np, "dense: right operand");
     assert!(out.len() >= rows * n, "dense: output");
     if let Some(bias) = bias {
         assert_eq!(bias.len(), np, "dense: bias");
     }
     // Where each column of row 0 goes, for blocks that split vectors.
-    let offs: Vec<usize> = if split == n || split % 8 == 0 {
+    let offs: Vec<usize> = if split == n || split.is_multiple_of(8) {
         Vec::new()
     } else {
         (0..n).map(|c| c / split * rows * split + c % split).collect()
@@ -654,7 +652,7 @@ unsafe fn dense_tile<S: Simd, const NV: usize, const R: usize>(
     }
     let cols = 8 * (NV - 1) + lanes;
     let flat = |r: usize| tmp[r].as_ptr() as *const f32;
-    if o.split == 3 && c0 % 3 == 0 && cols % 3 == 0 {
+    if o.split == 3 && c0.is_multiple_of(3) && cols.is_multiple_of(3) {
         for q in (0..cols).step_by(3) {
             let at = o.ptr.add(*o.offs.add(c0 + q) + r0 * 3);
             for r in 0..R {
@@ -855,7 +853,7 @@ pub fn spmm(isa: Isa, m: &Csr, x: &[f32], width: usize, out: &mut [f32], scale: 
     #[cfg(target_arch = "x86_64")]
     if isa.is_avx512() {
         #[target_feature(enable = "avx2,fma,avx512f")]
-        #[allow(clippy::too_many_arguments, clippy::incompatible_msrv)]
+        #[allow(clippy::too_many_arguments)]
         unsafe fn spmm_avx512(
             m: &Csr,
             x: &[f32],

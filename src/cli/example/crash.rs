@@ -336,7 +336,7 @@ struct TubeShape {
 
 impl TubeShape {
     fn side_length(&self, side: u8) -> f64 {
-        if side % 2 == 0 {
+        if side.is_multiple_of(2) {
             self.width
         } else {
             self.height

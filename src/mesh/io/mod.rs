@@ -174,7 +174,7 @@ pub const DEFAULT_MAX_FILE_BYTES: u64 = 512 << 20;
 /// A limit in bytes as the key writes it: MiB, with three decimals when
 /// the limit is not a whole number of them (tests set small limits).
 fn mib(bytes: u64) -> String {
-    if bytes % (1 << 20) == 0 {
+    if bytes.is_multiple_of(1 << 20) {
         (bytes >> 20).to_string()
     } else {
         format!("{:.3}", bytes as f64 / (1u64 << 20) as f64)

@@ -444,7 +444,7 @@ impl Inference {
     /// in_channels)` flat, in network order.
     pub fn decode(&self, z: &[f32]) -> Result<Vec<f32>> {
         let (n0, c, latent) = (self.plan.nodes[0], self.plan.cin0, self.plan.latent);
-        if z.len() % latent != 0 {
+        if !z.len().is_multiple_of(latent) {
             candle_core::bail!("decode: {} values are not whole latents of {latent}", z.len());
         }
         let n = z.len() / latent;
@@ -493,7 +493,7 @@ impl ChebLayer {
     /// gradient is computed).
     pub fn new(lap: &Csr, k: usize, weight: &[f32], bias: &[f32], elu: bool) -> Result<Self> {
         let cout = bias.len();
-        if k == 0 || cout == 0 || weight.len() % (k * cout) != 0 {
+        if k == 0 || cout == 0 || !weight.len().is_multiple_of(k * cout) {
             candle_core::bail!("cheb layer: weight of {} values for K = {k} and {cout} outputs", weight.len());
         }
         let plan = ConvPlan::new("cheb", lap, k, weight.len() / (k * cout), cout, elu, false);
