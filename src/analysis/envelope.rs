@@ -272,7 +272,7 @@ const HOLE_PATIENCE: usize = 5;
 /// branch — once it is decided. A streak is only decided over the steps
 /// the run is expected to write (the finished runs' schedule): when one
 /// of those is missing, the states after it wait for it, or for
-/// [`HOLE_PATIENCE`] later states, so that the departure found does not
+/// five later states, so that the departure found does not
 /// depend on the order the states arrived in.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Follow {

@@ -1,6 +1,6 @@
 //! How far a shape is from a group of runs, and how far is too far: the
 //! measure behind both judgements of a run (when it finishes,
-//! [`super::novelty`]; while it runs, [`super::envelope`]).
+//! [`super::novelty()`]; while it runs, [`super::envelope`]).
 //!
 //! **The distance.** Per patch, the shape's distance from the group's mean
 //! of that patch in the group's RMS spread of it; the RMS of those over the
