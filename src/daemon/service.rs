@@ -839,7 +839,11 @@ pub fn follow_with(
         Some(a) if store.alert_of(component, run)?.is_none() => Some(store.push_alert(&a)?),
         _ => None,
     };
-    store.flush()?;
+    // On disk before it is sent out; where the run stands need not be (a
+    // restart judges its states again).
+    if alert.is_some() {
+        store.flush()?;
+    }
     memory.keep(component, m);
     Ok(alert)
 }
