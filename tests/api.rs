@@ -284,6 +284,23 @@ async fn api_serves_the_store_with_a_token_and_streams_alerts() {
     tokio::time::timeout(Duration::from_secs(5), server).await.expect("serve returns").unwrap().unwrap();
 }
 
+/// The API without a token on `store`: its address, the way to stop it
+/// and its task.
+async fn open_api(
+    store: Arc<Store>,
+) -> (SocketAddr, tokio::sync::oneshot::Sender<()>, tokio::task::JoinHandle<std::io::Result<()>>) {
+    let (alerts, _) = tokio::sync::broadcast::channel(4);
+    let state =
+        ApiState { store, counters: Arc::new(Counters::default()), token: None, alerts, stop: None, remesh: None };
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(serve(listener, state, async {
+        let _ = stopped.await;
+    }));
+    (addr, stop, server)
+}
+
 #[tokio::test]
 async fn without_a_token_everything_is_open_and_missing_scores_are_409() {
     let dir = tempfile::tempdir().unwrap();
@@ -295,15 +312,7 @@ async fn without_a_token_everything_is_open_and_missing_scores_are_409() {
             &analysis(json!({"runs": [], "branches": {"count": 1, "labels": [], "distance": [], "nearest_other": [], "radius": [], "candidates": [], "silhouette": null, "dims": 0, "explained": 0.0}, "scores": null, "headline": null})),
         )
         .unwrap();
-    let (alerts, _) = tokio::sync::broadcast::channel(4);
-    let state =
-        ApiState { store, counters: Arc::new(Counters::default()), token: None, alerts, stop: None, remesh: None };
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(serve(listener, state, async {
-        let _ = stopped.await;
-    }));
+    let (addr, stop, server) = open_api(store).await;
     let (status, _, _) = request(addr, "/components", None).await;
     assert_eq!(status, 200);
     for path in ["/components/rail/scores", "/components/rail/scores.vtk"] {
@@ -343,15 +352,7 @@ async fn a_running_run_says_where_its_latest_state_lies_and_a_finished_one_does_
     store.put_live(COMPONENT, "run-c", &live).unwrap();
     // A record left from before a run finished is not shown for it.
     store.put_live(COMPONENT, "run-a", &cosma::store::LiveRecord { outside: false, ..live.clone() }).unwrap();
-    let (alerts, _) = tokio::sync::broadcast::channel(4);
-    let state =
-        ApiState { store, counters: Arc::new(Counters::default()), token: None, alerts, stop: None, remesh: None };
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = listener.local_addr().unwrap();
-    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(serve(listener, state, async {
-        let _ = stopped.await;
-    }));
+    let (addr, stop, server) = open_api(store).await;
     let (status, runs) = get_json(addr, "/components/rail/runs").await;
     assert_eq!(status, 200, "{runs}");
     let typed: Vec<cosma::api::types::RunSummary> = serde_json::from_value(runs).unwrap();
