@@ -28,7 +28,8 @@ use crate::store::{
     Alert, AlertStatus, AnalysisRecord, BranchesRecord, LiveRecord, RunRecord, ScoresRecord, StepRecord,
 };
 
-/// Patches named in an alert (those where the run differs most).
+/// Patches named in an alert, early or at a run's end (those where the
+/// run differs most).
 const ALERT_PATCHES: usize = 5;
 
 /// The runs an analysis takes: finished and not failed, in the order they
@@ -204,9 +205,6 @@ pub fn settle(stored: Option<Alert>, verdict: Option<Alert>, now: u64) -> Option
     }
 }
 
-/// Patches named in an early alert, as in an alert at a run's end.
-const EARLY_PATCHES: usize = ALERT_PATCHES;
-
 /// `t` with four significant digits and no trailing zeros: a solver's
 /// times are f32 (0.005 is stored as 0.004999999888).
 fn significant(t: f64) -> String {
@@ -274,7 +272,7 @@ impl Running {
         let d = self.follow.push(envelopes, step, time, &rec.latents)?;
         let j = &d.judgement;
         let patches: Vec<(usize, [f64; 3], f64)> =
-            d.patches(EARLY_PATCHES).into_iter().filter_map(|(p, z)| Some((p, *centroids.get(p)?, z))).collect();
+            d.patches(ALERT_PATCHES).into_iter().filter_map(|(p, z)| Some((p, *centroids.get(p)?, z))).collect();
         let when = match rec.time {
             Some(_) => format!("step {} (time {})", d.first, significant(d.since)),
             None => format!("step {}", d.first),

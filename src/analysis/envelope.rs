@@ -17,7 +17,7 @@
 //! is set so that a state of a run of the branch passes it with
 //! probability 1 / (samples + 1) under the simulated model.
 
-use super::spread::{null_distance, NullOptions, Spread};
+use super::spread::{farthest, null_distance, NullOptions, Spread};
 use super::{AnalysisError, Embeddings};
 
 /// One branch at one time of its grid.
@@ -253,10 +253,7 @@ impl Departure {
     /// The `top` patches where the run differs most from the nearest
     /// branch: (patch, distance in that patch's spread), largest first.
     pub fn patches(&self, top: usize) -> Vec<(usize, f64)> {
-        let mut scored: Vec<(usize, f64)> = self.judgement.patches.iter().copied().enumerate().collect();
-        scored.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
-        scored.truncate(top);
-        scored
+        farthest(&self.judgement.patches, top)
     }
 }
 

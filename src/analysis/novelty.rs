@@ -11,7 +11,7 @@
 //! engineer.
 
 use super::branches::{find_branches, run_summaries, BranchOptions, Branches};
-use super::spread::{null_distance, NullOptions, Spread};
+use super::spread::{farthest, null_distance, NullOptions, Spread};
 use super::{AnalysisError, Embeddings};
 use serde::Serialize;
 
@@ -49,11 +49,7 @@ pub fn novelty(
     opts: &BranchOptions,
     null: &NullOptions,
 ) -> Result<Option<Novelty>, AnalysisError> {
-    let n = emb.runs().len();
-    if r >= n {
-        return Err(AnalysisError::Shape { what: "run to compare".into(), expected: n, got: r });
-    }
-    let others: Vec<usize> = (0..n).filter(|&i| i != r).collect();
+    let others = others(emb, r)?;
     if others.len() < 2 {
         return Ok(None);
     }
@@ -74,11 +70,7 @@ pub fn novelty_against(
     opts: &BranchOptions,
     null: &NullOptions,
 ) -> Result<Option<Novelty>, AnalysisError> {
-    let n = emb.runs().len();
-    if r >= n {
-        return Err(AnalysisError::Shape { what: "run to compare".into(), expected: n, got: r });
-    }
-    let others: Vec<usize> = (0..n).filter(|&i| i != r).collect();
+    let others = others(emb, r)?;
     if branches.labels.len() != others.len() {
         return Err(AnalysisError::Shape {
             what: "branch labels of the other runs".into(),
@@ -90,18 +82,19 @@ pub fn novelty_against(
         return Ok(None);
     }
     let _stage = tracing::trace_span!("judge.departure").entered();
-    let rest = emb.subset(&others);
-    let me = emb.subset(&[r]);
-    let (others_x, mine) = (run_summaries(&rest, opts.window), run_summaries(&me, opts.window));
+    // Summaries of every run, `r`'s among them, read in place: a subset of
+    // the other runs would copy their latents (all of them, at 1,000 runs).
+    let summaries = run_summaries(emb, opts.window);
     let (patches, lat) = (emb.patches(), emb.latent());
     let to_f32 = |row: ndarray::ArrayView1<f64>| row.iter().map(|&v| v as f32).collect::<Vec<f32>>();
-    let mine: Vec<f32> = to_f32(mine.row(0));
+    let mine: Vec<f32> = to_f32(summaries.row(r));
     let (mut nearest, mut distance, mut limit, mut per_patch) = (0, f64::INFINITY, f64::INFINITY, Vec::new());
     let (mut ratio, mut outside) = (f64::INFINITY, true);
     let mut members_of = Vec::new();
     for b in 0..branches.count {
-        let members: Vec<usize> = (0..rest.runs().len()).filter(|&i| branches.labels[i] == b).collect();
-        let rows: Vec<Vec<f32>> = members.iter().map(|&m| to_f32(others_x.row(m))).collect();
+        // Members as runs of `emb`.
+        let members: Vec<usize> = (0..others.len()).filter(|&i| branches.labels[i] == b).map(|i| others[i]).collect();
+        let rows: Vec<Vec<f32>> = members.iter().map(|&m| to_f32(summaries.row(m))).collect();
         let views: Vec<&[f32]> = rows.iter().map(Vec::as_slice).collect();
         members_of.push(members);
         let Some(spread) = Spread::of(&views, patches, lat) else { continue };
@@ -124,7 +117,7 @@ pub fn novelty_against(
     let away: Vec<f64> = (0..steps)
         .map(|s| {
             let at: Vec<&[f32]> =
-                members.iter().filter(|&&m| s < rest.runs()[m].steps.len()).map(|&m| rest.shape(m, s)).collect();
+                members.iter().filter(|&&m| s < emb.runs()[m].steps.len()).map(|&m| emb.shape(m, s)).collect();
             if at.len() < 2 {
                 return f64::INFINITY;
             }
@@ -136,10 +129,18 @@ pub fn novelty_against(
     while first > 0 && away[first - 1] > threshold {
         first -= 1;
     }
-    let mut scored: Vec<(usize, f64)> = per_patch.into_iter().enumerate().collect();
-    scored.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
-    scored.truncate(top_patches);
-    Ok(Some(Novelty { run: r, distance, nearest, threshold: limit, window: [first, last], patches: scored }))
+    let patches = farthest(&per_patch, top_patches);
+    Ok(Some(Novelty { run: r, distance, nearest, threshold: limit, window: [first, last], patches }))
+}
+
+/// The runs of `emb` other than `r`, in order; an error if there is no
+/// run `r`.
+fn others(emb: &Embeddings, r: usize) -> Result<Vec<usize>, AnalysisError> {
+    let n = emb.runs().len();
+    if r >= n {
+        return Err(AnalysisError::Shape { what: "run to compare".into(), expected: n, got: r });
+    }
+    Ok((0..n).filter(|&i| i != r).collect())
 }
 
 #[cfg(test)]

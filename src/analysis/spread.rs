@@ -104,6 +104,15 @@ pub fn standardise(dist: &[f64], spread: &[f64]) -> (f64, Vec<f64>) {
     (rms, z)
 }
 
+/// The `top` patches of the per-patch distances `z` ([`Spread::distance`])
+/// farthest out: (patch, distance), largest first (ties by patch).
+pub fn farthest(z: &[f64], top: usize) -> Vec<(usize, f64)> {
+    let mut scored: Vec<(usize, f64)> = z.iter().copied().enumerate().collect();
+    scored.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+    scored.truncate(top);
+    scored
+}
+
 /// The share of the patches, those farthest out, whose RMS is the
 /// distance: a new branch is a dent in a few patches, which the RMS over
 /// all of them dilutes among the many that look like the branch.

@@ -677,7 +677,7 @@ fn running(store: &Store) -> Result<Vec<(String, String, u64)>, StoreError> {
             if r.finished || r.failed.is_some() {
                 continue;
             }
-            if let Some((step, _)) = store.steps(&component, &r.name)?.pop() {
+            if let Some(step) = store.last_step(&component, &r.name)? {
                 out.push((component.clone(), r.name, step));
             }
         }
@@ -728,11 +728,7 @@ pub fn update_with(
         Some(m) if m.still_holds(store, component, patches, &done)? => m,
         _ => Remembered::new(patches),
     };
-    for r in &done[m.runs.len()..] {
-        let steps = store.steps(component, &r.name)?;
-        decisions::add_run(&mut m.emb, patches, &r.name, &steps)?;
-        m.runs.push((r.name.clone(), steps.len()));
-    }
+    m.read(store, component, &done)?;
     let Some(emb) = &m.emb else { return Ok(None) };
     let now = crate::store::now_secs();
     m.centroids = comp.patch_centroids();
@@ -852,20 +848,25 @@ pub fn follow_with(
 /// finished runs' latents, and the envelopes of the branches the stored
 /// analysis gives them. None before an analysis of exactly those runs.
 fn recall(store: &Store, component: &str, cfg: &config::Analysis) -> Result<Option<Remembered>, UpdateError> {
-    let Some(rec) = store.component(component)? else { return Ok(None) };
+    // The cheap refusals first: until the component's first analysis, and
+    // while a finished run waits for its update, every state comes here.
     let Some(analysis) = store.analysis(component)? else { return Ok(None) };
-    let comp = rec.to_component()?;
     let done = decisions::finished_in_order(store.runs(component)?);
-    let mut m = Remembered::new(comp.semireg.num_patches());
+    // The runs an analysis takes: finished, with steps (keys only).
+    let mut analysable = Vec::with_capacity(done.len());
     for r in &done {
-        let steps = store.steps(component, &r.name)?;
-        decisions::add_run(&mut m.emb, m.patches, &r.name, &steps)?;
-        m.runs.push((r.name.clone(), steps.len()));
+        if store.count_steps(component, &r.name)? > 0 {
+            analysable.push(&r.name);
+        }
     }
-    let Some(emb) = &m.emb else { return Ok(None) };
-    if emb.runs().iter().map(|r| &r.name).ne(analysis.runs.iter()) {
+    if analysable.into_iter().ne(analysis.runs.iter()) {
         return Ok(None);
     }
+    let Some(rec) = store.component(component)? else { return Ok(None) };
+    let comp = rec.to_component()?;
+    let mut m = Remembered::new(comp.semireg.num_patches());
+    m.read(store, component, &done)?;
+    let Some(emb) = &m.emb else { return Ok(None) };
     m.envelopes = Some(decisions::envelopes(emb, &analysis.branches.labels, cfg, None)?);
     m.centroids = comp.patch_centroids();
     Ok(Some(m))
@@ -913,6 +914,17 @@ impl Remembered {
             centroids: Vec::new(),
             used: 0,
         }
+    }
+
+    /// Reads the steps of the runs of `done` (finished, in finishing
+    /// order) after those remembered already.
+    fn read(&mut self, store: &Store, component: &str, done: &[crate::store::RunRecord]) -> Result<(), UpdateError> {
+        for r in &done[self.runs.len().min(done.len())..] {
+            let steps = store.steps(component, &r.name)?;
+            decisions::add_run(&mut self.emb, self.patches, &r.name, &steps)?;
+            self.runs.push((r.name.clone(), steps.len()));
+        }
+        Ok(())
     }
 
     /// Latent values held.

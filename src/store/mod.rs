@@ -116,6 +116,13 @@ fn is_lock_error(e: &std::io::Error) -> bool {
     e.to_string().contains("could not acquire lock")
 }
 
+/// The step number at the end of a [`step_key`].
+fn step_of_key(k: &[u8]) -> Result<u64, StoreError> {
+    let tail = k.len().checked_sub(8).and_then(|at| <[u8; 8]>::try_from(&k[at..]).ok());
+    let tail = tail.ok_or_else(|| StoreError::Corrupt { tree: "steps", key: show(k), msg: "key too short".into() })?;
+    Ok(u64::from_be_bytes(tail))
+}
+
 fn show(key: &[u8]) -> String {
     String::from_utf8_lossy(key).replace('\0', "/")
 }
@@ -242,14 +249,17 @@ impl Store {
             .scan_prefix(&prefix)
             .map(|kv| {
                 let (k, v) = self.sled(kv)?;
-                let tail: [u8; 8] = k[k.len() - 8..].try_into().map_err(|_| StoreError::Corrupt {
-                    tree: "steps",
-                    key: show(&k),
-                    msg: "key too short".into(),
-                })?;
-                Ok((u64::from_be_bytes(tail), decode_step(&k, &v)?))
+                Ok((step_of_key(&k)?, decode_step(&k, &v)?))
             })
             .collect()
+    }
+
+    /// The highest stored step of one run (keys only, no record decoded).
+    pub fn last_step(&self, component: &str, run: &str) -> Result<Option<u64>, StoreError> {
+        let mut prefix = key2(component, run);
+        prefix.push(0);
+        let Some(k) = self.steps.scan_prefix(&prefix).keys().next_back() else { return Ok(None) };
+        step_of_key(&self.sled(k)?).map(Some)
     }
 
     /// Number of stored steps of one run (keys only, no record decoded).
@@ -638,6 +648,8 @@ mod tests {
         assert!(s.put_step("rail", "r", 4, &step(1.0)).unwrap());
         assert!(!s.put_step("rail", "r", 4, &step(9.0)).unwrap());
         assert!(s.has_step("rail", "r", 4).unwrap());
+        assert_eq!(s.last_step("rail", "r").unwrap(), s.steps("rail", "r").unwrap().last().map(|(k, _)| *k));
+        assert_eq!(s.last_step("rail", "nobody").unwrap(), None);
         assert_eq!(s.steps("rail", "r").unwrap()[0].1, step(1.0));
     }
 
