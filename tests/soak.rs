@@ -256,8 +256,11 @@ struct Answer {
 
 /// A plain HTTP/1.1 GET (`Connection: close`), read to the end.
 fn request(address: SocketAddr, path: &str, timeout: Duration) -> (Result<u16, String>, String) {
+    // Which step failed is named: a reset at connect is the kernel's
+    // queue, one on reading the daemon's close.
+    let at = |step: &'static str| move |e: std::io::Error| std::io::Error::new(e.kind(), format!("{step}: {e}"));
     let attempt = || -> std::io::Result<(u16, String)> {
-        let mut s = TcpStream::connect_timeout(&address, timeout)?;
+        let mut s = TcpStream::connect_timeout(&address, timeout).map_err(at("connect"))?;
         s.set_read_timeout(Some(timeout))?;
         s.set_write_timeout(Some(timeout))?;
         // A daemon past its connection cap may answer 503 and close before
@@ -266,8 +269,8 @@ fn request(address: SocketAddr, path: &str, timeout: Duration) -> (Result<u16, S
         let mut bytes = Vec::new();
         let read = s.read_to_end(&mut bytes);
         if bytes.is_empty() {
-            sent?;
-            read?;
+            sent.map_err(at("write"))?;
+            read.map_err(at("read"))?;
         }
         let text = String::from_utf8_lossy(&bytes).into_owned();
         let code = text

@@ -418,11 +418,25 @@ fn create_roots(roots: &[std::path::PathBuf]) {
     }
 }
 
+/// Connections the kernel may hold for the API before it accepts them
+/// (the kernel caps it at `net.core.somaxconn`). std binds with 128: a
+/// flood of clients while the daemon's cores are busy fills that, the
+/// kernel then drops handshakes and resets the clients that had already
+/// sent their request. Refusing with a 503 is the daemon's call, not the
+/// kernel's, so the queue is made deep enough to reach it.
+const LISTEN_BACKLOG: i32 = 4096;
+
 /// The API's listener, non-blocking for tokio, and its address.
 fn bind(address: SocketAddr) -> Result<(std::net::TcpListener, SocketAddr), ServeError> {
+    use socket2::{Domain, Protocol, Socket, Type};
     let http = |source| ServeError::Http { address, source };
-    let listener =
-        std::net::TcpListener::bind(address).and_then(|l| l.set_nonblocking(true).map(|()| l)).map_err(http)?;
+    let socket = Socket::new(Domain::for_address(address), Type::STREAM, Some(Protocol::TCP)).map_err(http)?;
+    // As std does: a restarted daemon binds its port again at once.
+    socket.set_reuse_address(true).map_err(http)?;
+    socket.bind(&address.into()).map_err(http)?;
+    socket.listen(LISTEN_BACKLOG).map_err(http)?;
+    socket.set_nonblocking(true).map_err(http)?;
+    let listener = std::net::TcpListener::from(socket);
     let bound = listener.local_addr().map_err(http)?;
     Ok((listener, bound))
 }
@@ -992,5 +1006,27 @@ impl Memory {
     /// Components remembered now.
     pub fn components(&self) -> usize {
         self.components.len()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+
+    #[test]
+    fn the_api_listener_queues_a_burst_of_connections_it_has_not_accepted_yet() {
+        let (listener, address) = bind("127.0.0.1:0".parse().unwrap()).unwrap();
+        // Nothing accepts: every handshake must wait in the kernel's queue.
+        // Past a full queue the kernel drops the SYN and the connect waits
+        // a second for its retransmission, past this timeout.
+        let burst: Vec<_> = (0..600)
+            .map(|i| {
+                std::net::TcpStream::connect_timeout(&address, Duration::from_millis(500))
+                    .unwrap_or_else(|e| panic!("connection {i} of a burst of 600 not queued: {e}"))
+            })
+            .collect();
+        assert_eq!(burst.len(), 600);
+        drop(listener);
     }
 }
