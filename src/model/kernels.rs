@@ -78,27 +78,58 @@ impl Isa {
     }
 }
 
-/// Eight `f32` lanes and the few operations the kernels need. Every method
-/// is `unsafe`: pointers must be valid for eight values (or `n`), and the
-/// AVX2 implementation may only run where the CPU has AVX2 and FMA.
+/// `LANES` `f32` lanes (eight; sixteen for AVX-512) and the few operations
+/// the kernels need. Every method is `unsafe`: pointers must be valid for
+/// `LANES` values (or `n`), and an intrinsics implementation may only run
+/// where the CPU has its features.
 trait Simd {
+    const LANES: usize;
     type V: Copy;
     unsafe fn zero() -> Self::V;
     unsafe fn splat(x: f32) -> Self::V;
     unsafe fn load(p: *const f32) -> Self::V;
-    /// The first `n < 8` values, zeros after.
+    /// The first `n < LANES` values, zeros after.
     unsafe fn load_part(p: *const f32, n: usize) -> Self::V;
     unsafe fn store(p: *mut f32, v: Self::V);
-    /// Stores the first `n < 8` lanes.
+    /// Stores the first `n < LANES` lanes.
     unsafe fn store_part(p: *mut f32, v: Self::V, n: usize);
-    /// `a * b + c`.
+    /// `a * b + c` (one rounding where the CPU fuses it).
     unsafe fn fma(a: Self::V, b: Self::V, c: Self::V) -> Self::V;
+    unsafe fn mul(a: Self::V, b: Self::V) -> Self::V;
     unsafe fn sub(a: Self::V, b: Self::V) -> Self::V;
-    /// ELU with alpha 1 ([`elu`] on every lane, bit for bit).
-    unsafe fn elu(v: Self::V) -> Self::V;
+    /// The larger of `a` and `b`, and `b` where either is a NaN (x86's
+    /// rule: so `max(-87, x)` keeps a NaN `x`).
+    unsafe fn max(a: Self::V, b: Self::V) -> Self::V;
+    /// Each lane's bits moved 23 places up, as a float: `2^n` from a sum
+    /// with [`ELU_SHIFTER`] (see [`elu`]).
+    unsafe fn shift_exponent(v: Self::V) -> Self::V;
+    /// `if_negative` where `x`'s sign bit is set, `x` elsewhere.
+    unsafe fn where_negative(x: Self::V, if_negative: Self::V) -> Self::V;
     /// The ELU's derivative from its output `h`, times `d`: `d` where
     /// `h > 0`, `d * (h + 1)` elsewhere.
     unsafe fn elu_grad(d: Self::V, h: Self::V) -> Self::V;
+
+    /// ELU with alpha 1: [`elu`] on every lane, the same operations in the
+    /// same order, so the same values bit for bit (fused as `elu::<true>`
+    /// where `fma` is, else as `elu::<false>`; a NaN stays a NaN).
+    #[inline(always)]
+    unsafe fn elu(x: Self::V) -> Self::V {
+        let shifter = Self::splat(ELU_SHIFTER);
+        let z = Self::max(Self::splat(-87.0), x);
+        let shifted = Self::fma(z, Self::splat(std::f32::consts::LOG2_E), shifter);
+        let n = Self::sub(shifted, shifter);
+        // `n * -ln2` rounds as `-n * ln2`: the sign is exact.
+        let r = Self::fma(n, Self::splat(-std::f32::consts::LN_2), z);
+        let q = Self::fma(Self::splat(1.0 / 5040.0), r, Self::splat(1.0 / 720.0));
+        let q = Self::fma(q, r, Self::splat(1.0 / 120.0));
+        let q = Self::fma(q, r, Self::splat(1.0 / 24.0));
+        let q = Self::fma(q, r, Self::splat(1.0 / 6.0));
+        let q = Self::fma(q, r, Self::splat(0.5));
+        let em1 = Self::fma(Self::mul(r, r), q, r);
+        let scale = Self::shift_exponent(shifted);
+        let neg = Self::fma(scale, em1, Self::sub(scale, Self::splat(1.0)));
+        Self::where_negative(x, neg)
+    }
 }
 
 /// Fused multiply-add when `FMA` (the AVX2 kernels' rounding), else a
@@ -165,6 +196,7 @@ const ELU_SHIFTER: f32 = 12_583_039.0;
 struct Portable;
 
 impl Simd for Portable {
+    const LANES: usize = 8;
     type V = [f32; 8];
     #[inline(always)]
     unsafe fn zero() -> Self::V {
@@ -197,12 +229,24 @@ impl Simd for Portable {
         std::array::from_fn(|i| a[i] * b[i] + c[i])
     }
     #[inline(always)]
+    unsafe fn mul(a: Self::V, b: Self::V) -> Self::V {
+        std::array::from_fn(|i| a[i] * b[i])
+    }
+    #[inline(always)]
     unsafe fn sub(a: Self::V, b: Self::V) -> Self::V {
         std::array::from_fn(|i| a[i] - b[i])
     }
     #[inline(always)]
-    unsafe fn elu(v: Self::V) -> Self::V {
-        v.map(elu::<false>)
+    unsafe fn max(a: Self::V, b: Self::V) -> Self::V {
+        std::array::from_fn(|i| if b[i] < a[i] { a[i] } else { b[i] })
+    }
+    #[inline(always)]
+    unsafe fn shift_exponent(v: Self::V) -> Self::V {
+        v.map(|x| f32::from_bits(x.to_bits() << 23))
+    }
+    #[inline(always)]
+    unsafe fn where_negative(x: Self::V, if_negative: Self::V) -> Self::V {
+        std::array::from_fn(|i| if x[i].is_sign_negative() { if_negative[i] } else { x[i] })
     }
     #[inline(always)]
     unsafe fn elu_grad(d: Self::V, h: Self::V) -> Self::V {
@@ -226,6 +270,7 @@ mod avx2 {
     }
 
     impl Simd for Avx2 {
+        const LANES: usize = 8;
         type V = __m256;
         #[inline(always)]
         unsafe fn zero() -> __m256 {
@@ -256,30 +301,25 @@ mod avx2 {
             _mm256_fmadd_ps(a, b, c)
         }
         #[inline(always)]
+        unsafe fn mul(a: __m256, b: __m256) -> __m256 {
+            _mm256_mul_ps(a, b)
+        }
+        #[inline(always)]
         unsafe fn sub(a: __m256, b: __m256) -> __m256 {
             _mm256_sub_ps(a, b)
         }
-        /// [`super::elu`] on eight lanes, the same operations in the same
-        /// order (so bit for bit the same values; a NaN stays a NaN).
         #[inline(always)]
-        unsafe fn elu(x: __m256) -> __m256 {
-            let set = _mm256_set1_ps;
-            let shifter = set(super::ELU_SHIFTER);
-            // The second operand of `max` is returned for a NaN: a NaN stays one.
-            let z = _mm256_max_ps(set(-87.0), x);
-            let shifted = _mm256_fmadd_ps(z, set(std::f32::consts::LOG2_E), shifter);
-            let n = _mm256_sub_ps(shifted, shifter);
-            let r = _mm256_fnmadd_ps(n, set(std::f32::consts::LN_2), z);
-            let q = _mm256_fmadd_ps(set(1.0 / 5040.0), r, set(1.0 / 720.0));
-            let q = _mm256_fmadd_ps(q, r, set(1.0 / 120.0));
-            let q = _mm256_fmadd_ps(q, r, set(1.0 / 24.0));
-            let q = _mm256_fmadd_ps(q, r, set(1.0 / 6.0));
-            let q = _mm256_fmadd_ps(q, r, set(0.5));
-            let em1 = _mm256_fmadd_ps(_mm256_mul_ps(r, r), q, r);
-            let scale = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_castps_si256(shifted)));
-            let neg = _mm256_fmadd_ps(scale, em1, _mm256_sub_ps(scale, set(1.0)));
-            // By the sign bit, as the scalar `is_sign_negative`.
-            _mm256_blendv_ps(x, neg, x)
+        unsafe fn max(a: __m256, b: __m256) -> __m256 {
+            _mm256_max_ps(a, b)
+        }
+        #[inline(always)]
+        unsafe fn shift_exponent(v: __m256) -> __m256 {
+            _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_castps_si256(v)))
+        }
+        #[inline(always)]
+        unsafe fn where_negative(x: __m256, if_negative: __m256) -> __m256 {
+            // blendv picks by each lane's sign bit.
+            _mm256_blendv_ps(x, if_negative, x)
         }
         #[inline(always)]
         unsafe fn elu_grad(d: __m256, h: __m256) -> __m256 {
@@ -293,78 +333,75 @@ mod avx2 {
 // rust-version).
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
-    use super::Second;
+    use super::Simd;
     use std::arch::x86_64::*;
 
-    /// [`super::elu`] on sixteen lanes, the same operations in the same
-    /// order as the AVX2 one (so the same values bit for bit).
+    /// AVX-512F intrinsics, sixteen lanes. Only used inside functions
+    /// compiled with `#[target_feature(enable = "avx2,fma,avx512f")]`, which
+    /// [`super::Isa`] selects after checking the CPU.
+    pub(super) struct Avx512;
+
     #[inline(always)]
-    unsafe fn elu(x: __m512) -> __m512 {
-        let set = _mm512_set1_ps;
-        let shifter = set(super::ELU_SHIFTER);
-        // The second operand of `max` is returned for a NaN: a NaN stays one.
-        let z = _mm512_max_ps(set(-87.0), x);
-        let shifted = _mm512_fmadd_ps(z, set(std::f32::consts::LOG2_E), shifter);
-        let n = _mm512_sub_ps(shifted, shifter);
-        let r = _mm512_fnmadd_ps(n, set(std::f32::consts::LN_2), z);
-        let q = _mm512_fmadd_ps(set(1.0 / 5040.0), r, set(1.0 / 720.0));
-        let q = _mm512_fmadd_ps(q, r, set(1.0 / 120.0));
-        let q = _mm512_fmadd_ps(q, r, set(1.0 / 24.0));
-        let q = _mm512_fmadd_ps(q, r, set(1.0 / 6.0));
-        let q = _mm512_fmadd_ps(q, r, set(0.5));
-        let em1 = _mm512_fmadd_ps(_mm512_mul_ps(r, r), q, r);
-        let scale = _mm512_castsi512_ps(_mm512_slli_epi32::<23>(_mm512_castps_si512(shifted)));
-        let neg = _mm512_fmadd_ps(scale, em1, _mm512_sub_ps(scale, set(1.0)));
-        // By the sign bit, as the scalar `is_sign_negative`.
-        let negative = _mm512_cmplt_epi32_mask(_mm512_castps_si512(x), _mm512_setzero_si512());
-        _mm512_mask_blend_ps(negative, x, neg)
+    fn mask(n: usize) -> __mmask16 {
+        ((1u32 << n) - 1) as __mmask16
     }
 
-    /// 128 values of a row of [`super::spmm`] from `j` on, in eight
-    /// registers: the operations of `super::spmm_chunk` lane by lane, in
-    /// its order (the same values bit for bit).
-    #[allow(clippy::too_many_arguments)]
-    #[inline(always)]
-    pub(super) unsafe fn spmm_chunk(
-        cols: &[u32],
-        vals: &[f32],
-        x: &[f32],
-        width: usize,
-        j: usize,
-        sub: *const f32,
-        add: *const f32,
-        second: Second,
-        elu: bool,
-        o: *mut f32,
-    ) {
-        let mut acc = [_mm512_setzero_ps(); 8];
-        if !add.is_null() {
-            for (v, a) in acc.iter_mut().enumerate() {
-                *a = _mm512_loadu_ps(add.add(j + 16 * v));
-            }
+    impl Simd for Avx512 {
+        const LANES: usize = 16;
+        type V = __m512;
+        #[inline(always)]
+        unsafe fn zero() -> __m512 {
+            _mm512_setzero_ps()
         }
-        for (&c, &val) in second.cols.iter().zip(second.vals) {
-            let val = _mm512_set1_ps(val);
-            let yr = second.y.add(c as usize * width + j);
-            for (v, a) in acc.iter_mut().enumerate() {
-                *a = _mm512_fmadd_ps(val, _mm512_loadu_ps(yr.add(16 * v)), *a);
-            }
+        #[inline(always)]
+        unsafe fn splat(x: f32) -> __m512 {
+            _mm512_set1_ps(x)
         }
-        if !sub.is_null() {
-            for (v, a) in acc.iter_mut().enumerate() {
-                *a = _mm512_sub_ps(*a, _mm512_loadu_ps(sub.add(j + 16 * v)));
-            }
+        #[inline(always)]
+        unsafe fn load(p: *const f32) -> __m512 {
+            _mm512_loadu_ps(p)
         }
-        let xp = x.as_ptr();
-        for (&c, &val) in cols.iter().zip(vals) {
-            let val = _mm512_set1_ps(val);
-            let xr = xp.add(c as usize * width + j);
-            for (v, a) in acc.iter_mut().enumerate() {
-                *a = _mm512_fmadd_ps(val, _mm512_loadu_ps(xr.add(16 * v)), *a);
-            }
+        #[inline(always)]
+        unsafe fn load_part(p: *const f32, n: usize) -> __m512 {
+            _mm512_maskz_loadu_ps(mask(n), p)
         }
-        for (v, &a) in acc.iter().enumerate() {
-            _mm512_storeu_ps(o.add(j + 16 * v), if elu { self::elu(a) } else { a });
+        #[inline(always)]
+        unsafe fn store(p: *mut f32, v: __m512) {
+            _mm512_storeu_ps(p, v)
+        }
+        #[inline(always)]
+        unsafe fn store_part(p: *mut f32, v: __m512, n: usize) {
+            _mm512_mask_storeu_ps(p, mask(n), v)
+        }
+        #[inline(always)]
+        unsafe fn fma(a: __m512, b: __m512, c: __m512) -> __m512 {
+            _mm512_fmadd_ps(a, b, c)
+        }
+        #[inline(always)]
+        unsafe fn mul(a: __m512, b: __m512) -> __m512 {
+            _mm512_mul_ps(a, b)
+        }
+        #[inline(always)]
+        unsafe fn sub(a: __m512, b: __m512) -> __m512 {
+            _mm512_sub_ps(a, b)
+        }
+        #[inline(always)]
+        unsafe fn max(a: __m512, b: __m512) -> __m512 {
+            _mm512_max_ps(a, b)
+        }
+        #[inline(always)]
+        unsafe fn shift_exponent(v: __m512) -> __m512 {
+            _mm512_castsi512_ps(_mm512_slli_epi32::<23>(_mm512_castps_si512(v)))
+        }
+        #[inline(always)]
+        unsafe fn where_negative(x: __m512, if_negative: __m512) -> __m512 {
+            let negative = _mm512_cmplt_epi32_mask(_mm512_castps_si512(x), _mm512_setzero_si512());
+            _mm512_mask_blend_ps(negative, x, if_negative)
+        }
+        #[inline(always)]
+        unsafe fn elu_grad(d: __m512, h: __m512) -> __m512 {
+            let damped = _mm512_mul_ps(d, _mm512_add_ps(h, _mm512_set1_ps(1.0)));
+            _mm512_mask_blend_ps(_mm512_cmp_ps_mask::<_CMP_GT_OQ>(h, _mm512_setzero_ps()), damped, d)
         }
     }
 }
@@ -865,7 +902,7 @@ pub fn spmm(isa: Isa, m: &Csr, x: &[f32], width: usize, out: &mut [f32], scale: 
             product: Option<(&Csr, &[f32])>,
             elu: bool,
         ) {
-            spmm_impl::<avx2::Avx2, true>(m, x, width, out, scale, sub, add, product, elu)
+            spmm_impl::<avx2::Avx2, avx512::Avx512>(m, x, width, out, scale, sub, add, product, elu)
         }
         // SAFETY: `Isa::detect` found AVX2, FMA and AVX-512F; bounds checked above.
         return unsafe { spmm_avx512(m, x, width, out, scale, sub, add, product, elu) };
@@ -884,15 +921,15 @@ pub fn spmm(isa: Isa, m: &Csr, x: &[f32], width: usize, out: &mut [f32], scale: 
             product: Option<(&Csr, &[f32])>,
             elu: bool
         ),
-        spmm_impl::<S, false>(m, x, width, out, scale, sub, add, product, elu)
+        spmm_impl::<S, S>(m, x, width, out, scale, sub, add, product, elu)
     )
 }
 
-/// `WIDE`: chunks of 128 values in AVX-512 registers first (only inside
-/// a function compiled for AVX-512F).
+/// `S` has eight lanes; `W`, where it has more, takes a row's whole
+/// chunks of eight of its vectors first (AVX-512: 128 values).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-unsafe fn spmm_impl<S: Simd, const WIDE: bool>(
+unsafe fn spmm_impl<S: Simd, W: Simd>(
     m: &Csr,
     x: &[f32],
     width: usize,
@@ -903,6 +940,7 @@ unsafe fn spmm_impl<S: Simd, const WIDE: bool>(
     product: Option<(&Csr, &[f32])>,
     elu: bool,
 ) {
+    const { assert!(S::LANES == 8, "a row's rest goes in vectors of eight") };
     // Row by row, each row in chunks of eight vectors: each vector is a
     // chain of dependent FMAs over the row's entries, and with fewer the
     // FMA latency, not the throughput, sets the pace. The rest of the row
@@ -929,15 +967,13 @@ unsafe fn spmm_impl<S: Simd, const WIDE: bool>(
         let (b, y) = product.map_or((e, std::ptr::null()), |(b, y)| (b.row_parts(i), y.as_ptr()));
         let p = Second { cols: b.0, vals: b.1, y };
         let mut j = 0;
-        #[cfg(target_arch = "x86_64")]
-        if WIDE {
-            // Sixteen lanes a register: half the instructions, and twice the
-            // values in flight for the same scheduler entries (a row's
-            // neighbours come from L2, and their latency sets the pace).
-            while j + 128 <= width {
-                avx512::spmm_chunk(cols, vals, x, width, j, s, a, p, elu, o);
-                j += 128;
-            }
+        // Sixteen lanes a register: half the instructions, and twice the
+        // values in flight for the same scheduler entries (a row's
+        // neighbours come from L2, and their latency sets the pace).
+        let wide = 8 * W::LANES;
+        while W::LANES > S::LANES && j + wide <= width {
+            spmm_chunk::<W, 8, false>(cols, vals, x, width, j, W::LANES, wide - W::LANES, s, a, p, elu, o);
+            j += wide;
         }
         while j + 64 <= width {
             spmm_chunk::<S, 8, false>(cols, vals, x, width, j, 8, 56, s, a, p, elu, o);
@@ -988,7 +1024,7 @@ struct Second<'a> {
 }
 
 /// One chunk of `NV` vectors of a row of [`spmm`] from value `j` on, the
-/// last vector at `last` and `lanes` wide (`PART`: fewer than eight).
+/// last vector at `last` and `lanes` wide (`PART`: fewer than `S::LANES`).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 unsafe fn spmm_chunk<S: Simd, const NV: usize, const PART: bool>(
@@ -1006,7 +1042,7 @@ unsafe fn spmm_chunk<S: Simd, const NV: usize, const PART: bool>(
     o: *mut f32,
 ) {
     let part = |v: usize| PART && v + 1 == NV;
-    let at = |v: usize| if v + 1 == NV { last } else { 8 * v };
+    let at = |v: usize| if v + 1 == NV { last } else { S::LANES * v };
     let load = |p: *const f32, v: usize| if part(v) { S::load_part(p, lanes) } else { S::load(p) };
     let mut acc = [S::zero(); NV];
     if !add.is_null() {
@@ -1170,30 +1206,87 @@ mod tests {
         check_elu::<true>();
     }
 
-    #[cfg(target_arch = "x86_64")]
-    #[test]
-    fn vector_elu_is_the_scalar_one() {
-        if !Isa::detect().is_avx2() {
-            return;
-        }
-        let xs: Vec<f32> = (0..40_000).map(|i| -90.0 + i as f32 * 0.00231).chain([0.0, -0.0, 1e-30, -1e-30]).collect();
-        for c in xs.chunks(8) {
-            let mut lane = [0f32; 8];
+    /// Every lane operation of `S` on `xs` (whole vectors and parts):
+    /// ELU, its gradient, and a partial load and store of each length.
+    unsafe fn lane_ops<S: Simd>(xs: &[f32]) -> Vec<f32> {
+        let mut out = Vec::new();
+        let mut buf = [0f32; 16];
+        for c in xs.chunks(S::LANES) {
+            let mut lane = [0f32; 16];
             lane[..c.len()].copy_from_slice(c);
-            let mut got = [0f32; 8];
-            // SAFETY: the features were checked above.
-            unsafe { avx2::Avx2::store(got.as_mut_ptr(), avx2::Avx2::elu(avx2::Avx2::load(lane.as_ptr()))) };
-            for (g, &x) in got.iter().zip(&lane) {
-                assert_eq!(g.to_bits(), elu::<true>(x).to_bits(), "elu({x})");
+            let v = S::load(lane.as_ptr());
+            S::store(buf.as_mut_ptr(), S::elu(v));
+            out.extend_from_slice(&buf[..S::LANES]);
+            S::store(buf.as_mut_ptr(), S::elu_grad(S::splat(0.75), S::elu(v)));
+            out.extend_from_slice(&buf[..S::LANES]);
+            let n = c.len() % S::LANES;
+            buf = [9.0; 16];
+            S::store_part(buf.as_mut_ptr(), S::load_part(lane.as_ptr(), n), n);
+            out.extend_from_slice(&buf[..S::LANES]);
+        }
+        out
+    }
+
+    /// What every lane operation must give: the scalar ELU (fused as
+    /// `FMA`), its gradient, and partial stores that leave the rest alone.
+    fn lane_ops_wanted<const FMA: bool>(xs: &[f32], lanes: usize) -> Vec<f32> {
+        let mut out = Vec::new();
+        for c in xs.chunks(lanes) {
+            let mut lane = vec![0f32; lanes];
+            lane[..c.len()].copy_from_slice(c);
+            out.extend(lane.iter().map(|&x| elu::<FMA>(x)));
+            out.extend(lane.iter().map(|&x| {
+                let h = elu::<FMA>(x);
+                if h > 0.0 {
+                    0.75
+                } else {
+                    0.75 * (h + 1.0)
+                }
+            }));
+            let n = c.len() % lanes;
+            out.extend((0..lanes).map(|i| if i < n { lane[i] } else { 9.0 }));
+        }
+        out
+    }
+
+    #[test]
+    fn every_isa_computes_the_scalar_elu_bit_for_bit() {
+        // Chunks of every length from 1 to 16 at the end (a part of each).
+        let xs: Vec<f32> = (0..40_000)
+            .map(|i| -90.0 + i as f32 * 0.00231)
+            .chain([0.0, -0.0, 1e-30, -1e-30, f32::MIN_POSITIVE, -87.5, 88.0, f32::NAN])
+            .collect();
+        let same = |got: &[f32], want: &[f32], isa: &str| {
+            assert_eq!(got.len(), want.len(), "{isa}");
+            for (i, (g, w)) in got.iter().zip(want).enumerate() {
+                // A NaN stays one (its payload may differ).
+                assert!(g.to_bits() == w.to_bits() || g.is_nan() && w.is_nan(), "{isa}: value {i}: {g} vs {w}");
+            }
+        };
+        for cut in [xs.len(), xs.len() - 3, xs.len() - 11] {
+            let xs = &xs[..cut];
+            // SAFETY: plain arrays.
+            same(&unsafe { lane_ops::<Portable>(xs) }, &lane_ops_wanted::<false>(xs, 8), "portable");
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn avx2_ops(xs: &[f32]) -> Vec<f32> {
+                    lane_ops::<avx2::Avx2>(xs)
+                }
+                #[target_feature(enable = "avx2,fma,avx512f")]
+                unsafe fn avx512_ops(xs: &[f32]) -> Vec<f32> {
+                    lane_ops::<avx512::Avx512>(xs)
+                }
+                if Isa::detect().is_avx2() {
+                    // SAFETY: the CPU has the features.
+                    same(&unsafe { avx2_ops(xs) }, &lane_ops_wanted::<true>(xs, 8), "avx2");
+                }
+                if Isa::detect().is_avx512() {
+                    // SAFETY: as above.
+                    same(&unsafe { avx512_ops(xs) }, &lane_ops_wanted::<true>(xs, 16), "avx512");
+                }
             }
         }
-        // SAFETY: as above.
-        let nan = unsafe {
-            let mut o = [0f32; 8];
-            avx2::Avx2::store(o.as_mut_ptr(), avx2::Avx2::elu(avx2::Avx2::splat(f32::NAN)));
-            o[0]
-        };
-        assert!(nan.is_nan());
     }
 
     #[test]
