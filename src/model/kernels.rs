@@ -1,8 +1,9 @@
 //! The dense, sparse and elementwise kernels of the training engine
 //! ([`super::engine`]), written once over a tiny vector abstraction
-//! (`Simd`) and compiled twice: for AVX2 with FMA, chosen at run time,
-//! and portably (eight-lane arrays, a multiply and an add) for other CPUs
-//! and for the tests that check the two agree.
+//! (`Simd`) and compiled for AVX2 with FMA, chosen at run time (with
+//! AVX-512F's sixteen lanes for the sparse products' long rows where the
+//! CPU has it), and portably (eight-lane arrays, a multiply and an add)
+//! for other CPUs and for the tests that check they all agree.
 //!
 //! Why not `gemm`: the network's products are thin (inner dimensions 3 to
 //! 192, 3 to 96 output columns) and there are thousands of them per epoch
