@@ -29,6 +29,8 @@
 //! - [`store`]: the daemon's sled store and its typed records.
 //! - [`decisions`]: the daemon's decisions over stored records (a finished
 //!   run's alert, a component's branches and scores), as pure functions.
+//! - [`cluster`]: the transport past one machine: states over a NATS
+//!   JetStream work queue, templates, latents and a lease in its buckets.
 //! - [`api`]: the HTTP API, its answer types (shared with `cosma query`)
 //!   and its metrics.
 //! - [`daemon`]: the long-running service: watching, the ingest pipeline,
@@ -42,6 +44,7 @@
 
 pub mod analysis;
 pub mod api;
+pub mod cluster;
 pub mod component;
 pub mod config;
 pub mod daemon;

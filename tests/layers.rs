@@ -24,6 +24,7 @@ const LAYERS: &[&str] = &[
     "config",
     "store",
     "decisions",
+    "cluster",
     "api",
     "daemon",
 ];

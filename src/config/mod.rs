@@ -18,7 +18,8 @@
 //! One file per section, each with its table, its validated type and its
 //! check, in file order: `watch.rs` (`[watch]`), `runs.rs`, `model.rs`,
 //! `remesh.rs`, `analysis.rs`, `store.rs`, `http.rs`, `webhooks.rs`
-//! (`[[webhooks]]`), `pipeline.rs`, `parts.rs`. Beside them: `error.rs`
+//! (`[[webhooks]]`), `pipeline.rs`, `parts.rs`, `cluster.rs` (`[cluster]`,
+//! absent by default). Beside them: `error.rs`
 //! (the errors, and locating a shape error in the text), `check.rs` (where
 //! the checks record problems) and `paths.rs` (comparing roots and store).
 //!
@@ -40,6 +41,7 @@
 
 mod analysis;
 mod check;
+mod cluster;
 mod error;
 mod http;
 mod model;
@@ -54,6 +56,7 @@ mod webhooks;
 
 pub use analysis::{Analysis, AnalysisTable, Classifier};
 pub use check::MAX_THREADS;
+pub use cluster::{Cluster, ClusterTable, MAX_PREFIX_LEN};
 pub use error::{ConfigError, Problem};
 pub use http::{Http, HttpTable, Limits, HEADER_TIMEOUT, IDLE_TIMEOUT, MAX_CONNECTIONS, TOKEN_ENV, WRITE_TIMEOUT};
 pub use model::{Model, ModelTable};
@@ -84,6 +87,9 @@ pub struct ConfigFile {
     pub http: HttpTable,
     pub pipeline: PipelineTable,
     pub parts: PartsTable,
+    // Absent is a single machine: written back only when present.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cluster: Option<ClusterTable>,
     // Last: TOML writes arrays of tables after the plain tables.
     pub webhooks: Vec<WebhookTable>,
 }
@@ -112,6 +118,9 @@ pub struct Config {
     /// Which shell parts of a d3plot model become components (the
     /// selection's `min_triangles` is `remesh.base_faces`).
     pub parts: crate::source::parts::PartSelection,
+    /// The NATS JetStream servers shared with other nodes; `None` (no
+    /// `[cluster]` section) runs on this machine alone.
+    pub cluster: Option<Cluster>,
     /// Things that are allowed but probably not meant (a missing model file,
     /// a non-loopback address, a setting without effect).
     pub warnings: Vec<String>,
@@ -163,6 +172,7 @@ impl Config {
         let webhooks = webhooks::check(&file.webhooks, &mut c);
         let pipeline = file.pipeline.check(&mut c);
         let parts = file.parts.check(&mut c, remesh.base_faces);
+        let cluster = file.cluster.as_ref().map(|t| t.check(&mut c));
         let (Some(http), true) = (http, c.problems.is_empty()) else {
             return Err(ConfigError::Invalid { origin: "configuration".into(), problems: c.problems });
         };
@@ -177,6 +187,7 @@ impl Config {
             webhooks,
             pipeline,
             parts,
+            cluster,
             warnings: c.warnings,
         })
     }
@@ -195,6 +206,7 @@ impl Config {
             http: self.http.to_table(),
             pipeline: self.pipeline.to_table(),
             parts: parts::to_table(&self.parts),
+            cluster: self.cluster.as_ref().map(Cluster::to_table),
             webhooks: self.webhooks.iter().map(Webhook::to_table).collect(),
         }
     }
