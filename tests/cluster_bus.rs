@@ -6,9 +6,7 @@
 #[path = "common/nats.rs"]
 mod nats;
 
-use cosma::cluster::{
-    Acquired, Bus, BusError, Claim, DecodeError, Location, Renewal, StateMessage, Stored,
-};
+use cosma::cluster::{Acquired, Bus, BusError, Claim, DecodeError, Location, Renewal, StateMessage, Stored};
 use nats::NatsServer;
 use std::time::{Duration, Instant};
 
@@ -179,7 +177,9 @@ async fn template_wait_names_the_claimant_when_it_times_out() {
     let bus = bus(&server).await;
     assert!(matches!(bus.claim_template("rail", "worker-1").await.unwrap(), Claim::Won { .. }));
     match bus.wait_template("rail", Duration::from_millis(300)).await {
-        Err(BusError::TemplateWait { key, claimed_by, .. }) => assert_eq!((key.as_str(), claimed_by.as_str()), ("rail", "worker-1")),
+        Err(BusError::TemplateWait { key, claimed_by, .. }) => {
+            assert_eq!((key.as_str(), claimed_by.as_str()), ("rail", "worker-1"))
+        }
         other => panic!("{other:?}"),
     }
 }
@@ -216,7 +216,10 @@ async fn latents_written_again_with_other_bytes_are_refused() {
     bus.put_latents("rail", "run-1", 0, &[1, 2]).await.unwrap();
     match bus.put_latents("rail", "run-1", 0, &[1, 3]).await {
         Err(e @ BusError::LatentsDiffer { .. }) => {
-            assert_eq!(e.to_string(), "key rail/run-1/0 in bucket cosma-latents holds other latents than the ones written again")
+            assert_eq!(
+                e.to_string(),
+                "key rail/run-1/0 in bucket cosma-latents holds other latents than the ones written again"
+            )
         }
         other => panic!("{other:?}"),
     }
@@ -294,9 +297,7 @@ async fn server_restart_keeps_states_and_values_and_clients_go_on() {
     for step in 0..3 {
         bus.publish_state(&state("run-4", step)).await.unwrap();
     }
-    let Stored::New { revision: latents } = bus.put_latents("rail", "run-4", 0, b"z0").await.unwrap() else {
-        panic!()
-    };
+    let Stored::New { revision: latents } = bus.put_latents("rail", "run-4", 0, b"z0").await.unwrap() else { panic!() };
     let Claim::Won { revision } = bus.claim_template("rail", "worker-1").await.unwrap() else { panic!() };
     bus.put_template("rail", revision, b"template").await.unwrap();
 

@@ -29,7 +29,8 @@ pub struct NatsServer {
 
 /// `(major, minor)` of `nats-server --version` ("nats-server: v2.15.1").
 fn version(bin: &Path) -> Result<(u32, u32), String> {
-    let out = Command::new(bin).arg("--version").output().map_err(|e| format!("{} does not run: {e}", bin.display()))?;
+    let out =
+        Command::new(bin).arg("--version").output().map_err(|e| format!("{} does not run: {e}", bin.display()))?;
     let text = String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
     let v = text
         .split_whitespace()
@@ -79,7 +80,11 @@ fn find() -> Result<PathBuf, String> {
         }
     }
     if why.is_empty() {
-        why.push("no nats-server on PATH and none installed by deploy/nats/install.sh".into());
+        why.push(
+            "no nats-server on PATH and none installed by deploy/nats/install.sh (run it, or set \
+             COSMA_NATS_SERVER)"
+                .into(),
+        );
     }
     Err(why.join("; "))
 }
@@ -100,7 +105,7 @@ impl NatsServer {
                 }
                 // Straight to stderr: the harness captures the macros'
                 // output of passing tests, and a skip must be seen.
-                let _ = writeln!(std::io::stderr(), "{test}: SKIPPED: {why} (set COSMA_NATS_SERVER)");
+                let _ = writeln!(std::io::stderr(), "{test}: SKIPPED: {why}");
                 return None;
             }
         };
@@ -167,7 +172,11 @@ impl NatsServer {
             if healthz(addr) {
                 return;
             }
-            assert!(start.elapsed() < READY_WITHIN, "nats-server not ready after {READY_WITHIN:?}:\n{}", self.log_text());
+            assert!(
+                start.elapsed() < READY_WITHIN,
+                "nats-server not ready after {READY_WITHIN:?}:\n{}",
+                self.log_text()
+            );
             std::thread::sleep(Duration::from_millis(50));
         }
     }
