@@ -97,6 +97,21 @@ async fn acked_state_is_not_redelivered() {
 }
 
 #[tokio::test]
+async fn state_past_max_deliver_is_not_delivered_again() {
+    let Some(server) = NatsServer::start("state_past_max_deliver_is_not_delivered_again") else { return };
+    let bus = Bus::connect(&server.cluster(&format!("{FAST}max_deliver = 2\n"))).await.unwrap();
+    bus.publish_state(&state("run-1", 8)).await.unwrap();
+    let queue = bus.work_queue().await.unwrap();
+    let first = queue.next(Duration::from_secs(2)).await.unwrap().unwrap();
+    assert!(!first.is_last_attempt());
+    let second = queue.next(Duration::from_secs(3)).await.unwrap().unwrap();
+    assert_eq!(second.delivered(), 2);
+    assert!(second.is_last_attempt());
+    drop((first, second));
+    assert!(queue.next(Duration::from_millis(2100)).await.unwrap().is_none(), "delivered a third time");
+}
+
+#[tokio::test]
 async fn nak_redelivers_at_once() {
     let Some(server) = NatsServer::start("nak_redelivers_at_once") else { return };
     let bus = bus(&server).await;
@@ -182,6 +197,38 @@ async fn template_wait_names_the_claimant_when_it_times_out() {
         }
         other => panic!("{other:?}"),
     }
+}
+
+#[tokio::test]
+async fn claim_of_a_dead_claimant_is_taken_over_by_one_waiter() {
+    let Some(server) = NatsServer::start("claim_of_a_dead_claimant_is_taken_over_by_one_waiter") else { return };
+    let (dead, b, c) = (bus(&server).await, bus(&server).await, bus(&server).await);
+    let Claim::Won { revision: first } = dead.claim_template("rail", "worker-1").await.unwrap() else { panic!() };
+    // worker-1 dies while remeshing; the other two give up waiting.
+    let stale = |r: Result<_, BusError>| match r {
+        Err(BusError::TemplateWait { claimed_by, revision, .. }) => {
+            assert_eq!(claimed_by, "worker-1");
+            revision.expect("the claim's revision")
+        }
+        other => panic!("{other:?}"),
+    };
+    let (rb, rc) = tokio::join!(
+        b.wait_template("rail", Duration::from_millis(200)),
+        c.wait_template("rail", Duration::from_millis(200))
+    );
+    let (rb, rc) = (stale(rb), stale(rc));
+    assert_eq!((rb, rc), (first, first));
+    let (tb, tc) =
+        tokio::join!(b.take_over_template("rail", "worker-2", rb), c.take_over_template("rail", "worker-3", rc));
+    let (winner, revision) = match (tb.unwrap(), tc.unwrap()) {
+        (Claim::Won { revision }, Claim::Taken) => (&b, revision),
+        (Claim::Taken, Claim::Won { revision }) => (&c, revision),
+        other => panic!("not exactly one winner: {other:?}"),
+    };
+    // Should the first claimant come back, its template is refused.
+    assert!(matches!(dead.put_template("rail", first, b"late").await, Err(BusError::ClaimLost { .. })));
+    winner.put_template("rail", revision, b"template").await.unwrap();
+    assert_eq!(&b.wait_template("rail", Duration::from_secs(1)).await.unwrap()[..], b"template");
 }
 
 #[tokio::test]

@@ -306,26 +306,35 @@ impl Bus {
     async fn template_slot(&self, component: &str) -> Result<Option<TemplateState>, BusError> {
         let key = template_key(component)?;
         let bucket = &self.names.templates;
-        let Some(value) = self.get_value(&self.templates, bucket, &key).await? else {
+        let what = || format!("reading key {key} in bucket {bucket}");
+        let entry = within(self.timeout(), what, self.templates.entry(&key))
+            .await?
+            .map_err(|e| kv_error("get", bucket, &key, &e))?;
+        let Some(entry) = entry.filter(|e| e.operation == kv::Operation::Put) else {
             return Ok(None);
         };
+        let value = entry.value;
         match decode_slot(&value) {
             Some(Slot::Ready(t)) => Ok(Some(TemplateState::Ready(value.slice_ref(t)))),
-            Some(Slot::Claimed { by }) => Ok(Some(TemplateState::Claimed(by.to_string()))),
+            Some(Slot::Claimed { by }) => {
+                Ok(Some(TemplateState::Claimed { by: by.to_string(), revision: entry.revision }))
+            }
             None => Err(BusError::Value { bucket: bucket.clone(), key, what: "a template or a claim" }),
         }
     }
 
     /// Waits up to `limit` for the template of `component` that another
-    /// worker claimed, looking again at growing intervals.
+    /// worker claimed, looking again at growing intervals. Past `limit` the
+    /// error names the claimant and the claim's revision, with which
+    /// [`Bus::take_over_template`] can take a claim over whose holder died.
     pub async fn wait_template(&self, component: &str, limit: Duration) -> Result<Bytes, BusError> {
         let start = Instant::now();
         let mut pause = Duration::from_millis(20);
         loop {
-            let claimed_by = match self.template_slot(component).await? {
+            let (claimed_by, revision) = match self.template_slot(component).await? {
                 Some(TemplateState::Ready(t)) => return Ok(t),
-                Some(TemplateState::Claimed(by)) => by,
-                None => "nobody".to_string(),
+                Some(TemplateState::Claimed { by, revision }) => (by, Some(revision)),
+                None => ("nobody".to_string(), None),
             };
             let left = limit.saturating_sub(start.elapsed());
             if left.is_zero() {
@@ -334,10 +343,29 @@ impl Bus {
                     key: template_key(component)?,
                     after: limit,
                     claimed_by,
+                    revision,
                 });
             }
             tokio::time::sleep(pause.min(left)).await;
             pause = (pause * 2).min(TEMPLATE_POLL);
+        }
+    }
+
+    /// Takes over the claim of `component` at `revision` for `holder`: for a
+    /// claim whose holder is presumed dead (the caller waited long enough
+    /// for it with [`Bus::wait_template`]). Of the workers that try, one
+    /// wins ([`Claim::Won`]), the others are told [`Claim::Taken`]; the
+    /// first claimant's [`Bus::put_template`] is then refused with
+    /// [`BusError::ClaimLost`], so no two templates are written.
+    pub async fn take_over_template(&self, component: &str, holder: &str, revision: u64) -> Result<Claim, BusError> {
+        let key = template_key(component)?;
+        let value = encode_claim(holder)?;
+        let bucket = &self.names.templates;
+        let what = || format!("taking over key {key} in bucket {bucket}");
+        match within(self.timeout(), what, self.templates.update(&key, value.into(), revision)).await? {
+            Ok(revision) => Ok(Claim::Won { revision }),
+            Err(e) if e.kind() == kv::UpdateErrorKind::WrongLastRevision => Ok(Claim::Taken),
+            Err(e) => Err(kv_error("update", bucket, &key, &e)),
         }
     }
 
@@ -472,7 +500,7 @@ impl Bus {
 
 enum TemplateState {
     Ready(Bytes),
-    Claimed(String),
+    Claimed { by: String, revision: u64 },
 }
 
 fn kv_error(op: &'static str, bucket: &str, key: &str, e: &dyn std::error::Error) -> BusError {

@@ -154,6 +154,9 @@ pub enum BusError {
         after: Duration,
         /// The claimant's id, or `nobody` when the claim vanished.
         claimed_by: String,
+        /// The claim's revision (for [`super::Bus::take_over_template`]),
+        /// `None` when it vanished.
+        revision: Option<u64>,
     },
     /// An operation did not finish within its timeout.
     #[error("{what}: no answer from the server within {after:?}")]
