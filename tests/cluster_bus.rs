@@ -79,7 +79,9 @@ async fn unacked_state_is_redelivered_after_ack_wait() {
     // Not acked: held by this worker until ack_wait passes.
     let second = queue.next(Duration::from_secs(5)).await.unwrap().expect("redelivered after ack_wait");
     let after = taken.elapsed();
-    assert!(after >= Duration::from_millis(600), "redelivered after {after:?}, before ack_wait (700 ms)");
+    // `taken` is later than the delivery by the answer's way back: leave
+    // room for a slow machine, but not for a redelivery without a wait.
+    assert!(after >= Duration::from_millis(350), "redelivered after {after:?}, well before ack_wait (700 ms)");
     assert_eq!((second.state(), second.sequence(), second.delivered()), (&s, first.sequence(), 2));
     drop(first);
     second.ack().await.unwrap();
@@ -114,14 +116,15 @@ async fn state_past_max_deliver_is_not_delivered_again() {
 #[tokio::test]
 async fn nak_redelivers_at_once() {
     let Some(server) = NatsServer::start("nak_redelivers_at_once") else { return };
-    let bus = bus(&server).await;
+    // A long ack wait, so that a redelivery that waited for it shows.
+    let bus = Bus::connect(&server.cluster("ack_wait_ms = 10000\n")).await.unwrap();
     bus.publish_state(&state("run-1", 7)).await.unwrap();
     let queue = bus.work_queue().await.unwrap();
     let first = queue.next(Duration::from_secs(2)).await.unwrap().unwrap();
     let t = Instant::now();
     first.nak(None).await.unwrap();
-    let second = queue.next(Duration::from_secs(2)).await.unwrap().unwrap();
-    assert!(t.elapsed() < Duration::from_millis(600), "took {:?}: waited for ack_wait", t.elapsed());
+    let second = queue.next(Duration::from_secs(12)).await.unwrap().unwrap();
+    assert!(t.elapsed() < Duration::from_secs(5), "took {:?}: waited for ack_wait", t.elapsed());
     assert_eq!(second.delivered(), 2);
     second.ack().await.unwrap();
 }
@@ -307,7 +310,8 @@ async fn lease_is_taken_after_the_ttl_once_its_holder_stops_renewing() {
         tokio::time::sleep(Duration::from_millis(100)).await;
     };
     let after = written.elapsed();
-    assert!(after >= Duration::from_millis(1400), "taken after {after:?}, within the 1.5 s lifetime");
+    // `written` is later than the server's write by the answer's way back.
+    assert!(after >= Duration::from_millis(1000), "taken after {after:?}, well within the 1.5 s lifetime");
     assert_eq!(new.holder(), "node-b:1");
     // The old holder's clock says it is gone before it asks.
     assert_eq!(a.renew_lease(&mut old).await.unwrap(), Renewal::Lapsed);
@@ -324,6 +328,23 @@ async fn lease_renewal_with_a_stale_revision_is_refused() {
     assert_eq!(a.renew_lease(&mut stale).await.unwrap(), Renewal::Refused);
     // The refused copy changed nothing: the lease is still renewable.
     assert_eq!(a.renew_lease(&mut lease).await.unwrap(), Renewal::Renewed);
+}
+
+#[tokio::test]
+async fn lease_key_written_by_a_stranger_is_held_by_an_unreadable_holder() {
+    let Some(server) = NatsServer::start("lease_key_written_by_a_stranger_is_held_by_an_unreadable_holder") else {
+        return;
+    };
+    let bus = bus(&server).await;
+    let client = async_nats::connect(server.url()).await.unwrap();
+    let kv = async_nats::jetstream::new(client).get_key_value(bus.names().lease.clone()).await.unwrap();
+    // Longer than a holder id: the bucket refuses it.
+    assert!(kv.put("analyst", vec![b'x'; 200].into()).await.is_err());
+    kv.put("analyst", "not a holder\n".into()).await.unwrap();
+    match bus.acquire_lease("analyst", "node-a:1").await.unwrap() {
+        Acquired::HeldBy { holder } => assert_eq!(holder, "<not a cosma holder id>"),
+        Acquired::Held(_) => panic!("took a lease someone else wrote"),
+    }
 }
 
 #[tokio::test]

@@ -5,7 +5,7 @@
 //! so no call waits on a silent server for ever.
 
 use super::error::{chain, BusError};
-use super::lease::{acquire_action, check, check_holder, decode_holder, AcquireAction, LeaseCheck};
+use super::lease::{acquire_action, check, check_holder, decode_holder, AcquireAction, LeaseCheck, MAX_HOLDER_BYTES};
 use super::names::{latents_key, lease_key, template_key, Names};
 use super::state::{StateMessage, MAX_STATE_BYTES};
 use super::template::{decode_slot, encode_claim, encode_template, Slot};
@@ -170,9 +170,11 @@ impl Bus {
         let names = Names::new(&settings.prefix);
         let t = settings.request_timeout;
         bind_stream(&js, &names, settings).await?;
-        let templates = bucket(&js, t, &names.templates, Duration::ZERO, settings.replicas).await?;
-        let latents = bucket(&js, t, &names.latents, Duration::ZERO, settings.replicas).await?;
-        let leases = bucket(&js, t, &names.lease, settings.lease_ttl, settings.replicas).await?;
+        let templates = bucket(&js, t, &names.templates, Duration::ZERO, -1, settings.replicas).await?;
+        let latents = bucket(&js, t, &names.latents, Duration::ZERO, -1, settings.replicas).await?;
+        // A lease value is a holder id: the server refuses anything longer.
+        let holder_max = MAX_HOLDER_BYTES as i32;
+        let leases = bucket(&js, t, &names.lease, settings.lease_ttl, holder_max, settings.replicas).await?;
         // The server expires lease keys by the bucket's age limit, whoever
         // created it: that is the lifetime holders must reckon with.
         let lease_ttl = match leases.status().await {
@@ -536,12 +538,14 @@ async fn bind_stream(js: &jetstream::Context, names: &Names, settings: &Cluster)
 }
 
 /// Binds to the bucket `name`, or creates it (one value per key, file
-/// storage, values expiring after `max_age` unless zero).
+/// storage, values expiring after `max_age` unless zero, of at most
+/// `max_value_size` bytes unless -1, the server's message limit).
 async fn bucket(
     js: &jetstream::Context,
     timeout: Duration,
     name: &str,
     max_age: Duration,
+    max_value_size: i32,
     replicas: usize,
 ) -> Result<kv::Store, BusError> {
     let what = || format!("binding bucket {name}");
@@ -552,6 +556,7 @@ async fn bucket(
         bucket: name.to_string(),
         history: 1,
         max_age,
+        max_value_size,
         storage: stream::StorageType::File,
         num_replicas: replicas,
         ..Default::default()
