@@ -499,3 +499,18 @@ async fn connecting_to_a_silent_peer_times_out() {
     let text = e.to_string();
     assert!(text.contains(&address.to_string()), "{text}");
 }
+
+#[test]
+fn bench_bus_prints_the_transport_figures_against_a_server() {
+    let Some(server) = NatsServer::start("bench_bus_prints_the_transport_figures_against_a_server") else { return };
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_cosma"))
+        .args(["bench", "bus", "--url", &server.url(), "--states", "60", "--serial", "20", "--window", "8"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    for line in ["publish one at a time: p50", "publish, 8 in flight:", "take + ack, 2 consumers:", "latents of 4600 B"]
+    {
+        assert!(text.contains(line), "no {line:?} in:\n{text}");
+    }
+}

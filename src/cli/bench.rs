@@ -2,7 +2,7 @@
 //! library's [`crate::cli::timing`] measures; this module picks the inputs).
 
 use super::timing;
-use super::{bench_alerts, bench_analysis, bench_d3plot, bench_ingest, network, read};
+use super::{bench_alerts, bench_analysis, bench_bus, bench_d3plot, bench_ingest, network, read};
 use anyhow::{bail, Context, Result};
 use clap::Subcommand;
 use std::path::{Path, PathBuf};
@@ -29,6 +29,9 @@ pub enum BenchCommand {
     /// state by state: false alarms, new branches alerted, and how soon
     /// the early alert came, against the generator's truth.
     Alerts(bench_alerts::BenchAlertsArgs),
+    /// The cluster transport against a running nats-server: states
+    /// published, taken and acked, latents written; per-state costs.
+    Bus(bench_bus::BenchBusArgs),
     /// Reading d3plot families: cosma against lasso-python on a generated
     /// family (open and every state's coordinates), and one part of one
     /// state of a large model by byte ranges.
@@ -135,6 +138,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         BenchCommand::D3plot(args) => bench_d3plot::bench_d3plot(args),
         BenchCommand::Analysis(args) => bench_analysis::bench_analysis(args),
         BenchCommand::Alerts(args) => bench_alerts::bench_alerts(args),
+        BenchCommand::Bus(args) => bench_bus::bench_bus(args),
         BenchCommand::Patches { mesh, base, data, iterations, json } => {
             patches(mesh.clone(), base.clone(), data, *iterations, *json)
         }

@@ -13,6 +13,7 @@ mod analyze;
 mod bench;
 mod bench_alerts;
 mod bench_analysis;
+mod bench_bus;
 mod bench_d3plot;
 mod bench_ingest;
 mod demo;
