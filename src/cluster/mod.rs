@@ -1,6 +1,6 @@
 //! The transport of cosma past one machine: ingest workers and the analyst
-//! on NATS JetStream (issue 23). This is the foundation only; the roles that
-//! use it are not wired into `cosma serve` yet.
+//! on NATS JetStream (issue 23): the transport and the ingest worker role
+//! ([`Worker`]); neither is wired into `cosma serve` yet.
 //!
 //! # Design
 //!
@@ -40,6 +40,8 @@
 //! - `template.rs`: a template key's value, claimed or ready.
 //! - `bus.rs`: [`Bus`], the connection: publish, [`WorkQueue`], buckets.
 //! - `error.rs`: [`BusError`].
+//! - `worker.rs`: [`Worker`], the ingest worker role: states in, latents
+//!   out, templates claimed or waited for.
 //!
 //! Settings come from the `[cluster]` section ([`crate::config::Cluster`]).
 
@@ -49,7 +51,9 @@ pub mod lease;
 pub mod names;
 pub mod state;
 pub mod template;
+pub mod worker;
 
 pub use bus::{Acquired, Bus, Claim, Delivery, Lease, Published, Renewal, Stored, WorkQueue};
 pub use error::BusError;
 pub use state::{DecodeError, InvalidState, Location, StateMessage};
+pub use worker::{Outcome, Worker, WorkerError, WorkerOptions};

@@ -463,6 +463,30 @@ impl Store {
     }
 }
 
+/// A component record in the bytes the store keeps it as (its versioned
+/// JSON), for a store of components elsewhere: the cluster's template
+/// bucket holds the same bytes, so a template reads back as it would here.
+pub fn component_bytes(rec: &ComponentRecord) -> Vec<u8> {
+    json_bytes(rec)
+}
+
+/// The component record in `bytes` ([`component_bytes`]); `key` names it
+/// in the error of a record of another schema or a corrupt one.
+pub fn component_from_bytes(key: &str, bytes: &[u8]) -> Result<ComponentRecord, StoreError> {
+    decode_json("components", key.as_bytes(), bytes)
+}
+
+/// A step record in the bytes the store keeps it as (its binary form), for
+/// the cluster's latents bucket.
+pub fn step_bytes(rec: &StepRecord) -> Vec<u8> {
+    encode_step(rec)
+}
+
+/// The step record in `bytes` ([`step_bytes`]); `key` names it in errors.
+pub fn step_from_bytes(key: &str, bytes: &[u8]) -> Result<StepRecord, StoreError> {
+    decode_step(key.as_bytes(), bytes)
+}
+
 /// A JSON record in its envelope, as stored.
 fn json_bytes<T: Serialize>(record: &T) -> Vec<u8> {
     serde_json::to_vec(&Envelope { v: SCHEMA, record }).expect("records serialise")
