@@ -8,7 +8,7 @@ use super::error::{chain, BusError};
 use super::lease::{acquire_action, check, check_holder, decode_holder, AcquireAction, LeaseCheck, MAX_HOLDER_BYTES};
 use super::names::{latents_key, lease_key, template_key, Names};
 use super::state::{StateMessage, MAX_STATE_BYTES};
-use super::template::{decode_slot, encode_claim, encode_template, Slot};
+use super::template::{chunk_key, decode_slot, encode_claim, encode_template, Manifest, Slot, CHUNK_BYTES};
 use crate::config::Cluster;
 use async_nats::jetstream::{self, consumer::pull, kv, stream, AckKind};
 use bytes::Bytes;
@@ -281,12 +281,25 @@ impl Bus {
 
     /// Writes the template of `component` over this worker's claim (at the
     /// claim's `revision`); refused with [`BusError::ClaimLost`] when the
-    /// key changed since.
+    /// key changed since. A template over [`CHUNK_BYTES`] goes in chunks
+    /// first, the key taking their manifest (see [`super::template`]).
     pub async fn put_template(&self, component: &str, revision: u64, template: &[u8]) -> Result<u64, BusError> {
         let key = template_key(component)?;
         let bucket = &self.names.templates;
         let what = || format!("writing key {key} in bucket {bucket}");
-        let value = encode_template(template);
+        let value = if template.len() <= CHUNK_BYTES {
+            encode_template(template)
+        } else {
+            for (i, chunk) in template.chunks(CHUNK_BYTES).enumerate() {
+                let chunk_key = chunk_key(&key, revision, i as u32);
+                let what = || format!("writing key {chunk_key} in bucket {bucket}");
+                let value = Bytes::copy_from_slice(chunk);
+                within(self.timeout(), what, self.templates.put(&chunk_key, value))
+                    .await?
+                    .map_err(|e| kv_error("put", bucket, &chunk_key, &e))?;
+            }
+            Manifest::of(template, revision).encode()
+        };
         match within(self.timeout(), what, self.templates.update(&key, value.into(), revision)).await? {
             Ok(revision) => Ok(revision),
             Err(e) if e.kind() == kv::UpdateErrorKind::WrongLastRevision => {
@@ -318,11 +331,35 @@ impl Bus {
         let value = entry.value;
         match decode_slot(&value) {
             Some(Slot::Ready(t)) => Ok(Some(TemplateState::Ready(value.slice_ref(t)))),
+            Some(Slot::Chunked(m)) => self.gather_template(&key, &m).await.map(|t| Some(TemplateState::Ready(t))),
             Some(Slot::Claimed { by }) => {
                 Ok(Some(TemplateState::Claimed { by: by.to_string(), revision: entry.revision }))
             }
             None => Err(BusError::Value { bucket: bucket.clone(), key, what: "a template or a claim" }),
         }
+    }
+
+    /// The template the chunks of `m` under `key` hold, checked against
+    /// its length and digest.
+    async fn gather_template(&self, key: &str, m: &Manifest) -> Result<Bytes, BusError> {
+        let bucket = &self.names.templates;
+        let mut template = Vec::with_capacity(CHUNK_BYTES);
+        for i in 0..m.chunks {
+            let chunk_key = chunk_key(key, m.revision, i);
+            let chunk = self.get_value(&self.templates, bucket, &chunk_key).await?;
+            match chunk {
+                Some(c) if c.len() == m.chunk_len(i) => template.extend_from_slice(&c),
+                _ => {
+                    let what = "a template chunk of the length its manifest says";
+                    return Err(BusError::Value { bucket: bucket.clone(), key: chunk_key, what });
+                }
+            }
+        }
+        if !m.matches(&template) {
+            let what = "a manifest matching its chunks";
+            return Err(BusError::Value { bucket: bucket.clone(), key: key.to_string(), what });
+        }
+        Ok(Bytes::from(template))
     }
 
     /// Waits up to `limit` for the template of `component` that another

@@ -271,6 +271,7 @@ pub struct Worker {
     level: u32,
     /// Components installed on the CPU thread.
     ready: HashSet<String>,
+    remeshed: usize,
     options: WorkerOptions,
 }
 
@@ -286,7 +287,12 @@ impl Worker {
             .name(format!("cosma-worker-{}", options.id))
             .spawn(move || cpu_thread(model, jobs))
             .map_err(|_| WorkerError::CpuGone)?;
-        Ok(Worker { bus, queue, cpu, level, ready: HashSet::new(), options })
+        Ok(Worker { bus, queue, cpu, level, ready: HashSet::new(), remeshed: 0, options })
+    }
+
+    /// How many templates this worker remeshed and wrote (claims it won).
+    pub fn remeshed(&self) -> usize {
+        self.remeshed
     }
 
     /// The next state, waiting up to the poll time; `None` when none came.
@@ -478,7 +484,7 @@ impl Worker {
     /// Remeshes `mesh` into the template of `component` and writes it over
     /// this worker's claim at `revision`; the record's bytes.
     async fn build_template(
-        &self,
+        &mut self,
         delivery: &Delivery,
         component: &str,
         path: &std::path::Path,
@@ -496,6 +502,7 @@ impl Worker {
         };
         let record = with_progress(delivery, self.options.progress_every, self.ask(job, built)).await?;
         self.bus.put_template(component, revision, &record).await?;
+        self.remeshed += 1;
         tracing::info!(worker = %self.options.id, component, path = %path.display(), "template remeshed and stored");
         Ok(Bytes::from(record))
     }

@@ -1,0 +1,271 @@
+//! The cluster's ingest worker (`cosma::cluster::Worker`) against a real
+//! `nats-server` (see `common/nats.rs`), on a small generated crash
+//! campaign: one behaviour or failure mode per test.
+
+#[path = "common/nats.rs"]
+#[allow(dead_code)] // restart is for the bus tests
+mod nats;
+
+#[path = "../src/cli/example/crash.rs"]
+#[allow(dead_code)]
+mod crash;
+
+use cosma::cluster::{Bus, Claim, Location, Outcome, StateMessage, Worker, WorkerError, WorkerOptions};
+use cosma::component::{Component, ComponentEncoder, Preparation};
+use cosma::mesh::io::{read_mesh, write_mesh};
+use cosma::model::train::load_model;
+use cosma::model::Cosma;
+use cosma::semireg::RemeshOptions;
+use cosma::store::{component_bytes, component_from_bytes, step_from_bytes, ComponentRecord};
+use crash::{Campaign, CampaignSpec};
+use nats::NatsServer;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+const COMPONENT: &str = "rail";
+
+/// Redelivery after 1.5 s, so a dead worker's state comes back quickly.
+const FAST: &str = "ack_wait_ms = 1500\nrequest_timeout_ms = 2000\n";
+
+/// Longest a test waits for its states.
+const PATIENCE: Duration = Duration::from_secs(60);
+
+fn model() -> Cosma {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/crash-r4.safetensors");
+    load_model(&path, 1).unwrap().0
+}
+
+fn options(id: &str) -> WorkerOptions {
+    WorkerOptions {
+        id: id.into(),
+        remesh: RemeshOptions { base_faces: 40, ..RemeshOptions::default() },
+        max_file_bytes: 16 << 20,
+        template_wait: Duration::from_secs(30),
+        poll: Duration::from_millis(200),
+        progress_every: Duration::from_millis(500),
+    }
+}
+
+async fn worker(bus: &Arc<Bus>, id: &str) -> Worker {
+    Worker::new(Arc::clone(bus), model(), options(id)).await.unwrap()
+}
+
+/// The state of the mesh file at `path`.
+fn state(path: &Path, run: &str, step: u32) -> StateMessage {
+    let size = std::fs::metadata(path).unwrap().len();
+    StateMessage {
+        component: COMPONENT.into(),
+        run: run.into(),
+        step,
+        path: path.to_str().unwrap().into(),
+        location: Location::Bytes { offset: 0, len: size },
+        size,
+    }
+}
+
+/// A campaign of `runs` runs of `steps` steps of the rail (about 1,000
+/// vertices) written as OBJ files under `dir`; its states, run by run.
+fn campaign(dir: &Path, runs: usize, steps: usize) -> Vec<(StateMessage, PathBuf)> {
+    let c = Campaign::new(&CampaignSpec { runs, steps, seed: 5, branches: 2, vertices: 1000 }).unwrap();
+    let mut states = Vec::new();
+    for run in 0..runs {
+        let name = format!("run-{run}");
+        let d = dir.join(&name).join(COMPONENT);
+        std::fs::create_dir_all(&d).unwrap();
+        for step in 0..steps {
+            let path = d.join(format!("{}.obj", Campaign::step_name(step)));
+            write_mesh(&path, &c.mesh(run, 0, step), None).unwrap();
+            states.push((state(&path, &name, step as u32), path));
+        }
+    }
+    states
+}
+
+async fn publish(bus: &Bus, states: &[(StateMessage, PathBuf)]) {
+    for (s, _) in states {
+        bus.publish_state(s).await.unwrap();
+    }
+}
+
+/// Steps `worker` until `want` states are stored or terminated; its
+/// outcomes other than idle.
+async fn work(worker: &mut Worker, want: usize) -> Vec<Outcome> {
+    let start = Instant::now();
+    let mut outcomes = Vec::new();
+    while outcomes.iter().filter(|o| matches!(o, Outcome::Stored { .. } | Outcome::Terminated { .. })).count() < want {
+        assert!(start.elapsed() < PATIENCE, "only {outcomes:?} after {PATIENCE:?}");
+        match worker.step().await.unwrap() {
+            Outcome::Idle => {}
+            o => outcomes.push(o),
+        }
+    }
+    outcomes
+}
+
+/// What one node gives for the step at `path` from the template stored in
+/// the bucket: the latents, bit for bit.
+async fn single_node_latents(bus: &Bus, model: &Cosma, path: &Path) -> Vec<u32> {
+    let record = bus.template(COMPONENT).await.unwrap().expect("a template in the bucket");
+    let component = component_from_bytes(COMPONENT, &record).unwrap().to_component().unwrap();
+    let mut enc = ComponentEncoder::new(model, component).unwrap();
+    enc.push((), &read_mesh(path).unwrap()).unwrap();
+    let latents = enc.encode_pending().encoded.unwrap().swap_remove(0).latents;
+    latents.iter().map(|v| v.to_bits()).collect()
+}
+
+/// The latents stored for `s`, bit for bit, after checking the rest of its
+/// step record.
+async fn stored_latents(bus: &Bus, s: &StateMessage) -> Vec<u32> {
+    let bytes = bus.latents(&s.component, &s.run, s.step).await.unwrap().unwrap_or_else(|| panic!("no latents: {s:?}"));
+    let rec = step_from_bytes("test", &bytes).unwrap();
+    assert_eq!(
+        (rec.size, rec.source.to_str().unwrap(), rec.time, rec.deleted_area),
+        (s.size, s.path.as_str(), None, None)
+    );
+    rec.latents.iter().map(|v| v.to_bits()).collect()
+}
+
+fn stored_new(outcomes: &[Outcome]) -> Vec<(String, u32)> {
+    outcomes
+        .iter()
+        .filter_map(|o| match o {
+            Outcome::Stored { run, step, again: false, .. } => Some((run.clone(), *step)),
+            _ => None,
+        })
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_workers_store_the_latents_a_single_node_computes() {
+    let Some(server) = NatsServer::start("two_workers_store_the_latents_a_single_node_computes") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let states = campaign(dir.path(), 2, 3);
+    let bus = Arc::new(Bus::connect(&server.cluster(FAST)).await.unwrap());
+    publish(&bus, &states).await;
+    let (mut a, mut b) = (worker(&bus, "w-a").await, worker(&bus, "w-b").await);
+
+    // Both work until every state is stored by one of them.
+    let n = states.len();
+    let deadline = Instant::now() + PATIENCE;
+    let (mut seen_a, mut seen_b) = (Vec::new(), Vec::new());
+    loop {
+        let stored = stored_new(&seen_a).len() + stored_new(&seen_b).len();
+        if stored >= n {
+            break;
+        }
+        assert!(Instant::now() < deadline, "{stored} of {n} stored: {seen_a:?} {seen_b:?}");
+        let (oa, ob) = tokio::join!(a.step(), b.step());
+        for (o, seen) in [(oa, &mut seen_a), (ob, &mut seen_b)] {
+            match o.unwrap() {
+                Outcome::Idle => {}
+                o @ (Outcome::Stored { .. } | Outcome::Retried { .. }) => seen.push(o),
+                o => panic!("{o:?}"),
+            }
+        }
+    }
+    assert!(!stored_new(&seen_a).is_empty() && !stored_new(&seen_b).is_empty(), "{seen_a:?} {seen_b:?}");
+    let mut all: Vec<(String, u32)> = stored_new(&seen_a).into_iter().chain(stored_new(&seen_b)).collect();
+    all.sort();
+    let mut want: Vec<(String, u32)> = states.iter().map(|(s, _)| (s.run.clone(), s.step)).collect();
+    want.sort();
+    assert_eq!(all, want, "each state stored once");
+    assert_eq!(a.remeshed() + b.remeshed(), 1, "the template is remeshed once");
+
+    let model = model();
+    for (s, path) in &states {
+        assert_eq!(stored_latents(&bus, s).await, single_node_latents(&bus, &model, path).await, "{s:?}");
+    }
+    // Nothing is left to deliver.
+    let queue = bus.work_queue().await.unwrap();
+    assert!(queue.next(Duration::from_secs(2)).await.unwrap().is_none());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_worker_killed_mid_state_has_its_state_redone_by_another() {
+    let Some(server) = NatsServer::start("a_worker_killed_mid_state_has_its_state_redone_by_another") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let states = campaign(dir.path(), 1, 2);
+    let bus = Arc::new(Bus::connect(&server.cluster(FAST)).await.unwrap());
+    publish(&bus, &states[..1]).await;
+
+    let dead = worker(&bus, "w-dead").await;
+    let taken = dead.take().await.unwrap().expect("the state is delivered");
+    let started = Instant::now();
+    drop((taken, dead));
+
+    let mut other = worker(&bus, "w-other").await;
+    let outcomes = work(&mut other, 1).await;
+    assert!(started.elapsed() >= Duration::from_millis(1000), "redelivered before ack_wait: {:?}", started.elapsed());
+    assert_eq!(stored_new(&outcomes), vec![("run-0".to_string(), 0)], "{outcomes:?}");
+    let (s, path) = &states[0];
+    assert_eq!(stored_latents(&bus, s).await, single_node_latents(&bus, &model(), path).await);
+    // Acked: not delivered a third time.
+    let queue = bus.work_queue().await.unwrap();
+    assert!(queue.next(Duration::from_secs(2)).await.unwrap().is_none());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_state_whose_file_is_garbage_is_terminated_and_named() {
+    let Some(server) = NatsServer::start("a_state_whose_file_is_garbage_is_terminated_and_named") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let mut states = campaign(dir.path(), 1, 2);
+    let garbage = dir.path().join("run-0").join(COMPONENT).join("step-002.obj");
+    std::fs::write(&garbage, "v 0 0 0\nv 1 0\nf 1 2 9\nSECRET-CONTENTS\n").unwrap();
+    states.insert(0, (state(&garbage, "run-0", 2), garbage.clone()));
+    let bus = Arc::new(Bus::connect(&server.cluster(FAST)).await.unwrap());
+    publish(&bus, &states).await;
+
+    let mut w = worker(&bus, "w-1").await;
+    let outcomes = work(&mut w, 3).await;
+    let terminated: Vec<&WorkerError> = outcomes
+        .iter()
+        .filter_map(|o| match o {
+            Outcome::Terminated { error, .. } => Some(error),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(terminated.len(), 1, "{outcomes:?}");
+    let message = terminated[0].to_string();
+    assert!(matches!(terminated[0], WorkerError::Read { .. }), "{message}");
+    assert!(message.contains(garbage.to_str().unwrap()), "{message}");
+    assert!(!message.contains("SECRET"), "{message}");
+    assert_eq!(stored_new(&outcomes), vec![("run-0".to_string(), 0), ("run-0".to_string(), 1)], "{outcomes:?}");
+    assert!(bus.latents(COMPONENT, "run-0", 2).await.unwrap().is_none());
+    // Terminated, not tried again.
+    let queue = bus.work_queue().await.unwrap();
+    assert!(queue.next(Duration::from_secs(2)).await.unwrap().is_none());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_waiting_worker_uses_the_template_another_remeshed() {
+    let Some(server) = NatsServer::start("a_waiting_worker_uses_the_template_another_remeshed") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let states = campaign(dir.path(), 1, 2);
+    let bus = Arc::new(Bus::connect(&server.cluster(FAST)).await.unwrap());
+    // Another node claims the template first and is still remeshing.
+    let Claim::Won { revision } = bus.claim_template(COMPONENT, "w-first").await.unwrap() else {
+        panic!("the first claim is taken")
+    };
+    publish(&bus, &states[1..]).await;
+    let mut waiting = worker(&bus, "w-waiting").await;
+    let work = tokio::spawn(async move {
+        let outcomes = work(&mut waiting, 1).await;
+        (outcomes, waiting.remeshed())
+    });
+
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    assert!(!work.is_finished(), "the worker did not wait for the claimed template");
+    let first_path = &states[0].1;
+    let options = RemeshOptions { level: model().config().level, ..options("w-first").remesh };
+    let (c, _) = Component::prepare(&read_mesh(first_path).unwrap(), Preparation::Remesh(&options)).unwrap();
+    let record = component_bytes(&ComponentRecord::of(COMPONENT, first_path.clone(), options.level, &c, 1));
+    bus.put_template(COMPONENT, revision, &record).await.unwrap();
+
+    let (outcomes, remeshed) = work.await.unwrap();
+    assert_eq!(remeshed, 0, "the waiting worker remeshed");
+    assert_eq!(stored_new(&outcomes), vec![("run-0".to_string(), 1)], "{outcomes:?}");
+    assert_eq!(bus.template(COMPONENT).await.unwrap().unwrap(), record, "the template was replaced");
+    let (s, path) = &states[1];
+    assert_eq!(stored_latents(&bus, s).await, single_node_latents(&bus, &model(), path).await);
+}
