@@ -269,3 +269,96 @@ async fn a_waiting_worker_uses_the_template_another_remeshed() {
     let (s, path) = &states[1];
     assert_eq!(stored_latents(&bus, s).await, single_node_latents(&bus, &model(), path).await);
 }
+
+/// The one outcome of working on the single state published.
+async fn only_outcome(bus: &Arc<Bus>, s: &StateMessage) -> Outcome {
+    bus.publish_state(s).await.unwrap();
+    let mut w = worker(bus, "w-1").await;
+    let mut outcomes = work(&mut w, 1).await;
+    assert_eq!(outcomes.len(), 1, "{outcomes:?}");
+    outcomes.remove(0)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_redelivered_state_whose_latents_are_stored_counts_as_stored() {
+    let Some(server) = NatsServer::start("a_redelivered_state_whose_latents_are_stored_counts_as_stored") else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let states = campaign(dir.path(), 1, 2);
+    // A duplicate window of a second, so that the same state can be
+    // published again, as a redelivery would bring it.
+    let settings = server.cluster(&format!("{FAST}duplicate_window_s = 1\n"));
+    let bus = Arc::new(Bus::connect(&settings).await.unwrap());
+    // A first worker stored step 0 and died before its ack: its latents
+    // are there when the state comes again.
+    publish(&bus, &states[..1]).await;
+    let mut first = worker(&bus, "w-first").await;
+    let d = first.take().await.unwrap().unwrap();
+    assert!(matches!(first.handle(d).await.unwrap(), Outcome::Stored { again: false, .. }));
+    let (s, _) = &states[0];
+    let stored = bus.latents(COMPONENT, &s.run, s.step).await.unwrap().unwrap();
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    match only_outcome(&bus, s).await {
+        Outcome::Stored { again: true, step: 0, .. } => {}
+        o => panic!("{o:?}"),
+    }
+    let now = bus.latents(COMPONENT, &s.run, s.step).await.unwrap().unwrap();
+    assert_eq!(now, stored);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_state_whose_stored_latents_differ_is_terminated_and_named() {
+    let Some(server) = NatsServer::start("a_state_whose_stored_latents_differ_is_terminated_and_named") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let states = campaign(dir.path(), 1, 2);
+    let bus = Arc::new(Bus::connect(&server.cluster(FAST)).await.unwrap());
+    let (s, _) = &states[1];
+    bus.put_latents(COMPONENT, &s.run, s.step, b"other bytes").await.unwrap();
+    match only_outcome(&bus, s).await {
+        Outcome::Terminated { error: e @ WorkerError::LatentsDiffer { .. }, .. } => {
+            assert_eq!(e.to_string(), "component rail, run run-0, step 1: other latents are stored already");
+        }
+        o => panic!("{o:?}"),
+    }
+    assert_eq!(&bus.latents(COMPONENT, &s.run, s.step).await.unwrap().unwrap()[..], b"other bytes");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_state_whose_file_was_rewritten_is_terminated_and_named() {
+    let Some(server) = NatsServer::start("a_state_whose_file_was_rewritten_is_terminated_and_named") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let states = campaign(dir.path(), 1, 2);
+    let bus = Arc::new(Bus::connect(&server.cluster(FAST)).await.unwrap());
+    let (s, path) = &states[0];
+    let mut text = std::fs::read(path).unwrap();
+    text.extend_from_slice(b"# rewritten\n");
+    std::fs::write(path, &text).unwrap();
+    match only_outcome(&bus, s).await {
+        Outcome::Terminated { error: e @ WorkerError::Rewritten { .. }, .. } => {
+            assert!(e.to_string().starts_with(&format!("{}: {} bytes", path.display(), text.len())), "{e}");
+        }
+        o => panic!("{o:?}"),
+    }
+    assert!(bus.template(COMPONENT).await.unwrap().is_none(), "a template was made from a rewritten file");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_d3plot_state_is_terminated_as_not_supported() {
+    let Some(server) = NatsServer::start("a_d3plot_state_is_terminated_as_not_supported") else { return };
+    let bus = Arc::new(Bus::connect(&server.cluster(FAST)).await.unwrap());
+    let s = StateMessage {
+        component: COMPONENT.into(),
+        run: "run-0".into(),
+        step: 2,
+        path: "/shared/run-0/d3plot".into(),
+        location: Location::D3plotState { index: 2 },
+        size: 4096,
+    };
+    match only_outcome(&bus, &s).await {
+        Outcome::Terminated { error: e @ WorkerError::Unsupported { .. }, .. } => {
+            assert_eq!(e.to_string(), "/shared/run-0/d3plot: a d3plot state not supported by the cluster worker yet");
+        }
+        o => panic!("{o:?}"),
+    }
+}
