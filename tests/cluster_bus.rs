@@ -189,6 +189,55 @@ async fn second_template_claimant_is_refused_and_sees_the_first_value() {
     assert_eq!(&got[..], b"remeshed template");
 }
 
+/// A template of `len` bytes that no shift of itself equals.
+fn big_template(len: usize) -> Vec<u8> {
+    (0..len).map(|i| (i * 7 % 251) as u8).collect()
+}
+
+#[tokio::test]
+async fn a_template_larger_than_a_message_is_written_in_chunks_and_read_back() {
+    let Some(server) = NatsServer::start("a_template_larger_than_a_message_is_written_in_chunks_and_read_back") else {
+        return;
+    };
+    let (first, second) = (bus(&server).await, bus(&server).await);
+    let Claim::Won { revision } = first.claim_template("rail", "worker-1").await.unwrap() else { panic!() };
+    // Past the server's 1 MiB max_payload: one value would be refused.
+    let template = big_template(3 * 1024 * 1024 + 17);
+    first.put_template("rail", revision, &template).await.unwrap();
+    assert_eq!(second.wait_template("rail", Duration::from_secs(2)).await.unwrap(), template);
+    assert_eq!(second.template("rail").await.unwrap().unwrap(), template);
+}
+
+#[tokio::test]
+async fn a_chunked_template_whose_chunk_was_changed_is_refused() {
+    let Some(server) = NatsServer::start("a_chunked_template_whose_chunk_was_changed_is_refused") else { return };
+    let bus = bus(&server).await;
+    let Claim::Won { revision } = bus.claim_template("rail", "worker-1").await.unwrap() else { panic!() };
+    let template = big_template(600 * 1024);
+    bus.put_template("rail", revision, &template).await.unwrap();
+    // A stranger overwrites the second chunk with bytes of the same length.
+    let js = async_nats::jetstream::new(async_nats::connect(server.url()).await.unwrap());
+    let kv = js.get_key_value(bus.names().templates.clone()).await.unwrap();
+    let chunk = format!("rail/{revision}/1");
+    let mut changed = kv.get(&chunk).await.unwrap().unwrap().to_vec();
+    changed[0] ^= 1;
+    kv.put(&chunk, changed.into()).await.unwrap();
+    match bus.template("rail").await {
+        Err(e @ BusError::Value { .. }) => {
+            assert_eq!(
+                e.to_string(),
+                "key rail in bucket cosma-templates does not hold a manifest matching its chunks"
+            );
+        }
+        other => panic!("{other:?}"),
+    }
+    kv.put(&chunk, vec![0u8; 3].into()).await.unwrap();
+    match bus.template("rail").await {
+        Err(BusError::Value { key, .. }) => assert_eq!(key, chunk),
+        other => panic!("{other:?}"),
+    }
+}
+
 #[tokio::test]
 async fn template_wait_names_the_claimant_when_it_times_out() {
     let Some(server) = NatsServer::start("template_wait_names_the_claimant_when_it_times_out") else { return };
