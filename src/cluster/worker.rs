@@ -678,3 +678,61 @@ fn install<'m>(
     let c = rec.to_component()?;
     ComponentEncoder::new(model, c).map_err(|source| WorkerError::Codec { component: component.to_string(), source })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+
+    #[test]
+    fn faults_of_the_bus_are_transient_and_faults_of_the_state_are_not() {
+        let timed_out = BusError::TimedOut { what: "reading key rail".into(), after: Duration::from_secs(1) };
+        let lost = BusError::ClaimLost { bucket: "cosma-templates".into(), key: "rail".into() };
+        assert!(WorkerError::Bus(timed_out).is_transient());
+        assert!(WorkerError::Bus(lost).is_transient());
+        let differ = BusError::LatentsDiffer { bucket: "cosma-latents".into(), key: "rail/run-1/3".into() };
+        assert!(!WorkerError::Bus(differ).is_transient());
+        let value = BusError::Value { bucket: "cosma-templates".into(), key: "rail".into(), what: "a template" };
+        assert!(!WorkerError::Bus(value).is_transient());
+        let rewritten = WorkerError::Rewritten { path: "/r/a.obj".into(), expected: 3, found: 4 };
+        assert!(!rewritten.is_transient());
+        assert!(!WorkerError::Unsupported { path: "/r/d3plot".into(), what: "a d3plot state" }.is_transient());
+    }
+
+    #[test]
+    fn a_file_of_another_size_than_published_is_rewritten() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("step-000.obj");
+        std::fs::write(&path, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+        match read_state(&path, 5, 1 << 20) {
+            Err(WorkerError::Rewritten { expected: 5, found: 32, .. }) => {}
+            other => panic!("{other:?}"),
+        }
+        let (mesh, mtime_ns) = read_state(&path, 32, 1 << 20).unwrap();
+        assert_eq!((mesh.positions.len(), mesh.faces.len()), (3, 1));
+        assert!(mtime_ns > 0);
+    }
+
+    #[test]
+    fn a_missing_file_is_a_read_error_naming_it() {
+        let e = read_state(std::path::Path::new("/nonexistent/step-000.obj"), 5, 1 << 20).unwrap_err();
+        assert!(matches!(e, WorkerError::Read { .. }), "{e}");
+        assert!(e.to_string().starts_with("/nonexistent/step-000.obj: "), "{e}");
+    }
+
+    #[test]
+    fn a_file_over_the_limit_is_not_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("step-000.obj");
+        std::fs::write(&path, "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n").unwrap();
+        let e = read_state(&path, 32, 16).unwrap_err();
+        assert!(matches!(e, WorkerError::Read { .. }), "{e}");
+    }
+
+    #[test]
+    fn a_panic_fails_its_job_alone() {
+        let r: Result<(), WorkerError> = guarded(std::path::Path::new("/r/a.obj"), "remeshing", || panic!("boom"));
+        assert_eq!(r.unwrap_err().to_string(), "/r/a.obj: remeshing panicked");
+        assert_eq!(guarded(std::path::Path::new("/r/a.obj"), "reading", || Ok(7)).unwrap(), 7);
+    }
+}

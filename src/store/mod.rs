@@ -619,6 +619,19 @@ mod tests {
     }
 
     #[test]
+    fn record_bytes_read_back_as_the_store_keeps_them() {
+        let c = component();
+        assert_eq!(component_from_bytes("rail", &component_bytes(&c)).unwrap(), c);
+        assert_eq!(component_bytes(&c), json_bytes(&c));
+        let s = StepRecord { time: Some(0.25), deleted_area: None, ..step(1.5) };
+        assert_eq!(step_from_bytes("rail/run-1/2", &step_bytes(&s)).unwrap(), s);
+        let e = step_from_bytes("rail/run-1/2", &step_bytes(&s)[..9]).unwrap_err().to_string();
+        assert_eq!(e, "store record steps/rail/run-1/2: record too short");
+        let e = component_from_bytes("rail", br#"{"v":2,"record":{}}"#).unwrap_err().to_string();
+        assert_eq!(e, "store record components/rail: schema version 2, this cosma reads 1");
+    }
+
+    #[test]
     fn a_store_closed_by_another_thread_opens_once_its_lock_is_free() {
         let dir = tempfile::tempdir().unwrap();
         let held = Store::open(dir.path()).unwrap();
