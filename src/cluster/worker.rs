@@ -128,8 +128,8 @@ pub enum WorkerError {
         component: String,
         /// The state's file.
         path: PathBuf,
-        /// Why.
-        source: ComponentError,
+        /// Why (boxed: a remeshing error is large, and errors pass by value).
+        source: Box<ComponentError>,
     },
     /// The template in the bucket cannot be read back as a component.
     #[error("template of component {component}: {source}")]
@@ -157,8 +157,8 @@ pub enum WorkerError {
     Codec {
         /// The component.
         component: String,
-        /// Why.
-        source: CodecError,
+        /// Why (boxed, as for [`WorkerError::Remesh`]).
+        source: Box<CodecError>,
     },
     /// The step does not fit its component's template.
     #[error("{}: step {step} of run {run} does not fit component {component}: {source}", path.display())]
@@ -171,8 +171,8 @@ pub enum WorkerError {
         step: u32,
         /// The state's file.
         path: PathBuf,
-        /// Why.
-        source: ComponentError,
+        /// Why (boxed, as for [`WorkerError::Remesh`]).
+        source: Box<ComponentError>,
     },
     /// The network failed on the step.
     #[error("{}: encoding step {step} of run {run} of component {component}: {source}", path.display())]
@@ -185,8 +185,8 @@ pub enum WorkerError {
         step: u32,
         /// The state's file.
         path: PathBuf,
-        /// Why.
-        source: CodecError,
+        /// Why (boxed, as for [`WorkerError::Remesh`]).
+        source: Box<CodecError>,
     },
     /// Other latents are stored for the state already (another model, or
     /// a file changed without changing its size).
@@ -594,7 +594,11 @@ fn cpu_thread(model: Cosma, mut jobs: mpsc::Receiver<Job>) {
             Job::Remesh { component, path, mesh, remesh, reply } => {
                 let r = guarded(&path, "remeshing", || {
                     let (c, _) = Component::prepare(&mesh, Preparation::Remesh(&remesh)).map_err(|source| {
-                        WorkerError::Remesh { component: component.clone(), path: path.clone(), source }
+                        WorkerError::Remesh {
+                            component: component.clone(),
+                            path: path.clone(),
+                            source: Box::new(source),
+                        }
                     })?;
                     let rec = ComponentRecord::of(&component, path.clone(), remesh.level, &c, crate::store::now_secs());
                     Ok(component_bytes(&rec))
@@ -612,13 +616,14 @@ fn cpu_thread(model: Cosma, mut jobs: mpsc::Receiver<Job>) {
             }
             Job::Encode { component, run, step, path, mesh, reply } => {
                 let r = guarded(&path, "encoding", || {
+                    // Installed before any of its steps is sent (`ready`).
                     let Some(enc) = encoders.get_mut(&component) else { return Err(WorkerError::CpuGone) };
                     enc.push((), &mesh).map_err(|source| WorkerError::Misfit {
                         component: component.clone(),
                         run: run.clone(),
                         step,
                         path: path.clone(),
-                        source,
+                        source: Box::new(source),
                     })?;
                     let batch = enc.encode_pending();
                     let mut encoded = batch.encoded.map_err(|source| WorkerError::Encode {
@@ -626,7 +631,7 @@ fn cpu_thread(model: Cosma, mut jobs: mpsc::Receiver<Job>) {
                         run: run.clone(),
                         step,
                         path: path.clone(),
-                        source,
+                        source: Box::new(source),
                     })?;
                     Ok(encoded.swap_remove(0).latents)
                 });
@@ -676,7 +681,8 @@ fn install<'m>(
         return Err(WorkerError::TemplateLevel { component: component.to_string(), found: rec.level, expected: level });
     }
     let c = rec.to_component()?;
-    ComponentEncoder::new(model, c).map_err(|source| WorkerError::Codec { component: component.to_string(), source })
+    ComponentEncoder::new(model, c)
+        .map_err(|source| WorkerError::Codec { component: component.to_string(), source: Box::new(source) })
 }
 
 #[cfg(test)]
