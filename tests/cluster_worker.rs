@@ -362,3 +362,32 @@ async fn a_d3plot_state_is_terminated_as_not_supported() {
         o => panic!("{o:?}"),
     }
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_template_that_cannot_be_remeshed_is_made_from_the_next_state() {
+    let Some(server) = NatsServer::start("a_template_that_cannot_be_remeshed_is_made_from_the_next_state") else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let mut states = campaign(dir.path(), 1, 2);
+    // A mesh that parses but has no area to remesh.
+    let flat = dir.path().join("run-0").join(COMPONENT).join("step-009.obj");
+    std::fs::write(&flat, "v 0 0 0\nv 0 0 0\nv 0 0 0\nv 0 0 0\nf 1 2 3\nf 1 3 4\n").unwrap();
+    states.insert(0, (state(&flat, "run-0", 9), flat.clone()));
+    let bus = Arc::new(Bus::connect(&server.cluster(FAST)).await.unwrap());
+    publish(&bus, &states).await;
+
+    let mut w = worker(&bus, "w-1").await;
+    let started = Instant::now();
+    let outcomes = work(&mut w, 3).await;
+    match &outcomes[0] {
+        Outcome::Terminated { error: e @ WorkerError::Remesh { .. }, .. } => {
+            assert!(e.to_string().starts_with(&format!("remeshing component rail from {}: ", flat.display())), "{e}");
+        }
+        o => panic!("{o:?}"),
+    }
+    assert_eq!(stored_new(&outcomes), vec![("run-0".to_string(), 0), ("run-0".to_string(), 1)], "{outcomes:?}");
+    // Not after waiting template_wait (30 s) for its own claim.
+    assert!(started.elapsed() < Duration::from_secs(20), "{:?}", started.elapsed());
+    assert_eq!(w.remeshed(), 1);
+}

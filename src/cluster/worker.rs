@@ -18,7 +18,9 @@
 //! rebuilt from the record as stored ([`ComponentRecord::to_component`]),
 //! so that all of them give the latents a single node would give from that
 //! template. A claim whose holder does not write the template within
-//! `template_wait` is taken over (one waiter wins). Components are cached
+//! `template_wait` is taken over (one waiter wins); a claimant that cannot
+//! remesh its state (the state is terminated) takes its own claim over with
+//! the component's next state. Components are cached
 //! per worker for its lifetime: a campaign has few.
 //!
 //! Faults: a state that cannot be processed (file missing, unreadable,
@@ -271,6 +273,11 @@ pub struct Worker {
     level: u32,
     /// Components installed on the CPU thread.
     ready: HashSet<String>,
+    /// Claims this worker won and could not remesh from their state, by
+    /// component, at the claim's revision: the next state of the component
+    /// takes the claim over at once instead of waiting `template_wait` for
+    /// this worker itself.
+    failed_claims: HashMap<String, u64>,
     remeshed: usize,
     options: WorkerOptions,
 }
@@ -287,7 +294,16 @@ impl Worker {
             .name(format!("cosma-worker-{}", options.id))
             .spawn(move || cpu_thread(model, jobs))
             .map_err(|_| WorkerError::CpuGone)?;
-        Ok(Worker { bus, queue, cpu, level, ready: HashSet::new(), remeshed: 0, options })
+        Ok(Worker {
+            bus,
+            queue,
+            cpu,
+            level,
+            ready: HashSet::new(),
+            failed_claims: HashMap::new(),
+            remeshed: 0,
+            options,
+        })
     }
 
     /// How many templates this worker remeshed and wrote (claims it won).
@@ -438,7 +454,7 @@ impl Worker {
         let every = self.options.progress_every;
         let record = match self.bus.template(component).await? {
             Some(t) => t,
-            None => match self.bus.claim_template(component, &self.options.id).await? {
+            None => match self.claim(component).await? {
                 Claim::Won { revision } => self.build_template(delivery, component, path, mesh, revision).await?,
                 Claim::Taken => {
                     let waited =
@@ -481,6 +497,15 @@ impl Worker {
         Ok(())
     }
 
+    /// Claims the template of `component`, or takes over this worker's own
+    /// claim whose remeshing failed.
+    async fn claim(&mut self, component: &str) -> Result<Claim, BusError> {
+        match self.failed_claims.remove(component) {
+            Some(revision) => self.bus.take_over_template(component, &self.options.id, revision).await,
+            None => self.bus.claim_template(component, &self.options.id).await,
+        }
+    }
+
     /// Remeshes `mesh` into the template of `component` and writes it over
     /// this worker's claim at `revision`; the record's bytes.
     async fn build_template(
@@ -500,7 +525,13 @@ impl Worker {
             remesh,
             reply,
         };
-        let record = with_progress(delivery, self.options.progress_every, self.ask(job, built)).await?;
+        let record = match with_progress(delivery, self.options.progress_every, self.ask(job, built)).await {
+            Ok(record) => record,
+            Err(e) => {
+                self.failed_claims.insert(component.to_string(), revision);
+                return Err(e);
+            }
+        };
         self.bus.put_template(component, revision, &record).await?;
         self.remeshed += 1;
         tracing::info!(worker = %self.options.id, component, path = %path.display(), "template remeshed and stored");
