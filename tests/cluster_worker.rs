@@ -391,3 +391,62 @@ async fn a_template_that_cannot_be_remeshed_is_made_from_the_next_state() {
     assert!(started.elapsed() < Duration::from_secs(20), "{:?}", started.elapsed());
     assert_eq!(w.remeshed(), 1);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_message_that_is_no_state_is_refused_and_the_next_state_stored() {
+    let Some(server) = NatsServer::start("a_message_that_is_no_state_is_refused_and_the_next_state_stored") else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let states = campaign(dir.path(), 1, 2);
+    let bus = Arc::new(Bus::connect(&server.cluster(FAST)).await.unwrap());
+    let js = async_nats::jetstream::new(async_nats::connect(server.url()).await.unwrap());
+    let ack = js.publish(bus.names().subject.clone(), "SECRET{".into()).await.unwrap().await.unwrap();
+    publish(&bus, &states[..1]).await;
+
+    let mut w = worker(&bus, "w-1").await;
+    let mut outcomes = Vec::new();
+    while outcomes.len() < 2 {
+        match w.step().await.unwrap() {
+            Outcome::Idle => {}
+            o => outcomes.push(o),
+        }
+    }
+    match &outcomes[0] {
+        Outcome::Refused(e) => {
+            let e = e.to_string();
+            assert!(e.contains(&format!("stream sequence {}", ack.sequence)) && !e.contains("SECRET"), "{e}");
+        }
+        o => panic!("{o:?}"),
+    }
+    assert!(matches!(outcomes[1], Outcome::Stored { step: 0, again: false, .. }), "{outcomes:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_running_worker_stores_states_until_shut_down() {
+    let Some(server) = NatsServer::start("a_running_worker_stores_states_until_shut_down") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let states = campaign(dir.path(), 1, 3);
+    let bus = Arc::new(Bus::connect(&server.cluster(FAST)).await.unwrap());
+    publish(&bus, &states[..2]).await;
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let running = tokio::spawn(worker(&bus, "w-1").await.run(async {
+        let _ = stopped.await;
+    }));
+
+    let start = Instant::now();
+    for (s, _) in &states[..2] {
+        while bus.latents(&s.component, &s.run, s.step).await.unwrap().is_none() {
+            assert!(start.elapsed() < PATIENCE, "{s:?} not stored");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+    stop.send(()).unwrap();
+    tokio::time::timeout(Duration::from_secs(5), running).await.expect("run ends at shutdown").unwrap();
+    // A state published after the shutdown waits for the next worker.
+    publish(&bus, &states[2..]).await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    assert!(bus.latents(COMPONENT, "run-0", 2).await.unwrap().is_none());
+    let queue = bus.work_queue().await.unwrap();
+    assert!(queue.next(Duration::from_secs(2)).await.unwrap().is_some());
+}

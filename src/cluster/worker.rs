@@ -338,8 +338,7 @@ impl Worker {
         match self.process(&delivery).await {
             Ok(stored) => {
                 delivery.ack().await?;
-                let s = delivery_state(sequence, stored);
-                Ok(s)
+                Ok(delivery_state(sequence, stored))
             }
             Err(error) if error.is_transient() => {
                 delivery.nak(Some(RETRY_DELAY)).await?;
