@@ -3,7 +3,6 @@
 //! campaign: one behaviour or failure mode per test.
 
 #[path = "common/nats.rs"]
-#[allow(dead_code)] // restart is for the bus tests
 mod nats;
 
 #[path = "../src/cli/example/crash.rs"]
@@ -449,4 +448,34 @@ async fn a_running_worker_stores_states_until_shut_down() {
     assert!(bus.latents(COMPONENT, "run-0", 2).await.unwrap().is_none());
     let queue = bus.work_queue().await.unwrap();
     assert!(queue.next(Duration::from_secs(2)).await.unwrap().is_some());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_worker_goes_on_after_the_server_restarts() {
+    let Some(mut server) = NatsServer::start("a_worker_goes_on_after_the_server_restarts") else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let states = campaign(dir.path(), 1, 2);
+    let bus = Arc::new(Bus::connect(&server.cluster(FAST)).await.unwrap());
+    publish(&bus, &states[..1]).await;
+    let mut w = worker(&bus, "w-1").await;
+    assert_eq!(stored_new(&work(&mut w, 1).await), vec![("run-0".to_string(), 0)]);
+
+    // File storage: the stream, the consumer and the buckets survive.
+    server.restart();
+    let start = Instant::now();
+    while bus.publish_state(&states[1].0).await.is_err() {
+        assert!(start.elapsed() < PATIENCE, "the client did not reconnect");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    let mut outcomes = Vec::new();
+    while stored_new(&outcomes).is_empty() {
+        assert!(start.elapsed() < PATIENCE, "{outcomes:?}");
+        match w.step().await {
+            Ok(Outcome::Idle) | Err(WorkerError::Bus(_)) => {}
+            Ok(o) => outcomes.push(o),
+            Err(e) => panic!("{e}"),
+        }
+    }
+    assert_eq!(stored_new(&outcomes), vec![("run-0".to_string(), 1)], "{outcomes:?}");
+    assert_eq!(w.remeshed(), 1, "the template was made again");
 }
