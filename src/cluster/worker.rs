@@ -77,7 +77,7 @@ pub struct WorkerOptions {
     /// The largest mesh file read, in bytes.
     pub max_file_bytes: u64,
     /// How long to wait for a template another worker claimed before
-    /// taking its claim over.
+    /// taking its claim over (`cluster.template_wait_ms`).
     pub template_wait: Duration,
     /// How long one take waits for a state before [`Worker::step`] says
     /// [`Outcome::Idle`].
@@ -85,6 +85,26 @@ pub struct WorkerOptions {
     /// How often a state being worked on is reported as in progress, which
     /// restarts its `ack_wait`: less than `cluster.ack_wait_ms`.
     pub progress_every: Duration,
+}
+
+/// How long one take waits for a state, by default.
+const POLL: Duration = Duration::from_secs(5);
+
+impl WorkerOptions {
+    /// The options of worker `id` from the validated configuration: the
+    /// template wait from `[cluster]`, progress reported every third of its
+    /// `ack_wait`, templates remeshed as `[remesh]` says and files read up
+    /// to `max_file_bytes` (`watch.max_file_mb`), as on one node.
+    pub fn new(id: &str, cluster: &crate::config::Cluster, remesh: RemeshOptions, max_file_bytes: u64) -> Self {
+        WorkerOptions {
+            id: id.to_string(),
+            remesh,
+            max_file_bytes,
+            template_wait: cluster.template_wait,
+            poll: POLL,
+            progress_every: (cluster.ack_wait / 3).max(Duration::from_millis(10)),
+        }
+    }
 }
 
 /// Why a state was not stored, or the worker cannot go on.
@@ -719,6 +739,18 @@ fn install<'m>(
 mod tests {
     use super::*;
     use std::time::Duration;
+
+    #[test]
+    fn options_from_the_configuration() {
+        let text = "[cluster]\nack_wait_ms = 900\ntemplate_wait_ms = 4000\n";
+        let cluster = crate::config::Config::from_toml_str(text, "test").unwrap().cluster.unwrap();
+        let o = WorkerOptions::new("w-1", &cluster, RemeshOptions::default(), 1024);
+        assert_eq!((o.id.as_str(), o.max_file_bytes), ("w-1", 1024));
+        assert_eq!(
+            (o.template_wait, o.progress_every, o.poll),
+            (Duration::from_secs(4), Duration::from_millis(300), POLL)
+        );
+    }
 
     #[test]
     fn faults_of_the_bus_are_transient_and_faults_of_the_state_are_not() {

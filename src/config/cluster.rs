@@ -37,6 +37,9 @@ pub struct ClusterTable {
     /// How long the analyst's lease lasts without a renewal, milliseconds;
     /// default 15000.
     pub lease_ttl_ms: u64,
+    /// How long a worker waits for a template another worker claimed before
+    /// taking the claim over, milliseconds; default 600000.
+    pub template_wait_ms: u64,
 }
 
 impl Default for ClusterTable {
@@ -51,6 +54,7 @@ impl Default for ClusterTable {
             max_deliver: 5,
             duplicate_window_s: 600,
             lease_ttl_ms: 15_000,
+            template_wait_ms: 600_000,
         }
     }
 }
@@ -79,6 +83,9 @@ pub struct Cluster {
     /// Lifetime of the lease without a renewal, at least three request
     /// timeouts.
     pub lease_ttl: Duration,
+    /// How long a worker waits for another's template before taking the
+    /// claim over.
+    pub template_wait: Duration,
 }
 
 /// Longest timeout or wait of the `_ms` keys: an hour.
@@ -111,6 +118,7 @@ impl ClusterTable {
         c.range("cluster.max_deliver", u64::from(self.max_deliver), 1, 1000);
         c.range("cluster.duplicate_window_s", self.duplicate_window_s, 1, MAX_WINDOW_S);
         c.range("cluster.lease_ttl_ms", self.lease_ttl_ms, 1000, MAX_MS);
+        c.range("cluster.template_wait_ms", self.template_wait_ms, 1000, MAX_MS);
         // The holder renews every third of the lifetime, and a renewal may
         // take a whole request timeout: with less, a slow answer would cost
         // the lease although the holder is alive.
@@ -134,6 +142,7 @@ impl ClusterTable {
             max_deliver: self.max_deliver,
             duplicate_window: Duration::from_secs(self.duplicate_window_s),
             lease_ttl: Duration::from_millis(self.lease_ttl_ms),
+            template_wait: Duration::from_millis(self.template_wait_ms),
         }
     }
 }
@@ -191,6 +200,7 @@ impl Cluster {
             max_deliver: self.max_deliver,
             duplicate_window_s: self.duplicate_window.as_secs(),
             lease_ttl_ms: millis(self.lease_ttl),
+            template_wait_ms: millis(self.template_wait),
         }
     }
 }
@@ -227,7 +237,7 @@ mod tests {
             .filter(|l| !l.starts_with("# #"))
             .map(|l| format!("{}\n", l.trim_start_matches("# ")))
             .collect();
-        assert_eq!(section.lines().count(), 10, "{section}");
+        assert_eq!(section.lines().count(), 11, "{section}");
         let c = parse(&section).unwrap();
         assert_eq!(c.cluster.unwrap(), ClusterTable::default().check(&mut Check::default()));
     }
@@ -237,7 +247,7 @@ mod tests {
         let c = parse(
             "[cluster]\nservers = [\"nats://10.0.0.1:4222\", \"tls://nats.example:4443\"]\nprefix = \"crash_2027\"\n\
              replicas = 3\nconnect_timeout_ms = 200\nrequest_timeout_ms = 300\nack_wait_ms = 900\n\
-             max_deliver = 2\nduplicate_window_s = 30\nlease_ttl_ms = 1200\n",
+             max_deliver = 2\nduplicate_window_s = 30\nlease_ttl_ms = 1200\ntemplate_wait_ms = 4000\n",
         )
         .unwrap();
         let cl = c.cluster.clone().unwrap();
@@ -245,7 +255,7 @@ mod tests {
         assert_eq!((cl.prefix.as_str(), cl.replicas, cl.max_deliver), ("crash_2027", 3, 2));
         assert_eq!((cl.connect_timeout.as_millis(), cl.request_timeout.as_millis()), (200, 300));
         assert_eq!((cl.ack_wait.as_millis(), cl.lease_ttl.as_millis()), (900, 1200));
-        assert_eq!(cl.duplicate_window.as_secs(), 30);
+        assert_eq!((cl.duplicate_window.as_secs(), cl.template_wait.as_millis()), (30, 4000));
         // The effective configuration validates back to itself.
         assert_eq!(parse(&c.to_toml()).unwrap().cluster, c.cluster);
     }
@@ -304,7 +314,7 @@ mod tests {
     fn numbers_out_of_range_are_named() {
         let p = problems(
             "[cluster]\nreplicas = 0\nconnect_timeout_ms = 0\nrequest_timeout_ms = 0\nack_wait_ms = 99\n\
-             max_deliver = 0\nduplicate_window_s = 0\nlease_ttl_ms = 999\n",
+             max_deliver = 0\nduplicate_window_s = 0\nlease_ttl_ms = 999\ntemplate_wait_ms = 999\n",
         );
         assert_eq!(
             p,
@@ -316,6 +326,7 @@ mod tests {
                 "cluster.max_deliver: 0 is out of range (1 to 1000)",
                 "cluster.duplicate_window_s: 0 is out of range (1 to 86400)",
                 "cluster.lease_ttl_ms: 999 is out of range (1000 to 3600000)",
+                "cluster.template_wait_ms: 999 is out of range (1000 to 3600000)",
             ]
         );
     }
