@@ -463,6 +463,30 @@ impl Store {
     }
 }
 
+/// A component record in the bytes the store keeps it as (its versioned
+/// JSON), for a store of components elsewhere: the cluster's template
+/// bucket holds the same bytes, so a template reads back as it would here.
+pub fn component_bytes(rec: &ComponentRecord) -> Vec<u8> {
+    json_bytes(rec)
+}
+
+/// The component record in `bytes` ([`component_bytes`]); `key` names it
+/// in the error of a record of another schema or a corrupt one.
+pub fn component_from_bytes(key: &str, bytes: &[u8]) -> Result<ComponentRecord, StoreError> {
+    decode_json("components", key.as_bytes(), bytes)
+}
+
+/// A step record in the bytes the store keeps it as (its binary form), for
+/// the cluster's latents bucket.
+pub fn step_bytes(rec: &StepRecord) -> Vec<u8> {
+    encode_step(rec)
+}
+
+/// The step record in `bytes` ([`step_bytes`]); `key` names it in errors.
+pub fn step_from_bytes(key: &str, bytes: &[u8]) -> Result<StepRecord, StoreError> {
+    decode_step(key.as_bytes(), bytes)
+}
+
 /// A JSON record in its envelope, as stored.
 fn json_bytes<T: Serialize>(record: &T) -> Vec<u8> {
     serde_json::to_vec(&Envelope { v: SCHEMA, record }).expect("records serialise")
@@ -592,6 +616,19 @@ mod tests {
             scores: None,
             headline: None,
         }
+    }
+
+    #[test]
+    fn record_bytes_read_back_as_the_store_keeps_them() {
+        let c = component();
+        assert_eq!(component_from_bytes("rail", &component_bytes(&c)).unwrap(), c);
+        assert_eq!(component_bytes(&c), json_bytes(&c));
+        let s = StepRecord { time: Some(0.25), deleted_area: None, ..step(1.5) };
+        assert_eq!(step_from_bytes("rail/run-1/2", &step_bytes(&s)).unwrap(), s);
+        let e = step_from_bytes("rail/run-1/2", &step_bytes(&s)[..9]).unwrap_err().to_string();
+        assert_eq!(e, "store record steps/rail/run-1/2: record too short");
+        let e = component_from_bytes("rail", br#"{"v":2,"record":{}}"#).unwrap_err().to_string();
+        assert_eq!(e, "store record components/rail: schema version 2, this cosma reads 1");
     }
 
     #[test]
