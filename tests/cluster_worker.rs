@@ -135,6 +135,12 @@ fn stored_new(outcomes: &[Outcome]) -> Vec<(String, u32)> {
         .collect()
 }
 
+/// Nothing is left for a worker to take.
+async fn assert_queue_empty(bus: &Bus) {
+    let queue = bus.work_queue().await.unwrap();
+    assert!(queue.next(Duration::from_secs(2)).await.unwrap().is_none(), "a state is left in the queue");
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn two_workers_store_the_latents_a_single_node_computes() {
     let Some(server) = NatsServer::start("two_workers_store_the_latents_a_single_node_computes") else { return };
@@ -176,8 +182,7 @@ async fn two_workers_store_the_latents_a_single_node_computes() {
         assert_eq!(stored_latents(&bus, s).await, single_node_latents(&bus, &model, path).await, "{s:?}");
     }
     // Nothing is left to deliver.
-    let queue = bus.work_queue().await.unwrap();
-    assert!(queue.next(Duration::from_secs(2)).await.unwrap().is_none());
+    assert_queue_empty(&bus).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -200,8 +205,7 @@ async fn a_worker_killed_mid_state_has_its_state_redone_by_another() {
     let (s, path) = &states[0];
     assert_eq!(stored_latents(&bus, s).await, single_node_latents(&bus, &model(), path).await);
     // Acked: not delivered a third time.
-    let queue = bus.work_queue().await.unwrap();
-    assert!(queue.next(Duration::from_secs(2)).await.unwrap().is_none());
+    assert_queue_empty(&bus).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -232,8 +236,7 @@ async fn a_state_whose_file_is_garbage_is_terminated_and_named() {
     assert_eq!(stored_new(&outcomes), vec![("run-0".to_string(), 0), ("run-0".to_string(), 1)], "{outcomes:?}");
     assert!(bus.latents(COMPONENT, "run-0", 2).await.unwrap().is_none());
     // Terminated, not tried again.
-    let queue = bus.work_queue().await.unwrap();
-    assert!(queue.next(Duration::from_secs(2)).await.unwrap().is_none());
+    assert_queue_empty(&bus).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -87,20 +87,12 @@ async fn run(args: &BenchBusArgs) -> Result<()> {
     }
     // The rest with a window in flight.
     let rest = args.serial..args.states;
-    let t = Instant::now();
-    let mut set = tokio::task::JoinSet::new();
-    for step in rest.clone() {
-        while set.len() >= args.window as usize {
-            set.join_next().await.context("a publication")???;
-        }
+    let secs = windowed(rest.clone(), args.window, |step| {
         let bus = bus.clone();
-        set.spawn(async move { bus.publish_state(&state(step)).await.map(|_| ()) });
-    }
-    while let Some(r) = set.join_next().await {
-        r??;
-    }
+        async move { Ok(bus.publish_state(&state(step)).await.map(|_| ())?) }
+    })
+    .await?;
     if !rest.is_empty() {
-        let secs = t.elapsed().as_secs_f64();
         println!(
             "  publish, {} in flight: {:.0} states/s ({:.1} us a state)",
             args.window,
@@ -144,25 +136,17 @@ async fn run(args: &BenchBusArgs) -> Result<()> {
 
     // Latents, each under its own key, created once.
     let latents: Arc<Vec<u8>> = Arc::new((0..args.latent_bytes).map(|i| (i % 251) as u8).collect());
-    let t = Instant::now();
-    let mut set = tokio::task::JoinSet::new();
-    for step in 0..args.states {
-        while set.len() >= args.window as usize {
-            set.join_next().await.context("a latents write")???;
-        }
+    let secs = windowed(0..args.states, args.window, |step| {
         let (bus, latents) = (bus.clone(), latents.clone());
-        set.spawn(async move {
+        async move {
             let s = state(step);
             match bus.put_latents(&s.component, &s.run, s.step, &latents).await? {
                 Stored::New { .. } => Ok(()),
                 Stored::AlreadyThere { .. } => Err(anyhow::anyhow!("latents of step {step} were there already")),
             }
-        });
-    }
-    while let Some(r) = set.join_next().await {
-        r??;
-    }
-    let secs = t.elapsed().as_secs_f64();
+        }
+    })
+    .await?;
     println!(
         "  latents of {} B, {} in flight: {:.0} writes/s, {:.1} MB/s ({:.1} us a state)",
         args.latent_bytes,
@@ -172,6 +156,27 @@ async fn run(args: &BenchBusArgs) -> Result<()> {
         secs * 1e6 / f64::from(args.states)
     );
     Ok(())
+}
+
+/// Runs `job(step)` for every step, `window` of them in flight at once;
+/// the seconds it took, or the first error.
+async fn windowed<F, Fut>(steps: std::ops::Range<u32>, window: u32, job: F) -> Result<f64>
+where
+    F: Fn(u32) -> Fut,
+    Fut: std::future::Future<Output = Result<()>> + Send + 'static,
+{
+    let t = Instant::now();
+    let mut set = tokio::task::JoinSet::new();
+    for step in steps {
+        while set.len() >= window as usize {
+            set.join_next().await.context("a job in flight")???;
+        }
+        set.spawn(job(step));
+    }
+    while let Some(r) = set.join_next().await {
+        r??;
+    }
+    Ok(t.elapsed().as_secs_f64())
 }
 
 fn ms(d: Duration) -> f64 {
